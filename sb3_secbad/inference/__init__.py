@@ -1,0 +1,36 @@
+"""Segment-length priors and the online posterior over the current segment length G_t.
+
+Pure numpy/torch; no Stable-Baselines3 here.
+"""
+
+from sb3_secbad.inference.gaussian import GaussianSegmentModel, gaussian_filter_series, gaussian_segment_posterior
+from sb3_secbad.inference.hazards import (
+    SEGMENT_DISTRIBUTIONS,
+    CallableHazard,
+    ClippedNormalHazard,
+    ConstantHazard,
+    Hazard,
+    LengthDistributionHazard,
+    as_hazard,
+    hazard_from_sampler,
+    hazard_from_samples,
+    hazard_from_spec,
+)
+from sb3_secbad.inference.segment_filter import SegmentLengthFilter
+
+__all__ = [
+    "SEGMENT_DISTRIBUTIONS",
+    "CallableHazard",
+    "ClippedNormalHazard",
+    "ConstantHazard",
+    "GaussianSegmentModel",
+    "Hazard",
+    "LengthDistributionHazard",
+    "SegmentLengthFilter",
+    "as_hazard",
+    "gaussian_filter_series",
+    "gaussian_segment_posterior",
+    "hazard_from_sampler",
+    "hazard_from_samples",
+    "hazard_from_spec",
+]

@@ -1,0 +1,215 @@
+"""Batched online posterior over the current segment length G_t (paper §3.1.2, Eq. 5-7), in log space.
+
+For every environment the filter keeps ``C`` candidate *slots*; slot ``j`` holds a segment length
+``lengths[:, j]`` (0 for an empty slot) and its log posterior. Slots are ordered by increasing length.
+One step takes the log predictive likelihood of the newest observation under each of the ``C + 1``
+candidates of that step, laid out as
+
+- column 0: the new-segment candidate ``G_t = 1``, scored under the prior predictive;
+- column ``j + 1``: slot ``j`` grown by one step, ``G_t = lengths[:, j] + 1``, scored under the
+  predictive given the ``G_t - 1`` earlier observations of its own segment
+
+(:meth:`SegmentLengthFilter.candidate_lengths` gives these lengths), and computes
+
+    p(G_t = 1, data_1:t)     = sum_k p(G_{t-1} = k, data_1:t-1) H(k)       * p(obs_t | new segment)
+    p(G_t = k + 1, data_1:t) =       p(G_{t-1} = k, data_1:t-1) (1 - H(k)) * p(obs_t | its k points)
+
+then normalises. This is SeCBAD's filter (the new-segment branch is scored under the prior, not
+Adams & MacKay's one-step-ahead form). Candidates longer than ``max_segment_length`` are dropped
+(their mass is removed and the rest renormalised, which is the exact posterior of the paths that
+never exceed the cap); with ``top_k`` only the most probable ``top_k`` candidates are kept, so the
+per-step cost is ``O(n_envs * C)`` whatever the segment or episode length.
+
+A model that scores candidates (a conjugate Gaussian, the VAE belief) keeps per-slot statistics in
+the same layout: it builds ``C + 1`` candidate statistics (fresh prior first, then every slot
+updated) and gathers them with the ``keep_index`` that :meth:`SegmentLengthFilter.step` returns.
+
+An environment's first observation is certainly a segment start (``G = 1``): pass
+``episode_start`` to :meth:`step`, or call :meth:`reset` before the step.
+"""
+
+from typing import Optional, Union
+
+import numpy as np
+import torch
+
+from sb3_secbad.inference.hazards import HazardLike, as_hazard
+from sb3_secbad.validation import check_positive_int
+
+
+class SegmentLengthFilter:
+    """Online log posterior over the current segment length for ``n_envs`` environments at once.
+
+    :param n_envs: number of environments
+    :param hazard: segment-length prior (float, callable ``H(k)``, spec mapping or :class:`Hazard`)
+    :param max_segment_length: candidates longer than this are dropped; ``None``: no cap
+    :param top_k: keep only the ``top_k`` most probable candidates; ``None``: keep all
+        (then ``max_segment_length`` is required, and is the number of slots)
+    :param device: torch device
+    :param dtype: floating dtype of the log probabilities
+    """
+
+    def __init__(
+        self,
+        n_envs: int,
+        hazard: HazardLike,
+        max_segment_length: Optional[int] = None,
+        top_k: Optional[int] = None,
+        device: Union[torch.device, str] = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ):
+        self.n_envs = check_positive_int("n_envs", n_envs)
+        self.hazard = as_hazard(hazard)
+        self.max_segment_length = check_positive_int("max_segment_length", max_segment_length, allow_none=True)
+        self.top_k = check_positive_int("top_k", top_k, allow_none=True)
+        if self.max_segment_length is None and self.top_k is None:
+            raise ValueError(
+                "max_segment_length, top_k: expected at least one of them (the number of candidate slots), got None for both"
+            )
+        if not dtype.is_floating_point:
+            raise ValueError(f"dtype: expected a floating torch dtype, got {dtype}")
+        self.capacity = min(c for c in (self.max_segment_length, self.top_k) if c is not None)
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self._table_size = 0
+        # upper bound on any candidate length, known on the host (no device sync needed)
+        self._longest_possible = 1
+        if self.max_segment_length is not None:
+            self._build_tables(self.max_segment_length)
+            if not torch.isfinite(self._log_hazard[-1]):
+                raise ValueError(
+                    f"max_segment_length: expected a cap at which the hazard is > 0 (else all mass is dropped), "
+                    f"got {self.max_segment_length} with H({self.max_segment_length}) = 0"
+                )
+        else:
+            self._build_tables(max(64, self.capacity))
+        self.lengths = torch.zeros(self.n_envs, self.capacity, dtype=torch.long, device=self.device)
+        self.log_posterior = torch.full((self.n_envs, self.capacity), -torch.inf, dtype=dtype, device=self.device)
+        self.log_evidence = torch.zeros(self.n_envs, dtype=dtype, device=self.device)
+        self._pending_start = torch.ones(self.n_envs, dtype=torch.bool, device=self.device)
+        self.reset()
+
+    def _build_tables(self, size: int) -> None:
+        log_h, log_1mh = self.hazard.log_tables(size)
+        self._log_hazard = torch.as_tensor(log_h, dtype=self.dtype, device=self.device)
+        self._log_survive = torch.as_tensor(log_1mh, dtype=self.dtype, device=self.device)
+        self._table_size = size
+
+    def reset(self, mask: Optional[torch.Tensor] = None) -> None:
+        """Mark environments so that their next observation starts a segment (``G = 1``) and their
+        evidence restarts; until then their posterior is ``G = 1`` with probability 1.
+
+        :param mask: bool tensor ``(n_envs,)`` of environments to reset; ``None``: all
+        """
+        mask = self._check_mask("mask", mask, default=True)
+        self._pending_start |= mask
+        rows = mask.unsqueeze(1)
+        fresh_lengths = torch.zeros_like(self.lengths)
+        fresh_lengths[:, 0] = 1
+        fresh_log_posterior = torch.full_like(self.log_posterior, -torch.inf)
+        fresh_log_posterior[:, 0] = 0.0
+        self.lengths = torch.where(rows, fresh_lengths, self.lengths)
+        self.log_posterior = torch.where(rows, fresh_log_posterior, self.log_posterior)
+        self.log_evidence = torch.where(mask, torch.zeros_like(self.log_evidence), self.log_evidence)
+
+    def candidate_lengths(self) -> torch.Tensor:
+        """Segment lengths of the ``C + 1`` candidates of the next step (0 marks an empty candidate).
+
+        :return: long tensor ``(n_envs, C + 1)``: column 0 is 1, column ``j + 1`` is slot ``j`` grown
+        """
+        grown = torch.where(self.lengths > 0, self.lengths + 1, 0)
+        return torch.cat([torch.ones_like(grown[:, :1]), grown], dim=1)
+
+    def step(self, log_likelihood: torch.Tensor, episode_start: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Absorb one observation per environment.
+
+        :param log_likelihood: ``(n_envs, C + 1)`` log predictive likelihood of the newest observation
+            under each candidate (layout in the module docstring); values of empty candidates are ignored
+        :param episode_start: bool ``(n_envs,)``, True where this observation is an episode's first
+        :return: ``keep_index``, long ``(n_envs, C)``: the candidate column each new slot came from
+        """
+        expected = (self.n_envs, self.capacity + 1)
+        if not isinstance(log_likelihood, torch.Tensor) or tuple(log_likelihood.shape) != expected:
+            shape = tuple(log_likelihood.shape) if isinstance(log_likelihood, torch.Tensor) else type(log_likelihood)
+            raise ValueError(f"log_likelihood: expected a tensor of shape {expected}, got {shape}")
+        starts = self._check_mask("episode_start", episode_start, default=False) | self._pending_start
+        self._pending_start = torch.zeros_like(self._pending_start)
+        self._longest_possible += 1
+        if self.max_segment_length is None and self._longest_possible > self._table_size:
+            self._build_tables(2 * self._table_size)
+
+        index = self.lengths.clamp(1, self._table_size) - 1
+        log_change = torch.logsumexp(self.log_posterior + self._log_hazard[index], dim=1, keepdim=True)
+        log_grow = self.log_posterior + self._log_survive[index]
+        log_prior = torch.cat([log_change, log_grow], dim=1)
+        lengths = self.candidate_lengths()
+        # an episode start is a certain change point: all prior mass on the new-segment candidate
+        first_column = torch.arange(self.capacity + 1, device=self.device) == 0
+        start_rows = starts.unsqueeze(1)
+        log_prior = torch.where(start_rows, torch.where(first_column, 0.0, -torch.inf).to(self.dtype), log_prior)
+        lengths = torch.where(start_rows & ~first_column, 0, lengths)
+        if self.max_segment_length is not None:
+            log_prior = log_prior.masked_fill(lengths > self.max_segment_length, -torch.inf)
+        has_mass = (log_prior > -torch.inf) & (lengths > 0)
+        log_joint = torch.where(has_mass, log_prior + log_likelihood.to(self.dtype), -torch.inf)
+        lengths = torch.where(has_mass, lengths, 0)
+
+        if self.top_k is None:
+            # exact: slot j always holds length j + 1 (or nothing), so only the last column can exceed the cap
+            keep_index = torch.arange(self.capacity, device=self.device).expand(self.n_envs, -1)
+        else:
+            keep_index = torch.topk(log_joint, self.capacity, dim=1, sorted=False).indices.sort(dim=1).values
+        log_joint = torch.gather(log_joint, 1, keep_index)
+        lengths = torch.gather(lengths, 1, keep_index)
+        log_norm = torch.logsumexp(log_joint, dim=1)
+        self.log_posterior = log_joint - log_norm.unsqueeze(1)
+        self.lengths = torch.where(self.log_posterior > -torch.inf, lengths, 0)
+        self.log_evidence = torch.where(starts, torch.zeros_like(self.log_evidence), self.log_evidence) + log_norm
+        return keep_index
+
+    def _check_mask(self, name: str, mask: Optional[torch.Tensor], default: bool) -> torch.Tensor:
+        if mask is None:
+            return torch.full((self.n_envs,), default, dtype=torch.bool, device=self.device)
+        mask = torch.as_tensor(mask, device=self.device)
+        if mask.shape != (self.n_envs,):
+            raise ValueError(f"{name}: expected a bool tensor of shape ({self.n_envs},), got shape {tuple(mask.shape)}")
+        return mask.to(torch.bool)
+
+    @property
+    def posterior(self) -> torch.Tensor:
+        """``(n_envs, C)`` posterior probabilities of the slots (see :attr:`lengths`)."""
+        return self.log_posterior.exp()
+
+    def map_length(self) -> torch.Tensor:
+        """``(n_envs,)`` most probable segment length G*_t."""
+        return torch.gather(self.lengths, 1, self.log_posterior.argmax(dim=1, keepdim=True)).squeeze(1)
+
+    def entropy(self) -> torch.Tensor:
+        """``(n_envs,)`` entropy (nats) of p(G_t | data_1:t)."""
+        p = self.posterior
+        return -(p * torch.where(p > 0, self.log_posterior, torch.zeros_like(self.log_posterior))).sum(dim=1)
+
+    def sample_length(self, generator: Optional[torch.Generator] = None) -> torch.Tensor:
+        """``(n_envs,)`` segment lengths drawn from the posterior.
+
+        :param generator: torch generator for reproducible draws
+        """
+        slot = torch.multinomial(self.posterior.float(), 1, generator=generator)
+        return torch.gather(self.lengths, 1, slot).squeeze(1)
+
+    def dense_posterior(self, max_length: Optional[int] = None) -> torch.Tensor:
+        """Posterior as a dense table ``P[:, g - 1] = p(G_t = g | data)``, ``g = 1..max_length``.
+
+        :param max_length: number of columns (default: ``max_segment_length``, else the longest possible length)
+        :return: ``(n_envs, max_length)`` tensor
+        """
+        if max_length is None:
+            max_length = self.max_segment_length or self._longest_possible
+        max_length = check_positive_int("max_length", max_length)
+        dense = torch.zeros(self.n_envs, max(max_length, self._longest_possible) + 1, dtype=self.dtype, device=self.device)
+        dense.scatter_add_(1, self.lengths, self.posterior)
+        return dense[:, 1 : max_length + 1]
+
+    def as_numpy(self, max_length: Optional[int] = None) -> np.ndarray:
+        """:meth:`dense_posterior` as a float64 numpy array."""
+        return self.dense_posterior(max_length).detach().cpu().double().numpy()
