@@ -82,11 +82,8 @@ class GaussianSegmentModel:
         :param keep_index: what :meth:`SegmentLengthFilter.step` returned
         """
         count, total = self._candidates()
-        count = torch.gather(count + 1.0, 1, keep_index)
-        total = torch.gather(total + x.unsqueeze(1), 1, keep_index.unsqueeze(-1).expand(-1, -1, self.dim))
-        empty = self.filter.lengths == 0
-        self.count = count.masked_fill(empty, 0.0)
-        self.total = total.masked_fill(empty.unsqueeze(-1), 0.0)
+        self.count = torch.gather(count + 1.0, 1, keep_index)
+        self.total = torch.gather(total + x.unsqueeze(1), 1, keep_index.unsqueeze(-1).expand(-1, -1, self.dim))
 
     def step(self, x: torch.Tensor, episode_start: Optional[torch.Tensor] = None) -> None:
         """Score ``x``, update the filter and the statistics.

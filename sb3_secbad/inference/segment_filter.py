@@ -83,17 +83,30 @@ class SegmentLengthFilter:
                 )
         else:
             self._build_tables(max(64, self.capacity))
-        self.lengths = torch.zeros(self.n_envs, self.capacity, dtype=torch.long, device=self.device)
-        self.log_posterior = torch.full((self.n_envs, self.capacity), -torch.inf, dtype=dtype, device=self.device)
+        shape = (self.n_envs, self.capacity)
+        # slot j of the exact filter always holds length j + 1; the top-k filter stores its lengths
+        self._slot_lengths = torch.arange(1, self.capacity + 1, device=self.device).expand(shape)
+        self._raw_lengths = self._slot_lengths.clone() if self.top_k is not None else self._slot_lengths
+        self._keep_all = torch.arange(self.capacity, device=self.device).expand(shape)
+        self._columns = torch.arange(self.capacity, device=self.device)
+        self.log_posterior = torch.full(shape, -torch.inf, dtype=dtype, device=self.device)
         self.log_evidence = torch.zeros(self.n_envs, dtype=dtype, device=self.device)
         self._pending_start = torch.ones(self.n_envs, dtype=torch.bool, device=self.device)
         self.reset()
 
     def _build_tables(self, size: int) -> None:
         log_h, log_1mh = self.hazard.log_tables(size)
+        if self.max_segment_length is not None:
+            # truncation: a segment of the maximum length cannot grow
+            log_1mh[self.max_segment_length - 1 :] = -np.inf
         self._log_hazard = torch.as_tensor(log_h, dtype=self.dtype, device=self.device)
         self._log_survive = torch.as_tensor(log_1mh, dtype=self.dtype, device=self.device)
         self._table_size = size
+
+    @property
+    def lengths(self) -> torch.Tensor:
+        """``(n_envs, C)`` segment length held by each slot, 0 for an empty slot."""
+        return self._raw_lengths * (self.log_posterior > -torch.inf)
 
     def reset(self, mask: Optional[torch.Tensor] = None) -> None:
         """Mark environments so that their next observation starts a segment (``G = 1``) and their
@@ -103,13 +116,10 @@ class SegmentLengthFilter:
         """
         mask = self._check_mask("mask", mask, default=True)
         self._pending_start |= mask
-        rows = mask.unsqueeze(1)
-        fresh_lengths = torch.zeros_like(self.lengths)
-        fresh_lengths[:, 0] = 1
-        fresh_log_posterior = torch.full_like(self.log_posterior, -torch.inf)
-        fresh_log_posterior[:, 0] = 0.0
-        self.lengths = torch.where(rows, fresh_lengths, self.lengths)
-        self.log_posterior = torch.where(rows, fresh_log_posterior, self.log_posterior)
+        fresh = torch.where(self._columns == 0, 0.0, -torch.inf).to(self.dtype)
+        self.log_posterior = torch.where(mask.unsqueeze(1), fresh, self.log_posterior)
+        if self.top_k is not None:
+            self._raw_lengths = torch.where(mask.unsqueeze(1), self._slot_lengths, self._raw_lengths)
         self.log_evidence = torch.where(mask, torch.zeros_like(self.log_evidence), self.log_evidence)
 
     def candidate_lengths(self) -> torch.Tensor:
@@ -117,14 +127,16 @@ class SegmentLengthFilter:
 
         :return: long tensor ``(n_envs, C + 1)``: column 0 is 1, column ``j + 1`` is slot ``j`` grown
         """
-        grown = torch.where(self.lengths > 0, self.lengths + 1, 0)
+        lengths = self.lengths
+        grown = lengths + (lengths > 0)
         return torch.cat([torch.ones_like(grown[:, :1]), grown], dim=1)
 
     def step(self, log_likelihood: torch.Tensor, episode_start: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Absorb one observation per environment.
 
         :param log_likelihood: ``(n_envs, C + 1)`` log predictive likelihood of the newest observation
-            under each candidate (layout in the module docstring); values of empty candidates are ignored
+            under each candidate (layout in the module docstring); values of empty candidates are
+            ignored but must not be NaN or +inf
         :param episode_start: bool ``(n_envs,)``, True where this observation is an episode's first
         :return: ``keep_index``, long ``(n_envs, C)``: the candidate column each new slot came from
         """
@@ -138,32 +150,33 @@ class SegmentLengthFilter:
         if self.max_segment_length is None and self._longest_possible > self._table_size:
             self._build_tables(2 * self._table_size)
 
-        index = self.lengths.clamp(1, self._table_size) - 1
-        log_change = torch.logsumexp(self.log_posterior + self._log_hazard[index], dim=1, keepdim=True)
-        log_grow = self.log_posterior + self._log_survive[index]
-        log_prior = torch.cat([log_change, log_grow], dim=1)
-        lengths = self.candidate_lengths()
-        # an episode start is a certain change point: all prior mass on the new-segment candidate
-        first_column = torch.arange(self.capacity + 1, device=self.device) == 0
-        start_rows = starts.unsqueeze(1)
-        log_prior = torch.where(start_rows, torch.where(first_column, 0.0, -torch.inf).to(self.dtype), log_prior)
-        lengths = torch.where(start_rows & ~first_column, 0, lengths)
-        if self.max_segment_length is not None:
-            log_prior = log_prior.masked_fill(lengths > self.max_segment_length, -torch.inf)
-        has_mass = (log_prior > -torch.inf) & (lengths > 0)
-        log_joint = torch.where(has_mass, log_prior + log_likelihood.to(self.dtype), -torch.inf)
-        lengths = torch.where(has_mass, lengths, 0)
+        if self.top_k is None:
+            log_hazard = self._log_hazard[: self.capacity]
+            log_survive = self._log_survive[: self.capacity]
+        else:
+            index = (self._raw_lengths - 1).clamp_(0, self._table_size - 1)
+            log_hazard = torch.gather(self._log_hazard.expand(self.n_envs, -1), 1, index)
+            log_survive = torch.gather(self._log_survive.expand(self.n_envs, -1), 1, index)
+        log_change = _logsumexp(self.log_posterior + log_hazard, dim=1, keepdim=True)
+        log_joint = torch.cat([log_change, self.log_posterior + log_survive], dim=1) + log_likelihood.to(self.dtype)
+        if bool(starts.any()):
+            # an episode start is a certain change point: all prior mass on the new-segment candidate
+            log_joint[starts, 1:] = -torch.inf
+            log_joint[starts, 0] = log_likelihood[starts, 0].to(self.dtype)
 
         if self.top_k is None:
-            # exact: slot j always holds length j + 1 (or nothing), so only the last column can exceed the cap
-            keep_index = torch.arange(self.capacity, device=self.device).expand(self.n_envs, -1)
+            # slot j holds length j + 1, so only the last column can exceed the cap
+            keep_index = self._keep_all
+            log_joint = log_joint[:, : self.capacity]
         else:
-            keep_index = torch.topk(log_joint, self.capacity, dim=1, sorted=False).indices.sort(dim=1).values
-        log_joint = torch.gather(log_joint, 1, keep_index)
-        lengths = torch.gather(lengths, 1, keep_index)
-        log_norm = torch.logsumexp(log_joint, dim=1)
+            # one candidate arrives per step, so one leaves: the least probable, order kept
+            dropped = log_joint.argmin(dim=1, keepdim=True)
+            keep_index = self._columns + (self._columns >= dropped)
+            log_joint = torch.gather(log_joint, 1, keep_index)
+            grown = torch.cat([torch.ones_like(self._raw_lengths[:, :1]), self._raw_lengths + 1], dim=1)
+            self._raw_lengths = torch.gather(grown, 1, keep_index)
+        log_norm = _logsumexp(log_joint, dim=1)
         self.log_posterior = log_joint - log_norm.unsqueeze(1)
-        self.lengths = torch.where(self.log_posterior > -torch.inf, lengths, 0)
         self.log_evidence = torch.where(starts, torch.zeros_like(self.log_evidence), self.log_evidence) + log_norm
         return keep_index
 
@@ -213,3 +226,21 @@ class SegmentLengthFilter:
     def as_numpy(self, max_length: Optional[int] = None) -> np.ndarray:
         """:meth:`dense_posterior` as a float64 numpy array."""
         return self.dense_posterior(max_length).detach().cpu().double().numpy()
+
+
+def _logsumexp(values: torch.Tensor, dim: int, keepdim: bool = False) -> torch.Tensor:
+    """``torch.logsumexp`` that never feeds exp() arguments below the normal float range.
+
+    CPU exp() is 20-200x slower on -inf and on arguments that underflow (measured here), and a
+    posterior is mostly such values. Terms more than ``_EXP_FLOOR`` below the row maximum are raised
+    to it: a relative error below ``C * exp(-80)`` (1e-32 for C = 1000), far under float64 rounding.
+    Rows that are all -inf stay -inf.
+    """
+    peak = values.amax(dim=dim, keepdim=True)
+    safe_peak = torch.where(torch.isfinite(peak), peak, torch.zeros_like(peak))
+    total = (values - safe_peak).clamp_(min=-_EXP_FLOOR).exp_().sum(dim=dim, keepdim=True)
+    result = peak + total.log_()
+    return result if keepdim else result.squeeze(dim)
+
+
+_EXP_FLOOR = 80.0

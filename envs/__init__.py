@@ -1,0 +1,1 @@
+"""Gymnasium environments with piecewise-stable hidden context; ``import envs`` registers them."""
