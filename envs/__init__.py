@@ -1,1 +1,48 @@
-"""Gymnasium environments with piecewise-stable hidden context; ``import envs`` registers them."""
+"""Gymnasium environments with piecewise-stable hidden context; ``import envs`` registers them.
+
+| id | task |
+|---|---|
+| ``SeCBAD-AntDir-v0`` | Ant runs in a direction that changes between segments |
+| ``SeCBAD-AntVel-v0`` | Ant reaches a planar target velocity |
+| ``SeCBAD-CheetahDir-v0`` | HalfCheetah runs forward or backward |
+| ``SeCBAD-CheetahVel-v0`` | HalfCheetah matches a target velocity |
+| ``SeCBAD-CheetahGoal-v0`` | HalfCheetah reaches a goal position |
+| ``SeCBAD-GridWorld-v0`` | the paper's grid world with a hidden, moving goal |
+
+Every id takes ``max_episode_steps`` (default 200) and the context-process keyword arguments of
+:mod:`envs.segments` through ``gymnasium.make``.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from envs.gridworld import GridWorldEnv
+from envs.mujoco_tasks import AntDirEnv, AntVelEnv, CheetahDirEnv, CheetahGoalEnv, CheetahVelEnv
+from envs.segments import SEGMENT_DEFAULTS, SegmentProcess
+from envs.wrappers import OracleContextObservation
+
+#: registered id -> entry point
+ENV_IDS = {
+    "SeCBAD-AntDir-v0": "envs.mujoco_tasks:AntDirEnv",
+    "SeCBAD-AntVel-v0": "envs.mujoco_tasks:AntVelEnv",
+    "SeCBAD-CheetahDir-v0": "envs.mujoco_tasks:CheetahDirEnv",
+    "SeCBAD-CheetahVel-v0": "envs.mujoco_tasks:CheetahVelEnv",
+    "SeCBAD-CheetahGoal-v0": "envs.mujoco_tasks:CheetahGoalEnv",
+    "SeCBAD-GridWorld-v0": "envs.gridworld:GridWorldEnv",
+}
+
+for _env_id, _entry_point in ENV_IDS.items():
+    if _env_id not in registry:
+        register(id=_env_id, entry_point=_entry_point, max_episode_steps=200)
+
+__all__ = [
+    "ENV_IDS",
+    "SEGMENT_DEFAULTS",
+    "AntDirEnv",
+    "AntVelEnv",
+    "CheetahDirEnv",
+    "CheetahGoalEnv",
+    "CheetahVelEnv",
+    "GridWorldEnv",
+    "OracleContextObservation",
+    "SegmentProcess",
+]

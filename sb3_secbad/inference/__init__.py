@@ -3,6 +3,7 @@
 Pure numpy/torch; no Stable-Baselines3 here.
 """
 
+from sb3_secbad.inference.categorical import CategoricalSegmentModel, categorical_segment_posterior, episode_belief
 from sb3_secbad.inference.gaussian import GaussianSegmentModel, gaussian_filter_series, gaussian_segment_posterior
 from sb3_secbad.inference.hazards import (
     SEGMENT_DISTRIBUTIONS,
@@ -21,6 +22,7 @@ from sb3_secbad.inference.segment_filter import SegmentLengthFilter
 __all__ = [
     "SEGMENT_DISTRIBUTIONS",
     "CallableHazard",
+    "CategoricalSegmentModel",
     "ClippedNormalHazard",
     "ConstantHazard",
     "GaussianSegmentModel",
@@ -28,6 +30,8 @@ __all__ = [
     "LengthDistributionHazard",
     "SegmentLengthFilter",
     "as_hazard",
+    "categorical_segment_posterior",
+    "episode_belief",
     "gaussian_filter_series",
     "gaussian_segment_posterior",
     "hazard_from_sampler",

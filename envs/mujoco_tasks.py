@@ -1,0 +1,250 @@
+"""The paper's five MuJoCo tasks with piecewise-stable context (appendix "Environment Details").
+
+Each task subclasses the gymnasium v5 environment, keeps its control cost, contact cost, survive
+bonus and termination, and replaces the forward-reward term by a task term computed from the step
+info and the per-step noisy context ``x_t`` (see :mod:`envs.segments`):
+
+    reward = base_reward - info["reward_forward"] + task_term(info, x_t)
+
+``info["reward_task"]`` holds the task term. The context process is configured with
+``noise_std``, ``segment_distribution``, ``segment_params`` and the task's context range; the
+episode length with gymnasium's ``max_episode_steps`` (default 200). Other keyword arguments go to
+the base environment.
+"""
+
+import inspect
+from typing import Any, Dict, Optional, Tuple
+
+import numpy as np
+from gymnasium import spaces, utils
+from gymnasium.envs.mujoco.ant_v5 import AntEnv
+from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+
+from envs.segments import SegmentProcess
+
+
+def _check_range(name: str, value: Tuple[float, float]) -> Tuple[float, float]:
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name}: expected a (low, high) pair of floats, got {value!r}") from error
+    if not (np.isfinite(low) and np.isfinite(high) and low < high):
+        raise ValueError(f"{name}: expected finite low < high, got {value!r}")
+    return low, high
+
+
+def _check_base_kwargs(task: type, base: type, kwargs: Dict[str, Any]) -> None:
+    """Unknown keyword arguments get a ValueError that lists what the task accepts."""
+    own = set(inspect.signature(task.__init__).parameters)
+    forwarded = set(inspect.signature(base.__init__).parameters) | set(inspect.signature(MujocoEnv.__init__).parameters)
+    allowed = (own | forwarded) - {"self", "kwargs", "model_path", "observation_space"}
+    unknown = set(kwargs) - allowed
+    if unknown:
+        raise ValueError(f"{task.__name__}: unknown keyword arguments {sorted(unknown)}; allowed: {sorted(allowed)}")
+
+
+class _PiecewiseContextMixin:
+    """Adds the segment process to a MuJoCo env: draws contexts on reset and step, recomputes the reward."""
+
+    process: SegmentProcess
+    #: bounds of the latent context, for wrappers that show it to the agent
+    latent_context_space: spaces.Box
+
+    def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
+        raise NotImplementedError
+
+    @property
+    def segment_spec(self) -> Dict[str, Any]:
+        """Segment-length distribution, for ``sb3_secbad.inference.hazard_from_spec``."""
+        return self.process.segment_spec
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        observation, info = super().reset(seed=seed, options=options)
+        self.process.reset(self.np_random)
+        return observation, {**info, **self.process.info()}
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = super().step(action)
+        self.process.advance(self.np_random)
+        task_term = float(self._task_term(info, self.process.context))
+        reward = float(reward - info["reward_forward"] + task_term)
+        return observation, reward, bool(terminated), bool(truncated), {**info, "reward_task": task_term, **self.process.info()}
+
+
+def _planar_terms(info: Dict[str, Any], direction: np.ndarray) -> Tuple[float, float]:
+    """Velocity along a unit direction and the magnitude of the perpendicular velocity."""
+    velocity = np.array([info["x_velocity"], info["y_velocity"]])
+    forward = float(velocity @ direction)
+    sideways = float(abs(velocity @ np.array([-direction[1], direction[0]])))
+    return forward, sideways
+
+
+class AntDirEnv(_PiecewiseContextMixin, AntEnv):
+    """SeCBAD-AntDir-v0: run in a direction ``theta ~ U[0, 2 pi)`` that changes between segments.
+
+    Context ``x_t = theta + N(0, noise_std^2)`` (radians); with ``d = (cos x_t, sin x_t)`` and the
+    torso's planar velocity ``v``: ``v_f = v . d``, ``v_v = |v . d_perp|``, task term
+    ``v_f - 0.2 v_v``. Observation: Ant-v5 without contact forces (27 values).
+
+    :param noise_std: per-step noise on the angle
+    :param direction_range: range of ``theta``
+    :param segment_distribution: see :mod:`envs.segments`
+    :param segment_params: see :mod:`envs.segments`
+    """
+
+    def __init__(
+        self,
+        noise_std: float = 0.1,
+        direction_range: Tuple[float, float] = (0.0, 2.0 * np.pi),
+        segment_distribution: str = "clipped_normal",
+        segment_params: Optional[Dict[str, Any]] = None,
+        **kwargs,
+    ):
+        low, high = _check_range("direction_range", direction_range)
+        self.process = SegmentProcess(lambda rng: rng.uniform(low, high, 1), noise_std, segment_distribution, segment_params)
+        self.latent_context_space = spaces.Box(np.float32(low), np.float32(high), (1,), np.float32)
+        _check_base_kwargs(type(self), AntEnv, kwargs)
+        kwargs.setdefault("include_cfrc_ext_in_observation", False)
+        AntEnv.__init__(self, **kwargs)
+        utils.EzPickle.__init__(self, noise_std, direction_range, segment_distribution, segment_params, **kwargs)
+
+    def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
+        forward, sideways = _planar_terms(info, np.array([np.cos(context[0]), np.sin(context[0])]))
+        return forward - 0.2 * sideways
+
+
+class AntVelEnv(_PiecewiseContextMixin, AntEnv):
+    """SeCBAD-AntVel-v0: reach a planar target velocity ``v_t = (v_x, v_y)``, each ``U(-3, 3)``.
+
+    Context ``x_t = v_t + N(0, noise_std^2)``; with ``d = x_t / ||x_t||``, ``v_f = v . d`` and
+    ``v_v = |v . d_perp|``: task term ``v_f - 0.3 v_v`` if ``v_f < ||x_t||``, else
+    ``-v_f + 2 ||x_t|| - 0.3 v_v`` (a peak at the target speed). Observation: Ant-v5 without contact
+    forces (27 values).
+
+    :param noise_std: per-step noise on each velocity component
+    :param velocity_range: range of each target component
+    :param segment_distribution: see :mod:`envs.segments`
+    :param segment_params: see :mod:`envs.segments`
+    """
+
+    def __init__(
+        self,
+        noise_std: float = 0.2,
+        velocity_range: Tuple[float, float] = (-3.0, 3.0),
+        segment_distribution: str = "clipped_normal",
+        segment_params: Optional[Dict[str, Any]] = None,
+        **kwargs,
+    ):
+        low, high = _check_range("velocity_range", velocity_range)
+        self.process = SegmentProcess(lambda rng: rng.uniform(low, high, 2), noise_std, segment_distribution, segment_params)
+        self.latent_context_space = spaces.Box(np.float32(low), np.float32(high), (2,), np.float32)
+        _check_base_kwargs(type(self), AntEnv, kwargs)
+        kwargs.setdefault("include_cfrc_ext_in_observation", False)
+        AntEnv.__init__(self, **kwargs)
+        utils.EzPickle.__init__(self, noise_std, velocity_range, segment_distribution, segment_params, **kwargs)
+
+    def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
+        speed = float(np.linalg.norm(context))
+        direction = context / speed if speed > 0 else np.array([1.0, 0.0])
+        forward, sideways = _planar_terms(info, direction)
+        if forward < speed:
+            return forward - 0.3 * sideways
+        return -forward + 2.0 * speed - 0.3 * sideways
+
+
+class _CheetahTask(_PiecewiseContextMixin, HalfCheetahEnv):
+    """HalfCheetah-v5 with a one-dimensional context drawn uniformly from ``context_range``
+    (or from ``choices``)."""
+
+    def _setup(self, noise_std, context_range, segment_distribution, segment_params, choices=None, range_name="", **kwargs):
+        if choices is not None:
+            choices = np.asarray(choices, dtype=np.float64)
+            sample = lambda rng: rng.choice(choices, size=1)
+            low, high = float(choices.min()), float(choices.max())
+        else:
+            low, high = _check_range(range_name, context_range)
+            sample = lambda rng: rng.uniform(low, high, 1)
+        self.process = SegmentProcess(sample, noise_std, segment_distribution, segment_params)
+        self.latent_context_space = spaces.Box(np.float32(low), np.float32(high), (1,), np.float32)
+        _check_base_kwargs(type(self), HalfCheetahEnv, kwargs)
+        HalfCheetahEnv.__init__(self, **kwargs)
+
+
+class CheetahDirEnv(_CheetahTask):
+    """SeCBAD-CheetahDir-v0: run forward or backward, ``dir = +-1`` with probability 1/2 each.
+
+    Task term ``x_t * v_a`` with ``v_a`` the forward velocity; no context noise by default.
+
+    :param noise_std: per-step noise on the direction (default 0)
+    :param segment_distribution: see :mod:`envs.segments`
+    :param segment_params: see :mod:`envs.segments`
+    """
+
+    def __init__(
+        self,
+        noise_std: float = 0.0,
+        segment_distribution: str = "clipped_normal",
+        segment_params: Optional[Dict[str, Any]] = None,
+        **kwargs,
+    ):
+        self._setup(noise_std, None, segment_distribution, segment_params, choices=(-1.0, 1.0), **kwargs)
+        utils.EzPickle.__init__(self, noise_std, segment_distribution, segment_params, **kwargs)
+
+    def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
+        return float(context[0] * info["x_velocity"])
+
+
+class CheetahVelEnv(_CheetahTask):
+    """SeCBAD-CheetahVel-v0: match a target velocity ``v_t ~ U(-5, 5)`` (the paper's appendix range;
+    the authors' code used U(0, 3), available through ``velocity_range``).
+
+    Task term ``-|x_t - v_a|``.
+
+    :param noise_std: per-step noise on the target velocity
+    :param velocity_range: range of the target velocity
+    :param segment_distribution: see :mod:`envs.segments`
+    :param segment_params: see :mod:`envs.segments`
+    """
+
+    def __init__(
+        self,
+        noise_std: float = 0.1,
+        velocity_range: Tuple[float, float] = (-5.0, 5.0),
+        segment_distribution: str = "clipped_normal",
+        segment_params: Optional[Dict[str, Any]] = None,
+        **kwargs,
+    ):
+        self._setup(noise_std, velocity_range, segment_distribution, segment_params, range_name="velocity_range", **kwargs)
+        utils.EzPickle.__init__(self, noise_std, velocity_range, segment_distribution, segment_params, **kwargs)
+
+    def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
+        return -abs(float(context[0]) - float(info["x_velocity"]))
+
+
+class CheetahGoalEnv(_CheetahTask):
+    """SeCBAD-CheetahGoal-v0: reach a goal position ``x_t ~ U(-5, 5)`` on the x axis.
+
+    Task term ``-|x_a - x_t|``, ``x_a`` the torso's x position, which is part of the observation
+    (18 values: HalfCheetah-v5 with ``exclude_current_positions_from_observation=False``).
+
+    :param noise_std: per-step noise on the goal position
+    :param goal_range: range of the goal position
+    :param segment_distribution: see :mod:`envs.segments`
+    :param segment_params: see :mod:`envs.segments`
+    """
+
+    def __init__(
+        self,
+        noise_std: float = 1.0,
+        goal_range: Tuple[float, float] = (-5.0, 5.0),
+        segment_distribution: str = "clipped_normal",
+        segment_params: Optional[Dict[str, Any]] = None,
+        **kwargs,
+    ):
+        kwargs.setdefault("exclude_current_positions_from_observation", False)
+        self._setup(noise_std, goal_range, segment_distribution, segment_params, range_name="goal_range", **kwargs)
+        utils.EzPickle.__init__(self, noise_std, goal_range, segment_distribution, segment_params, **kwargs)
+
+    def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
+        return -abs(float(info["x_position"]) - float(context[0]))
