@@ -132,7 +132,7 @@ class GridWorldEnv(gym.Env):
         else:
             self._cell = np.array(self.start_cell, dtype=np.int64)
         self.process.reset(self.np_random)
-        return self._observation(), {**self.process.info(), "goal_index": self.goal_index()}
+        return self._observation(), self.process.write_info({"goal_index": self.goal_index()})
 
     def step(self, action):
         if not self.action_space.contains(action):
@@ -141,7 +141,7 @@ class GridWorldEnv(gym.Env):
         self.process.advance(self.np_random)
         on_goal = bool((self._cell == self.goal).all())
         reward = float(self.np_random.random() < (self.p0 if on_goal else self.p1))
-        info = {**self.process.info(), "goal_index": self.goal_index(), "on_goal": on_goal}
+        info = self.process.write_info({"goal_index": self.goal_index(), "on_goal": on_goal})
         return self._observation(), reward, False, False, info
 
     def render(self) -> Optional[str]:

@@ -62,14 +62,16 @@ class _PiecewiseContextMixin:
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
         observation, info = super().reset(seed=seed, options=options)
         self.process.reset(self.np_random)
-        return observation, {**info, **self.process.info()}
+        return observation, self.process.write_info(dict(info))
 
     def step(self, action):
         observation, reward, terminated, truncated, info = super().step(action)
         self.process.advance(self.np_random)
         task_term = float(self._task_term(info, self.process.context))
         reward = float(reward - info["reward_forward"] + task_term)
-        return observation, reward, bool(terminated), bool(truncated), {**info, "reward_task": task_term, **self.process.info()}
+        # the base env builds a fresh info dict every step: extend it in place
+        info["reward_task"] = task_term
+        return observation, reward, bool(terminated), bool(truncated), self.process.write_info(info)
 
 
 def _planar_terms(info: Dict[str, Any], direction: np.ndarray) -> Tuple[float, float]:

@@ -23,6 +23,8 @@ from typing import Any, Callable, Dict, Mapping, Optional
 
 import numpy as np
 
+_NOISE_BLOCK = 256
+
 #: default parameters of each segment-length distribution
 SEGMENT_DEFAULTS: Dict[str, Dict[str, float]] = {
     "clipped_normal": {"mean": 80.0, "std": 20.0, "min_length": 10},
@@ -89,7 +91,9 @@ class SegmentProcess:
         self.segment_distribution = segment_distribution
         self.segment_params = _check_segment_params(segment_distribution, dict(segment_params or {}))
         self.latent_context = np.zeros(0)
+        self._latent_float32 = np.zeros(0, dtype=np.float32)
         self.context = np.zeros(0)
+        self._noise, self._noise_used = np.zeros((0,)), 0
         self.segment_length = 0
         self.current_duration = 0
         self.segment_start = False
@@ -111,16 +115,26 @@ class SegmentProcess:
     def _new_segment(self, rng: np.random.Generator) -> None:
         self.current_duration = self.sample_duration(rng)
         self.latent_context = np.asarray(self.sample_context(rng), dtype=np.float64).reshape(-1)
+        self._latent_float32 = self.latent_context.astype(np.float32)
         self.segment_length = 1
         self.segment_start = True
 
     def _draw_context(self, rng: np.random.Generator) -> None:
-        noise = rng.normal(0.0, self.noise_std, self.latent_context.shape) if self.noise_std > 0 else 0.0
-        self.context = self.latent_context + noise
+        if self.noise_std > 0:
+            # noise is drawn in blocks (one generator call per 256 steps: a measurable share of a
+            # HalfCheetah step otherwise); the stream stays a function of the reset seed
+            if self._noise_used >= self._noise.shape[0]:
+                self._noise = self.noise_std * rng.standard_normal((_NOISE_BLOCK,) + self.latent_context.shape)
+                self._noise_used = 0
+            self.context = self.latent_context + self._noise[self._noise_used]
+            self._noise_used += 1
+        else:
+            self.context = self.latent_context.copy()
 
     def reset(self, rng: np.random.Generator) -> None:
         """Start the first segment (step 1)."""
         self._new_segment(rng)
+        self._noise, self._noise_used = np.zeros((0,)), 0
         self._draw_context(rng)
 
     def advance(self, rng: np.random.Generator) -> None:
@@ -132,12 +146,15 @@ class SegmentProcess:
             self.segment_start = False
         self._draw_context(rng)
 
-    def info(self) -> Dict[str, Any]:
-        """The info contract, fresh objects: ``context`` (x_t), ``latent_context`` (c^h),
-        ``segment_start`` and ``segment_length`` (G_t)."""
-        return {
-            "context": self.context.astype(np.float32),
-            "latent_context": self.latent_context.astype(np.float32),
-            "segment_start": bool(self.segment_start),
-            "segment_length": int(self.segment_length),
-        }
+    def write_info(self, info: Dict[str, Any]) -> Dict[str, Any]:
+        """Write the info contract into ``info`` (fresh objects): ``context`` (x_t),
+        ``latent_context`` (c^h), ``segment_start`` and ``segment_length`` (G_t).
+
+        :param info: the step's info dict
+        :return: ``info``
+        """
+        info["context"] = self.context.astype(np.float32)
+        info["latent_context"] = self._latent_float32.copy()
+        info["segment_start"] = self.segment_start
+        info["segment_length"] = self.segment_length
+        return info
