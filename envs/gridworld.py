@@ -13,6 +13,7 @@ goal per episode). The recursion has one home, the library's inference core; the
 states its observation model, so ``envs`` stays free of the library and usable on its own.
 """
 
+import inspect
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import gymnasium as gym
@@ -52,7 +53,11 @@ class GridWorldEnv(gym.Env):
         segment_distribution: str = "clipped_normal",
         segment_params: Optional[Dict[str, Any]] = None,
         render_mode: Optional[str] = None,
+        **unknown: Any,
     ):
+        if unknown:
+            allowed = sorted(inspect.signature(GridWorldEnv.__init__).parameters.keys() - {"self", "unknown"})
+            raise ValueError(f"GridWorldEnv: unknown keyword arguments {sorted(unknown)}; allowed: {allowed}")
         rows, cols = self._check_shape(shape)
         self.shape = (rows, cols)
         if not (0.0 <= float(p1) < float(p0) <= 1.0):

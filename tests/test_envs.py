@@ -209,5 +209,5 @@ def test_bad_arguments(env_id, kwargs, message):
 
 
 def test_gridworld_unknown_kwarg():
-    with pytest.raises(TypeError, match="goal_cell"):
+    with pytest.raises(ValueError, match="unknown keyword arguments \\['goal_cell'\\]; allowed: \\[.*'goal_cells'.*\\]"):
         gym.make("SeCBAD-GridWorld-v0", goal_cell=(0, 0))
