@@ -3,6 +3,7 @@
 Pure numpy/torch; no Stable-Baselines3 here.
 """
 
+from sb3_secbad.inference.backward import sample_segmentation
 from sb3_secbad.inference.categorical import CategoricalSegmentModel, categorical_segment_posterior, episode_belief
 from sb3_secbad.inference.gaussian import GaussianSegmentModel, gaussian_filter_series, gaussian_segment_posterior
 from sb3_secbad.inference.hazards import (
@@ -17,6 +18,7 @@ from sb3_secbad.inference.hazards import (
     hazard_from_samples,
     hazard_from_spec,
 )
+from sb3_secbad.inference.metrics import segment_detection_metrics
 from sb3_secbad.inference.segment_filter import SegmentLengthFilter
 
 __all__ = [
@@ -37,4 +39,6 @@ __all__ = [
     "hazard_from_sampler",
     "hazard_from_samples",
     "hazard_from_spec",
+    "sample_segmentation",
+    "segment_detection_metrics",
 ]

@@ -1,0 +1,18 @@
+"""The SeCBAD belief model: VAE, online joint inference, segment-restricted ELBO (torch, no SB3)."""
+
+from sb3_secbad.belief.elbo import TrajectoryBatch, encode_segments, episode_segmentation, segment_elbo
+from sb3_secbad.belief.estimator import BELIEF_MODES, SEGMENT_SOURCES, OnlineBeliefEstimator
+from sb3_secbad.belief.vae import BeliefVAE, ConditionalMLP, gaussian_log_likelihood
+
+__all__ = [
+    "BELIEF_MODES",
+    "SEGMENT_SOURCES",
+    "BeliefVAE",
+    "ConditionalMLP",
+    "OnlineBeliefEstimator",
+    "TrajectoryBatch",
+    "encode_segments",
+    "episode_segmentation",
+    "gaussian_log_likelihood",
+    "segment_elbo",
+]

@@ -1,0 +1,196 @@
+"""The segment-restricted ELBO of SeCBAD (paper Eq. 2-4, appendix A), and VariBAD's as its special case.
+
+For a batch of stored episodes and a segmentation of each (a bool mask of segment starts), one GRU
+pass over each episode, with the hidden state reset at segment starts, gives q(c | the transitions of
+the current segment so far) for every prefix. For up to ``n_elbo`` prefixes per episode,
+
+    J_t = (N_t / n_t) * sum_{sampled i} [log p(s_i, r_{i-1} | s_{i-1}, a_{i-1}, c) + log p(x_i | c)]
+          - kl_weight * KL(q_t || prior_t),        c ~ q_t (one reparameterised draw)
+
+where the targets ``i`` are up to ``n_decode`` steps drawn without replacement from the ``N_t``
+steps of the prefix's own segment (the whole segment, or with ``decode_future=False`` only its steps
+up to ``t``, Eq. 3 as written), and ``prior_t`` is the previous step's posterior inside a segment and
+N(0, I) at a segment start. The loss is the mean of ``-J_t`` over the drawn prefixes.
+
+VariBAD is the segmentation with one segment per episode: the same lines decode the whole episode
+from every prefix with the KL to the previous posterior.
+"""
+
+from dataclasses import dataclass
+from typing import Dict, Optional
+
+import torch
+
+from sb3_secbad.belief.vae import BeliefVAE, gaussian_log_likelihood
+
+
+@dataclass
+class TrajectoryBatch:
+    """A batch of episodes, padded to ``T`` steps. Row ``k`` holds step ``k + 1``.
+
+    :param obs: ``(B, T, obs_dim)`` states s_1..s_T
+    :param actions: ``(B, T, action_dim)`` the action taken at each state (the last row unused)
+    :param rewards: ``(B, T)`` the reward of each action
+    :param contexts: ``(B, T, context_dim)`` observable contexts x_t, or ``None``
+    :param episode_length: ``(B,)`` number of valid rows
+    """
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    contexts: Optional[torch.Tensor]
+    episode_length: torch.Tensor
+
+    def __post_init__(self) -> None:
+        batch, steps = self.obs.shape[:2]
+        for name, value, shape in (
+            ("actions", self.actions, (batch, steps)),
+            ("rewards", self.rewards, (batch, steps)),
+            ("episode_length", self.episode_length, (batch,)),
+        ):
+            if tuple(value.shape[: len(shape)]) != shape:
+                raise ValueError(f"{name}: expected leading shape {shape}, got {tuple(value.shape)}")
+        if self.contexts is not None and tuple(self.contexts.shape[:2]) != (batch, steps):
+            raise ValueError(f"contexts: expected leading shape {(batch, steps)}, got {tuple(self.contexts.shape)}")
+
+
+def episode_segmentation(batch: TrajectoryBatch) -> torch.Tensor:
+    """VariBAD's segmentation: one segment per episode. ``(B, T)`` bool."""
+    starts = torch.zeros(batch.rewards.shape, dtype=torch.bool, device=batch.rewards.device)
+    starts[:, 0] = True
+    return starts
+
+
+def encode_segments(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor):
+    """One GRU pass per episode, reset at segment starts.
+
+    :return: ``mean, logvar`` ``(B, T, latent_dim)`` of q for every prefix and ``count`` ``(B, T)``,
+        the number of transitions of the prefix's segment so far (0 on the episode's first row)
+    """
+    n_episodes, n_steps = batch.rewards.shape
+    gru_input = vae.embed(batch.obs[:, 1:], batch.actions[:, :-1], batch.rewards[:, :-1])
+    hidden = vae.initial_hidden(n_episodes)
+    fresh = vae.initial_hidden(n_episodes)
+    hiddens = [hidden]
+    counts = [torch.zeros(n_episodes, device=hidden.device)]
+    for k in range(1, n_steps):
+        restart = segment_start[:, k].unsqueeze(1)
+        hidden = vae.gru(gru_input[:, k - 1], torch.where(restart, fresh, hidden))
+        hiddens.append(hidden)
+        counts.append(torch.where(segment_start[:, k], 1.0, counts[-1] + 1.0))
+    count = torch.stack(counts, dim=1)
+    mean, logvar = vae.latent_params(torch.stack(hiddens, dim=1), count)
+    return mean, logvar, count
+
+
+def _segment_bounds(segment_start: torch.Tensor, episode_length: torch.Tensor):
+    """First and last row of the segment of every row: ``(B, T)`` long each."""
+    n_episodes, n_steps = segment_start.shape
+    rows = torch.arange(n_steps, device=segment_start.device).expand(n_episodes, -1)
+    begin = torch.cummax(torch.where(segment_start, rows, 0), dim=1).values
+    # the next start after each row, scanning from the right
+    next_start = torch.where(segment_start, rows, n_steps).flip(1)
+    next_start = torch.cummin(next_start, dim=1).values.flip(1)
+    following = torch.cat([next_start[:, 1:], torch.full_like(next_start[:, :1], n_steps)], dim=1)
+    end = torch.minimum(following, episode_length.unsqueeze(1)) - 1
+    return begin, end
+
+
+def _kl_diagonal(mean: torch.Tensor, logvar: torch.Tensor, prior_mean: torch.Tensor, prior_logvar: torch.Tensor) -> torch.Tensor:
+    """KL(N(mean, e^logvar) || N(prior_mean, e^prior_logvar)), summed over the last dimension."""
+    return 0.5 * (prior_logvar - logvar + (logvar.exp() + (mean - prior_mean) ** 2) / prior_logvar.exp() - 1.0).sum(dim=-1)
+
+
+def _draw_without_replacement(valid: torch.Tensor, n_draws: int, generator: Optional[torch.Generator]):
+    """Up to ``n_draws`` indices of True entries of ``valid (..., N)``, uniformly without replacement.
+
+    :return: indices ``(..., min(n_draws, N))`` and their validity mask
+    """
+    keys = torch.rand(valid.shape, generator=generator, device=valid.device)
+    keys = torch.where(valid, keys, -1.0)
+    keys, index = torch.topk(keys, min(n_draws, valid.shape[-1]), dim=-1)
+    return index, keys >= 0
+
+
+def segment_elbo(
+    vae: BeliefVAE,
+    batch: TrajectoryBatch,
+    segment_start: torch.Tensor,
+    n_elbo: int = 50,
+    n_decode: int = 50,
+    kl_weight: float = 0.1,
+    decode_future: bool = True,
+    generator: Optional[torch.Generator] = None,
+) -> Dict[str, torch.Tensor]:
+    """Negative ELBO of SeCBAD (Eq. 2-4) over a batch of episodes and their segmentations.
+
+    :param vae: the belief model
+    :param batch: the episodes
+    :param segment_start: ``(B, T)`` bool, True where a segment starts (row 0 always is)
+    :param n_elbo: prefixes per episode (drawn without replacement among those with a transition)
+    :param n_decode: decoded steps per prefix (drawn without replacement from its segment)
+    :param kl_weight: weight of the KL term
+    :param decode_future: decode the whole segment (True) or only its steps up to the prefix
+    :param generator: torch generator for the draws
+    :return: ``loss`` (to minimise) and its parts ``reconstruction`` (mean log likelihood of a
+        prefix's segment, rescaled) with ``reward``, ``state``, ``context`` terms, and ``kl``
+    """
+    segment_start = segment_start.clone()
+    segment_start[:, 0] = True
+    n_episodes, n_steps = segment_start.shape
+    device = batch.rewards.device
+    mean, logvar, count = encode_segments(vae, batch, segment_start)
+    begin, end = _segment_bounds(segment_start, batch.episode_length)
+    rows = torch.arange(n_steps, device=device)
+    episodes = torch.arange(n_episodes, device=device)
+
+    in_episode = rows.unsqueeze(0) < batch.episode_length.unsqueeze(1)
+    prefix, prefix_valid = _draw_without_replacement(in_episode & (count > 0), n_elbo, generator)  # (B, P)
+    prefix_begin = torch.gather(begin, 1, prefix)
+    prefix_end = torch.gather(end, 1, prefix) if decode_future else prefix
+    in_segment = (rows >= prefix_begin.unsqueeze(-1)) & (rows <= prefix_end.unsqueeze(-1))  # (B, P, T)
+    target, target_valid = _draw_without_replacement(in_segment, n_decode, generator)  # (B, P, D)
+    target_valid = target_valid & prefix_valid.unsqueeze(-1)
+    scale = in_segment.sum(dim=-1) / target_valid.sum(dim=-1).clamp(min=1)  # N_t / n_t
+
+    q_mean = mean[episodes.unsqueeze(1), prefix]
+    q_logvar = logvar[episodes.unsqueeze(1), prefix]
+    noise = torch.randn(q_mean.shape, generator=generator, device=device)
+    latent = (q_mean + torch.exp(0.5 * q_logvar) * noise).unsqueeze(2).expand(-1, -1, target.shape[-1], -1)  # (B, P, D, d)
+
+    index = episodes.view(-1, 1, 1)
+    has_transition = target_valid & (target > 0)
+    previous = (target - 1).clamp(min=0)
+    terms = {}
+    if vae.reward_decoder is not None:
+        inputs = torch.cat([batch.obs[index, previous], batch.actions[index, previous], batch.obs[index, target]], dim=-1)
+        predicted = vae.reward_decoder(inputs, latent)
+        log_likelihood = gaussian_log_likelihood(batch.rewards[index, previous].unsqueeze(-1), predicted)
+        terms["reward"] = (log_likelihood * has_transition).sum(dim=-1)
+    if vae.state_decoder is not None:
+        inputs = torch.cat([batch.obs[index, previous], batch.actions[index, previous]], dim=-1)
+        predicted = vae.state_decoder(inputs, latent)
+        log_likelihood = gaussian_log_likelihood(batch.obs[index, target], predicted)
+        terms["state"] = (log_likelihood * has_transition).sum(dim=-1)
+    if vae.context_decoder is not None and batch.contexts is not None:
+        log_likelihood = gaussian_log_likelihood(batch.contexts[index, target], vae.context_decoder(None, latent))
+        terms["context"] = (log_likelihood * target_valid).sum(dim=-1)
+
+    restart = torch.gather(segment_start, 1, prefix)
+    previous_row = (prefix - 1).clamp(min=0)
+    prior_mean = torch.where(restart.unsqueeze(-1), 0.0, mean[episodes.unsqueeze(1), previous_row])
+    prior_logvar = torch.where(restart.unsqueeze(-1), 0.0, logvar[episodes.unsqueeze(1), previous_row])
+    kl = _kl_diagonal(q_mean, q_logvar, prior_mean, prior_logvar)
+
+    weight = prefix_valid.float()
+    n_prefixes = weight.sum().clamp(min=1.0)
+    reconstruction = scale * sum(terms.values())
+    loss = ((-reconstruction + kl_weight * kl) * weight).sum() / n_prefixes
+    result = {
+        "loss": loss,
+        "reconstruction": (reconstruction * weight).sum() / n_prefixes,
+        "kl": (kl * weight).sum() / n_prefixes,
+    }
+    for name, value in terms.items():
+        result[name] = (scale * value * weight).sum() / n_prefixes
+    return result

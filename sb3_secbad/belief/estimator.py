@@ -1,0 +1,226 @@
+"""Online joint inference of the segment length and the latent context (paper Eq. 1, 5-8).
+
+:class:`OnlineBeliefEstimator` keeps, for every environment, one encoder hidden state per candidate
+segment length in the slot layout of :class:`~sb3_secbad.inference.SegmentLengthFilter`: slot ``j``
+holds the GRU run over the transitions of the candidate segment, from the initial state, so a step
+costs one batched GRU call over ``n_envs x (C + 1)`` candidates and nothing is re-encoded.
+
+Each step (transition ``e_t = (s_{t-1}, a_{t-1}, r_{t-1}, s_t)``):
+
+1. score ``e_t`` under every candidate (Eq. 6): ``log mean_k p(s_t, r_{t-1} | s_{t-1}, a_{t-1}, c_k)``
+   with ``c_k`` drawn from the candidate's belief (the new-segment candidate: the prior N(0, I));
+   the same standard-normal draws serve every candidate of an environment, so the candidates are
+   compared on common random numbers;
+2. update ``p(G_t | tau_1:t)`` (Eq. 5, 7) with the filter;
+3. advance every candidate's GRU state with ``e_t`` and keep the slots the filter kept.
+
+The step indexing matches the environments: an episode's first step (``episode_start``) carries no
+transition and has ``G = 1``; the segment of step ``t`` owns the transition that arrives at ``t``.
+
+Segment sources decide what drives step 2:
+
+- ``"trajectory"``: the VAE's predictive above, p(G_t | tau_1:t), as at test time;
+- ``"context"``: the exact conjugate model of the observable context x_t, p(G_t | x_1:t) (the
+  paper's training choice); needs ``context`` at every step;
+- ``"oracle"``: the true segmentation (``segment_start`` from the env info), the authors' code;
+- ``"episode"``: one segment per episode (VariBAD).
+
+Beliefs (``belief(mode)``): ``"map"`` (the slot of the most probable G_t, the paper's evaluation
+choice), ``"sample"`` (G_t drawn from the posterior, the paper's training choice), ``"mixture"``
+(mean and variance of the mixture of Eq. 8, moment matched).
+"""
+
+import math
+from typing import Optional, Tuple
+
+import numpy as np
+import torch
+
+from sb3_secbad.belief.vae import BeliefVAE
+from sb3_secbad.inference import GaussianSegmentModel, SegmentLengthFilter
+from sb3_secbad.inference.hazards import HazardLike
+from sb3_secbad.validation import check_positive_int
+
+SEGMENT_SOURCES = ("trajectory", "context", "oracle", "episode")
+BELIEF_MODES = ("map", "sample", "mixture")
+
+
+class OnlineBeliefEstimator:
+    """Batched online estimator of p(G_t | data) and of the belief q(c | current segment).
+
+    :param vae: the belief model
+    :param n_envs: number of environments
+    :param hazard: segment-length prior
+    :param max_segment_length: candidates longer than this are dropped
+    :param top_k: keep only the ``top_k`` most probable candidates
+    :param n_samples: latent draws per candidate for scoring a transition
+    :param segment_source: ``"trajectory"``, ``"context"``, ``"oracle"`` or ``"episode"``
+    :param context_prior: ``(prior_mean, prior_std, noise_std)`` of the ``"context"`` source's
+        conjugate model (floats or per-dimension arrays)
+    """
+
+    def __init__(
+        self,
+        vae: BeliefVAE,
+        n_envs: int,
+        hazard: HazardLike,
+        max_segment_length: Optional[int] = 200,
+        top_k: Optional[int] = None,
+        n_samples: int = 4,
+        segment_source: str = "trajectory",
+        context_prior: Optional[Tuple] = None,
+    ):
+        if segment_source not in SEGMENT_SOURCES:
+            raise ValueError(f"segment_source: expected one of {list(SEGMENT_SOURCES)}, got {segment_source!r}")
+        self.vae = vae
+        self.n_envs = check_positive_int("n_envs", n_envs)
+        self.n_samples = check_positive_int("n_samples", n_samples)
+        self.segment_source = segment_source
+        device = vae.mean_head.weight.device
+        if segment_source in ("oracle", "episode"):
+            # the segmentation is given: one candidate is all there is, and the prior must not veto it
+            max_segment_length, top_k, hazard = None, 1, 0.5
+        self.filter = SegmentLengthFilter(n_envs, hazard, max_segment_length, top_k, device=device, dtype=torch.float32)
+        self.context_model = None
+        if segment_source == "context":
+            if context_prior is None or vae.context_dim < 1:
+                raise ValueError(
+                    "context_prior: the 'context' source needs (prior_mean, prior_std, noise_std) and a model with "
+                    f"context_dim >= 1, got {context_prior!r} and context_dim={vae.context_dim}"
+                )
+            self.context_model = GaussianSegmentModel(self.filter, *context_prior, dim=vae.context_dim)
+        capacity = self.filter.capacity
+        self.hidden = vae.initial_hidden(n_envs, capacity)
+        self.count = torch.zeros(n_envs, capacity, device=device)
+        self._slot_params: Optional[Tuple[torch.Tensor, torch.Tensor]] = None
+
+    @property
+    def device(self) -> torch.device:
+        return self.hidden.device
+
+    def _candidates(self) -> Tuple[torch.Tensor, torch.Tensor]:
+        hidden = torch.cat([self.vae.initial_hidden(self.n_envs, 1), self.hidden], dim=1)
+        count = torch.cat([torch.zeros_like(self.count[:, :1]), self.count], dim=1)
+        return hidden, count
+
+    def transition_log_predictive(
+        self,
+        prev_obs: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        obs: torch.Tensor,
+        generator: Optional[torch.Generator] = None,
+    ) -> torch.Tensor:
+        """Eq. 6: ``log E_{c ~ belief}[p(s_t, r_{t-1} | s_{t-1}, a_{t-1}, c)]`` for every candidate,
+        a Monte-Carlo average over ``n_samples`` draws, in log space.
+
+        :return: ``(n_envs, C + 1)``, column 0 the new-segment candidate (prior N(0, I))
+        """
+        hidden, count = self._candidates()
+        mean, logvar = self.vae.latent_params(hidden, count)
+        noise = torch.randn(self.n_envs, 1, self.n_samples, self.vae.latent_dim, device=self.device, generator=generator)
+        latent = mean.unsqueeze(2) + torch.exp(0.5 * logvar).unsqueeze(2) * noise
+        log_likelihood = self.vae.transition_log_likelihood(prev_obs, action, reward, obs, latent)
+        return torch.logsumexp(log_likelihood, dim=-1) - math.log(self.n_samples)
+
+    @torch.no_grad()
+    def step(
+        self,
+        prev_obs: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        obs: torch.Tensor,
+        episode_start: Optional[torch.Tensor] = None,
+        context: Optional[torch.Tensor] = None,
+        segment_start: Optional[torch.Tensor] = None,
+        generator: Optional[torch.Generator] = None,
+    ) -> None:
+        """Absorb one step of every environment.
+
+        :param prev_obs: ``(n_envs, obs_dim)`` s_{t-1} (ignored where ``episode_start``)
+        :param action: ``(n_envs, action_dim)`` a_{t-1} (ignored where ``episode_start``)
+        :param reward: ``(n_envs,)`` r_{t-1} (ignored where ``episode_start``)
+        :param obs: ``(n_envs, obs_dim)`` s_t
+        :param episode_start: bool ``(n_envs,)``, True where ``obs`` is an episode's first observation
+        :param context: ``(n_envs, context_dim)`` x_t, needed by the ``"context"`` source
+        :param segment_start: bool ``(n_envs,)`` true segment starts, needed by the ``"oracle"`` source
+        :param generator: torch generator for the latent draws
+        """
+        n_columns = self.filter.capacity + 1
+        if episode_start is None:
+            episode_start = torch.zeros(self.n_envs, dtype=torch.bool, device=self.device)
+        episode_start = torch.as_tensor(episode_start, device=self.device).bool()
+        if self.segment_source == "trajectory":
+            log_likelihood = self.transition_log_predictive(prev_obs, action, reward, obs, generator)
+        elif self.segment_source == "context":
+            if context is None:
+                raise ValueError("context: the 'context' segment source needs info['context'] at every step, got None")
+            context = torch.as_tensor(context, dtype=self.filter.dtype, device=self.device)
+            log_likelihood = self.context_model.log_predictive(context)
+        else:
+            if self.segment_source == "oracle":
+                if segment_start is None:
+                    raise ValueError("segment_start: the 'oracle' segment source needs info['segment_start'], got None")
+                change = torch.as_tensor(segment_start, device=self.device).bool()
+            else:
+                change = torch.zeros(self.n_envs, dtype=torch.bool, device=self.device)
+            new_column = torch.arange(n_columns, device=self.device) == 0
+            log_likelihood = torch.where(change.unsqueeze(1) == new_column, 0.0, -torch.inf)
+        keep_index = self.filter.step(log_likelihood, episode_start)
+        if self.context_model is not None:
+            self.context_model.update(context, keep_index)
+
+        hidden, count = self._candidates()
+        gru_input = self.vae.embed(obs, action, reward).unsqueeze(1)
+        hidden = self.vae.advance(hidden, gru_input)
+        count = count + 1.0
+        if bool(episode_start.any()):
+            # an episode's first step carries no transition: its only candidate is an empty segment
+            rows = episode_start
+            hidden[rows, 0] = 0.0
+            count[rows, 0] = 0.0
+        index = keep_index.unsqueeze(-1).expand(-1, -1, self.vae.hidden_size)
+        self.hidden = torch.gather(hidden, 1, index)
+        self.count = torch.gather(count, 1, keep_index)
+        self._slot_params = None
+
+    def slot_params(self) -> Tuple[torch.Tensor, torch.Tensor]:
+        """``(n_envs, C, latent_dim)`` mean and log-variance of every slot's belief."""
+        if self._slot_params is None:
+            with torch.no_grad():
+                self._slot_params = self.vae.latent_params(self.hidden, self.count)
+        return self._slot_params
+
+    def belief(self, mode: str = "map", generator: Optional[torch.Generator] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The belief the policy sees: ``(mean, logvar)``, each ``(n_envs, latent_dim)``.
+
+        :param mode: ``"map"``, ``"sample"`` or ``"mixture"`` (see the module docstring)
+        :param generator: torch generator for ``"sample"``
+        """
+        mean, logvar = self.slot_params()
+        if mode == "mixture":
+            weights = self.filter.posterior.unsqueeze(-1)
+            mixture_mean = (weights * mean).sum(dim=1)
+            second_moment = (weights * (logvar.exp() + mean**2)).sum(dim=1)
+            variance = (second_moment - mixture_mean**2).clamp(min=1e-12)
+            return mixture_mean, variance.log()
+        if mode == "map":
+            slot = self.filter.log_posterior.argmax(dim=1)
+        elif mode == "sample":
+            slot = torch.multinomial(self.filter.posterior, 1, generator=generator).squeeze(1)
+        else:
+            raise ValueError(f"mode: expected one of {list(BELIEF_MODES)}, got {mode!r}")
+        rows = torch.arange(self.n_envs, device=self.device)
+        return mean[rows, slot], logvar[rows, slot]
+
+    def map_length(self) -> torch.Tensor:
+        """``(n_envs,)`` G*_t."""
+        return self.filter.map_length()
+
+    def posterior_entropy(self) -> torch.Tensor:
+        """``(n_envs,)`` entropy of p(G_t | data) in nats."""
+        return self.filter.entropy()
+
+    def dense_posterior(self, max_length: int) -> np.ndarray:
+        """``(n_envs, max_length)`` p(G_t = g | data) as float64 numpy."""
+        return self.filter.as_numpy(max_length)

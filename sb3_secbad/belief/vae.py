@@ -1,0 +1,184 @@
+"""The SeCBAD VAE (paper §3.1.1, appendix A-B): an encoder q_phi(c | transitions of the current
+segment) and decoders p_theta for transitions, rewards and the observable context.
+
+Encoder (VariBAD's layout): per-step embeddings of ``s_t`` (32), ``a_{t-1}`` (16), ``r_{t-1}`` (16)
+with ReLU, a GRU cell (128) and linear heads for the mean and log-variance of a diagonal Gaussian
+latent. A segment with no transition yet has the prior N(0, I) as its belief (not the heads at the
+initial hidden state), so a new segment's belief is the prior exactly.
+
+Decoders (MLPs [64, 32] with ReLU, Gaussian means with identity covariance, paper §3.3):
+
+- transition  ``p(s_t | s_{t-1}, a_{t-1}, c)``
+- reward      ``p(r_{t-1} | s_{t-1}, a_{t-1}, s_t, c)``
+- context     ``p(x_t | c)`` (training only)
+
+Each can be switched off. The first layer of a decoder is split into a part for the observed
+inputs and a part for the latent, so that scoring many latent samples of many candidates against
+one transition evaluates the observed part once (:class:`ConditionalMLP`).
+"""
+
+import math
+from typing import Optional, Sequence, Tuple
+
+import torch
+from torch import nn
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+def gaussian_log_likelihood(target: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
+    """log N(target; mean, I), summed over the last dimension."""
+    return -0.5 * (((target - mean) ** 2).sum(dim=-1) + target.shape[-1] * _LOG_2PI)
+
+
+class ConditionalMLP(nn.Module):
+    """MLP ``f([inputs, latent])`` whose first layer is ``W_x inputs + W_c latent``, so that the
+    ``inputs`` part is computed once and broadcast over any number of latents.
+
+    :param input_dim: size of the observed inputs (0: the MLP sees only the latent)
+    :param latent_dim: size of the latent
+    :param output_dim: size of the output (the Gaussian mean)
+    :param hidden_sizes: hidden layer sizes, ReLU
+    """
+
+    def __init__(self, input_dim: int, latent_dim: int, output_dim: int, hidden_sizes: Sequence[int] = (64, 32)):
+        super().__init__()
+        if len(hidden_sizes) == 0:
+            raise ValueError("hidden_sizes: expected at least one hidden layer, got ()")
+        first = hidden_sizes[0]
+        self.input_layer = nn.Linear(input_dim, first) if input_dim > 0 else None
+        self.latent_layer = nn.Linear(latent_dim, first, bias=self.input_layer is None)
+        layers = []
+        for size_in, size_out in zip(hidden_sizes[:-1], hidden_sizes[1:]):
+            layers += [nn.Linear(size_in, size_out), nn.ReLU()]
+        layers.append(nn.Linear(hidden_sizes[-1], output_dim))
+        self.head = nn.Sequential(*layers)
+
+    def forward(self, inputs: Optional[torch.Tensor], latent: torch.Tensor) -> torch.Tensor:
+        """
+        :param inputs: ``(*batch, input_dim)``, or ``None`` when ``input_dim`` is 0
+        :param latent: ``(*batch, *extra, latent_dim)``: extra dimensions (candidates, samples)
+            broadcast against ``inputs``
+        :return: ``(*batch, *extra, output_dim)``
+        """
+        pre = self.latent_layer(latent)
+        if self.input_layer is not None:
+            observed = self.input_layer(inputs)
+            pre = pre + observed.reshape(observed.shape[:-1] + (1,) * (pre.ndim - observed.ndim) + observed.shape[-1:])
+        return self.head(torch.relu(pre))
+
+
+class BeliefVAE(nn.Module):
+    """Encoder q_phi and decoders p_theta of SeCBAD (Eq. 2-4).
+
+    :param obs_dim: state size
+    :param action_dim: action size (one-hot for discrete actions)
+    :param context_dim: size of the observable context x (0: no context decoder)
+    :param latent_dim: size of the latent context c (paper: 5; 10 for the Ant tasks)
+    :param state_embedding: state embedding size
+    :param action_embedding: action embedding size
+    :param reward_embedding: reward embedding size
+    :param hidden_size: GRU size
+    :param decoder_sizes: hidden sizes of every decoder
+    :param decode_state: use the transition decoder
+    :param decode_reward: use the reward decoder
+    :param decode_context: use the context decoder (training only)
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        context_dim: int = 0,
+        latent_dim: int = 5,
+        state_embedding: int = 32,
+        action_embedding: int = 16,
+        reward_embedding: int = 16,
+        hidden_size: int = 128,
+        decoder_sizes: Sequence[int] = (64, 32),
+        decode_state: bool = False,
+        decode_reward: bool = True,
+        decode_context: bool = True,
+    ):
+        super().__init__()
+        for name, value in (("obs_dim", obs_dim), ("action_dim", action_dim), ("latent_dim", latent_dim), ("hidden_size", hidden_size)):
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name}: expected an integer >= 1, got {value!r}")
+        if not (decode_state or decode_reward):
+            raise ValueError("decode_state, decode_reward: expected at least one transition decoder, got both False")
+        self.obs_dim, self.action_dim, self.context_dim = obs_dim, action_dim, context_dim
+        self.latent_dim, self.hidden_size = latent_dim, hidden_size
+        self.state_embed = nn.Sequential(nn.Linear(obs_dim, state_embedding), nn.ReLU())
+        self.action_embed = nn.Sequential(nn.Linear(action_dim, action_embedding), nn.ReLU())
+        self.reward_embed = nn.Sequential(nn.Linear(1, reward_embedding), nn.ReLU())
+        self.gru = nn.GRUCell(state_embedding + action_embedding + reward_embedding, hidden_size)
+        self.mean_head = nn.Linear(hidden_size, latent_dim)
+        self.logvar_head = nn.Linear(hidden_size, latent_dim)
+        self.state_decoder = ConditionalMLP(obs_dim + action_dim, latent_dim, obs_dim, decoder_sizes) if decode_state else None
+        self.reward_decoder = ConditionalMLP(2 * obs_dim + action_dim, latent_dim, 1, decoder_sizes) if decode_reward else None
+        use_context = decode_context and context_dim > 0
+        self.context_decoder = ConditionalMLP(0, latent_dim, context_dim, decoder_sizes) if use_context else None
+
+    def initial_hidden(self, *batch: int) -> torch.Tensor:
+        """Hidden state of a segment with no transition (zeros)."""
+        return torch.zeros(*batch, self.hidden_size, device=self.mean_head.weight.device)
+
+    def embed(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> torch.Tensor:
+        """GRU input for the transition that ends in ``obs``: embeddings of ``s_t``, ``a_{t-1}``, ``r_{t-1}``.
+
+        :param obs: ``(*batch, obs_dim)`` the new state s_t
+        :param action: ``(*batch, action_dim)`` a_{t-1}
+        :param reward: ``(*batch,)`` r_{t-1}
+        """
+        return torch.cat([self.state_embed(obs), self.action_embed(action), self.reward_embed(reward.unsqueeze(-1))], dim=-1)
+
+    def advance(self, hidden: torch.Tensor, gru_input: torch.Tensor) -> torch.Tensor:
+        """One GRU step for any batch shape: ``hidden (*batch, H)``, ``gru_input`` broadcastable to ``(*batch, E)``."""
+        batch = hidden.shape[:-1]
+        gru_input = gru_input.expand(batch + gru_input.shape[-1:])
+        return self.gru(gru_input.reshape(-1, gru_input.shape[-1]), hidden.reshape(-1, self.hidden_size)).reshape(hidden.shape)
+
+    def latent_params(self, hidden: torch.Tensor, count: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Mean and log-variance of q(c | the ``count`` transitions encoded in ``hidden``); N(0, I) where ``count`` is 0.
+
+        :param hidden: ``(*batch, H)``
+        :param count: ``(*batch,)`` number of transitions of the segment
+        """
+        encoded = (count > 0).unsqueeze(-1)
+        mean = torch.where(encoded, self.mean_head(hidden), 0.0)
+        logvar = torch.where(encoded, self.logvar_head(hidden), 0.0)
+        return mean, logvar
+
+    def transition_log_likelihood(
+        self, prev_obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
+    ) -> torch.Tensor:
+        """``log p(s_t, r_{t-1} | s_{t-1}, a_{t-1}, c)`` under the enabled decoders.
+
+        :param prev_obs: ``(*batch, obs_dim)``
+        :param action: ``(*batch, action_dim)``
+        :param reward: ``(*batch,)``
+        :param obs: ``(*batch, obs_dim)``
+        :param latent: ``(*batch, *extra, latent_dim)``
+        :return: ``(*batch, *extra)``
+        """
+        extra = latent.ndim - prev_obs.ndim
+
+        def broadcast(target: torch.Tensor) -> torch.Tensor:
+            return target.reshape(target.shape[:-1] + (1,) * extra + target.shape[-1:])
+
+        total = 0.0
+        if self.reward_decoder is not None:
+            predicted = self.reward_decoder(torch.cat([prev_obs, action, obs], dim=-1), latent)
+            total = total + gaussian_log_likelihood(broadcast(reward.unsqueeze(-1)), predicted)
+        if self.state_decoder is not None:
+            predicted = self.state_decoder(torch.cat([prev_obs, action], dim=-1), latent)
+            total = total + gaussian_log_likelihood(broadcast(obs), predicted)
+        return total
+
+    def context_log_likelihood(self, context: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
+        """``log p(x_t | c)``; ``context (*batch, context_dim)``, ``latent (*batch, *extra, latent_dim)``."""
+        if self.context_decoder is None:
+            raise ValueError("context_log_likelihood: this model has no context decoder (context_dim=0 or decode_context=False)")
+        extra = latent.ndim - context.ndim
+        target = context.reshape(context.shape[:-1] + (1,) * extra + context.shape[-1:])
+        return gaussian_log_likelihood(target, self.context_decoder(None, latent))
