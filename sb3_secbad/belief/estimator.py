@@ -103,6 +103,7 @@ class OnlineBeliefEstimator:
         count = torch.cat([torch.zeros_like(self.count[:, :1]), self.count], dim=1)
         return hidden, count
 
+    @torch.no_grad()
     def transition_log_predictive(
         self,
         prev_obs: torch.Tensor,
@@ -152,6 +153,8 @@ class OnlineBeliefEstimator:
         episode_start = torch.as_tensor(episode_start, device=self.device).bool()
         if self.segment_source == "trajectory":
             log_likelihood = self.transition_log_predictive(prev_obs, action, reward, obs, generator)
+            # an episode's first step carries no transition: nothing to score
+            log_likelihood = torch.where(episode_start.unsqueeze(1), 0.0, log_likelihood)
         elif self.segment_source == "context":
             if context is None:
                 raise ValueError("context: the 'context' segment source needs info['context'] at every step, got None")
@@ -161,9 +164,9 @@ class OnlineBeliefEstimator:
             if self.segment_source == "oracle":
                 if segment_start is None:
                     raise ValueError("segment_start: the 'oracle' segment source needs info['segment_start'], got None")
-                change = torch.as_tensor(segment_start, device=self.device).bool()
+                change = torch.as_tensor(segment_start, device=self.device).bool() | episode_start
             else:
-                change = torch.zeros(self.n_envs, dtype=torch.bool, device=self.device)
+                change = episode_start
             new_column = torch.arange(n_columns, device=self.device) == 0
             log_likelihood = torch.where(change.unsqueeze(1) == new_column, 0.0, -torch.inf)
         keep_index = self.filter.step(log_likelihood, episode_start)

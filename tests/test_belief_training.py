@@ -1,0 +1,182 @@
+"""The segment ELBO against a naive recomputation, segmentation sampling, and short training runs."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from sb3_secbad.belief import BeliefVAE, OnlineBeliefEstimator, TrajectoryBatch, encode_segments, episode_segmentation, segment_elbo
+from sb3_secbad.inference import ClippedNormalHazard, gaussian_filter_series, sample_segmentation, segment_detection_metrics
+
+
+def synthetic_episodes(n_episodes, n_steps, seed, mean_length=25.0):
+    """1-d task: the reward level (the latent context) jumps between segments of ~25 steps."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(n_episodes, n_steps, 2))
+    actions = rng.normal(size=(n_episodes, n_steps, 1))
+    level = np.zeros((n_episodes, n_steps))
+    starts = np.zeros((n_episodes, n_steps), dtype=bool)
+    for episode in range(n_episodes):
+        row, value = 0, rng.uniform(-3, 3)
+        while row < n_steps:
+            starts[episode, row] = True
+            length = max(int(rng.normal(mean_length, 5)), 10)
+            level[episode, row : row + length] = value
+            row += length
+            new = rng.uniform(-3, 3)
+            while abs(new - value) < 1.5:
+                new = rng.uniform(-3, 3)
+            value = new
+    # the transition arriving at row k (reward of row k - 1) belongs to row k's segment
+    rewards = np.zeros((n_episodes, n_steps))
+    rewards[:, :-1] = level[:, 1:] + rng.normal(0, 0.1, (n_episodes, n_steps - 1))
+    contexts = level[..., None] + rng.normal(0, 0.1, (n_episodes, n_steps, 1))
+    true_length = np.zeros((n_episodes, n_steps), dtype=int)
+    for k in range(n_steps):
+        true_length[:, k] = np.where(starts[:, k], 1, true_length[:, k - 1] + 1 if k else 1)
+    as_tensor = lambda a: torch.as_tensor(a, dtype=torch.float32)
+    batch = TrajectoryBatch(as_tensor(obs), as_tensor(actions), as_tensor(rewards), as_tensor(contexts), torch.full((n_episodes,), n_steps))
+    return batch, torch.as_tensor(starts), true_length
+
+
+def test_elbo_matches_naive_computation():
+    torch.manual_seed(0)
+    vae = BeliefVAE(2, 1, context_dim=1, latent_dim=2, hidden_size=8, decode_state=True)
+    with torch.no_grad():
+        vae.logvar_head.weight.mul_(0.1)
+    batch, starts, _ = synthetic_episodes(2, 12, seed=1, mean_length=5)
+    batch.episode_length[1] = 9
+    result = segment_elbo(vae, batch, starts, n_elbo=100, n_decode=100, kl_weight=0.3, generator=torch.Generator().manual_seed(2))
+    # naive: replay segment_elbo's draws (prefix keys, target keys, one latent draw per prefix) and
+    # decode every step of each prefix's segment in plain loops
+    generator = torch.Generator().manual_seed(2)
+    mean, logvar, count = encode_segments(vae, batch, starts)
+    in_episode = torch.arange(12).unsqueeze(0) < batch.episode_length.unsqueeze(1)
+    keys = torch.where(in_episode & (count > 0), torch.rand((2, 12), generator=generator), -1.0)
+    ranked_keys, ranked_rows = torch.topk(keys, 12, dim=1)
+    torch.rand((2, 12, 12), generator=generator)
+    noise = torch.randn((2, 12, 2), generator=generator)
+    valid = [(b, int(ranked_rows[b, p]), p) for b in range(2) for p in range(12) if ranked_keys[b, p] >= 0]
+    total, n_prefixes = 0.0, 0
+    for b, k, p in valid:
+        latent = mean[b, k] + torch.exp(0.5 * logvar[b, k]) * noise[b, p]
+        begin = max(i for i in range(k + 1) if starts[b, i] or i == 0)
+        end = min([i for i in range(k + 1, int(batch.episode_length[b])) if starts[b, i]] + [int(batch.episode_length[b])]) - 1
+        log_lik = 0.0
+        for i in range(begin, end + 1):
+            if i > 0:
+                r_hat = vae.reward_decoder(torch.cat([batch.obs[b, i - 1], batch.actions[b, i - 1], batch.obs[b, i]]), latent)
+                log_lik += -0.5 * ((batch.rewards[b, i - 1] - r_hat[0]) ** 2 + math.log(2 * math.pi))
+                s_hat = vae.state_decoder(torch.cat([batch.obs[b, i - 1], batch.actions[b, i - 1]]), latent)
+                log_lik += -0.5 * (((batch.obs[b, i] - s_hat) ** 2).sum() + 2 * math.log(2 * math.pi))
+            x_hat = vae.context_decoder(None, latent)
+            log_lik += -0.5 * ((batch.contexts[b, i, 0] - x_hat[0]) ** 2 + math.log(2 * math.pi))
+        prior_mean, prior_logvar = (torch.zeros(2), torch.zeros(2)) if starts[b, k] else (mean[b, k - 1], logvar[b, k - 1])
+        var, prior_var = logvar[b, k].exp(), prior_logvar.exp()
+        kl = 0.5 * torch.sum(prior_logvar - logvar[b, k] + (var + (mean[b, k] - prior_mean) ** 2) / prior_var - 1)
+        total += -log_lik + 0.3 * kl
+        n_prefixes += 1
+    assert n_prefixes == 11 + 8
+    assert result["loss"].item() == pytest.approx((total / n_prefixes).item(), rel=1e-4)
+
+
+def test_varibad_mode_is_seCBAD_with_one_segment():
+    torch.manual_seed(3)
+    vae = BeliefVAE(2, 1, context_dim=1, latent_dim=2, hidden_size=8)
+    batch, starts, _ = synthetic_episodes(4, 40, seed=4, mean_length=100)  # one segment per episode
+    assert starts.sum() == 4
+    varibad = segment_elbo(vae, batch, episode_segmentation(batch), generator=torch.Generator().manual_seed(5))
+    oracle = segment_elbo(vae, batch, starts, generator=torch.Generator().manual_seed(5))
+    for key in varibad:
+        assert varibad[key].item() == oracle[key].item()
+    batch, starts, _ = synthetic_episodes(4, 40, seed=4, mean_length=12)
+    varibad = segment_elbo(vae, batch, episode_segmentation(batch), generator=torch.Generator().manual_seed(5))
+    oracle = segment_elbo(vae, batch, starts, generator=torch.Generator().manual_seed(5))
+    assert varibad["loss"].item() != oracle["loss"].item()
+
+
+def test_backward_sampling_matches_exact_segmentation_posterior():
+    rng = np.random.default_rng(6)
+    x = np.array([0.1, -0.2, 1.4, 1.5, 1.1, -0.3])
+    hazard = 0.25
+    posteriors, _ = gaussian_filter_series(torch.as_tensor(x).reshape(6, 1, 1), hazard, 0.0, 1.0, 0.4)
+    # exact p(segmentation | x_1:6) by enumeration
+    def log_marginal(segment):
+        n = len(segment)
+        cov = np.ones((n, n)) + 0.16 * np.eye(n)
+        return -0.5 * (n * math.log(2 * math.pi) + np.linalg.slogdet(cov)[1] + segment @ np.linalg.solve(cov, segment))
+    exact = {}
+    for changes in itertools.product([False, True], repeat=5):
+        starts = (True,) + changes
+        bounds = [i for i, s in enumerate(starts) if s] + [6]
+        log_prior = sum(math.log(hazard) if c else math.log(1 - hazard) for c in changes)
+        exact[starts] = log_prior + sum(log_marginal(x[a:b]) for a, b in zip(bounds[:-1], bounds[1:]))
+    normaliser = np.logaddexp.reduce(list(exact.values()))
+    n_draws = 40_000
+    draws = sample_segmentation(posteriors.expand(6, n_draws, 6), hazard, generator=torch.Generator().manual_seed(7))
+    keys, counts = np.unique(draws.T.numpy(), axis=0, return_counts=True)
+    frequencies = {tuple(k): c / n_draws for k, c in zip(keys, counts)}
+    for starts, value in exact.items():
+        assert frequencies.get(starts, 0.0) == pytest.approx(math.exp(value - normaliser), abs=0.01)
+    del rng
+
+
+def test_backward_sampling_respects_episode_length_and_minimum_length():
+    posteriors, _ = gaussian_filter_series(
+        torch.as_tensor(np.repeat([0.0, 3.0, -2.0], 12)).reshape(36, 1, 1).expand(36, 3, 1).contiguous(),
+        ClippedNormalHazard(12, 2, 5), 0.0, 2.0, 0.2,
+    )
+    draws = sample_segmentation(posteriors, ClippedNormalHazard(12, 2, 5), torch.tensor([36, 20, 7]), torch.Generator().manual_seed(0))
+    assert draws[0].all()
+    assert draws[:, 0].nonzero().flatten().tolist() == [0, 12, 24]
+    assert draws[20:, 1].sum() == 0 and draws[7:, 2].sum() == 0
+    with pytest.raises(ValueError, match="episode_length: expected \\(3,\\) values in \\[1, 36\\]"):
+        sample_segmentation(posteriors, 0.1, torch.tensor([40, 1, 1]))
+
+
+def train(vae, batch, starts, n_updates, seed):
+    optimizer = torch.optim.Adam(vae.parameters(), lr=3e-3)
+    generator = torch.Generator().manual_seed(seed)
+    losses = []
+    for _ in range(n_updates):
+        index = torch.randint(0, batch.rewards.shape[0], (16,), generator=generator)
+        sub = TrajectoryBatch(batch.obs[index], batch.actions[index], batch.rewards[index], batch.contexts[index], batch.episode_length[index])
+        loss = segment_elbo(vae, sub, starts[index], n_elbo=16, n_decode=16, generator=generator)["loss"]
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    return losses
+
+
+@pytest.fixture(scope="module")
+def trained_vae():
+    torch.manual_seed(8)
+    vae = BeliefVAE(2, 1, context_dim=1, latent_dim=2, hidden_size=32, decoder_sizes=(32, 16))
+    batch, starts, _ = synthetic_episodes(64, 80, seed=9)
+    losses = train(vae, batch, starts, n_updates=300, seed=10)
+    return vae, losses
+
+
+def test_elbo_decreases_over_training(trained_vae):
+    _, losses = trained_vae
+    assert np.mean(losses[-15:]) < 0.5 * np.mean(losses[:15])
+
+
+def test_trained_model_detects_segment_changes(trained_vae):
+    vae, _ = trained_vae
+    batch, starts, true_length = synthetic_episodes(20, 80, seed=11)
+    estimator = OnlineBeliefEstimator(vae, 20, ClippedNormalHazard(25, 5, 10), max_segment_length=80, n_samples=8)
+    generator = torch.Generator().manual_seed(12)
+    map_length = np.zeros((20, 80), dtype=int)
+    for k in range(80):
+        first = torch.full((20,), k == 0)
+        previous = max(k - 1, 0)
+        estimator.step(batch.obs[:, previous], batch.actions[:, previous], batch.rewards[:, previous], batch.obs[:, k], first, generator=generator)
+        map_length[:, k] = estimator.map_length().numpy()
+    metrics = segment_detection_metrics(starts.numpy(), map_length, true_length, tolerance=5)
+    assert metrics["n_changes"] >= 40
+    assert metrics["f1"] >= 0.9, metrics
+    assert metrics["mean_delay"] <= 3.0, metrics
