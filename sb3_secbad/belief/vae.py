@@ -133,10 +133,30 @@ class BeliefVAE(nn.Module):
         return torch.cat([self.state_embed(obs), self.action_embed(action), self.reward_embed(reward.unsqueeze(-1))], dim=-1)
 
     def advance(self, hidden: torch.Tensor, gru_input: torch.Tensor) -> torch.Tensor:
-        """One GRU step for any batch shape: ``hidden (*batch, H)``, ``gru_input`` broadcastable to ``(*batch, E)``."""
-        batch = hidden.shape[:-1]
-        gru_input = gru_input.expand(batch + gru_input.shape[-1:])
-        return self.gru(gru_input.reshape(-1, gru_input.shape[-1]), hidden.reshape(-1, self.hidden_size)).reshape(hidden.shape)
+        """One step of :attr:`gru` for any batch shape, with ``gru_input`` broadcast over ``hidden``.
+
+        The candidates of one environment share their input, so its projection is computed once
+        per environment instead of once per candidate (a third of the GRU's cost); otherwise this is
+        ``nn.GRUCell``'s update (gates r, z, n).
+
+        :param hidden: ``(*batch, H)``
+        :param gru_input: broadcastable to ``(*batch, E)``
+        """
+        from_input = nn.functional.linear(gru_input, self.gru.weight_ih, self.gru.bias_ih)
+        from_hidden = nn.functional.linear(hidden, self.gru.weight_hh, self.gru.bias_hh)
+        size = self.hidden_size
+        if torch.is_grad_enabled():
+            input_r, input_z, input_n = from_input.chunk(3, dim=-1)
+            hidden_r, hidden_z, hidden_n = from_hidden.chunk(3, dim=-1)
+            reset = torch.sigmoid(input_r + hidden_r)
+            update = torch.sigmoid(input_z + hidden_z)
+            candidate = torch.tanh(input_n + reset * hidden_n)
+            return candidate + update * (hidden - candidate)
+        # inference: the same update in place on the (n, C + 1, 3H) gate tensor (2x faster on CPU)
+        gates = from_hidden[..., : 2 * size].add_(from_input[..., : 2 * size]).sigmoid_()
+        reset, update = gates[..., :size], gates[..., size:]
+        candidate = from_hidden[..., 2 * size :].mul_(reset).add_(from_input[..., 2 * size :]).tanh_()
+        return hidden.sub(candidate).mul_(update).add_(candidate)
 
     def latent_params(self, hidden: torch.Tensor, count: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """Mean and log-variance of q(c | the ``count`` transitions encoded in ``hidden``); N(0, I) where ``count`` is 0.
