@@ -18,7 +18,7 @@ from gymnasium.envs.registration import register, registry
 from envs.gridworld import GridWorldEnv
 from envs.mujoco_tasks import AntDirEnv, AntVelEnv, CheetahDirEnv, CheetahGoalEnv, CheetahVelEnv
 from envs.segments import SEGMENT_DEFAULTS, SegmentProcess
-from envs.wrappers import OracleContextObservation
+from envs.wrappers import OracleContextObservation, PreviousRewardObservation
 
 #: registered id -> entry point
 ENV_IDS = {
@@ -44,5 +44,6 @@ __all__ = [
     "CheetahVelEnv",
     "GridWorldEnv",
     "OracleContextObservation",
+    "PreviousRewardObservation",
     "SegmentProcess",
 ]

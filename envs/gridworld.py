@@ -37,10 +37,11 @@ class GridWorldEnv(gym.Env):
     :param noise_std: per-step noise on the reported goal coordinates ``info["context"]``
     :param segment_distribution: see :mod:`envs.segments`
     :param segment_params: see :mod:`envs.segments`
-    :param render_mode: ``"ansi"`` renders the grid as text
+    :param render_mode: ``"ansi"`` renders the grid as text, ``"rgb_array"`` as an image (agent
+        blue, goal green, both: cyan)
     """
 
-    metadata = {"render_modes": ["ansi"], "render_fps": 4}
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -69,8 +70,8 @@ class GridWorldEnv(gym.Env):
         if len(goal_cells) == 0:
             raise ValueError("goal_cells: expected at least one cell, got an empty sequence")
         self.goal_cells = np.array([self._check_cell("goal_cells", cell) for cell in goal_cells], dtype=np.int64)
-        if render_mode not in (None, "ansi"):
-            raise ValueError(f"render_mode: expected one of [None, 'ansi'], got {render_mode!r}")
+        if render_mode not in (None, "ansi", "rgb_array"):
+            raise ValueError(f"render_mode: expected one of [None, 'ansi', 'rgb_array'], got {render_mode!r}")
         self.render_mode = render_mode
         goal_count = len(self.goal_cells)
         self.process = SegmentProcess(
@@ -80,6 +81,12 @@ class GridWorldEnv(gym.Env):
         self.observation_space = spaces.Box(np.zeros(2, np.float32), high, dtype=np.float32)
         self.action_space = spaces.Discrete(len(MOVES))
         self.latent_context_space = spaces.Box(np.zeros(2, np.float32), high, dtype=np.float32)
+        # a Gaussian description of the goal prior, for the conjugate context model
+        self.context_prior = {
+            "mean": self.goal_cells.mean(axis=0).astype(np.float64),
+            "std": np.maximum(self.goal_cells.std(axis=0), 0.5),
+            "noise_std": self.process.noise_std,
+        }
         self._cell = np.zeros(2, dtype=np.int64)
 
     def _check_shape(self, shape) -> Tuple[int, int]:
@@ -149,7 +156,15 @@ class GridWorldEnv(gym.Env):
         info = self.process.write_info({"goal_index": self.goal_index(), "on_goal": on_goal})
         return self._observation(), reward, False, False, info
 
-    def render(self) -> Optional[str]:
+    def render(self):
+        if self.render_mode == "rgb_array":
+            cell = 24
+            image = np.full((self.shape[0] * cell, self.shape[1] * cell, 3), 235, dtype=np.uint8)
+            image[::cell], image[:, ::cell] = 160, 160
+            for (row, col), color in ((tuple(self.goal), (60, 180, 75)), (tuple(self._cell), (40, 90, 220))):
+                patch = image[row * cell + 3 : (row + 1) * cell - 2, col * cell + 3 : (col + 1) * cell - 2]
+                patch[:] = np.maximum(patch, color) if (row, col) == tuple(self.goal) == tuple(self._cell) else color
+            return image
         if self.render_mode != "ansi":
             return None
         rows, cols = self.shape

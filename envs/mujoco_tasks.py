@@ -44,12 +44,20 @@ def _check_base_kwargs(task: type, base: type, kwargs: Dict[str, Any]) -> None:
         raise ValueError(f"{task.__name__}: unknown keyword arguments {sorted(unknown)}; allowed: {sorted(allowed)}")
 
 
+def _uniform_moments(low: float, high: float, dim: int, noise_std: float) -> Dict[str, Any]:
+    """Mean and std of U(low, high) per dimension, with the per-step noise std."""
+    return {"mean": np.full(dim, (low + high) / 2), "std": np.full(dim, (high - low) / np.sqrt(12.0)), "noise_std": noise_std}
+
+
 class _PiecewiseContextMixin:
     """Adds the segment process to a MuJoCo env: draws contexts on reset and step, recomputes the reward."""
 
     process: SegmentProcess
     #: bounds of the latent context, for wrappers that show it to the agent
     latent_context_space: spaces.Box
+    #: mean and std of a segment's context and the per-step noise std (a Gaussian description of
+    #: the context process, for the conjugate model of ``sb3_secbad.inference``)
+    context_prior: Dict[str, Any]
 
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         raise NotImplementedError
@@ -106,6 +114,7 @@ class AntDirEnv(_PiecewiseContextMixin, AntEnv):
         low, high = _check_range("direction_range", direction_range)
         self.process = SegmentProcess(lambda rng: rng.uniform(low, high, 1), noise_std, segment_distribution, segment_params)
         self.latent_context_space = spaces.Box(np.float32(low), np.float32(high), (1,), np.float32)
+        self.context_prior = _uniform_moments(low, high, 1, self.process.noise_std)
         _check_base_kwargs(type(self), AntEnv, kwargs)
         kwargs.setdefault("include_cfrc_ext_in_observation", False)
         AntEnv.__init__(self, **kwargs)
@@ -141,6 +150,7 @@ class AntVelEnv(_PiecewiseContextMixin, AntEnv):
         low, high = _check_range("velocity_range", velocity_range)
         self.process = SegmentProcess(lambda rng: rng.uniform(low, high, 2), noise_std, segment_distribution, segment_params)
         self.latent_context_space = spaces.Box(np.float32(low), np.float32(high), (2,), np.float32)
+        self.context_prior = _uniform_moments(low, high, 2, self.process.noise_std)
         _check_base_kwargs(type(self), AntEnv, kwargs)
         kwargs.setdefault("include_cfrc_ext_in_observation", False)
         AntEnv.__init__(self, **kwargs)
@@ -164,10 +174,13 @@ class _CheetahTask(_PiecewiseContextMixin, HalfCheetahEnv):
             choices = np.asarray(choices, dtype=np.float64)
             sample = lambda rng: rng.choice(choices, size=1)
             low, high = float(choices.min()), float(choices.max())
+            moments = {"mean": np.array([choices.mean()]), "std": np.array([choices.std()])}
         else:
             low, high = _check_range(range_name, context_range)
             sample = lambda rng: rng.uniform(low, high, 1)
+            moments = _uniform_moments(low, high, 1, 0.0)
         self.process = SegmentProcess(sample, noise_std, segment_distribution, segment_params)
+        self.context_prior = {**moments, "noise_std": self.process.noise_std}
         self.latent_context_space = spaces.Box(np.float32(low), np.float32(high), (1,), np.float32)
         _check_base_kwargs(type(self), HalfCheetahEnv, kwargs)
         HalfCheetahEnv.__init__(self, **kwargs)

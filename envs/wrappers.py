@@ -44,3 +44,34 @@ class OracleContextObservation(gym.Wrapper):
     def step(self, action):
         observation, reward, terminated, truncated, info = self.env.step(action)
         return self._augment(observation, info), reward, terminated, truncated, info
+
+
+class PreviousRewardObservation(gym.Wrapper):
+    """Turn the observation into ``{"observation": obs, "previous_reward": [r_{t-1}]}`` (0 at reset).
+
+    SeCBAD's belief is updated from transitions ``(s_{t-1}, a_{t-1}, r_{t-1}, s_t)``; a policy's
+    ``predict`` never receives the reward, so it arrives with the next observation. The reward the
+    agent is trained on is unchanged. In a zoo YAML: ``env_wrapper: envs.PreviousRewardObservation``.
+
+    :param env: an environment with a flat ``Box`` observation space
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        if not isinstance(env.observation_space, spaces.Box) or len(env.observation_space.shape) != 1:
+            raise ValueError(f"env: expected a flat Box observation space, got {env.observation_space!r}")
+        self.observation_space = spaces.Dict(
+            {
+                "observation": env.observation_space,
+                "previous_reward": spaces.Box(-np.inf, np.inf, (1,), np.float32),
+            }
+        )
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        observation, info = self.env.reset(seed=seed, options=options)
+        return {"observation": observation, "previous_reward": np.zeros(1, np.float32)}, info
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        wrapped = {"observation": observation, "previous_reward": np.array([reward], np.float32)}
+        return wrapped, reward, terminated, truncated, info

@@ -187,6 +187,29 @@ class OnlineBeliefEstimator:
         self.count = torch.gather(count, 1, keep_index)
         self._slot_params = None
 
+    @torch.no_grad()
+    def restart(self, mask: torch.Tensor, context: Optional[torch.Tensor] = None) -> None:
+        """Start new episodes in the masked environments, as :meth:`step` with ``episode_start`` does
+        for their first observation, without advancing the other environments.
+
+        :param mask: bool ``(n_envs,)``
+        :param context: ``(n_envs, context_dim)`` x_1 of the new episodes (``"context"`` source)
+        """
+        mask = torch.as_tensor(mask, device=self.device).bool()
+        self.filter.reset(mask, pending=False)
+        rows = mask.unsqueeze(1)
+        self.hidden = torch.where(rows.unsqueeze(-1), 0.0, self.hidden)
+        self.count = torch.where(rows, 0.0, self.count)
+        if self.context_model is not None:
+            if context is None:
+                raise ValueError("context: the 'context' segment source needs info['context'] at every step, got None")
+            context = torch.as_tensor(context, dtype=self.filter.dtype, device=self.device)
+            first_slot = torch.arange(self.filter.capacity, device=self.device) == 0
+            model = self.context_model
+            model.count = torch.where(rows, first_slot.to(model.count.dtype), model.count)
+            model.total = torch.where(rows.unsqueeze(-1), first_slot.unsqueeze(-1) * context.unsqueeze(1), model.total)
+        self._slot_params = None
+
     def slot_params(self) -> Tuple[torch.Tensor, torch.Tensor]:
         """``(n_envs, C, latent_dim)`` mean and log-variance of every slot's belief."""
         if self._slot_params is None:

@@ -108,14 +108,20 @@ class SegmentLengthFilter:
         """``(n_envs, C)`` segment length held by each slot, 0 for an empty slot."""
         return self._raw_lengths * (self.log_posterior > -torch.inf)
 
-    def reset(self, mask: Optional[torch.Tensor] = None) -> None:
-        """Mark environments so that their next observation starts a segment (``G = 1``) and their
-        evidence restarts; until then their posterior is ``G = 1`` with probability 1.
+    def reset(self, mask: Optional[torch.Tensor] = None, pending: bool = True) -> None:
+        """Restart environments: their posterior becomes ``G = 1`` with probability 1 and their
+        evidence 0.
 
         :param mask: bool tensor ``(n_envs,)`` of environments to reset; ``None``: all
+        :param pending: True: the next observation is the episode's first (``G = 1`` then);
+            False: the episode's first step has just been absorbed and carried no information (the
+            next observation may continue its segment)
         """
         mask = self._check_mask("mask", mask, default=True)
-        self._pending_start |= mask
+        if pending:
+            self._pending_start |= mask
+        else:
+            self._pending_start &= ~mask
         fresh = torch.where(self._columns == 0, 0.0, -torch.inf).to(self.dtype)
         self.log_posterior = torch.where(mask.unsqueeze(1), fresh, self.log_posterior)
         if self.top_k is not None:

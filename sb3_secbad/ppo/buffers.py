@@ -1,0 +1,81 @@
+"""FIFO store of recent complete episodes for the VAE update."""
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Deque, Optional
+
+import numpy as np
+import torch
+
+from sb3_secbad.belief import TrajectoryBatch
+
+
+@dataclass
+class EpisodeRecord:
+    """One episode, row ``k`` = step ``k + 1``.
+
+    :param obs: ``(T, obs_dim)`` states
+    :param actions: ``(T, action_dim)`` executed actions (clipped, one-hot if discrete); last row 0
+    :param rewards: ``(T,)`` rewards of those actions; last row 0
+    :param contexts: ``(T, context_dim)`` ``info["context"]``
+    :param segment_start: ``(T,)`` ``info["segment_start"]``
+    :param segmentation: ``(T,)`` a segmentation drawn from the rollout's posterior (or ``None``)
+    """
+
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    contexts: np.ndarray
+    segment_start: np.ndarray
+    segmentation: Optional[np.ndarray] = None
+
+    @property
+    def length(self) -> int:
+        return self.obs.shape[0]
+
+
+class EpisodeBuffer:
+    """The most recent ``capacity`` episodes; memory is bounded by ``capacity`` episodes.
+
+    :param capacity: number of episodes kept
+    """
+
+    def __init__(self, capacity: int):
+        if not isinstance(capacity, int) or capacity < 1:
+            raise ValueError(f"vae_buffer_size: expected an integer >= 1, got {capacity!r}")
+        self.capacity = capacity
+        self.episodes: Deque[EpisodeRecord] = deque(maxlen=capacity)
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def add(self, episode: EpisodeRecord) -> None:
+        self.episodes.append(episode)
+
+    def sample(self, batch_size: int, rng: np.random.Generator, device: torch.device):
+        """Draw ``batch_size`` episodes (without replacement when possible), padded to the longest.
+
+        :return: the :class:`~sb3_secbad.belief.TrajectoryBatch`, the true segment starts and the
+            stored segmentations (``(B, T)`` bool tensors; the latter ``None`` if not stored)
+        """
+        count = len(self.episodes)
+        index = rng.choice(count, size=batch_size, replace=count < batch_size)
+        chosen = [self.episodes[i] for i in index]
+        steps = max(episode.length for episode in chosen)
+
+        def pad(values: np.ndarray) -> np.ndarray:
+            widths = [(0, steps - values.shape[0])] + [(0, 0)] * (values.ndim - 1)
+            return np.pad(values, widths)
+
+        def stack(name: str, dtype=torch.float32) -> torch.Tensor:
+            return torch.as_tensor(np.stack([pad(getattr(e, name)) for e in chosen]), dtype=dtype, device=device)
+
+        batch = TrajectoryBatch(
+            obs=stack("obs"),
+            actions=stack("actions"),
+            rewards=stack("rewards"),
+            contexts=stack("contexts"),
+            episode_length=torch.as_tensor([e.length for e in chosen], device=device),
+        )
+        segmentation = stack("segmentation", torch.bool) if all(e.segmentation is not None for e in chosen) else None
+        return batch, stack("segment_start", torch.bool), segmentation

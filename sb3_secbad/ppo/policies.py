@@ -1,0 +1,257 @@
+"""SeCBAD's recurrent SB3 policy: the actor-critic acts on (s_t, b_t), b_t from the online estimator.
+
+Observations come from :class:`envs.wrappers.PreviousRewardObservation`: a dict with
+``"observation"`` (the state) and ``"previous_reward"`` (r_{t-1}). The policy's own observation space
+adds ``"belief"``: the normalised (mean, log-variance) of the belief. During training the belief is
+computed by the algorithm's rollout estimator and stored with the observation; in :meth:`predict`
+the policy runs its own estimator, whose state travels in the returned ``state``, so it works
+unchanged in ``evaluate_policy``, ``EvalCallback`` and rl-zoo3's enjoy and never touches training.
+"""
+
+from dataclasses import dataclass
+from typing import Any, Dict, Optional, Tuple, Type, Union
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from sb3_secbad.belief import BeliefVAE, OnlineBeliefEstimator
+
+OBSERVATION_KEY = "observation"
+PREVIOUS_REWARD_KEY = "previous_reward"
+BELIEF_KEY = "belief"
+
+WRAPPER_HINT = (
+    "wrap the environment with envs.PreviousRewardObservation "
+    "(zoo YAML: `env_wrapper: envs.PreviousRewardObservation`)"
+)
+
+
+def check_observation_space(observation_space: spaces.Space) -> Tuple[int, ...]:
+    """Check the wrapped observation space; return the state's shape.
+
+    :raises ValueError: naming the wrapper to add, for any other space
+    """
+    if not isinstance(observation_space, spaces.Dict) or {OBSERVATION_KEY, PREVIOUS_REWARD_KEY} - set(observation_space.spaces):
+        raise ValueError(
+            f"observation_space: expected a Dict with keys '{OBSERVATION_KEY}' (a flat Box) and "
+            f"'{PREVIOUS_REWARD_KEY}', got {observation_space!r}; {WRAPPER_HINT}"
+        )
+    state = observation_space[OBSERVATION_KEY]
+    if not isinstance(state, spaces.Box) or len(state.shape) != 1:
+        raise ValueError(
+            f"observation_space['{OBSERVATION_KEY}']: expected a flat Box (images are not supported), got {state!r}"
+        )
+    return state.shape
+
+
+def action_feature_dim(action_space: spaces.Space) -> int:
+    """Size of the action as the VAE sees it (one-hot for Discrete)."""
+    if isinstance(action_space, spaces.Discrete):
+        return int(action_space.n)
+    if isinstance(action_space, spaces.Box) and len(action_space.shape) == 1:
+        return int(action_space.shape[0])
+    raise ValueError(f"action_space: expected Discrete or a flat Box, got {action_space!r}")
+
+
+class BeliefNormalizer(nn.Module):
+    """Running mean and variance of the belief features (saved with the policy); the rollout
+    collector updates them, as VecNormalize does for observations, so stored and replayed inputs agree.
+
+    :param size: feature size
+    :param clip: bound on the normalised values
+    """
+
+    def __init__(self, size: int, clip: float = 10.0):
+        super().__init__()
+        self.clip = clip
+        self.register_buffer("mean", torch.zeros(size))
+        self.register_buffer("var", torch.ones(size))
+        self.register_buffer("count", torch.tensor(1e-4))
+
+    @torch.no_grad()
+    def update(self, values: torch.Tensor) -> None:
+        """Merge the mean and variance of a batch ``(n, size)`` (parallel Welford)."""
+        batch_mean, batch_var, batch_count = values.mean(dim=0), values.var(dim=0, unbiased=False), values.shape[0]
+        delta = batch_mean - self.mean
+        total = self.count + batch_count
+        self.mean += delta * batch_count / total
+        self.var.copy_((self.var * self.count + batch_var * batch_count + delta**2 * self.count * batch_count / total) / total)
+        self.count.copy_(total)
+
+    def forward(self, values: torch.Tensor) -> torch.Tensor:
+        return ((values - self.mean) / torch.sqrt(self.var + 1e-8)).clamp(-self.clip, self.clip)
+
+
+class BeliefFeaturesExtractor(BaseFeaturesExtractor):
+    """Embeds the state and the belief separately (each to ``embedding_dim`` units with tanh, as in
+    VariBAD) and concatenates them. Swap it through ``policy_kwargs=dict(features_extractor_class=...)``;
+    a replacement receives the dict observation with keys ``observation``, ``previous_reward`` and
+    ``belief``.
+
+    :param observation_space: the policy's Dict observation space
+    :param embedding_dim: units of each embedding
+    """
+
+    def __init__(self, observation_space: spaces.Dict, embedding_dim: int = 64):
+        super().__init__(observation_space, features_dim=2 * embedding_dim)
+        state_dim = observation_space[OBSERVATION_KEY].shape[0]
+        belief_dim = observation_space[BELIEF_KEY].shape[0]
+        self.state_embedding = nn.Sequential(nn.Linear(state_dim, embedding_dim), nn.Tanh())
+        self.belief_embedding = nn.Sequential(nn.Linear(belief_dim, embedding_dim), nn.Tanh())
+
+    def forward(self, observations: Dict[str, torch.Tensor]) -> torch.Tensor:
+        return torch.cat(
+            [self.state_embedding(observations[OBSERVATION_KEY]), self.belief_embedding(observations[BELIEF_KEY])], dim=1
+        )
+
+
+@dataclass
+class BeliefState:
+    """What :meth:`SeCBADPolicy.predict` carries between calls for a batch of environments: the
+    estimator and the previous state and action (mutated in place and returned)."""
+
+    estimator: OnlineBeliefEstimator
+    previous_obs: torch.Tensor
+    previous_action: torch.Tensor
+    generator: torch.Generator
+
+    @property
+    def n_envs(self) -> int:
+        return self.estimator.n_envs
+
+
+class SeCBADPolicy(ActorCriticPolicy):
+    """Actor-critic on (s_t, b_t) with the VAE and the estimator settings (paper §3.2).
+
+    Defaults follow the paper: actor and critic [128, 128] with tanh.
+
+    :param observation_space: the wrapped env's space plus ``"belief"`` (built by the algorithm)
+    :param action_space: Discrete or flat Box
+    :param lr_schedule: PPO's learning-rate schedule
+    :param vae_kwargs: arguments of :class:`~sb3_secbad.belief.BeliefVAE` (besides the dimensions)
+    :param context_dim: size of ``info["context"]`` (for the context decoder)
+    :param estimator_kwargs: ``hazard``, ``max_segment_length``, ``top_k``, ``n_samples`` of the estimators
+    :param predict_belief: belief mode in :meth:`predict` (``"map"`` or ``"mixture"``)
+    :param kwargs: the rest goes to ``ActorCriticPolicy``
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.Space,
+        lr_schedule,
+        vae_kwargs: Optional[Dict[str, Any]] = None,
+        context_dim: int = 0,
+        estimator_kwargs: Optional[Dict[str, Any]] = None,
+        predict_belief: str = "map",
+        net_arch=None,
+        activation_fn: Type[nn.Module] = nn.Tanh,
+        features_extractor_class: Type[BaseFeaturesExtractor] = BeliefFeaturesExtractor,
+        **kwargs,
+    ):
+        check_observation_space(observation_space)
+        if BELIEF_KEY not in observation_space.spaces:
+            raise ValueError(f"observation_space: expected the '{BELIEF_KEY}' key the algorithm adds, got {observation_space!r}")
+        if predict_belief not in ("map", "mixture", "sample"):
+            raise ValueError(f"predict_belief: expected 'map', 'mixture' or 'sample', got {predict_belief!r}")
+        if net_arch is None:
+            net_arch = dict(pi=[128, 128], vf=[128, 128])
+        super().__init__(
+            observation_space, action_space, lr_schedule, net_arch=net_arch, activation_fn=activation_fn,
+            features_extractor_class=features_extractor_class, **kwargs,
+        )
+        self.vae_kwargs = dict(vae_kwargs or {})
+        self.context_dim = context_dim
+        self.estimator_kwargs = dict(estimator_kwargs or {})
+        self.predict_belief = predict_belief
+        # built after the actor-critic, so PPO's optimizer does not hold the VAE's parameters
+        self.vae = BeliefVAE(
+            observation_space[OBSERVATION_KEY].shape[0], action_feature_dim(action_space), context_dim=context_dim, **self.vae_kwargs
+        )
+        self.belief_normalizer = BeliefNormalizer(2 * self.vae.latent_dim)
+
+    def _get_constructor_parameters(self) -> Dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            vae_kwargs=self.vae_kwargs, context_dim=self.context_dim,
+            estimator_kwargs=self.estimator_kwargs, predict_belief=self.predict_belief,
+        )
+        return data
+
+    def make_estimator(self, n_envs: int, **kwargs) -> OnlineBeliefEstimator:
+        """A fresh estimator with this policy's VAE and settings (``kwargs`` override them)."""
+        return OnlineBeliefEstimator(self.vae, n_envs, **{**self.estimator_kwargs, **kwargs})
+
+    def action_features(self, actions: Union[np.ndarray, torch.Tensor]) -> torch.Tensor:
+        """Executed actions as the VAE sees them: float, one-hot for Discrete."""
+        actions = torch.as_tensor(np.asarray(actions), device=self.device)
+        if isinstance(self.action_space, spaces.Discrete):
+            return nn.functional.one_hot(actions.long().reshape(-1), int(self.action_space.n)).float()
+        return actions.float().reshape(-1, self.vae.action_dim)
+
+    def belief_features(self, mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+        """Normalised (mean, log-variance), the policy's belief input."""
+        return self.belief_normalizer(torch.cat([mean, logvar], dim=-1))
+
+    def predict(
+        self,
+        observation: Dict[str, np.ndarray],
+        state: Optional[BeliefState] = None,
+        episode_start: Optional[np.ndarray] = None,
+        deterministic: bool = False,
+    ) -> Tuple[np.ndarray, BeliefState]:
+        """Actions for a batch of observations, updating the belief from the previous step.
+
+        :param observation: dict with ``observation`` and ``previous_reward`` (batched or single)
+        :param state: what the previous call returned; ``None`` starts new episodes sized from the batch
+        :param episode_start: bool per env, True where a new episode starts (its state is reset)
+        :param deterministic: the mode of the action distribution instead of a sample
+        :return: actions and the state to pass to the next call
+        """
+        self.set_training_mode(False)
+        if not isinstance(observation, dict) or {OBSERVATION_KEY, PREVIOUS_REWARD_KEY} - set(observation):
+            raise ValueError(f"observation: expected a dict with keys '{OBSERVATION_KEY}' and '{PREVIOUS_REWARD_KEY}'; {WRAPPER_HINT}")
+        states = np.asarray(observation[OBSERVATION_KEY], dtype=np.float32)
+        vectorized = states.ndim == 2
+        states = states.reshape(-1, self.vae.obs_dim)
+        n_envs = states.shape[0]
+        rewards = np.asarray(observation[PREVIOUS_REWARD_KEY], dtype=np.float32).reshape(n_envs)
+        if state is None or state.n_envs != n_envs:
+            state = BeliefState(
+                self.make_estimator(n_envs, segment_source="trajectory"),
+                torch.zeros(n_envs, self.vae.obs_dim, device=self.device),
+                torch.zeros(n_envs, self.vae.action_dim, device=self.device),
+                torch.Generator(device=self.device).manual_seed(0),
+            )
+            episode_start = np.ones(n_envs, dtype=bool)
+        elif episode_start is None:
+            episode_start = np.zeros(n_envs, dtype=bool)
+        starts = torch.as_tensor(np.asarray(episode_start, dtype=bool).reshape(n_envs))
+        obs_tensor = torch.as_tensor(states, device=self.device)
+        reward_tensor = torch.as_tensor(rewards, device=self.device)
+        with torch.no_grad():
+            state.estimator.step(
+                state.previous_obs, state.previous_action, reward_tensor, obs_tensor, starts.to(self.device), generator=state.generator
+            )
+            mean, logvar = state.estimator.belief(self.predict_belief, generator=state.generator)
+            policy_obs = {
+                OBSERVATION_KEY: obs_tensor,
+                PREVIOUS_REWARD_KEY: reward_tensor.unsqueeze(1),
+                BELIEF_KEY: self.belief_features(mean, logvar),
+            }
+            actions = self._predict(policy_obs, deterministic=deterministic).cpu().numpy()
+        if isinstance(self.action_space, spaces.Box):
+            actions = actions.reshape((-1, *self.action_space.shape))
+            if self.squash_output:
+                actions = self.unscale_action(actions)
+            else:
+                actions = np.clip(actions, self.action_space.low, self.action_space.high)
+        state.previous_obs = obs_tensor
+        state.previous_action = self.action_features(actions)
+        if not vectorized:
+            actions = actions.squeeze(axis=0)
+        return actions, state

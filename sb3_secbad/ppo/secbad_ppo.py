@@ -1,0 +1,289 @@
+"""SeCBADPPO: PPO on the belief-augmented state, with the VAE update of SeCBAD (paper Alg. 1), and
+VariBADPPO, the same code with one segment per episode.
+
+Rollouts: the training env is wrapped in :class:`~sb3_secbad.ppo.belief_vec_env.BeliefVecEnv`
+(the estimator runs under no_grad; the policy acts on (s_t, b_t)); complete episodes go to a FIFO
+buffer. ``train()``: ``vae_updates`` Adam steps on the segment ELBO (its own optimizer, lr 1e-3),
+the VAE's gradients cleared (``set_to_none``) so that PPO's gradient clipping never counts them,
+then PPO's update.
+
+Segment sources (``segment_source``), for the rollout belief and the ELBO's segmentation:
+``context`` (default, the paper's training choice: exact p(G_t | x_1:t) from ``info["context"]``),
+``oracle`` (``info["segment_start"]``, the authors' code) and ``trajectory`` (p(G_t | tau_1:t), as at
+test time). Evaluation (``predict``) always uses the trajectory posterior.
+"""
+
+from typing import Any, ClassVar, Dict, List, Optional, Tuple, Type, Union
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_secbad.belief import episode_segmentation, segment_elbo
+from sb3_secbad.belief.estimator import BELIEF_MODES
+from sb3_secbad.inference import ConstantHazard, gaussian_filter_series, hazard_from_spec, sample_segmentation
+from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
+from sb3_secbad.ppo.buffers import EpisodeBuffer
+from sb3_secbad.ppo.policies import BELIEF_KEY, WRAPPER_HINT, SeCBADPolicy, check_observation_space
+
+TRAINING_SOURCES = ("context", "oracle", "trajectory")
+
+
+class SeCBADPPO(PPO):
+    """PPO with SeCBAD's segment-aware belief (paper §3).
+
+    PPO defaults follow the paper: learning rate 7e-4, clip 0.1, entropy 0.01, value 0.5, max grad
+    norm 0.5, gamma 0.97, GAE 0.9, 2 epochs.
+
+    :param policy: ``"SeCBADPolicy"`` or a subclass
+    :param env: env with ``envs.PreviousRewardObservation`` observations and the SeCBAD info contract
+    :param segment_source: ``"context"``, ``"oracle"`` or ``"trajectory"``
+    :param rollout_belief: belief mode in rollouts (``"sample"``, ``"map"``, ``"mixture"``)
+    :param predict_belief: belief mode in ``predict`` (``"map"``, ``"mixture"``)
+    :param hazard: segment-length prior: ``"env"`` (the exact hazard of the env's ``segment_spec``),
+        a float (constant hazard, the paper's "prior 1" is 1/80), a spec dict or a Hazard
+    :param max_segment_length: cap on candidate lengths
+    :param top_k: keep the ``top_k`` most probable candidates (``None``: all up to the cap)
+    :param n_samples: latent draws per candidate when scoring a transition
+    :param latent_dim: size of the latent context
+    :param decode_state: use the transition decoder
+    :param decode_reward: use the reward decoder
+    :param decode_context: use the context decoder
+    :param vae_kwargs: further ``BeliefVAE`` arguments (embedding, GRU and decoder sizes)
+    :param vae_learning_rate: Adam learning rate of the VAE
+    :param vae_buffer_size: episodes kept for the VAE
+    :param vae_batch_size: episodes per VAE batch
+    :param vae_updates: VAE steps per PPO update
+    :param n_elbo: prefixes per episode in the ELBO
+    :param n_decode: decoded steps per prefix
+    :param kl_weight: weight of the KL term
+    :param context_prior: ``(mean, std, noise_std)`` of the context source's conjugate model; default
+        from the env's ``context_prior``
+    :param context_noise_floor: smallest noise std of that model (contexts without noise)
+    """
+
+    policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {"SeCBADPolicy": SeCBADPolicy}
+    #: the segmentation used by the ELBO and the rollouts is fixed by the class in VariBAD mode
+    forced_segment_source: ClassVar[Optional[str]] = None
+
+    def __init__(
+        self,
+        policy: Union[str, Type[SeCBADPolicy]] = "SeCBADPolicy",
+        env: Union[GymEnv, str, None] = None,
+        learning_rate: float = 7e-4,
+        n_steps: int = 256,
+        batch_size: int = 256,
+        n_epochs: int = 2,
+        gamma: float = 0.97,
+        gae_lambda: float = 0.9,
+        clip_range: float = 0.1,
+        ent_coef: float = 0.01,
+        vf_coef: float = 0.5,
+        max_grad_norm: float = 0.5,
+        segment_source: str = "context",
+        rollout_belief: str = "sample",
+        predict_belief: str = "map",
+        hazard: Any = "env",
+        max_segment_length: Optional[int] = 200,
+        top_k: Optional[int] = 32,
+        n_samples: int = 4,
+        latent_dim: int = 5,
+        decode_state: bool = False,
+        decode_reward: bool = True,
+        decode_context: bool = True,
+        vae_kwargs: Optional[Dict[str, Any]] = None,
+        vae_learning_rate: float = 1e-3,
+        vae_buffer_size: int = 10_000,
+        vae_batch_size: int = 10,
+        vae_updates: int = 1,
+        n_elbo: int = 50,
+        n_decode: int = 50,
+        kl_weight: float = 0.1,
+        context_prior: Optional[Tuple] = None,
+        context_noise_floor: float = 0.05,
+        _init_setup_model: bool = True,
+        **kwargs,
+    ):
+        if self.forced_segment_source is None and segment_source not in TRAINING_SOURCES:
+            raise ValueError(f"segment_source: expected one of {list(TRAINING_SOURCES)}, got {segment_source!r}")
+        for name, value, allowed in (("rollout_belief", rollout_belief, BELIEF_MODES), ("predict_belief", predict_belief, BELIEF_MODES)):
+            if value not in allowed:
+                raise ValueError(f"{name}: expected one of {list(allowed)}, got {value!r}")
+        self.segment_source = self.forced_segment_source or segment_source
+        self.rollout_belief, self.predict_belief = rollout_belief, predict_belief
+        self.hazard = hazard
+        self.max_segment_length, self.top_k, self.n_samples = max_segment_length, top_k, n_samples
+        self.latent_dim = latent_dim
+        self.decode_state, self.decode_reward, self.decode_context = decode_state, decode_reward, decode_context
+        self.vae_kwargs = dict(vae_kwargs or {})
+        self.vae_learning_rate, self.vae_buffer_size = vae_learning_rate, vae_buffer_size
+        self.vae_batch_size, self.vae_updates = vae_batch_size, vae_updates
+        self.n_elbo, self.n_decode, self.kl_weight = n_elbo, n_decode, kl_weight
+        self.context_prior, self.context_noise_floor = context_prior, context_noise_floor
+        super().__init__(
+            policy, env, learning_rate=learning_rate, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
+            gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, ent_coef=ent_coef, vf_coef=vf_coef,
+            max_grad_norm=max_grad_norm, _init_setup_model=False, **kwargs,
+        )
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ set-up
+    def _env_attribute(self, name: str):
+        if self.env is None:
+            return None
+        try:
+            return self.env.get_attr(name, indices=[0])[0]
+        except AttributeError:
+            return None
+
+    def _resolve_hazard(self):
+        if isinstance(self.hazard, str):
+            if self.hazard != "env":
+                raise ValueError(f"hazard: expected 'env', a float, a spec dict or a Hazard, got {self.hazard!r}")
+            spec = self._env_attribute("segment_spec")
+            if spec is None:
+                # no env (loading) or an env without a description: the paper's "prior 1"
+                return self.policy_kwargs.get("estimator_kwargs", {}).get("hazard", ConstantHazard(1 / 80))
+            return dict(spec)
+        return self.hazard
+
+    def _context_dim(self) -> int:
+        if self.env is None:
+            return self.policy_kwargs.get("context_dim", 0)
+        contexts = [info.get("context") for info in getattr(self.env.unwrapped, "reset_infos", [])]
+        if not contexts or contexts[0] is None:
+            if self.segment_source == "context":
+                raise ValueError("segment_source='context' needs info['context'] from the env (the SeCBAD info contract)")
+            return 0
+        return int(np.asarray(contexts[0]).size)
+
+    def _setup_model(self) -> None:
+        env_space = self.observation_space
+        check_observation_space(env_space)
+        if isinstance(self.env, VecNormalize) and self.env.norm_obs:
+            raise ValueError(
+                "env: VecNormalize(norm_obs=True) would hide the raw states from the belief model; use "
+                "norm_obs=False (reward normalisation is fine)"
+            )
+        if self.env is not None and not getattr(self.env.unwrapped, "reset_infos", [{}])[0]:
+            self.env.reset()  # fills reset_infos, from which the context size is read
+        belief_space = spaces.Box(-np.inf, np.inf, (2 * self.latent_dim,), np.float32)
+        self.policy_observation_space = spaces.Dict({**env_space.spaces, BELIEF_KEY: belief_space})
+        estimator_kwargs = dict(
+            hazard=self._resolve_hazard(), max_segment_length=self.max_segment_length, top_k=self.top_k, n_samples=self.n_samples
+        )
+        vae_kwargs = dict(
+            latent_dim=self.latent_dim, decode_state=self.decode_state, decode_reward=self.decode_reward,
+            decode_context=self.decode_context, **self.vae_kwargs,
+        )
+        self.policy_kwargs = {
+            **self.policy_kwargs, "vae_kwargs": vae_kwargs, "context_dim": self._context_dim(),
+            "estimator_kwargs": estimator_kwargs, "predict_belief": self.predict_belief,
+        }
+        # PPO builds its policy and rollout buffer on the belief-augmented space
+        self.observation_space = self.policy_observation_space
+        try:
+            super()._setup_model()
+        finally:
+            self.observation_space = env_space
+        self.vae_optimizer = torch.optim.Adam(self.policy.vae.parameters(), lr=self.vae_learning_rate)
+        self.vae_buffer = EpisodeBuffer(self.vae_buffer_size)
+        self._vae_rng = np.random.default_rng(self.seed)
+        self._vae_generator = torch.Generator(device=self.device).manual_seed(0 if self.seed is None else self.seed)
+
+    def _rollout_context_prior(self):
+        if self.segment_source != "context":
+            return None
+        prior = self.context_prior
+        if prior is None:
+            described = self._env_attribute("context_prior")
+            if described is None:
+                raise ValueError("context_prior: the env has no `context_prior`; pass (mean, std, noise_std)")
+            prior = (described["mean"], described["std"], described["noise_std"])
+        mean, std, noise = prior
+        return (mean, std, np.maximum(np.asarray(noise, dtype=np.float64), self.context_noise_floor))
+
+    def _setup_learn(self, total_timesteps: int, callback=None, reset_num_timesteps: bool = True, tb_log_name: str = "run", progress_bar: bool = False):
+        if not isinstance(self.env, BeliefVecEnv):
+            self.env = BeliefVecEnv(
+                self.env, self.policy, self.segment_source, self.rollout_belief, self.vae_buffer,
+                    context_prior=self._rollout_context_prior(), seed=self.seed,
+            )
+            self._last_obs = None  # the wrapped env's first observation carries the belief
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+
+    def set_env(self, env, force_reset: bool = True) -> None:
+        if isinstance(env, BeliefVecEnv):
+            env = env.venv
+        super().set_env(env, force_reset=force_reset)
+
+    def _excluded_save_params(self) -> List[str]:
+        return super()._excluded_save_params() + ["vae_buffer", "_vae_rng", "_vae_generator", "policy_observation_space"]
+
+    def _get_torch_save_params(self) -> Tuple[List[str], List[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        return state_dicts + ["vae_optimizer"], variables
+
+    # ------------------------------------------------------------------ training
+    def _elbo_segmentation(self, batch, segment_start, stored) -> torch.Tensor:
+        if self.segment_source == "episode":
+            return episode_segmentation(batch)
+        if self.segment_source == "oracle":
+            return segment_start
+        if self.segment_source == "trajectory" and stored is not None:
+            return stored
+        mean, std, noise = self._rollout_context_prior()
+        posteriors, _ = gaussian_filter_series(
+            batch.contexts.transpose(0, 1).double(), self.policy.estimator_kwargs["hazard"], mean, std, noise,
+            max_segment_length=self.max_segment_length,
+        )
+        starts = sample_segmentation(
+            posteriors, self.policy.estimator_kwargs["hazard"], batch.episode_length, generator=None
+        )
+        return starts.T
+
+    def train_vae(self) -> Optional[Dict[str, float]]:
+        """``vae_updates`` Adam steps on the segment ELBO; returns the mean loss terms."""
+        if len(self.vae_buffer) == 0:
+            return None
+        self.policy.vae.train()
+        totals: Dict[str, float] = {}
+        for _ in range(self.vae_updates):
+            batch, segment_start, stored = self.vae_buffer.sample(self.vae_batch_size, self._vae_rng, self.device)
+            segmentation = self._elbo_segmentation(batch, segment_start, stored)
+            terms = segment_elbo(
+                self.policy.vae, batch, segmentation, n_elbo=self.n_elbo, n_decode=self.n_decode,
+                kl_weight=self.kl_weight, generator=self._vae_generator,
+            )
+            self.vae_optimizer.zero_grad(set_to_none=True)
+            terms["loss"].backward()
+            self.vae_optimizer.step()
+            for key, value in terms.items():
+                totals[key] = totals.get(key, 0.0) + float(value) / self.vae_updates
+        self.vae_optimizer.zero_grad(set_to_none=True)
+        return totals
+
+    def train(self) -> None:
+        vae_terms = self.train_vae()
+        if vae_terms is not None:
+            for key, value in vae_terms.items():
+                self.logger.record(f"vae/{key}", value)
+        if isinstance(self.env, BeliefVecEnv):
+            detection = self.env.pop_detection_metrics()
+            if detection is not None:
+                for key, value in detection.items():
+                    self.logger.record(f"belief/{key}", value)
+        super().train()
+
+
+class VariBADPPO(SeCBADPPO):
+    """VariBAD (Zintgraf et al. 2020) on the same machinery: SeCBADPPO with one segment per episode
+    (the rollout belief encodes the whole episode; the ELBO decodes the whole episode from every
+    prefix with the KL to the previous posterior). Every line but the segmentation is shared."""
+
+    forced_segment_source = "episode"
