@@ -264,7 +264,7 @@ class SeCBADPPO(PPO):
             terms["loss"].backward()
             self.vae_optimizer.step()
             for key, value in terms.items():
-                totals[key] = totals.get(key, 0.0) + float(value) / self.vae_updates
+                totals[key] = totals.get(key, 0.0) + float(value.detach()) / self.vae_updates
         self.vae_optimizer.zero_grad(set_to_none=True)
         return totals
 

@@ -1,0 +1,50 @@
+"""Training throughput (env-steps/s) of secbad_ppo, varibad_ppo, ppo and recurrent_ppo on
+SeCBAD-CheetahDir-v0 with 8 envs, in one run, as ratios to ppo (prints; asserts nothing).
+
+Goal: secbad_ppo >= 0.35 x ppo and >= 4 x recurrent_ppo.
+
+Usage: ``python benchmarks/bench_training.py [--steps 16384] [--env SeCBAD-CheetahDir-v0]``
+"""
+
+import argparse
+import time
+
+import torch
+from stable_baselines3.common.env_util import make_vec_env
+
+import envs
+from sb3_secbad import ALGOS
+
+
+def make_model(algo: str, env_id: str, n_envs: int):
+    if algo in ("secbad_ppo", "varibad_ppo"):
+        env = make_vec_env(env_id, n_envs=n_envs, seed=0, wrapper_class=envs.PreviousRewardObservation)
+        return ALGOS[algo]("SeCBADPolicy", env, n_steps=256, batch_size=512, seed=0)
+    env = make_vec_env(env_id, n_envs=n_envs, seed=0)
+    policy = "MlpLstmPolicy" if algo == "recurrent_ppo" else "MlpPolicy"
+    return ALGOS[algo](policy, env, n_steps=256, batch_size=512, n_epochs=2, seed=0)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=16_384, help="timed env steps per algorithm (after one warm-up update)")
+    parser.add_argument("--env", default="SeCBAD-CheetahDir-v0")
+    parser.add_argument("--n-envs", type=int, default=8)
+    args = parser.parse_args()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.env}, {args.n_envs} envs, n_steps 256")
+    rates = {}
+    for algo in ("ppo", "secbad_ppo", "varibad_ppo", "recurrent_ppo"):
+        model = make_model(algo, args.env, args.n_envs)
+        model.learn(256 * args.n_envs)  # warm-up: one rollout and update
+        steps = args.steps if algo != "recurrent_ppo" else max(args.steps // 4, 256 * args.n_envs)
+        start = time.perf_counter()
+        model.learn(steps, reset_num_timesteps=False)
+        rates[algo] = steps / (time.perf_counter() - start)
+        print(f"{algo:<15}{rates[algo]:>10.0f} env-steps/s", flush=True)
+    print(f"\nsecbad_ppo / ppo           = {rates['secbad_ppo'] / rates['ppo']:.2f}  (goal >= 0.35)")
+    print(f"secbad_ppo / recurrent_ppo = {rates['secbad_ppo'] / rates['recurrent_ppo']:.1f}  (goal >= 4)")
+    print(f"varibad_ppo / ppo          = {rates['varibad_ppo'] / rates['ppo']:.2f}")
+
+
+if __name__ == "__main__":
+    main()

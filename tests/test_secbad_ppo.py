@@ -1,0 +1,186 @@
+"""SeCBADPPO and VariBADPPO in Stable-Baselines3: predict, save/load, buffers, errors."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+import envs
+from sb3_secbad import ALGOS, SeCBADPPO, VariBADPPO
+from sb3_secbad.ppo import BeliefVecEnv
+
+GRID = dict(shape=(2, 3), segment_params={"mean": 20, "std": 4, "min_length": 8})
+
+
+def grid_env(n_envs=2, seed=0, **kwargs):
+    return make_vec_env(
+        "SeCBAD-GridWorld-v0", n_envs=n_envs, seed=seed, wrapper_class=envs.PreviousRewardObservation,
+        env_kwargs={**GRID, **kwargs},
+    )
+
+
+def small_model(algo=SeCBADPPO, env=None, **kwargs):
+    options = dict(n_steps=32, batch_size=64, seed=0, latent_dim=2, top_k=8, vae_batch_size=4, n_elbo=8, n_decode=8)
+    options.update(kwargs)
+    return algo("SeCBADPolicy", env if env is not None else grid_env(), **options)
+
+
+def rollout_actions(model, seed, n_steps=60, env_id="SeCBAD-GridWorld-v0", env_kwargs=GRID):
+    env = envs.PreviousRewardObservation(gym.make(env_id, **env_kwargs))
+    obs, _ = env.reset(seed=seed)
+    state, start, actions = None, True, []
+    for _ in range(n_steps):
+        action, state = model.predict(obs, state=state, episode_start=np.array([start]), deterministic=True)
+        actions.append(np.asarray(action).copy())
+        obs, _, terminated, truncated, _ = env.step(action)
+        start = terminated or truncated
+        if start:
+            obs, _ = env.reset()
+    return np.array(actions), state
+
+
+def test_registered_algorithm_names():
+    assert set(ALGOS) == {"secbad_ppo", "varibad_ppo", "oracle_ppo", "ppo", "recurrent_ppo"}
+    assert ALGOS["secbad_ppo"] is SeCBADPPO and ALGOS["varibad_ppo"] is VariBADPPO
+
+
+def test_paper_defaults():
+    model = small_model(n_steps=64)
+    assert (model.learning_rate, model.clip_range(1.0), model.ent_coef, model.vf_coef, model.max_grad_norm) == (7e-4, 0.1, 0.01, 0.5, 0.5)
+    assert model.policy.net_arch == dict(pi=[128, 128], vf=[128, 128])
+    assert model.policy.activation_fn is torch.nn.Tanh
+    assert model.segment_source == "context" and model.rollout_belief == "sample" and model.predict_belief == "map"
+    assert model.policy.estimator_kwargs["hazard"] == {"name": "clipped_normal", "mean": 20.0, "std": 4.0, "min_length": 8}
+    vae_parameters = {id(p) for p in model.policy.vae.parameters()}
+    assert not vae_parameters & {id(p) for group in model.policy.optimizer.param_groups for p in group["params"]}
+
+
+def test_learn_logs_vae_and_detection_metrics():
+    model = small_model(env=grid_env(max_episode_steps=20))
+    model.learn(192)
+    assert isinstance(model.env, BeliefVecEnv)
+    logged = model.logger.name_to_value
+    expected = {"vae/loss", "vae/kl", "vae/reward", "vae/context", "belief/f1", "belief/mean_delay",
+                "belief/false_alarms_per_100", "belief/map_accuracy", "belief/posterior_entropy"}
+    assert expected <= set(logged), expected - set(logged)
+    assert 0.0 <= logged["belief/map_accuracy"] <= 1.0
+    # VAE gradients never reach PPO's clipping
+    assert all(p.grad is None for p in model.policy.vae.parameters())
+
+
+def test_buffer_never_exceeds_its_size():
+    model = small_model(vae_buffer_size=2, env=grid_env(n_envs=2, max_episode_steps=10))
+    model.learn(200)
+    assert len(model.vae_buffer) == 2
+    episode = model.vae_buffer.episodes[-1]
+    # 10 actions: 11 states, the last without an action
+    assert episode.obs.shape == (11, 2) and episode.actions.shape == (11, 5) and episode.segment_start[0]
+    np.testing.assert_array_equal(episode.actions[:-1].sum(axis=1), 1.0)  # one-hot discrete actions
+
+
+@pytest.mark.parametrize("source", ["context", "oracle", "trajectory"])
+def test_each_segment_source_trains(source):
+    model = small_model(segment_source=source, env=grid_env(max_episode_steps=30))
+    model.learn(128)
+    assert model.env.estimator.segment_source == source
+    assert np.isfinite(model.logger.name_to_value["vae/loss"])
+    if source == "trajectory":
+        assert model.vae_buffer.episodes[-1].segmentation is not None
+
+
+def test_predict_resets_at_episode_start_and_sizes_state_from_batch():
+    model = small_model()
+    obs = {"observation": np.zeros((3, 2), np.float32), "previous_reward": np.zeros((3, 1), np.float32)}
+    actions, state = model.predict(obs)
+    assert actions.shape == (3,) and state.n_envs == 3
+    for _ in range(5):
+        actions, state = model.predict(obs, state=state, episode_start=np.zeros(3, bool))
+    assert state.estimator.map_length().tolist() == [6, 6, 6]
+    _, state = model.predict(obs, state=state, episode_start=np.array([False, True, False]))
+    assert state.estimator.map_length().tolist() == [7, 1, 7]
+    single, _ = model.predict({"observation": np.zeros(2, np.float32), "previous_reward": np.zeros(1, np.float32)})
+    assert np.asarray(single).shape == ()
+
+
+def test_predict_never_touches_the_rollout_estimator():
+    model = small_model()
+    model.learn(64)
+    hidden = model.env.estimator.hidden.clone()
+    rollout_actions(model, seed=3, n_steps=20)
+    torch.testing.assert_close(model.env.estimator.hidden, hidden)
+
+
+def test_save_load_same_actions_and_evaluate_policy(tmp_path):
+    model = small_model()
+    model.learn(128)
+    before, _ = rollout_actions(model, seed=5)
+    model.save(tmp_path / "secbad")
+    loaded = SeCBADPPO.load(tmp_path / "secbad")
+    after, _ = rollout_actions(loaded, seed=5)
+    np.testing.assert_array_equal(before, after)
+    for name, tensor in model.policy.state_dict().items():
+        torch.testing.assert_close(loaded.policy.state_dict()[name], tensor)
+    assert loaded.vae_optimizer.state_dict()["state"].keys() == model.vae_optimizer.state_dict()["state"].keys()
+    mean, std = evaluate_policy(loaded, grid_env(seed=9), n_eval_episodes=2)
+    assert np.isfinite(mean) and std >= 0
+    # a loaded model keeps learning on a new env
+    loaded.set_env(grid_env(seed=10))
+    loaded.learn(64)
+
+
+def test_save_load_continuous_actions(tmp_path):
+    env = make_vec_env("SeCBAD-CheetahVel-v0", n_envs=2, seed=0, wrapper_class=envs.PreviousRewardObservation)
+    model = small_model(env=env)
+    model.learn(64)
+    kwargs = dict(env_id="SeCBAD-CheetahVel-v0", env_kwargs={}, n_steps=30)
+    before, _ = rollout_actions(model, seed=1, **kwargs)
+    model.save(tmp_path / "cheetah")
+    after, _ = rollout_actions(SeCBADPPO.load(tmp_path / "cheetah", device="auto"), seed=1, **kwargs)
+    np.testing.assert_allclose(before, after)
+    assert np.all(np.abs(before) <= 1.0)
+
+
+def test_varibad_equals_secbad_with_one_segment_when_context_never_changes():
+    never = dict(segment_distribution="fixed", segment_params={"length": 10_000}, max_episode_steps=40)
+    secbad = small_model(SeCBADPPO, env=grid_env(**never), segment_source="oracle")
+    varibad = small_model(VariBADPPO, env=grid_env(**never))
+    varibad.policy.load_state_dict(secbad.policy.state_dict())
+    varibad.vae_optimizer.load_state_dict(secbad.vae_optimizer.state_dict())
+    secbad.learn(96)
+    for episode in secbad.vae_buffer.episodes:
+        assert episode.segment_start.sum() == 1
+        varibad.vae_buffer.add(episode)
+    varibad._vae_rng, secbad._vae_rng = np.random.default_rng(1), np.random.default_rng(1)
+    varibad._vae_generator.manual_seed(2)
+    secbad._vae_generator.manual_seed(2)
+    varibad.policy.vae.load_state_dict(secbad.policy.vae.state_dict())
+    assert varibad.train_vae() == secbad.train_vae()
+    assert varibad.segment_source == "episode"
+
+
+def test_unsupported_observation_spaces():
+    with pytest.raises(ValueError, match="expected a Dict with keys 'observation' .* and 'previous_reward'.*envs.PreviousRewardObservation"):
+        SeCBADPPO("SeCBADPolicy", make_vec_env("SeCBAD-GridWorld-v0", n_envs=1))
+    image = gym.spaces.Dict({"observation": gym.spaces.Box(0, 255, (8, 8, 3), np.uint8), "previous_reward": gym.spaces.Box(-1, 1, (1,))})
+
+    class ImageEnv(gym.Env):
+        observation_space = image
+        action_space = gym.spaces.Discrete(2)
+
+        def reset(self, *, seed=None, options=None):
+            return image.sample(), {"context": np.zeros(1, np.float32)}
+
+        def step(self, action):
+            return image.sample(), 0.0, False, False, {}
+
+    with pytest.raises(ValueError, match="images are not supported"):
+        SeCBADPPO("SeCBADPolicy", ImageEnv())
+    with pytest.raises(ValueError, match="segment_source: expected one of \\['context', 'oracle', 'trajectory'\\], got 'x'"):
+        small_model(segment_source="x")
+    with pytest.raises(ValueError, match="rollout_belief: expected one of"):
+        small_model(rollout_belief="best")
+    model = small_model()
+    with pytest.raises(ValueError, match="observation: expected a dict with keys 'observation' and 'previous_reward'"):
+        model.predict(np.zeros(2, np.float32))
