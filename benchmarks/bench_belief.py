@@ -32,12 +32,13 @@ def time_estimator(estimator: OnlineBeliefEstimator, data, warmup: int) -> float
 
 def time_plain_gru(vae: BeliefVAE, data, warmup: int) -> float:
     """One hidden state per env: embed, GRU step, heads (what a VariBAD encoder costs)."""
+    cell = torch.nn.GRUCell(vae.gru.input_size, vae.gru.hidden_size)
     hidden = vae.initial_hidden(N_ENVS)
     with torch.no_grad():
         for t, (_, action, reward, obs, _) in enumerate(data):
             if t == warmup:
                 start = time.perf_counter()
-            hidden = vae.gru(vae.embed(obs, action, reward), hidden)
+            hidden = cell(vae.embed(obs, action, reward), hidden)
             vae.mean_head(hidden), vae.logvar_head(hidden)
     return (time.perf_counter() - start) / (len(data) - warmup)
 

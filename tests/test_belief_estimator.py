@@ -25,11 +25,21 @@ def random_steps(n_steps, n_envs, seed, reset_at=None):
     return [(obs[t], actions[t], rewards[t], obs[t + 1], starts[t]) for t in range(n_steps)]
 
 
+def reference_cell(vae):
+    """torch's own GRUCell with the VAE's GRU weights (an independent implementation of the update)."""
+    cell = torch.nn.GRUCell(vae.gru.input_size, vae.gru.hidden_size)
+    with torch.no_grad():
+        for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh"):
+            getattr(cell, name).copy_(getattr(vae.gru, name + "_l0"))
+    return cell
+
+
 def reencode(vae, transitions):
     """GRU run from the initial state over a list of (obs, action, reward)."""
+    cell = reference_cell(vae)
     hidden = vae.initial_hidden(1)
     for obs, action, reward in transitions:
-        hidden = vae.gru(vae.embed(obs[None], action[None], reward[None]), hidden)
+        hidden = cell(vae.embed(obs[None], action[None], reward[None]), hidden)
     return hidden[0]
 
 

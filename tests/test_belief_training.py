@@ -180,3 +180,26 @@ def test_trained_model_detects_segment_changes(trained_vae):
     assert metrics["n_changes"] >= 40
     assert metrics["f1"] >= 0.9, metrics
     assert metrics["mean_delay"] <= 3.0, metrics
+
+
+def test_encode_segments_equals_reencoding_each_prefix():
+    torch.manual_seed(13)
+    vae = BeliefVAE(2, 1, latent_dim=2, hidden_size=8)
+    batch, starts, _ = synthetic_episodes(3, 15, seed=14, mean_length=5)
+    batch.episode_length[2] = 6
+    mean, logvar, count = encode_segments(vae, batch, starts)
+    cell = torch.nn.GRUCell(vae.gru.input_size, vae.gru.hidden_size)
+    with torch.no_grad():
+        for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh"):
+            getattr(cell, name).copy_(getattr(vae.gru, name + "_l0"))
+    for b in range(3):
+        for k in range(int(batch.episode_length[b])):
+            begin = max(i for i in range(k + 1) if starts[b, i] or i == 0)
+            rows = range(max(begin, 1), k + 1)
+            assert count[b, k] == len(rows)
+            hidden = vae.initial_hidden(1)
+            for i in rows:
+                hidden = cell(vae.embed(batch.obs[b, i][None], batch.actions[b, i - 1][None], batch.rewards[b, i - 1][None]), hidden)
+            expected_mean, expected_logvar = vae.latent_params(hidden, torch.tensor([float(len(rows))]))
+            torch.testing.assert_close(mean[b, k], expected_mean[0], atol=1e-5, rtol=0)
+            torch.testing.assert_close(logvar[b, k], expected_logvar[0], atol=1e-5, rtol=0)

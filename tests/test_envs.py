@@ -73,7 +73,7 @@ def test_segment_statistics(distribution, params):
         "SeCBAD-GridWorld-v0", max_episode_steps=n_steps, segment_distribution=distribution, segment_params=params
     )
     _, info = env.reset(seed=0)
-    lengths, previous, completed, contexts = [], info, [], [info["latent_context"]]
+    lengths, previous, completed = [], info, []
     for _ in range(n_steps - 1):
         _, _, _, _, info = env.step(env.action_space.sample())
         if info["segment_start"]:

@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import envs  # noqa: F401
+import envs  # noqa: F401  (registers the ids)
 from sb3_secbad.inference import ClippedNormalHazard, categorical_segment_posterior, episode_belief, hazard_from_spec
 
 from envs.gridworld import walk_fixed_path as walk

@@ -184,3 +184,15 @@ def test_unsupported_observation_spaces():
     model = small_model()
     with pytest.raises(ValueError, match="observation: expected a dict with keys 'observation' and 'previous_reward'"):
         model.predict(np.zeros(2, np.float32))
+
+
+def test_short_training_improves_return():
+    """A goal that never moves: the policy must learn to walk there and stay (seconds)."""
+    fixed_goal = dict(goal_cells=[(1, 2)], max_episode_steps=30)
+    model = small_model(env=grid_env(n_envs=8, **fixed_goal), batch_size=128, n_epochs=4, learning_rate=3e-3)
+    untrained, _ = evaluate_policy(model, grid_env(n_envs=4, seed=100, **fixed_goal), n_eval_episodes=20)
+    model.learn(2048)
+    trained, _ = evaluate_policy(model, grid_env(n_envs=4, seed=100, **fixed_goal), n_eval_episodes=20)
+    # the optimum is about 0.9 x 29 steps on the goal; a random walk about 0.23 per step
+    assert trained > untrained + 10.0
+    assert trained > 20.0

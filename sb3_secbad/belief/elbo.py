@@ -62,24 +62,36 @@ def episode_segmentation(batch: TrajectoryBatch) -> torch.Tensor:
 
 
 def encode_segments(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor):
-    """One GRU pass per episode, reset at segment starts.
+    """q for every prefix: the GRU over each segment's transitions from the initial state.
+
+    Segments are independent sequences once the hidden state is reset at their starts, so all the
+    segments of the batch run as one padded batch through ``nn.GRU`` (one fused call instead of a
+    Python loop over steps).
 
     :return: ``mean, logvar`` ``(B, T, latent_dim)`` of q for every prefix and ``count`` ``(B, T)``,
         the number of transitions of the prefix's segment so far (0 on the episode's first row)
     """
     n_episodes, n_steps = batch.rewards.shape
-    gru_input = vae.embed(batch.obs[:, 1:], batch.actions[:, :-1], batch.rewards[:, :-1])
-    hidden = vae.initial_hidden(n_episodes)
-    fresh = vae.initial_hidden(n_episodes)
-    hiddens = [hidden]
-    counts = [torch.zeros(n_episodes, device=hidden.device)]
-    for k in range(1, n_steps):
-        restart = segment_start[:, k].unsqueeze(1)
-        hidden = vae.gru(gru_input[:, k - 1], torch.where(restart, fresh, hidden))
-        hiddens.append(hidden)
-        counts.append(torch.where(segment_start[:, k], 1.0, counts[-1] + 1.0))
-    count = torch.stack(counts, dim=1)
-    mean, logvar = vae.latent_params(torch.stack(hiddens, dim=1), count)
+    device = batch.rewards.device
+    starts = segment_start.clone()
+    starts[:, 0] = True
+    gru_input = vae.embed(batch.obs[:, 1:], batch.actions[:, :-1], batch.rewards[:, :-1])  # row k >= 1 -> k - 1
+    rows = torch.arange(n_steps, device=device).expand(n_episodes, -1)
+    begin = torch.cummax(torch.where(starts, rows, 0), dim=1).values
+    segment = torch.cumsum(starts.long().flatten(), dim=0).reshape(n_episodes, n_steps) - 1
+    # position of row k's transition in its segment's input sequence (the first row has none)
+    position = rows - begin.clamp(min=1)
+    has_input = rows > 0
+    count = torch.where(has_input, position + 1, 0).float()
+    n_segments = int(segment.max()) + 1
+    length = int(position[has_input].max()) + 1 if n_steps > 1 else 1
+    padded = gru_input.new_zeros(n_segments, length, gru_input.shape[-1])
+    episodes = torch.arange(n_episodes, device=device).unsqueeze(1).expand(-1, n_steps)
+    padded[segment[has_input], position[has_input]] = gru_input[episodes[has_input], rows[has_input] - 1]
+    output = vae.encode_sequences(padded)
+    hidden = vae.initial_hidden(n_episodes, n_steps).clone()
+    hidden[has_input] = output[segment[has_input], position[has_input]]
+    mean, logvar = vae.latent_params(hidden, count)
     return mean, logvar, count
 
 

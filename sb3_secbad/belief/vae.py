@@ -111,7 +111,8 @@ class BeliefVAE(nn.Module):
         self.state_embed = nn.Sequential(nn.Linear(obs_dim, state_embedding), nn.ReLU())
         self.action_embed = nn.Sequential(nn.Linear(action_dim, action_embedding), nn.ReLU())
         self.reward_embed = nn.Sequential(nn.Linear(1, reward_embedding), nn.ReLU())
-        self.gru = nn.GRUCell(state_embedding + action_embedding + reward_embedding, hidden_size)
+        # one GRU layer: stepped by `advance` online, run over whole segments by `encode_sequences`
+        self.gru = nn.GRU(state_embedding + action_embedding + reward_embedding, hidden_size, batch_first=True)
         self.mean_head = nn.Linear(hidden_size, latent_dim)
         self.logvar_head = nn.Linear(hidden_size, latent_dim)
         self.state_decoder = ConditionalMLP(obs_dim + action_dim, latent_dim, obs_dim, decoder_sizes) if decode_state else None
@@ -137,13 +138,13 @@ class BeliefVAE(nn.Module):
 
         The candidates of one environment share their input, so its projection is computed once
         per environment instead of once per candidate (a third of the GRU's cost); otherwise this is
-        ``nn.GRUCell``'s update (gates r, z, n).
+        the update of ``nn.GRU`` / ``nn.GRUCell`` (gates r, z, n).
 
         :param hidden: ``(*batch, H)``
         :param gru_input: broadcastable to ``(*batch, E)``
         """
-        from_input = nn.functional.linear(gru_input, self.gru.weight_ih, self.gru.bias_ih)
-        from_hidden = nn.functional.linear(hidden, self.gru.weight_hh, self.gru.bias_hh)
+        from_input = nn.functional.linear(gru_input, self.gru.weight_ih_l0, self.gru.bias_ih_l0)
+        from_hidden = nn.functional.linear(hidden, self.gru.weight_hh_l0, self.gru.bias_hh_l0)
         size = self.hidden_size
         if torch.is_grad_enabled():
             input_r, input_z, input_n = from_input.chunk(3, dim=-1)
@@ -157,6 +158,12 @@ class BeliefVAE(nn.Module):
         reset, update = gates[..., :size], gates[..., size:]
         candidate = from_hidden[..., 2 * size :].mul_(reset).add_(from_input[..., 2 * size :]).tanh_()
         return hidden.sub(candidate).mul_(update).add_(candidate)
+
+    def encode_sequences(self, gru_input: torch.Tensor) -> torch.Tensor:
+        """Run the GRU from the initial state over padded sequences ``(N, L, E)``; returns ``(N, L, H)``
+        (outputs past a sequence's end are to be ignored: the GRU is causal)."""
+        output, _ = self.gru(gru_input)
+        return output
 
     def latent_params(self, hidden: torch.Tensor, count: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """Mean and log-variance of q(c | the ``count`` transitions encoded in ``hidden``); N(0, I) where ``count`` is 0.

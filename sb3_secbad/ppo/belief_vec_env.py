@@ -27,6 +27,9 @@ from sb3_secbad.inference import sample_segmentation, segment_detection_metrics
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
 from sb3_secbad.ppo.policies import BELIEF_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
 
+#: segmentations drawn per finished episode; the VAE update picks one at random
+_SEGMENTATION_DRAWS = 4
+
 
 class BeliefVecEnv(VecEnvWrapper):
     """Adds the rollout estimator's belief to every observation and records episodes.
@@ -57,19 +60,18 @@ class BeliefVecEnv(VecEnvWrapper):
         self.episode_buffer = episode_buffer
         self.generator = torch.Generator(device=policy.device).manual_seed(0 if seed is None else seed)
         self.estimator = policy.make_estimator(venv.num_envs, segment_source=segment_source, context_prior=context_prior)
-        self._track_posterior = segment_source == "trajectory"
-        self._posterior_width = self.estimator.filter.max_segment_length
+        # both posterior sources draw the ELBO's segmentations from the rollout's own posteriors
+        self._track_posterior = segment_source in ("context", "trajectory")
+        self._posterior_width = self.estimator.filter.max_segment_length or 1000
         self._previous_obs = torch.zeros(venv.num_envs, policy.vae.obs_dim, device=policy.device)
         self._actions = torch.zeros(venv.num_envs, policy.vae.action_dim, device=policy.device)
-        self._records: List[Dict[str, list]] = [self._empty_record() for _ in range(venv.num_envs)]
+        self._rows = np.zeros(venv.num_envs, dtype=np.int64)
+        self._record: Dict[str, np.ndarray] = {}
         self.finished_metrics: List[Dict[str, np.ndarray]] = []
         self.entropy_sum, self.entropy_count = 0.0, 0
 
-    @staticmethod
-    def _empty_record() -> Dict[str, list]:
-        return {key: [] for key in ("obs", "actions", "rewards", "contexts", "segment_start", "true_length", "map_length", "posterior")}
-
     def _reset_infos(self) -> List[dict]:
+        """The reset info of every env's current episode (kept by the base VecEnv)."""
         return list(getattr(self.venv.unwrapped, "reset_infos", [{} for _ in range(self.num_envs)]))
 
     @staticmethod
@@ -79,54 +81,68 @@ class BeliefVecEnv(VecEnvWrapper):
         return torch.as_tensor(np.stack([np.asarray(info["context"], dtype=np.float32).reshape(-1) for info in infos]))
 
     def _augment(self, obs: Dict[str, np.ndarray], mean: torch.Tensor, logvar: torch.Tensor) -> Dict[str, np.ndarray]:
-        features = self.policy.belief_features(mean, logvar).cpu().numpy()
-        return {**obs, BELIEF_KEY: features}
+        return {**obs, BELIEF_KEY: self.policy.belief_features(mean, logvar).cpu().numpy()}
 
-    def _begin_episodes(self, mask: np.ndarray, states: torch.Tensor, infos: List[dict]) -> None:
-        """Start records and restart the estimator for the masked envs, from their first observation."""
-        contexts = self._context(infos)
-        self.estimator.restart(torch.as_tensor(mask, device=self.estimator.device), context=contexts)
-        map_length = self.estimator.map_length()
-        for env in np.flatnonzero(mask):
-            record = self._records[env] = self._empty_record()
-            self._append_row(record, states[env], infos[env], int(map_length[env]), env)
-
-    def _append_row(self, record: Dict[str, list], state: torch.Tensor, info: dict, map_length: int, env: int) -> None:
-        record["obs"].append(state.cpu().numpy())
-        record["contexts"].append(np.asarray(info.get("context", np.zeros(0)), dtype=np.float32).reshape(-1))
-        record["segment_start"].append(bool(info.get("segment_start", len(record["obs"]) == 1)))
-        record["true_length"].append(int(info.get("segment_length", 0)))
-        record["map_length"].append(map_length)
+    # ------------------------------------------------------------------ episode recording
+    def _allocate(self, capacity: int, context_dim: int) -> None:
+        """Per-env arrays of the episodes in progress (grown by doubling)."""
+        n, vae = self.num_envs, self.policy.vae
+        shapes = {
+            "obs": ((vae.obs_dim,), np.float32), "actions": ((vae.action_dim,), np.float32), "rewards": ((), np.float32),
+            "contexts": ((context_dim,), np.float32), "segment_start": ((), bool), "true_length": ((), np.int64),
+            "map_length": ((), np.int64),
+        }
         if self._track_posterior:
-            record["posterior"].append(self._dense_posterior(env))
+            shapes["posterior"] = ((self._posterior_width,), np.float32)
+        old, self._record = self._record, {}
+        for key, (shape, dtype) in shapes.items():
+            self._record[key] = np.zeros((n, capacity) + shape, dtype)
+            if key in old:
+                self._record[key][:, : old[key].shape[1]] = old[key]
 
-    def _dense_posterior(self, env: int) -> np.ndarray:
-        width = self._posterior_width or 1000
-        return self.estimator.filter.dense_posterior(width)[env].cpu().numpy()
+    def _write_rows(self, mask: np.ndarray, states: torch.Tensor, infos: List[dict], contexts: Optional[torch.Tensor]) -> None:
+        """Append the step's row (state, context, true segment, estimate) for the masked envs."""
+        envs = np.flatnonzero(mask)
+        context_dim = 0 if contexts is None else contexts.shape[1]
+        if not self._record:
+            self._allocate(256, context_dim)
+        rows = self._rows[envs]
+        if rows.size and rows.max() >= self._record["obs"].shape[1]:
+            self._allocate(2 * self._record["obs"].shape[1], context_dim)
+        record = self._record
+        record["obs"][envs, rows] = states.cpu().numpy()[envs]
+        if contexts is not None:
+            record["contexts"][envs, rows] = contexts.numpy()[envs]
+        record["segment_start"][envs, rows] = [bool(infos[e].get("segment_start", rows[i] == 0)) for i, e in enumerate(envs)]
+        record["true_length"][envs, rows] = [int(infos[e].get("segment_length", 0)) for e in envs]
+        record["map_length"][envs, rows] = self.estimator.map_length().cpu().numpy()[envs]
+        if self._track_posterior:
+            record["posterior"][envs, rows] = self.estimator.filter.dense_posterior(self._posterior_width).cpu().numpy()[envs]
+        self._rows[envs] += 1
 
     def _finish_episode(self, env: int) -> None:
-        record = self._records[env]
-        steps = len(record["obs"])
-        record["actions"].append(np.zeros(self.policy.vae.action_dim, np.float32))
-        record["rewards"].append(0.0)
+        steps, record = int(self._rows[env]), self._record
         segmentation = None
         if self._track_posterior:
-            posteriors = torch.as_tensor(np.stack(record["posterior"])).unsqueeze(1)
-            segmentation = sample_segmentation(posteriors, self.estimator.filter.hazard, generator=None)[:, 0].numpy()
+            posteriors = torch.as_tensor(record["posterior"][env, :steps]).unsqueeze(1).expand(-1, _SEGMENTATION_DRAWS, -1)
+            segmentation = sample_segmentation(posteriors, self.estimator.filter.hazard, generator=self.generator).T.numpy()
+        actions = record["actions"][env, :steps].copy()
+        rewards = record["rewards"][env, :steps].copy()
+        actions[-1], rewards[-1] = 0.0, 0.0  # the last state has no action
         self.episode_buffer.add(
             EpisodeRecord(
-                obs=np.stack(record["obs"]).astype(np.float32),
-                actions=np.stack(record["actions"][:steps]).astype(np.float32),
-                rewards=np.asarray(record["rewards"][:steps], np.float32),
-                contexts=np.stack(record["contexts"]).astype(np.float32),
-                segment_start=np.asarray(record["segment_start"], bool),
+                obs=record["obs"][env, :steps].copy(), actions=actions, rewards=rewards,
+                contexts=record["contexts"][env, :steps].copy(), segment_start=record["segment_start"][env, :steps].copy(),
                 segmentation=segmentation,
             )
         )
-        if all(length > 0 for length in record["true_length"]):
+        true_length = record["true_length"][env, :steps]
+        if (true_length > 0).all():
             self.finished_metrics.append(
-                {key: np.asarray(record[key]) for key in ("segment_start", "map_length", "true_length")}
+                {"segment_start": record["segment_start"][env, :steps].copy(), "map_length": record["map_length"][env, :steps].copy(),
+                 "true_length": true_length.copy()}
             )
+        self._rows[env] = 0
 
     def pop_detection_metrics(self, tolerance: int = 5) -> Optional[Dict[str, float]]:
         """Detection metrics over the episodes finished since the last call (``None`` if none),
@@ -146,7 +162,12 @@ class BeliefVecEnv(VecEnvWrapper):
     def reset(self) -> Dict[str, np.ndarray]:
         obs = self.venv.reset()
         states = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32, device=self.policy.device)
-        self._begin_episodes(np.ones(self.num_envs, dtype=bool), states, self._reset_infos())
+        infos = self._reset_infos()
+        everyone = np.ones(self.num_envs, dtype=bool)
+        contexts = self._context(infos)
+        self.estimator.restart(torch.as_tensor(everyone, device=self.estimator.device), context=contexts)
+        self._rows[:] = 0
+        self._write_rows(everyone, states, infos, contexts)
         self._previous_obs = states
         return self._augment(obs, *self.estimator.belief(self.belief_mode, self.generator))
 
@@ -164,31 +185,34 @@ class BeliefVecEnv(VecEnvWrapper):
             if terminal is not None:
                 arrived[env] = torch.as_tensor(terminal[OBSERVATION_KEY], dtype=torch.float32)
                 previous_reward[env] = float(np.asarray(terminal[PREVIOUS_REWARD_KEY]).reshape(-1)[0])
+        contexts = self._context(infos)
         segment_start = torch.as_tensor([bool(info.get("segment_start", False)) for info in infos])
         with torch.no_grad():
             self.estimator.step(
                 self._previous_obs, self._actions, torch.as_tensor(previous_reward, device=self.policy.device), arrived,
-                context=self._context(infos), segment_start=segment_start, generator=self.generator,
+                context=contexts, segment_start=segment_start, generator=self.generator,
             )
             mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
             self.policy.belief_normalizer.update(torch.cat([mean, logvar], dim=-1))
         self.entropy_sum += float(self.estimator.posterior_entropy().sum())
         self.entropy_count += self.num_envs
-        map_length = self.estimator.map_length()
-        for env in range(self.num_envs):
-            record = self._records[env]
-            record["actions"].append(self._actions[env].cpu().numpy())
-            record["rewards"].append(float(previous_reward[env]))
-            self._append_row(record, arrived[env], infos[env], int(map_length[env]), env)
-            if dones[env]:
+        # the action and reward of the row of s_{t-1}, then the row of s_t
+        everyone = np.arange(self.num_envs)
+        self._record["actions"][everyone, self._rows - 1] = self._actions.cpu().numpy()
+        self._record["rewards"][everyone, self._rows - 1] = previous_reward
+        self._write_rows(np.ones(self.num_envs, dtype=bool), arrived, infos, contexts)
+        done_mask = np.asarray(dones, dtype=bool)
+        if done_mask.any():
+            features = self.policy.belief_features(mean, logvar).cpu().numpy()
+            for env in np.flatnonzero(done_mask):
                 terminal = infos[env].get("terminal_observation")
                 if terminal is not None:
-                    infos[env]["terminal_observation"] = {
-                        **terminal, BELIEF_KEY: self.policy.belief_features(mean[env : env + 1], logvar[env : env + 1])[0].cpu().numpy()
-                    }
+                    infos[env]["terminal_observation"] = {**terminal, BELIEF_KEY: features[env]}
                 self._finish_episode(env)
-        if dones.any():
-            self._begin_episodes(np.asarray(dones, dtype=bool), states, self._reset_infos())
+            reset_infos = self._reset_infos()
+            reset_contexts = self._context(reset_infos)
+            self.estimator.restart(torch.as_tensor(done_mask, device=self.estimator.device), context=reset_contexts)
+            self._write_rows(done_mask, states, reset_infos, reset_contexts)
             mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
         self._previous_obs = states
         return self._augment(obs, mean, logvar), rewards, dones, infos

@@ -19,7 +19,7 @@ class EpisodeRecord:
     :param rewards: ``(T,)`` rewards of those actions; last row 0
     :param contexts: ``(T, context_dim)`` ``info["context"]``
     :param segment_start: ``(T,)`` ``info["segment_start"]``
-    :param segmentation: ``(T,)`` a segmentation drawn from the rollout's posterior (or ``None``)
+    :param segmentation: ``(K, T)`` segmentations drawn from the rollout's posteriors (or ``None``)
     """
 
     obs: np.ndarray
@@ -55,8 +55,8 @@ class EpisodeBuffer:
     def sample(self, batch_size: int, rng: np.random.Generator, device: torch.device):
         """Draw ``batch_size`` episodes (without replacement when possible), padded to the longest.
 
-        :return: the :class:`~sb3_secbad.belief.TrajectoryBatch`, the true segment starts and the
-            stored segmentations (``(B, T)`` bool tensors; the latter ``None`` if not stored)
+        :return: the :class:`~sb3_secbad.belief.TrajectoryBatch`, the true segment starts and one of
+            each episode's stored segmentations (``(B, T)`` bool tensors; the latter ``None`` if not stored)
         """
         count = len(self.episodes)
         index = rng.choice(count, size=batch_size, replace=count < batch_size)
@@ -77,5 +77,8 @@ class EpisodeBuffer:
             contexts=stack("contexts"),
             episode_length=torch.as_tensor([e.length for e in chosen], device=device),
         )
-        segmentation = stack("segmentation", torch.bool) if all(e.segmentation is not None for e in chosen) else None
+        segmentation = None
+        if all(e.segmentation is not None for e in chosen):
+            draws = [e.segmentation[rng.integers(e.segmentation.shape[0])] for e in chosen]
+            segmentation = torch.as_tensor(np.stack([pad(d) for d in draws]), dtype=torch.bool, device=device)
         return batch, stack("segment_start", torch.bool), segmentation

@@ -25,10 +25,10 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_secbad.belief import episode_segmentation, segment_elbo
 from sb3_secbad.belief.estimator import BELIEF_MODES
-from sb3_secbad.inference import ConstantHazard, gaussian_filter_series, hazard_from_spec, sample_segmentation
+from sb3_secbad.inference import ConstantHazard
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
-from sb3_secbad.ppo.policies import BELIEF_KEY, WRAPPER_HINT, SeCBADPolicy, check_observation_space
+from sb3_secbad.ppo.policies import BELIEF_KEY, SeCBADPolicy, check_observation_space
 
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
 
@@ -231,21 +231,14 @@ class SeCBADPPO(PPO):
 
     # ------------------------------------------------------------------ training
     def _elbo_segmentation(self, batch, segment_start, stored) -> torch.Tensor:
+        """The segmentation of each episode for the ELBO, from the training source: the true one
+        (``oracle``), the whole episode (VariBAD), or one drawn from the rollout's posteriors
+        p(G_t | x_1:t) / p(G_t | tau_1:t) (``context`` / ``trajectory``, backward sampling)."""
         if self.segment_source == "episode":
             return episode_segmentation(batch)
-        if self.segment_source == "oracle":
+        if self.segment_source == "oracle" or stored is None:
             return segment_start
-        if self.segment_source == "trajectory" and stored is not None:
-            return stored
-        mean, std, noise = self._rollout_context_prior()
-        posteriors, _ = gaussian_filter_series(
-            batch.contexts.transpose(0, 1).double(), self.policy.estimator_kwargs["hazard"], mean, std, noise,
-            max_segment_length=self.max_segment_length,
-        )
-        starts = sample_segmentation(
-            posteriors, self.policy.estimator_kwargs["hazard"], batch.episode_length, generator=None
-        )
-        return starts.T
+        return stored
 
     def train_vae(self) -> Optional[Dict[str, float]]:
         """``vae_updates`` Adam steps on the segment ELBO; returns the mean loss terms."""

@@ -1,0 +1,119 @@
+"""Learning curves of secbad_ppo, varibad_ppo and ppo on one task, same budget, seed and PPO
+settings (prints progress, writes evaluations and a plot; asserts nothing).
+
+Each algorithm is evaluated every ``--eval-freq`` steps on ``--eval-episodes`` seeded episodes
+(SB3's EvalCallback; SeCBAD-family models evaluate with the trajectory posterior, as at test time).
+
+Usage:
+  python benchmarks/learning_curves.py train --algo secbad_ppo --steps 1000000 --out logs/curves
+  python benchmarks/learning_curves.py plot --out logs/curves
+"""
+
+import argparse
+import json
+import pathlib
+import time
+
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+
+import envs
+from sb3_secbad import ALGOS
+
+#: the PPO settings every algorithm shares (the paper's, with 8 envs x 256 steps per update)
+PPO_SETTINGS = dict(
+    learning_rate=7e-4, n_steps=256, batch_size=512, n_epochs=4, gamma=0.97, gae_lambda=0.9, clip_range=0.1,
+    ent_coef=0.01, vf_coef=0.5, max_grad_norm=0.5,
+)
+
+
+class ProgressPrinter(BaseCallback):
+    """One line every ``every`` steps: steps, steps/s, last evaluation."""
+
+    def __init__(self, every: int, evaluation: EvalCallback):
+        super().__init__()
+        self.every, self.evaluation, self.start = every, evaluation, time.time()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps % self.every < self.training_env.num_envs:
+            rate = self.num_timesteps / (time.time() - self.start)
+            print(f"{self.num_timesteps:>9} steps  {rate:7.0f} steps/s  last eval {self.evaluation.last_mean_reward:9.1f}", flush=True)
+        return True
+
+
+def make_env(algo: str, env_id: str, n_envs: int, seed: int):
+    wrapper = envs.PreviousRewardObservation if algo in ("secbad_ppo", "varibad_ppo") else None
+    if algo == "oracle_ppo":
+        wrapper = envs.OracleContextObservation
+    return make_vec_env(env_id, n_envs=n_envs, seed=seed, wrapper_class=wrapper)
+
+
+def train(args) -> None:
+    torch.set_num_threads(args.threads)
+    out = pathlib.Path(args.out) / args.algo
+    out.mkdir(parents=True, exist_ok=True)
+    env = make_env(args.algo, args.env, args.n_envs, args.seed)
+    eval_env = make_env(args.algo, args.env, 5, args.seed + 1000)
+    if args.algo in ("secbad_ppo", "varibad_ppo"):
+        model = ALGOS[args.algo]("SeCBADPolicy", env, seed=args.seed, **PPO_SETTINGS)
+    else:
+        policy_kwargs = dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=torch.nn.Tanh)
+        model = ALGOS[args.algo]("MlpPolicy", env, seed=args.seed, policy_kwargs=policy_kwargs, **PPO_SETTINGS)
+    evaluation = EvalCallback(
+        eval_env, n_eval_episodes=args.eval_episodes, eval_freq=max(args.eval_freq // args.n_envs, 1),
+        log_path=str(out), best_model_save_path=None, deterministic=True, verbose=0,
+    )
+    start = time.time()
+    model.learn(args.steps, callback=[evaluation, ProgressPrinter(50_000, evaluation)])
+    model.save(out / "final_model")
+    summary = {"algo": args.algo, "env": args.env, "steps": args.steps, "seed": args.seed, "minutes": (time.time() - start) / 60}
+    data = np.load(out / "evaluations.npz")
+    summary["final_mean_return"] = float(data["results"][-1].mean())
+    summary["best_mean_return"] = float(data["results"].mean(axis=1).max())
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary), flush=True)
+
+
+def plot(args) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    root = pathlib.Path(args.out)
+    figure, axis = plt.subplots(figsize=(7, 4))
+    for path in sorted(root.glob("*/evaluations.npz")):
+        data = np.load(path)
+        mean, std = data["results"].mean(axis=1), data["results"].std(axis=1)
+        axis.plot(data["timesteps"], mean, label=path.parent.name)
+        axis.fill_between(data["timesteps"], mean - std, mean + std, alpha=0.2)
+        print(f"{path.parent.name:<14} final {mean[-1]:9.1f}  best {mean.max():9.1f}")
+    axis.set_xlabel("environment steps")
+    axis.set_ylabel("mean evaluation return")
+    axis.set_title(args.env)
+    axis.legend()
+    figure.tight_layout()
+    figure.savefig(root / "learning_curves.png", dpi=120)
+    print(f"wrote {root / 'learning_curves.png'}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("command", choices=["train", "plot"])
+    parser.add_argument("--algo", default="secbad_ppo", choices=sorted(ALGOS))
+    parser.add_argument("--env", default="SeCBAD-CheetahDir-v0")
+    parser.add_argument("--steps", type=int, default=1_000_000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--n-envs", type=int, default=8)
+    parser.add_argument("--eval-freq", type=int, default=50_000)
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", default="logs/curves")
+    args = parser.parse_args()
+    train(args) if args.command == "train" else plot(args)
+
+
+if __name__ == "__main__":
+    main()
