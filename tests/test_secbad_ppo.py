@@ -158,6 +158,9 @@ def test_varibad_equals_secbad_with_one_segment_when_context_never_changes():
     varibad.policy.vae.load_state_dict(secbad.policy.vae.state_dict())
     assert varibad.train_vae() == secbad.train_vae()
     assert varibad.segment_source == "episode"
+    # VariBAD also acts with one segment per episode
+    _, state = varibad.predict({"observation": np.zeros((1, 2), np.float32), "previous_reward": np.zeros((1, 1), np.float32)})
+    assert state.estimator.segment_source == "episode"
 
 
 def test_unsupported_observation_spaces():

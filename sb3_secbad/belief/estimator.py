@@ -223,8 +223,8 @@ class OnlineBeliefEstimator:
         :param mode: ``"map"``, ``"sample"`` or ``"mixture"`` (see the module docstring)
         :param generator: torch generator for ``"sample"``
         """
-        mean, logvar = self.slot_params()
         if mode == "mixture":
+            mean, logvar = self.slot_params()
             weights = self.filter.posterior.unsqueeze(-1)
             mixture_mean = (weights * mean).sum(dim=1)
             second_moment = (weights * (logvar.exp() + mean**2)).sum(dim=1)
@@ -237,7 +237,9 @@ class OnlineBeliefEstimator:
         else:
             raise ValueError(f"mode: expected one of {list(BELIEF_MODES)}, got {mode!r}")
         rows = torch.arange(self.n_envs, device=self.device)
-        return mean[rows, slot], logvar[rows, slot]
+        # the heads run on the chosen slot only
+        with torch.no_grad():
+            return self.vae.latent_params(self.hidden[rows, slot], self.count[rows, slot])
 
     def map_length(self) -> torch.Tensor:
         """``(n_envs,)`` G*_t."""

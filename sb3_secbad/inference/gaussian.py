@@ -55,6 +55,8 @@ class GaussianSegmentModel:
         shape = (segment_filter.n_envs, segment_filter.capacity)
         self.count = torch.zeros(shape, **options)
         self.total = torch.zeros(shape + (self.dim,), **options)
+        # candidate statistics built by log_predictive, reused by the update that follows it
+        self._candidates_cache: Optional[Tuple[torch.Tensor, torch.Tensor]] = None
 
     def _candidates(self) -> Tuple[torch.Tensor, torch.Tensor]:
         """Statistics of the ``C + 1`` candidates before the newest point: fresh segment, then slots."""
@@ -68,7 +70,7 @@ class GaussianSegmentModel:
         :param x: ``(n_envs, dim)`` newest observation
         :return: ``(n_envs, C + 1)``
         """
-        count, total = self._candidates()
+        count, total = self._candidates_cache = self._candidates()
         precision = 1.0 / self.prior_var + count.unsqueeze(-1) / self.noise_var
         mean = (self.prior_mean / self.prior_var + total / self.noise_var) / precision
         variance = 1.0 / precision + self.noise_var
@@ -81,7 +83,8 @@ class GaussianSegmentModel:
         :param x: ``(n_envs, dim)`` the observation just scored
         :param keep_index: what :meth:`SegmentLengthFilter.step` returned
         """
-        count, total = self._candidates()
+        count, total = self._candidates_cache if self._candidates_cache is not None else self._candidates()
+        self._candidates_cache = None
         self.count = torch.gather(count + 1.0, 1, keep_index)
         self.total = torch.gather(total + x.unsqueeze(1), 1, keep_index.unsqueeze(-1).expand(-1, -1, self.dim))
 

@@ -136,6 +136,7 @@ class SeCBADPolicy(ActorCriticPolicy):
     :param context_dim: size of ``info["context"]`` (for the context decoder)
     :param estimator_kwargs: ``hazard``, ``max_segment_length``, ``top_k``, ``n_samples`` of the estimators
     :param predict_belief: belief mode in :meth:`predict` (``"map"`` or ``"mixture"``)
+    :param predict_source: segmentation in :meth:`predict`: ``"trajectory"`` (SeCBAD) or ``"episode"`` (VariBAD)
     :param kwargs: the rest goes to ``ActorCriticPolicy``
     """
 
@@ -148,6 +149,7 @@ class SeCBADPolicy(ActorCriticPolicy):
         context_dim: int = 0,
         estimator_kwargs: Optional[Dict[str, Any]] = None,
         predict_belief: str = "map",
+        predict_source: str = "trajectory",
         net_arch=None,
         activation_fn: Type[nn.Module] = nn.Tanh,
         features_extractor_class: Type[BaseFeaturesExtractor] = BeliefFeaturesExtractor,
@@ -158,6 +160,8 @@ class SeCBADPolicy(ActorCriticPolicy):
             raise ValueError(f"observation_space: expected the '{BELIEF_KEY}' key the algorithm adds, got {observation_space!r}")
         if predict_belief not in ("map", "mixture", "sample"):
             raise ValueError(f"predict_belief: expected 'map', 'mixture' or 'sample', got {predict_belief!r}")
+        if predict_source not in ("trajectory", "episode"):
+            raise ValueError(f"predict_source: expected 'trajectory' or 'episode', got {predict_source!r}")
         if net_arch is None:
             net_arch = dict(pi=[128, 128], vf=[128, 128])
         super().__init__(
@@ -168,6 +172,7 @@ class SeCBADPolicy(ActorCriticPolicy):
         self.context_dim = context_dim
         self.estimator_kwargs = dict(estimator_kwargs or {})
         self.predict_belief = predict_belief
+        self.predict_source = predict_source
         # built after the actor-critic, so PPO's optimizer does not hold the VAE's parameters
         self.vae = BeliefVAE(
             observation_space[OBSERVATION_KEY].shape[0], action_feature_dim(action_space), context_dim=context_dim, **self.vae_kwargs
@@ -178,7 +183,7 @@ class SeCBADPolicy(ActorCriticPolicy):
         data = super()._get_constructor_parameters()
         data.update(
             vae_kwargs=self.vae_kwargs, context_dim=self.context_dim,
-            estimator_kwargs=self.estimator_kwargs, predict_belief=self.predict_belief,
+            estimator_kwargs=self.estimator_kwargs, predict_belief=self.predict_belief, predict_source=self.predict_source,
         )
         return data
 
@@ -222,7 +227,7 @@ class SeCBADPolicy(ActorCriticPolicy):
         rewards = np.asarray(observation[PREVIOUS_REWARD_KEY], dtype=np.float32).reshape(n_envs)
         if state is None or state.n_envs != n_envs:
             state = BeliefState(
-                self.make_estimator(n_envs, segment_source="trajectory"),
+                self.make_estimator(n_envs, segment_source=self.predict_source),
                 torch.zeros(n_envs, self.vae.obs_dim, device=self.device),
                 torch.zeros(n_envs, self.vae.action_dim, device=self.device),
                 torch.Generator(device=self.device).manual_seed(0),

@@ -184,6 +184,7 @@ class SeCBADPPO(PPO):
         self.policy_kwargs = {
             **self.policy_kwargs, "vae_kwargs": vae_kwargs, "context_dim": self._context_dim(),
             "estimator_kwargs": estimator_kwargs, "predict_belief": self.predict_belief,
+            "predict_source": "episode" if self.segment_source == "episode" else "trajectory",
         }
         # PPO builds its policy and rollout buffer on the belief-augmented space
         self.observation_space = self.policy_observation_space

@@ -1,0 +1,228 @@
+"""Evaluate saved agents on seeded episodes: returns, segment detection, a case-study plot, a video.
+
+    python evaluate.py --model secbad_ppo:logs/secbad_ppo/SeCBAD-CheetahDir-v0_1/SeCBAD-CheetahDir-v0.zip \\
+                       --model ppo:logs/ppo/SeCBAD-CheetahDir-v0_1/SeCBAD-CheetahDir-v0.zip \\
+                       --env SeCBAD-CheetahDir-v0 --n-episodes 10 --json results.json --plot case.png
+    python evaluate.py -f logs --algo secbad_ppo --env SeCBAD-CheetahDir-v0 --exp-id 1 --load-best
+
+Every model runs the same seeded episodes (episode ``i`` is reset with ``seed + i``). The table has
+the return (mean, std) and, for SeCBAD-family models, segment detection against the true segments:
+F1 (tolerance ``--tolerance`` steps), mean delay, false alarms per 100 steps, accuracy of G*_t, all
+from the trajectory posterior the model acts on.
+"""
+
+import argparse
+import json
+import pathlib
+import sys
+from typing import Any, Dict, List, Optional, Tuple
+
+import gymnasium as gym
+import numpy as np
+
+import envs
+from sb3_secbad import ALGOS
+from sb3_secbad.inference import segment_detection_metrics
+from sb3_secbad.ppo import SeCBADPolicy
+
+SECBAD_FAMILY = ("secbad_ppo", "varibad_ppo")
+
+
+def find_zoo_model(folder: str, algo: str, env_id: str, exp_id: int, load_best: bool, load_checkpoint: Optional[int]) -> pathlib.Path:
+    """The model file of an rl-zoo3 log folder ``folder/algo/env_id_exp_id`` (``exp_id`` 0: the latest)."""
+    root = pathlib.Path(folder) / algo
+    if exp_id == 0:
+        runs = sorted(root.glob(f"{env_id}_*"), key=lambda p: int(p.name.rsplit("_", 1)[1]))
+        if not runs:
+            raise SystemExit(f"-f/--algo/--env: no run of {algo} on {env_id} under {root}")
+        run = runs[-1]
+    else:
+        run = root / f"{env_id}_{exp_id}"
+    if load_checkpoint is not None:
+        path = run / f"rl_model_{load_checkpoint}_steps.zip"
+    elif load_best:
+        path = run / "best_model.zip"
+    else:
+        path = run / f"{env_id}.zip"
+    if not path.exists():
+        raise SystemExit(f"model file not found: {path}")
+    return path
+
+
+def make_env(algo: str, env_id: str, render: bool = False) -> gym.Env:
+    """The env with the wrapper the algorithm was trained with."""
+    env = gym.make(env_id, render_mode="rgb_array" if render else None)
+    if algo in SECBAD_FAMILY:
+        env = envs.PreviousRewardObservation(env)
+    elif algo == "oracle_ppo":
+        env = envs.OracleContextObservation(env)
+    return env
+
+
+def behaviour(info: Dict[str, Any], env: gym.Env) -> float:
+    """What the agent does that the context is about: the forward velocity (cheetah direction and
+    velocity tasks), the x position (goal task), the heading of the velocity (ant direction), the
+    speed (ant velocity), the agent's cell (grid world)."""
+    task = type(env.unwrapped).__name__
+    if task == "GridWorldEnv":
+        cell = env.unwrapped._cell
+        return float(cell[0] * env.unwrapped.shape[1] + cell[1])
+    if task == "CheetahGoalEnv":
+        return float(info["x_position"])
+    if task == "AntDirEnv":
+        return float(np.arctan2(info["y_velocity"], info["x_velocity"]) % (2 * np.pi))
+    if task == "AntVelEnv":
+        return float(np.hypot(info["x_velocity"], info["y_velocity"]))
+    return float(info.get("x_velocity", np.nan))
+
+
+def run_episode(model, algo: str, env: gym.Env, seed: int, deterministic: bool, frames: Optional[list] = None) -> Dict[str, np.ndarray]:
+    """One seeded episode; per-step arrays of the rewards, the truth and the model's estimates."""
+    obs, info = env.reset(seed=seed)
+    state, start = None, True
+    trace: Dict[str, list] = {k: [] for k in ("reward", "segment_start", "true_length", "latent", "behaviour", "map_length", "belief")}
+    done = False
+    while not done:
+        action, state = model.predict(obs, state=state, episode_start=np.array([start]), deterministic=deterministic)
+        if isinstance(model.policy, SeCBADPolicy):
+            trace["map_length"].append(int(state.estimator.map_length()[0]))
+            trace["belief"].append(state.estimator.belief("map")[0][0].cpu().numpy())
+        trace["segment_start"].append(bool(info.get("segment_start", False)))
+        trace["true_length"].append(int(info.get("segment_length", 0)))
+        if "goal_index" in info:  # grid world: the goal cell vs the agent's cell
+            trace["latent"].append(np.array([info["goal_index"]], dtype=np.float64))
+        else:
+            trace["latent"].append(np.asarray(info.get("latent_context", [np.nan]), dtype=np.float64))
+        if frames is not None:
+            frames.append(env.render())
+        obs, reward, terminated, truncated, info = env.step(action)
+        trace["reward"].append(float(reward))
+        trace["behaviour"].append(behaviour(info, env))
+        start, done = False, terminated or truncated
+    return {k: np.asarray(v) for k, v in trace.items()}
+
+
+def evaluate_model(model, algo: str, env_id: str, n_episodes: int, seed: int, deterministic: bool, tolerance: int):
+    env = make_env(algo, env_id)
+    episodes = [run_episode(model, algo, env, seed + i, deterministic) for i in range(n_episodes)]
+    returns = np.array([e["reward"].sum() for e in episodes])
+    result: Dict[str, Any] = {"return_mean": float(returns.mean()), "return_std": float(returns.std()), "returns": returns.tolist()}
+    if isinstance(model.policy, SeCBADPolicy):
+        totals: Dict[str, List[float]] = {}
+        for episode in episodes:
+            metrics = segment_detection_metrics(episode["segment_start"], episode["map_length"], episode["true_length"], tolerance)
+            for key, value in metrics.items():
+                totals.setdefault(key, []).append(value)
+        result.update({key: float(np.nanmean(values)) for key, values in totals.items() if key not in ("n_changes", "n_detections")})
+    return result, episodes
+
+
+def case_study_plot(path: str, traces: Dict[str, Dict[str, np.ndarray]]) -> None:
+    """The paper's case-study figure for one episode: context vs behaviour, belief, G*_t."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    first = next(iter(traces.values()))
+    axes[0].plot(first["latent"][:, 0], color="k", lw=2, label="true context")
+    for name, trace in traces.items():
+        axes[0].plot(trace["behaviour"], lw=1, label=f"{name}: behaviour")
+        if trace["belief"].size:
+            for dim in range(trace["belief"].shape[1]):
+                axes[1].plot(trace["belief"][:, dim], lw=1, label=f"{name}: belief mean {dim}")
+            axes[2].plot(trace["map_length"], "--", lw=1, label=f"{name}: $G^*_t$")
+    axes[2].plot(first["true_length"], color="k", lw=1, label="true $G_t$")
+    axes[0].set_ylabel("context / behaviour")
+    axes[1].set_ylabel("belief mean")
+    axes[2].set_ylabel("segment length")
+    axes[2].set_xlabel("step t")
+    for axis in axes:
+        axis.legend(fontsize=7, loc="upper left")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+
+
+def write_video(path: str, model, algo: str, env_id: str, seed: int, deterministic: bool) -> None:
+    try:
+        env = make_env(algo, env_id, render=True)
+        frames: list = []
+        run_episode(model, algo, env, seed, deterministic, frames)
+    except Exception as error:  # MuJoCo raises different errors per missing GL backend
+        raise SystemExit(
+            f"--video: rendering failed ({type(error).__name__}: {error}). MuJoCo needs an offscreen GL "
+            "backend: set MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (install libosmesa6)."
+        ) from error
+    import imageio
+
+    imageio.mimsave(path, frames, fps=env.metadata.get("render_fps", 20))
+
+
+def parse_models(args) -> List[Tuple[str, pathlib.Path]]:
+    models = []
+    for item in args.model or []:
+        if ":" not in item:
+            raise SystemExit(f"--model: expected ALGO:PATH with ALGO in {sorted(ALGOS)}, got {item!r}")
+        algo, path = item.split(":", 1)
+        models.append((algo, pathlib.Path(path)))
+    if args.folder:
+        if not args.algo:
+            raise SystemExit("-f/--folder needs --algo")
+        models.append((args.algo, find_zoo_model(args.folder, args.algo, args.env, args.exp_id, args.load_best, args.load_checkpoint)))
+    if not models:
+        raise SystemExit("give --model ALGO:PATH (repeatable) or -f FOLDER --algo ALGO --env ENV")
+    for algo, path in models:
+        if algo == "gcc":
+            raise SystemExit("--algo gcc: the RTC environment and its GCC baseline are not part of this release yet")
+        if algo not in ALGOS:
+            raise SystemExit(f"--model/--algo: expected one of {sorted(ALGOS)}, got {algo!r}")
+    return models
+
+
+def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", action="append", help="ALGO:PATH of a saved model (repeat to compare)")
+    parser.add_argument("-f", "--folder", help="rl-zoo3 log folder")
+    parser.add_argument("--algo", help="algorithm of the zoo run")
+    parser.add_argument("--env", required=True, help="environment id")
+    parser.add_argument("--exp-id", type=int, default=0, help="zoo run id (0: the latest)")
+    parser.add_argument("--load-best", action="store_true", help="the zoo run's best_model.zip")
+    parser.add_argument("--load-checkpoint", type=int, help="the zoo run's checkpoint at this many steps")
+    parser.add_argument("--n-episodes", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--deterministic", action="store_true", help="the mode of each action distribution")
+    parser.add_argument("--tolerance", type=int, default=5, help="detection tolerance (steps)")
+    parser.add_argument("--json", help="write the results as JSON here")
+    parser.add_argument("--plot", help="write the case-study figure of the first episode here (PNG)")
+    parser.add_argument("--video", help="write a video of the first episode of the first model here (MP4/GIF)")
+    args = parser.parse_args(argv)
+    if args.env not in envs.ENV_IDS:
+        raise SystemExit(f"--env: expected one of {sorted(envs.ENV_IDS)}, got {args.env!r}")
+
+    results, first_traces = {}, {}
+    for algo, path in parse_models(args):
+        model = ALGOS[algo].load(path, device="cpu")
+        name = f"{algo}:{path.stem}" if sum(a == algo for a, _ in parse_models(args)) > 1 else algo
+        results[name], episodes = evaluate_model(model, algo, args.env, args.n_episodes, args.seed, args.deterministic, args.tolerance)
+        first_traces[name] = episodes[0]
+        if args.video and len(results) == 1:
+            write_video(args.video, model, algo, args.env, args.seed, args.deterministic)
+
+    columns = ["return_mean", "return_std", "f1", "mean_delay", "false_alarms_per_100", "map_accuracy"]
+    headers = ["return", "std", "F1", "delay", "FA/100", "G* acc"]
+    print(f"{args.env}, {args.n_episodes} episodes, seeds {args.seed}..{args.seed + args.n_episodes - 1}")
+    print(f"{'model':<28}" + "".join(f"{h:>10}" for h in headers))
+    for name, result in results.items():
+        cells = [f"{result[c]:>10.2f}" if c in result else f"{'-':>10}" for c in columns]
+        print(f"{name:<28}" + "".join(cells))
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps({"env": args.env, "seed": args.seed, "results": results}, indent=2))
+    if args.plot:
+        case_study_plot(args.plot, first_traces)
+        print(f"wrote {args.plot}")
+    return results
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

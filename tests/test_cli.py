@@ -1,0 +1,102 @@
+"""train.py and evaluate.py end to end on small budgets."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+import envs
+from train import zoo_arguments
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+ALGOS = ["secbad_ppo", "varibad_ppo", "oracle_ppo", "ppo", "recurrent_ppo"]
+SMALL = ["-params", "n_envs:2", "n_steps:64", "batch_size:64"]
+
+
+def run(*arguments, cwd):
+    result = subprocess.run([sys.executable, *map(str, arguments)], cwd=cwd, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return result.stdout
+
+
+def test_every_config_has_every_env():
+    for algo in ALGOS:
+        config = yaml.load((ROOT / "zoo_configs" / f"{algo}.yml").read_text(), Loader=yaml.UnsafeLoader)
+        assert set(envs.ENV_IDS) <= set(config), (algo, set(envs.ENV_IDS) - set(config))
+        for env_id in envs.ENV_IDS:
+            assert config[env_id]["n_timesteps"] > 0
+            if algo in ("secbad_ppo", "varibad_ppo"):
+                assert config[env_id]["env_wrapper"] == "envs.PreviousRewardObservation"
+            if algo == "oracle_ppo":
+                assert config[env_id]["env_wrapper"] == "envs.OracleContextObservation"
+
+
+def test_default_arguments():
+    arguments = zoo_arguments(["--algo", "secbad_ppo", "--env", "SeCBAD-AntDir-v0"])
+    assert arguments[-4:] == ["--conf-file", str(ROOT / "zoo_configs" / "secbad_ppo.yml"), "--gym-packages", "envs"]
+    assert zoo_arguments(["--algo", "ppo", "--conf-file", "x.yml", "--gym-packages", "envs"]).count("--conf-file") == 1
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    logs = tmp_path_factory.mktemp("logs")
+    for algo in ALGOS:
+        run(ROOT / "train.py", "--algo", algo, "--env", "SeCBAD-GridWorld-v0", "-n", "256", "-f", logs, "--seed", "1",
+            "--eval-freq", "-1", "--save-freq", "128", *SMALL, cwd=logs)
+    return logs
+
+
+def test_train_writes_zoo_layout(trained):
+    for algo in ALGOS:
+        run_dir = trained / algo / "SeCBAD-GridWorld-v0_1"
+        assert (run_dir / "SeCBAD-GridWorld-v0.zip").exists(), algo
+        assert (run_dir / "SeCBAD-GridWorld-v0" / "config.yml").exists()
+        assert list(run_dir.glob("rl_model_*_steps.zip")), algo
+
+
+def test_evaluate_compares_models_on_the_same_seeds(trained, tmp_path):
+    models = [f"--model={algo}:{trained / algo / 'SeCBAD-GridWorld-v0_1' / 'SeCBAD-GridWorld-v0.zip'}" for algo in ("secbad_ppo", "varibad_ppo", "ppo")]
+    output = run(ROOT / "evaluate.py", *models, "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "2", "--seed", "3",
+                 "--json", tmp_path / "r.json", "--plot", tmp_path / "case.png", cwd=tmp_path)
+    results = json.loads((tmp_path / "r.json").read_text())["results"]
+    assert set(results) == {"secbad_ppo", "varibad_ppo", "ppo"}
+    assert {"f1", "mean_delay", "false_alarms_per_100", "map_accuracy"} <= set(results["secbad_ppo"])
+    assert "f1" not in results["ppo"] and len(results["ppo"]["returns"]) == 2
+    assert (tmp_path / "case.png").stat().st_size > 10_000
+    assert "G* acc" in output
+
+
+def test_evaluate_zoo_layout_best_and_checkpoint(trained, tmp_path):
+    run(ROOT / "evaluate.py", "-f", trained, "--algo", "recurrent_ppo", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "1", cwd=tmp_path)
+    checkpoint = sorted((trained / "oracle_ppo" / "SeCBAD-GridWorld-v0_1").glob("rl_model_*_steps.zip"))[0]
+    steps = checkpoint.stem.split("_")[2]
+    run(ROOT / "evaluate.py", "-f", trained, "--algo", "oracle_ppo", "--env", "SeCBAD-GridWorld-v0", "--exp-id", "1",
+        "--load-checkpoint", steps, "--n-episodes", "1", cwd=tmp_path)
+
+
+def test_continue_training_from_a_trained_agent(trained):
+    agent = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
+    run(ROOT / "train.py", "--algo", "secbad_ppo", "--env", "SeCBAD-GridWorld-v0", "-n", "128", "-f", trained, "-i", agent,
+        "--eval-freq", "-1", *SMALL, cwd=trained)
+    assert (trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_2" / "SeCBAD-GridWorld-v0.zip").exists()
+
+
+def test_optuna_study_in_shared_storage(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    for _ in range(2):  # two "machines" add trials to one study
+        run(ROOT / "train.py", "--algo", "secbad_ppo", "--env", "SeCBAD-GridWorld-v0", "-n", "256", "-f", tmp_path, "-optimize",
+            "--n-trials", "1", "--n-jobs", "1", "--n-evaluations", "1", "--eval-episodes", "1", "--storage", storage,
+            "--study-name", "shared", "--sampler", "random", "--pruner", "none", *SMALL, cwd=tmp_path)
+    import optuna
+
+    assert len(optuna.load_study(study_name="shared", storage=storage).trials) == 2
+
+
+def test_clear_errors(tmp_path):
+    result = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), "--env", "SeCBAD-GridWorld-v0"], capture_output=True, text=True)
+    assert result.returncode != 0 and "give --model ALGO:PATH" in result.stderr
+    result = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), "--env", "Nope-v0", "--model", "ppo:x"], capture_output=True, text=True)
+    assert "--env: expected one of" in result.stderr

@@ -1,0 +1,56 @@
+"""Train SeCBAD and its baselines with rl-zoo3 (every rl-zoo3 option works).
+
+    python train.py --algo secbad_ppo --env SeCBAD-AntDir-v0
+    python train.py --algo ppo --env SeCBAD-CheetahDir-v0 -n 200000 --seed 1 -P
+
+Registers ``secbad_ppo``, ``varibad_ppo``, ``oracle_ppo`` (and rl-zoo3's own ``ppo``,
+``recurrent_ppo``...) and the ``envs`` environments, adds our Optuna sampler, then runs
+``rl_zoo3.train.train()``. Defaults added unless given: ``--conf-file zoo_configs/<algo>.yml`` and
+``--gym-packages envs``. ``python -m rl_zoo3.train`` cannot do this: it parses its arguments before
+any of our code is imported.
+"""
+
+import pathlib
+import sys
+from typing import List
+
+CONFIGS = pathlib.Path(__file__).resolve().parent / "zoo_configs"
+
+
+def zoo_arguments(argv: List[str]) -> List[str]:
+    """``argv`` with our defaults for ``--conf-file`` and ``--gym-packages`` when absent."""
+    arguments = list(argv)
+    algo = "ppo"
+    for flag in ("--algo",):
+        if flag in arguments and arguments.index(flag) + 1 < len(arguments):
+            algo = arguments[arguments.index(flag) + 1]
+    if not {"-conf", "--conf-file"} & set(arguments) and (CONFIGS / f"{algo}.yml").exists():
+        arguments += ["--conf-file", str(CONFIGS / f"{algo}.yml")]
+    if "--gym-packages" not in arguments:
+        arguments += ["--gym-packages", "envs"]
+    return arguments
+
+
+def register() -> None:
+    """Make rl-zoo3 know our algorithms and Optuna sampler."""
+    from rl_zoo3 import hyperparams_opt
+    from rl_zoo3.utils import ALGOS as ZOO_ALGOS
+
+    import envs  # noqa: F401  (registers the environment ids)
+    from sb3_secbad import ALGOS
+    from sb3_secbad.tuning import SAMPLERS
+
+    ZOO_ALGOS.update(ALGOS)
+    hyperparams_opt.HYPERPARAMS_SAMPLER.update(SAMPLERS)
+
+
+def main() -> None:
+    register()
+    from rl_zoo3.train import train
+
+    sys.argv = [sys.argv[0]] + zoo_arguments(sys.argv[1:])
+    train()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,102 @@
+# sb3-contrib RecurrentPPO (LSTM policy), the same PPO settings; about 5x slower than secbad_ppo.
+# SeCBAD-AntDir-v0: budget 3e+05 steps, about 12 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
+SeCBAD-AntDir-v0:
+  n_timesteps: !!float 3e5
+  policy: MlpLstmPolicy
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-AntVel-v0: budget 3e+05 steps, about 12 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
+SeCBAD-AntVel-v0:
+  n_timesteps: !!float 3e5
+  policy: MlpLstmPolicy
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-CheetahDir-v0: budget 3e+05 steps, about 9 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+SeCBAD-CheetahDir-v0:
+  n_timesteps: !!float 3e5
+  policy: MlpLstmPolicy
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-CheetahVel-v0: budget 3e+05 steps, about 9 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+SeCBAD-CheetahVel-v0:
+  n_timesteps: !!float 3e5
+  policy: MlpLstmPolicy
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-CheetahGoal-v0: budget 3e+05 steps, about 9 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+SeCBAD-CheetahGoal-v0:
+  n_timesteps: !!float 3e5
+  policy: MlpLstmPolicy
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-GridWorld-v0: budget 2e+05 steps, about 6 min on a 2-core CPU; the paper's grid world uses exact beliefs, not a learned VAE.
+SeCBAD-GridWorld-v0:
+  n_timesteps: !!float 2e5
+  policy: MlpLstmPolicy
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5

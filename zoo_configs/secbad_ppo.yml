@@ -1,0 +1,137 @@
+# SeCBAD-PPO (paper §3): PPO settings of the paper (lr 7e-4, clip 0.1, entropy 0.01, value 0.5,
+# grad norm 0.5, gamma 0.97, GAE 0.9; 4 epochs instead of 2 to learn faster on small budgets),
+# belief from the exact context posterior p(G_t | x_1:t) during training (segment_source: context),
+# the trajectory posterior at evaluation. The state decoder is off (decode_state: false): the
+# authors' config turns it off and the identity-covariance transition term of a 27-d Ant state
+# swamps the reward term. top_k 32 keeps the per-step cost flat (dense 200 candidates is 3x slower).
+# SeCBAD-AntDir-v0: budget 1e+06 steps, about 15 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
+SeCBAD-AntDir-v0:
+  n_timesteps: !!float 1e6
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  latent_dim: 10
+  segment_source: context
+  top_k: 32
+  max_segment_length: 200
+  hazard: env
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-AntVel-v0: budget 1e+06 steps, about 15 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
+SeCBAD-AntVel-v0:
+  n_timesteps: !!float 1e6
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  latent_dim: 10
+  segment_source: context
+  top_k: 32
+  max_segment_length: 200
+  hazard: env
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-CheetahDir-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+SeCBAD-CheetahDir-v0:
+  n_timesteps: !!float 1e6
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  latent_dim: 5
+  segment_source: context
+  top_k: 32
+  max_segment_length: 200
+  hazard: env
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-CheetahVel-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+SeCBAD-CheetahVel-v0:
+  n_timesteps: !!float 1e6
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  latent_dim: 5
+  segment_source: context
+  top_k: 32
+  max_segment_length: 200
+  hazard: env
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-CheetahGoal-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+SeCBAD-CheetahGoal-v0:
+  n_timesteps: !!float 1e6
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  latent_dim: 5
+  segment_source: context
+  top_k: 32
+  max_segment_length: 200
+  hazard: env
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-GridWorld-v0: budget 5e+05 steps, about 4 min on a 2-core CPU; the paper's grid world uses exact beliefs, not a learned VAE.
+SeCBAD-GridWorld-v0:
+  n_timesteps: !!float 5e5
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  latent_dim: 5
+  segment_source: context
+  top_k: 32
+  max_segment_length: 200
+  hazard: env
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
