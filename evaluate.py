@@ -159,6 +159,23 @@ def write_video(path: str, model, algo: str, env_id: str, seed: int, determinist
     imageio.mimsave(path, frames, fps=env.metadata.get("render_fps", 20))
 
 
+def load_model(algo: str, path: pathlib.Path, env_id: str):
+    """Load a saved model and check that it was trained on ``env_id``'s spaces (one-line errors)."""
+    if not path.exists():
+        raise SystemExit(f"model file not found: {path}")
+    try:
+        model = ALGOS[algo].load(path, device="cpu")
+    except Exception as error:  # a corrupt zip raises zipfile, pickle or torch errors
+        raise SystemExit(f"cannot load {path} as {algo}: {type(error).__name__}: {error}") from None
+    env = make_env(algo, env_id)
+    if model.observation_space != env.observation_space or model.action_space != env.action_space:
+        raise SystemExit(
+            f"{path} was trained on other spaces than {env_id} with the {algo} wrapper: "
+            f"model {model.observation_space} / {model.action_space}, env {env.observation_space} / {env.action_space}"
+        )
+    return model
+
+
 def parse_models(args) -> List[Tuple[str, pathlib.Path]]:
     models = []
     for item in args.model or []:
@@ -197,12 +214,16 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--plot", help="write the case-study figure of the first episode here (PNG)")
     parser.add_argument("--video", help="write a video of the first episode of the first model here (MP4/GIF)")
     args = parser.parse_args(argv)
+    for option in ("json", "plot", "video"):
+        target = getattr(args, option)
+        if target and not pathlib.Path(target).resolve().parent.is_dir():
+            raise SystemExit(f"--{option}: folder of {target} does not exist")
     if args.env not in envs.ENV_IDS:
         raise SystemExit(f"--env: expected one of {sorted(envs.ENV_IDS)}, got {args.env!r}")
 
     results, first_traces = {}, {}
     for algo, path in parse_models(args):
-        model = ALGOS[algo].load(path, device="cpu")
+        model = load_model(algo, path, args.env)
         name = f"{algo}:{path.stem}" if sum(a == algo for a, _ in parse_models(args)) > 1 else algo
         results[name], episodes = evaluate_model(model, algo, args.env, args.n_episodes, args.seed, args.deterministic, args.tolerance)
         first_traces[name] = episodes[0]

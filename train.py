@@ -17,14 +17,15 @@ from typing import List
 CONFIGS = pathlib.Path(__file__).resolve().parent / "zoo_configs"
 
 
-def zoo_arguments(argv: List[str]) -> List[str]:
-    """``argv`` with our defaults for ``--conf-file`` and ``--gym-packages`` when absent."""
+def zoo_arguments(argv: List[str], with_config: bool = True) -> List[str]:
+    """``argv`` with our defaults for ``--conf-file`` (unless ``with_config`` is False) and
+    ``--gym-packages`` when absent."""
     arguments = list(argv)
     algo = "ppo"
     for flag in ("--algo",):
         if flag in arguments and arguments.index(flag) + 1 < len(arguments):
             algo = arguments[arguments.index(flag) + 1]
-    if not {"-conf", "--conf-file"} & set(arguments) and (CONFIGS / f"{algo}.yml").exists():
+    if with_config and not {"-conf", "--conf-file"} & set(arguments) and (CONFIGS / f"{algo}.yml").exists():
         arguments += ["--conf-file", str(CONFIGS / f"{algo}.yml")]
     if "--gym-packages" not in arguments:
         arguments += ["--gym-packages", "envs"]
@@ -44,12 +45,23 @@ def register() -> None:
     hyperparams_opt.HYPERPARAMS_SAMPLER.update(SAMPLERS)
 
 
+def run_zoo(entry_point, with_config: bool = True) -> None:
+    """Run an rl-zoo3 entry point with our defaults; bad input ends in one line on stderr and exit
+    status 2 instead of a traceback."""
+    sys.argv = [sys.argv[0]] + zoo_arguments(sys.argv[1:], with_config)
+    try:
+        entry_point()
+    except (ValueError, KeyError, TypeError, AssertionError, FileNotFoundError, AttributeError, ImportError) as error:
+        message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        print(f"{pathlib.Path(sys.argv[0]).name}: error: {message}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
 def main() -> None:
     register()
     from rl_zoo3.train import train
 
-    sys.argv = [sys.argv[0]] + zoo_arguments(sys.argv[1:])
-    train()
+    run_zoo(train)
 
 
 if __name__ == "__main__":

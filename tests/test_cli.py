@@ -100,3 +100,40 @@ def test_clear_errors(tmp_path):
     assert result.returncode != 0 and "give --model ALGO:PATH" in result.stderr
     result = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), "--env", "Nope-v0", "--model", "ppo:x"], capture_output=True, text=True)
     assert "--env: expected one of" in result.stderr
+
+
+def test_rl_zoo_enjoy_runs_our_model(trained):
+    run(ROOT / "enjoy.py", "--algo", "secbad_ppo", "--env", "SeCBAD-GridWorld-v0", "-f", trained, "--exp-id", "1",
+        "-n", "50", "--no-render", cwd=trained)
+
+
+def one_line_failure(*arguments, cwd):
+    result = subprocess.run([sys.executable, *map(str, arguments)], cwd=cwd, capture_output=True, text=True, timeout=600)
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr, result.stderr[-2000:]
+    return result.stderr.strip().splitlines()[-1]
+
+
+def test_bad_input_gives_one_line_errors(trained, tmp_path):
+    grid = ["--env", "SeCBAD-GridWorld-v0"]
+    assert "invalid choice: 'nope'" in one_line_failure(ROOT / "train.py", "--algo", "nope", *grid, cwd=tmp_path)
+    assert "not found in gym registry" in one_line_failure(ROOT / "train.py", "--algo", "ppo", "--env", "SeCBAD-Nope-v0", cwd=tmp_path)
+    assert "unexpected keyword argument 'foo'" in one_line_failure(
+        ROOT / "train.py", "--algo", "secbad_ppo", *grid, "-n", "64", "-f", tmp_path, "-params", "foo:1", cwd=tmp_path
+    )
+    bad_yaml = tmp_path / "bad.yml"
+    bad_yaml.write_text("SeCBAD-GridWorld-v0:\n  policy: MlpPolicy\n  n_timesteps: 64\n  bogus_setting: 3\n")
+    assert "unexpected keyword argument 'bogus_setting'" in one_line_failure(
+        ROOT / "train.py", "--algo", "ppo", *grid, "-f", tmp_path, "--conf-file", bad_yaml, cwd=tmp_path
+    )
+    assert "model file not found" in one_line_failure(ROOT / "evaluate.py", "--model", "ppo:missing.zip", *grid, cwd=tmp_path)
+    corrupt = tmp_path / "corrupt.zip"
+    corrupt.write_bytes(b"not a zip")
+    assert "cannot load" in one_line_failure(ROOT / "evaluate.py", "--model", f"ppo:{corrupt}", *grid, cwd=tmp_path)
+    grid_model = trained / "ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
+    existing = tmp_path / "keep.json"
+    existing.write_text("keep")
+    message = one_line_failure(ROOT / "evaluate.py", "--model", f"ppo:{grid_model}", "--env", "SeCBAD-CheetahVel-v0",
+                               "--json", existing, cwd=tmp_path)
+    assert "trained on other spaces" in message
+    assert existing.read_text() == "keep"

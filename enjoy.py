@@ -1,0 +1,19 @@
+"""Watch or replay a trained agent with rl-zoo3's own ``enjoy`` (our algorithms and envs registered).
+
+    python enjoy.py --algo secbad_ppo --env SeCBAD-CheetahDir-v0 -f logs --exp-id 1 -n 1000 --no-render
+
+For tables of returns and segment-detection metrics use ``evaluate.py``.
+"""
+
+from train import register, run_zoo
+
+
+def main() -> None:
+    register()
+    from rl_zoo3.enjoy import enjoy
+
+    run_zoo(enjoy, with_config=False)
+
+
+if __name__ == "__main__":
+    main()
