@@ -30,17 +30,24 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=16_384, help="timed env steps per algorithm (after one warm-up update)")
     parser.add_argument("--env", default="SeCBAD-CheetahDir-v0")
     parser.add_argument("--n-envs", type=int, default=8)
+    parser.add_argument("--rounds", type=int, default=2, help="timed rounds per algorithm, interleaved; the best is kept")
     args = parser.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.env}, {args.n_envs} envs, n_steps 256")
-    rates = {}
-    for algo in ("ppo", "secbad_ppo", "varibad_ppo", "recurrent_ppo"):
-        model = make_model(algo, args.env, args.n_envs)
+    algos = ("ppo", "secbad_ppo", "varibad_ppo", "recurrent_ppo")
+    models = {algo: make_model(algo, args.env, args.n_envs) for algo in algos}
+    rates = {algo: 0.0 for algo in algos}
+    for model in models.values():
         model.learn(256 * args.n_envs)  # warm-up: one rollout and update
-        steps = args.steps if algo != "recurrent_ppo" else max(args.steps // 4, 256 * args.n_envs)
-        start = time.perf_counter()
-        model.learn(steps, reset_num_timesteps=False)
-        rates[algo] = steps / (time.perf_counter() - start)
-        print(f"{algo:<15}{rates[algo]:>10.0f} env-steps/s", flush=True)
+    for round_index in range(args.rounds):
+        for algo, model in models.items():
+            steps = args.steps if algo != "recurrent_ppo" else max(args.steps // 4, 256 * args.n_envs)
+            start = time.perf_counter()
+            model.learn(steps, reset_num_timesteps=False)
+            rates[algo] = max(rates[algo], steps / (time.perf_counter() - start))
+            print(f"round {round_index + 1}: {algo:<15}{steps / (time.perf_counter() - start):>10.0f} env-steps/s", flush=True)
+    print()
+    for algo in algos:
+        print(f"{algo:<15}{rates[algo]:>10.0f} env-steps/s (best of {args.rounds})")
     print(f"\nsecbad_ppo / ppo           = {rates['secbad_ppo'] / rates['ppo']:.2f}  (goal >= 0.35)")
     print(f"secbad_ppo / recurrent_ppo = {rates['secbad_ppo'] / rates['recurrent_ppo']:.1f}  (goal >= 4)")
     print(f"varibad_ppo / ppo          = {rates['varibad_ppo'] / rates['ppo']:.2f}")

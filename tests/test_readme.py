@@ -9,8 +9,8 @@ README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
 
 
 def test_readme_python_example_runs(capsys):
-    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
-    assert blocks, "README has no python example"
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S) if "gaussian_segment_posterior" in b]
+    assert blocks, "README has no segment-posterior example"
     namespace = {}
     exec(compile(blocks[0], str(README), "exec"), namespace)
     P = namespace["P"]
@@ -19,8 +19,21 @@ def test_readme_python_example_runs(capsys):
     assert "[89 90  1  2  3]" in capsys.readouterr().out
 
 
-def test_readme_every_python_example_runs():
+def test_readme_every_python_example_runs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the quickstart saves a model
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
-    assert len(blocks) >= 2
+    assert len(blocks) >= 3
     for block in blocks:
         exec(compile(block, str(README), "exec"), {})
+    assert (tmp_path / "secbad_grid.zip").exists()
+
+
+def test_readme_commands_name_existing_files_and_ids():
+    text = README.read_text()
+    root = README.parent
+    for script in set(re.findall(r"python ((?:examples|benchmarks)/\w+\.py|train\.py|evaluate\.py|enjoy\.py)", text)):
+        assert (root / script).exists(), script
+    import envs
+
+    for env_id in set(re.findall(r"SeCBAD-\w+-v0", text)):
+        assert env_id in envs.ENV_IDS, env_id
