@@ -62,6 +62,26 @@ class _PiecewiseContextMixin:
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         raise NotImplementedError
 
+    def _setup(self, base: type, noise_std, segment_distribution, segment_params, kwargs, dim=1, range_name="", context_range=None, choices=None) -> None:
+        """Build the context process (uniform on ``context_range`` per dimension, or uniform over
+        ``choices``), check the base env's keyword arguments and build the base env."""
+        if choices is not None:
+            choices = np.asarray(choices, dtype=np.float64)
+            sample = lambda rng: rng.choice(choices, size=dim)
+            low, high = float(choices.min()), float(choices.max())
+            moments = {"mean": np.full(dim, choices.mean()), "std": np.full(dim, choices.std())}
+        else:
+            low, high = _check_range(range_name, context_range)
+            sample = lambda rng: rng.uniform(low, high, dim)
+            moments = _uniform_moments(low, high, dim, 0.0)
+        self.process = SegmentProcess(sample, noise_std, segment_distribution, segment_params)
+        self.latent_context_space = spaces.Box(np.float32(low), np.float32(high), (dim,), np.float32)
+        self.context_prior = {**moments, "noise_std": self.process.noise_std}
+        _check_base_kwargs(type(self), base, kwargs)
+        if base is AntEnv:
+            kwargs.setdefault("include_cfrc_ext_in_observation", False)
+        base.__init__(self, **kwargs)
+
     @property
     def segment_spec(self) -> Dict[str, Any]:
         """Segment-length distribution, for ``sb3_secbad.inference.hazard_from_spec``."""
@@ -111,13 +131,7 @@ class AntDirEnv(_PiecewiseContextMixin, AntEnv):
         segment_params: Optional[Dict[str, Any]] = None,
         **kwargs,
     ):
-        low, high = _check_range("direction_range", direction_range)
-        self.process = SegmentProcess(lambda rng: rng.uniform(low, high, 1), noise_std, segment_distribution, segment_params)
-        self.latent_context_space = spaces.Box(np.float32(low), np.float32(high), (1,), np.float32)
-        self.context_prior = _uniform_moments(low, high, 1, self.process.noise_std)
-        _check_base_kwargs(type(self), AntEnv, kwargs)
-        kwargs.setdefault("include_cfrc_ext_in_observation", False)
-        AntEnv.__init__(self, **kwargs)
+        self._setup(AntEnv, noise_std, segment_distribution, segment_params, kwargs, 1, "direction_range", direction_range)
         utils.EzPickle.__init__(self, noise_std, direction_range, segment_distribution, segment_params, **kwargs)
 
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
@@ -147,13 +161,7 @@ class AntVelEnv(_PiecewiseContextMixin, AntEnv):
         segment_params: Optional[Dict[str, Any]] = None,
         **kwargs,
     ):
-        low, high = _check_range("velocity_range", velocity_range)
-        self.process = SegmentProcess(lambda rng: rng.uniform(low, high, 2), noise_std, segment_distribution, segment_params)
-        self.latent_context_space = spaces.Box(np.float32(low), np.float32(high), (2,), np.float32)
-        self.context_prior = _uniform_moments(low, high, 2, self.process.noise_std)
-        _check_base_kwargs(type(self), AntEnv, kwargs)
-        kwargs.setdefault("include_cfrc_ext_in_observation", False)
-        AntEnv.__init__(self, **kwargs)
+        self._setup(AntEnv, noise_std, segment_distribution, segment_params, kwargs, 2, "velocity_range", velocity_range)
         utils.EzPickle.__init__(self, noise_std, velocity_range, segment_distribution, segment_params, **kwargs)
 
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
@@ -166,24 +174,7 @@ class AntVelEnv(_PiecewiseContextMixin, AntEnv):
 
 
 class _CheetahTask(_PiecewiseContextMixin, HalfCheetahEnv):
-    """HalfCheetah-v5 with a one-dimensional context drawn uniformly from ``context_range``
-    (or from ``choices``)."""
-
-    def _setup(self, noise_std, context_range, segment_distribution, segment_params, choices=None, range_name="", **kwargs):
-        if choices is not None:
-            choices = np.asarray(choices, dtype=np.float64)
-            sample = lambda rng: rng.choice(choices, size=1)
-            low, high = float(choices.min()), float(choices.max())
-            moments = {"mean": np.array([choices.mean()]), "std": np.array([choices.std()])}
-        else:
-            low, high = _check_range(range_name, context_range)
-            sample = lambda rng: rng.uniform(low, high, 1)
-            moments = _uniform_moments(low, high, 1, 0.0)
-        self.process = SegmentProcess(sample, noise_std, segment_distribution, segment_params)
-        self.context_prior = {**moments, "noise_std": self.process.noise_std}
-        self.latent_context_space = spaces.Box(np.float32(low), np.float32(high), (1,), np.float32)
-        _check_base_kwargs(type(self), HalfCheetahEnv, kwargs)
-        HalfCheetahEnv.__init__(self, **kwargs)
+    """HalfCheetah-v5 with a one-dimensional context."""
 
 
 class CheetahDirEnv(_CheetahTask):
@@ -203,7 +194,7 @@ class CheetahDirEnv(_CheetahTask):
         segment_params: Optional[Dict[str, Any]] = None,
         **kwargs,
     ):
-        self._setup(noise_std, None, segment_distribution, segment_params, choices=(-1.0, 1.0), **kwargs)
+        self._setup(HalfCheetahEnv, noise_std, segment_distribution, segment_params, kwargs, choices=(-1.0, 1.0))
         utils.EzPickle.__init__(self, noise_std, segment_distribution, segment_params, **kwargs)
 
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
@@ -230,7 +221,7 @@ class CheetahVelEnv(_CheetahTask):
         segment_params: Optional[Dict[str, Any]] = None,
         **kwargs,
     ):
-        self._setup(noise_std, velocity_range, segment_distribution, segment_params, range_name="velocity_range", **kwargs)
+        self._setup(HalfCheetahEnv, noise_std, segment_distribution, segment_params, kwargs, 1, "velocity_range", velocity_range)
         utils.EzPickle.__init__(self, noise_std, velocity_range, segment_distribution, segment_params, **kwargs)
 
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
@@ -258,7 +249,7 @@ class CheetahGoalEnv(_CheetahTask):
         **kwargs,
     ):
         kwargs.setdefault("exclude_current_positions_from_observation", False)
-        self._setup(noise_std, goal_range, segment_distribution, segment_params, range_name="goal_range", **kwargs)
+        self._setup(HalfCheetahEnv, noise_std, segment_distribution, segment_params, kwargs, 1, "goal_range", goal_range)
         utils.EzPickle.__init__(self, noise_std, goal_range, segment_distribution, segment_params, **kwargs)
 
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
