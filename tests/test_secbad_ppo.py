@@ -130,6 +130,22 @@ def test_save_load_same_actions_and_evaluate_policy(tmp_path):
     loaded.learn(64)
 
 
+def test_save_is_atomic(tmp_path, monkeypatch):
+    model = small_model()
+    model.save(tmp_path / "model")
+    saved = (tmp_path / "model.zip").read_bytes()
+    import stable_baselines3.common.base_class as base_class
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(base_class, "save_to_zip_file", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        model.save(tmp_path / "model.zip")
+    assert (tmp_path / "model.zip").read_bytes() == saved
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]
+
+
 def test_save_load_continuous_actions(tmp_path):
     env = make_vec_env("SeCBAD-CheetahVel-v0", n_envs=2, seed=0, wrapper_class=envs.PreviousRewardObservation)
     model = small_model(env=env)

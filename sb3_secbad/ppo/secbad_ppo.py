@@ -13,6 +13,8 @@ Segment sources (``segment_source``), for the rollout belief and the ELBO's segm
 test time). Evaluation (``predict``) always uses the trajectory posterior.
 """
 
+import os
+import pathlib
 from typing import Any, ClassVar, Dict, List, Optional, Tuple, Type, Union
 
 import numpy as np
@@ -44,7 +46,8 @@ class SeCBADPPO(PPO):
     :param segment_source: ``"context"``, ``"oracle"`` or ``"trajectory"``
     :param rollout_belief: belief mode in rollouts (``"sample"``, ``"map"``, ``"mixture"``)
     :param predict_belief: belief mode in ``predict`` (``"map"``, ``"mixture"``)
-    :param hazard: segment-length prior: ``"env"`` (the exact hazard of the env's ``segment_spec``),
+    :param hazard: segment-length prior: ``"env"`` (the exact hazard of the env's ``segment_spec``;
+        constant 1/80 when the env describes none),
         a float (constant hazard, the paper's "prior 1" is 1/80), a spec dict or a Hazard
     :param max_segment_length: cap on candidate lengths
     :param top_k: keep the ``top_k`` most probable candidates (``None``: all up to the cap)
@@ -222,6 +225,27 @@ class SeCBADPPO(PPO):
         if isinstance(env, BeliefVecEnv):
             env = env.venv
         super().set_env(env, force_reset=force_reset)
+
+    def save(self, path, exclude=None, include=None) -> None:
+        """SB3's ``save``, written atomically: to a temporary file beside the target, then renamed,
+        so an interrupted save never leaves a truncated model (checkpoints included).
+
+        :param path: file path (``.zip`` is added when it has no suffix) or an open file
+        :param exclude: attributes not to save
+        :param include: attributes to save in any case
+        """
+        if not isinstance(path, (str, pathlib.Path)):
+            return super().save(path, exclude, include)
+        target = pathlib.Path(path)
+        if target.suffix == "":
+            target = target.with_name(target.name + ".zip")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        temporary = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+        try:
+            super().save(temporary, exclude, include)
+            os.replace(temporary, target)
+        finally:
+            temporary.unlink(missing_ok=True)
 
     def _excluded_save_params(self) -> List[str]:
         return super()._excluded_save_params() + ["vae_buffer", "_vae_rng", "_vae_generator", "policy_observation_space"]
