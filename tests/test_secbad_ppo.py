@@ -148,13 +148,21 @@ def test_save_is_atomic(tmp_path, monkeypatch):
 
 def test_save_load_continuous_actions(tmp_path):
     env = make_vec_env("SeCBAD-CheetahVel-v0", n_envs=2, seed=0, wrapper_class=envs.PreviousRewardObservation)
-    model = small_model(env=env)
+    model = small_model(env=env, normalize_states=True)
     model.learn(64)
     kwargs = dict(env_id="SeCBAD-CheetahVel-v0", env_kwargs={}, n_steps=30)
     before, _ = rollout_actions(model, seed=1, **kwargs)
     model.save(tmp_path / "cheetah")
-    after, _ = rollout_actions(SeCBADPPO.load(tmp_path / "cheetah", device="auto"), seed=1, **kwargs)
+    loaded = SeCBADPPO.load(tmp_path / "cheetah", device="auto")
+    after, _ = rollout_actions(loaded, seed=1, **kwargs)
     np.testing.assert_allclose(before, after)
+    # the actor-critic saw normalised states, the VAE the raw ones; the statistics travel with the model
+    assert model.policy.state_normalizer.count > 50
+    torch.testing.assert_close(loaded.policy.state_normalizer.mean, model.policy.state_normalizer.mean)
+    stored = model.rollout_buffer.observations["observation"]
+    assert abs(float(np.mean(stored))) < 1.0 and float(np.std(stored)) < 3.0
+    raw = model.vae_buffer.episodes[-1].obs if len(model.vae_buffer) else model.env._record["obs"][0, :10]
+    assert not np.allclose(raw[1], model.policy.state_features(torch.as_tensor(raw[1:2])).numpy()[0])
     assert np.all(np.abs(before) <= 1.0)
 
 

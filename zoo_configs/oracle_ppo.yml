@@ -1,6 +1,7 @@
 # Oracle PPO: PPO whose observation includes the latent context (an upper bound).
 # SeCBAD-AntDir-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
 SeCBAD-AntDir-v0:
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
   n_timesteps: !!float 1e6
   policy: MlpPolicy
   env_wrapper: envs.OracleContextObservation
@@ -19,6 +20,7 @@ SeCBAD-AntDir-v0:
 
 # SeCBAD-AntVel-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
 SeCBAD-AntVel-v0:
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
   n_timesteps: !!float 1e6
   policy: MlpPolicy
   env_wrapper: envs.OracleContextObservation

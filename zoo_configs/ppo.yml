@@ -1,6 +1,7 @@
 # Plain PPO with the same settings and network ([128, 128] tanh); it never sees the context.
 # SeCBAD-AntDir-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
 SeCBAD-AntDir-v0:
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
   n_timesteps: !!float 1e6
   policy: MlpPolicy
   policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
@@ -18,6 +19,7 @@ SeCBAD-AntDir-v0:
 
 # SeCBAD-AntVel-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
 SeCBAD-AntVel-v0:
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
   n_timesteps: !!float 1e6
   policy: MlpPolicy
   policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"

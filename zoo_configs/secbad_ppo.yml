@@ -3,9 +3,11 @@
 # belief from the exact context posterior p(G_t | x_1:t) during training (segment_source: context),
 # the trajectory posterior at evaluation. The state decoder is off (decode_state: false): the
 # authors' config turns it off and the identity-covariance transition term of a 27-d Ant state
-# swamps the reward term. top_k 32 keeps the per-step cost flat (dense 200 candidates is 3x slower).
+# swamps the reward term. On Ant the actor-critic sees running-normalised states (normalize_states;
+# the baselines use VecNormalize(norm_obs=True)), the VAE the raw ones. top_k 32 keeps the per-step cost flat (dense 200 candidates is 3x slower).
 # SeCBAD-AntDir-v0: budget 1e+06 steps, about 15 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
 SeCBAD-AntDir-v0:
+  normalize_states: true
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
@@ -28,6 +30,7 @@ SeCBAD-AntDir-v0:
 
 # SeCBAD-AntVel-v0: budget 1e+06 steps, about 15 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
 SeCBAD-AntVel-v0:
+  normalize_states: true
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation

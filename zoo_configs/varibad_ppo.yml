@@ -1,6 +1,7 @@
 # VariBAD on the same machinery: one segment per episode (SeCBAD's code with that segmentation).
 # SeCBAD-AntDir-v0: budget 1e+06 steps, about 14 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
 SeCBAD-AntDir-v0:
+  normalize_states: true
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
@@ -19,6 +20,7 @@ SeCBAD-AntDir-v0:
 
 # SeCBAD-AntVel-v0: budget 1e+06 steps, about 14 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
 SeCBAD-AntVel-v0:
+  normalize_states: true
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation

@@ -81,7 +81,13 @@ class BeliefVecEnv(VecEnvWrapper):
         return torch.as_tensor(np.stack([np.asarray(info["context"], dtype=np.float32).reshape(-1) for info in infos]))
 
     def _augment(self, obs: Dict[str, np.ndarray], mean: torch.Tensor, logvar: torch.Tensor) -> Dict[str, np.ndarray]:
-        return {**obs, BELIEF_KEY: self.policy.belief_features(mean, logvar).cpu().numpy()}
+        """The policy's observation: the (normalised) state, r_{t-1} and the normalised belief."""
+        states = torch.as_tensor(np.asarray(obs[OBSERVATION_KEY]), dtype=torch.float32, device=self.policy.device)
+        return {
+            **obs,
+            OBSERVATION_KEY: self.policy.state_features(states).cpu().numpy(),
+            BELIEF_KEY: self.policy.belief_features(mean, logvar).cpu().numpy(),
+        }
 
     # ------------------------------------------------------------------ episode recording
     def _allocate(self, capacity: int, context_dim: int) -> None:
@@ -194,6 +200,8 @@ class BeliefVecEnv(VecEnvWrapper):
             )
             mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
             self.policy.belief_normalizer.update(torch.cat([mean, logvar], dim=-1))
+            if self.policy.state_normalizer is not None:
+                self.policy.state_normalizer.update(arrived)
         self.entropy_sum += float(self.estimator.posterior_entropy().sum())
         self.entropy_count += self.num_envs
         # the action and reward of the row of s_{t-1}, then the row of s_t
@@ -203,11 +211,12 @@ class BeliefVecEnv(VecEnvWrapper):
         self._write_rows(np.ones(self.num_envs, dtype=bool), arrived, infos, contexts)
         done_mask = np.asarray(dones, dtype=bool)
         if done_mask.any():
-            features = self.policy.belief_features(mean, logvar).cpu().numpy()
             for env in np.flatnonzero(done_mask):
                 terminal = infos[env].get("terminal_observation")
                 if terminal is not None:
-                    infos[env]["terminal_observation"] = {**terminal, BELIEF_KEY: features[env]}
+                    single = {key: np.asarray(value)[None] for key, value in terminal.items()}
+                    augmented = self._augment(single, mean[env : env + 1], logvar[env : env + 1])
+                    infos[env]["terminal_observation"] = {key: value[0] for key, value in augmented.items()}
                 self._finish_episode(env)
             reset_infos = self._reset_infos()
             reset_contexts = self._context(reset_infos)

@@ -57,9 +57,10 @@ def action_feature_dim(action_space: spaces.Space) -> int:
     raise ValueError(f"action_space: expected Discrete or a flat Box, got {action_space!r}")
 
 
-class BeliefNormalizer(nn.Module):
-    """Running mean and variance of the belief features (saved with the policy); the rollout
-    collector updates them, as VecNormalize does for observations, so stored and replayed inputs agree.
+class RunningNormalizer(nn.Module):
+    """Running mean and variance of policy inputs (the belief, optionally the state), saved with the
+    policy; the rollout collector updates them and stores normalised inputs, as VecNormalize does, so
+    stored and replayed inputs agree, and ``predict`` normalises with the same statistics.
 
     :param size: feature size
     :param clip: bound on the normalised values
@@ -137,6 +138,7 @@ class SeCBADPolicy(ActorCriticPolicy):
     :param estimator_kwargs: ``hazard``, ``max_segment_length``, ``top_k``, ``n_samples`` of the estimators
     :param predict_belief: belief mode in :meth:`predict` (``"map"`` or ``"mixture"``)
     :param predict_source: segmentation in :meth:`predict`: ``"trajectory"`` (SeCBAD) or ``"episode"`` (VariBAD)
+    :param normalize_states: give the actor-critic running-normalised states (the VAE keeps the raw ones)
     :param kwargs: the rest goes to ``ActorCriticPolicy``
     """
 
@@ -150,6 +152,7 @@ class SeCBADPolicy(ActorCriticPolicy):
         estimator_kwargs: Optional[Dict[str, Any]] = None,
         predict_belief: str = "map",
         predict_source: str = "trajectory",
+        normalize_states: bool = False,
         net_arch=None,
         activation_fn: Type[nn.Module] = nn.Tanh,
         features_extractor_class: Type[BaseFeaturesExtractor] = BeliefFeaturesExtractor,
@@ -177,13 +180,17 @@ class SeCBADPolicy(ActorCriticPolicy):
         self.vae = BeliefVAE(
             observation_space[OBSERVATION_KEY].shape[0], action_feature_dim(action_space), context_dim=context_dim, **self.vae_kwargs
         )
-        self.belief_normalizer = BeliefNormalizer(2 * self.vae.latent_dim)
+        self.belief_normalizer = RunningNormalizer(2 * self.vae.latent_dim)
+        self.normalize_states = normalize_states
+        # the policy sees normalised states, the VAE the raw ones (VecNormalize would hide them)
+        self.state_normalizer = RunningNormalizer(self.vae.obs_dim) if normalize_states else None
 
     def _get_constructor_parameters(self) -> Dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
             vae_kwargs=self.vae_kwargs, context_dim=self.context_dim,
             estimator_kwargs=self.estimator_kwargs, predict_belief=self.predict_belief, predict_source=self.predict_source,
+            normalize_states=self.normalize_states,
         )
         return data
 
@@ -197,6 +204,10 @@ class SeCBADPolicy(ActorCriticPolicy):
         if isinstance(self.action_space, spaces.Discrete):
             return nn.functional.one_hot(actions.long().reshape(-1), int(self.action_space.n)).float()
         return actions.float().reshape(-1, self.vae.action_dim)
+
+    def state_features(self, states: torch.Tensor) -> torch.Tensor:
+        """The state as the actor-critic sees it (normalised when ``normalize_states``)."""
+        return states if self.state_normalizer is None else self.state_normalizer(states)
 
     def belief_features(self, mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
         """Normalised (mean, log-variance), the policy's belief input."""
@@ -244,7 +255,7 @@ class SeCBADPolicy(ActorCriticPolicy):
             )
             mean, logvar = state.estimator.belief(self.predict_belief, generator=state.generator)
             policy_obs = {
-                OBSERVATION_KEY: obs_tensor,
+                OBSERVATION_KEY: self.state_features(obs_tensor),
                 PREVIOUS_REWARD_KEY: reward_tensor.unsqueeze(1),
                 BELIEF_KEY: self.belief_features(mean, logvar),
             }

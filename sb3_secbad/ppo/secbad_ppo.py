@@ -67,6 +67,8 @@ class SeCBADPPO(PPO):
     :param context_prior: ``(mean, std, noise_std)`` of the context source's conjugate model; default
         from the env's ``context_prior``
     :param context_noise_floor: smallest noise std of that model (contexts without noise)
+    :param normalize_states: the actor-critic sees running-normalised states, the VAE the raw ones
+        (use this instead of ``VecNormalize(norm_obs=True)``)
     """
 
     policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {"SeCBADPolicy": SeCBADPolicy}
@@ -108,6 +110,7 @@ class SeCBADPPO(PPO):
         kl_weight: float = 0.1,
         context_prior: Optional[Tuple] = None,
         context_noise_floor: float = 0.05,
+        normalize_states: bool = False,
         _init_setup_model: bool = True,
         **kwargs,
     ):
@@ -127,6 +130,7 @@ class SeCBADPPO(PPO):
         self.vae_batch_size, self.vae_updates = vae_batch_size, vae_updates
         self.n_elbo, self.n_decode, self.kl_weight = n_elbo, n_decode, kl_weight
         self.context_prior, self.context_noise_floor = context_prior, context_noise_floor
+        self.normalize_states = normalize_states
         super().__init__(
             policy, env, learning_rate=learning_rate, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
             gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, ent_coef=ent_coef, vf_coef=vf_coef,
@@ -171,7 +175,7 @@ class SeCBADPPO(PPO):
         if isinstance(self.env, VecNormalize) and self.env.norm_obs:
             raise ValueError(
                 "env: VecNormalize(norm_obs=True) would hide the raw states from the belief model; use "
-                "norm_obs=False (reward normalisation is fine)"
+                "norm_obs=False (reward normalisation is fine) and normalize_states=True"
             )
         if self.env is not None and not getattr(self.env.unwrapped, "reset_infos", [{}])[0]:
             self.env.reset()  # fills reset_infos, from which the context size is read
@@ -188,6 +192,7 @@ class SeCBADPPO(PPO):
             **self.policy_kwargs, "vae_kwargs": vae_kwargs, "context_dim": self._context_dim(),
             "estimator_kwargs": estimator_kwargs, "predict_belief": self.predict_belief,
             "predict_source": "episode" if self.segment_source == "episode" else "trajectory",
+            "normalize_states": self.normalize_states,
         }
         # PPO builds its policy and rollout buffer on the belief-augmented space
         self.observation_space = self.policy_observation_space
