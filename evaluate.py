@@ -8,12 +8,14 @@
 Every model runs the same seeded episodes (episode ``i`` is reset with ``seed + i``). The table has
 the return (mean, std) and, for SeCBAD-family models, segment detection against the true segments:
 F1 (tolerance ``--tolerance`` steps), mean delay, false alarms per 100 steps, accuracy of G*_t, all
-from the trajectory posterior the model acts on.
+from the trajectory posterior the model acts on. VecNormalize statistics that rl-zoo3 saved beside a
+model are applied to its observations.
 """
 
 import argparse
 import json
 import pathlib
+import pickle
 import sys
 from typing import Any, Dict, List, Optional, Tuple
 
@@ -76,14 +78,27 @@ def behaviour(info: Dict[str, Any], env: gym.Env) -> float:
     return float(info.get("x_velocity", np.nan))
 
 
+def find_normalizer(path: pathlib.Path):
+    """The VecNormalize statistics rl-zoo3 saved beside a model (``None`` if there are none)."""
+    for candidate in (path.parent / path.stem / "vecnormalize.pkl", path.parent / "vecnormalize.pkl"):
+        if candidate.exists():
+            with open(candidate, "rb") as file:
+                normalizer = pickle.load(file)
+            normalizer.training = False
+            return normalizer
+    return None
+
+
 def run_episode(model, algo: str, env: gym.Env, seed: int, deterministic: bool, frames: Optional[list] = None) -> Dict[str, np.ndarray]:
     """One seeded episode; per-step arrays of the rewards, the truth and the model's estimates."""
+    normalizer = getattr(model, "_evaluation_normalizer", None)
     obs, info = env.reset(seed=seed)
     state, start = None, True
     trace: Dict[str, list] = {k: [] for k in ("reward", "segment_start", "true_length", "latent", "behaviour", "map_length", "belief")}
     done = False
     while not done:
-        action, state = model.predict(obs, state=state, episode_start=np.array([start]), deterministic=deterministic)
+        model_obs = obs if normalizer is None else normalizer.normalize_obs(obs)
+        action, state = model.predict(model_obs, state=state, episode_start=np.array([start]), deterministic=deterministic)
         if isinstance(model.policy, SeCBADPolicy):
             trace["map_length"].append(int(state.estimator.map_length()[0]))
             trace["belief"].append(state.estimator.belief("map")[0][0].cpu().numpy())
@@ -167,6 +182,7 @@ def load_model(algo: str, path: pathlib.Path, env_id: str):
         model = ALGOS[algo].load(path, device="cpu")
     except Exception as error:  # a corrupt zip raises zipfile, pickle or torch errors
         raise SystemExit(f"cannot load {path} as {algo}: {type(error).__name__}: {error}") from None
+    model._evaluation_normalizer = find_normalizer(path)
     env = make_env(algo, env_id)
     if model.observation_space != env.observation_space or model.action_space != env.action_space:
         raise SystemExit(
@@ -222,9 +238,10 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         raise SystemExit(f"--env: expected one of {sorted(envs.ENV_IDS)}, got {args.env!r}")
 
     results, first_traces = {}, {}
-    for algo, path in parse_models(args):
+    models = parse_models(args)
+    for algo, path in models:
         model = load_model(algo, path, args.env)
-        name = f"{algo}:{path.stem}" if sum(a == algo for a, _ in parse_models(args)) > 1 else algo
+        name = f"{algo}:{path.stem}" if sum(a == algo for a, _ in models) > 1 else algo
         results[name], episodes = evaluate_model(model, algo, args.env, args.n_episodes, args.seed, args.deterministic, args.tolerance)
         first_traces[name] = episodes[0]
         if args.video and len(results) == 1:

@@ -9,7 +9,9 @@ import pytest
 import yaml
 
 import envs
-from train import zoo_arguments
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+from train import zoo_arguments  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 ALGOS = ["secbad_ppo", "varibad_ppo", "oracle_ppo", "ppo", "recurrent_ppo"]
@@ -137,3 +139,15 @@ def test_bad_input_gives_one_line_errors(trained, tmp_path):
                                "--json", existing, cwd=tmp_path)
     assert "trained on other spaces" in message
     assert existing.read_text() == "keep"
+
+
+def test_evaluate_applies_saved_vec_normalize_statistics(tmp_path):
+    run(ROOT / "train.py", "--algo", "ppo", "--env", "SeCBAD-GridWorld-v0", "-n", "256", "-f", tmp_path, "--eval-freq", "-1",
+        *SMALL, "normalize:\"{'norm_obs': True, 'norm_reward': False}\"", cwd=tmp_path)
+    run_dir = tmp_path / "ppo" / "SeCBAD-GridWorld-v0_1"
+    assert (run_dir / "SeCBAD-GridWorld-v0" / "vecnormalize.pkl").exists()
+    import evaluate
+
+    normalizer = evaluate.find_normalizer(run_dir / "SeCBAD-GridWorld-v0.zip")
+    assert normalizer is not None and not normalizer.training
+    run(ROOT / "evaluate.py", "-f", tmp_path, "--algo", "ppo", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "1", cwd=tmp_path)

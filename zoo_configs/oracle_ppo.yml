@@ -1,11 +1,12 @@
 # Oracle PPO: PPO whose observation includes the latent context (an upper bound).
+# Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
 # SeCBAD-AntDir-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
 SeCBAD-AntDir-v0:
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   n_timesteps: !!float 1e6
   policy: MlpPolicy
   env_wrapper: envs.OracleContextObservation
-  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  policy_kwargs: "dict(log_std_init=-1, net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
   n_envs: 8
   learning_rate: !!float 7e-4
   n_steps: 256
@@ -24,7 +25,7 @@ SeCBAD-AntVel-v0:
   n_timesteps: !!float 1e6
   policy: MlpPolicy
   env_wrapper: envs.OracleContextObservation
-  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  policy_kwargs: "dict(log_std_init=-1, net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
   n_envs: 8
   learning_rate: !!float 7e-4
   n_steps: 256

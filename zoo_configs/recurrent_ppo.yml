@@ -1,10 +1,11 @@
 # sb3-contrib RecurrentPPO (LSTM policy), the same PPO settings; about 5x slower than secbad_ppo.
+# Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
 # SeCBAD-AntDir-v0: budget 3e+05 steps, about 12 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
 SeCBAD-AntDir-v0:
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   n_timesteps: !!float 3e5
   policy: MlpLstmPolicy
-  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  policy_kwargs: "dict(log_std_init=-1, net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
   n_envs: 8
   learning_rate: !!float 7e-4
   n_steps: 256
@@ -22,7 +23,7 @@ SeCBAD-AntVel-v0:
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   n_timesteps: !!float 3e5
   policy: MlpLstmPolicy
-  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  policy_kwargs: "dict(log_std_init=-1, net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
   n_envs: 8
   learning_rate: !!float 7e-4
   n_steps: 256

@@ -4,12 +4,18 @@
 # the trajectory posterior at evaluation. The state decoder is off (decode_state: false): the
 # authors' config turns it off and the identity-covariance transition term of a 27-d Ant state
 # swamps the reward term. On Ant the actor-critic sees running-normalised states (normalize_states;
-# the baselines use VecNormalize(norm_obs=True)), the VAE the raw ones. top_k 32 keeps the per-step cost flat (dense 200 candidates is 3x slower).
-# SeCBAD-AntDir-v0: budget 1e+06 steps, about 15 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
+# the baselines use VecNormalize(norm_obs=True)), the VAE the raw ones, and the action std starts
+# at e^-1 (log_std_init -1): with std 1 the Ant's control cost (about 2.4 per step) exceeds its
+# survive bonus (1) and PPO first learns to fall. top_k 32 keeps the per-step cost flat (dense 200
+# candidates is 3x slower).
+# SeCBAD-AntDir-v0: budget 1e+06 steps, 16.5 min measured on a 2-core CPU; the agent then stays up (evaluation
+# return 190, the survive bonus) but does not follow the direction yet; the paper trains far longer (its curves run
+# to 1e8 frames).
 SeCBAD-AntDir-v0:
   normalize_states: true
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
+  policy_kwargs: "dict(log_std_init=-1)"
   env_wrapper: envs.PreviousRewardObservation
   latent_dim: 10
   segment_source: context
@@ -33,6 +39,7 @@ SeCBAD-AntVel-v0:
   normalize_states: true
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
+  policy_kwargs: "dict(log_std_init=-1)"
   env_wrapper: envs.PreviousRewardObservation
   latent_dim: 10
   segment_source: context
@@ -51,7 +58,8 @@ SeCBAD-AntVel-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-CheetahDir-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+# SeCBAD-CheetahDir-v0: budget 1e+06 steps, about 10 min on a 2-core CPU (evaluations included); seed 0 reached an
+# evaluation return of 525 (PPO: -2); the paper's curves run to 1e8 frames.
 SeCBAD-CheetahDir-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy

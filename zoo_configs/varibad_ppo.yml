@@ -1,9 +1,11 @@
 # VariBAD on the same machinery: one segment per episode (SeCBAD's code with that segmentation).
+# Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
 # SeCBAD-AntDir-v0: budget 1e+06 steps, about 14 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
 SeCBAD-AntDir-v0:
   normalize_states: true
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
+  policy_kwargs: "dict(log_std_init=-1)"
   env_wrapper: envs.PreviousRewardObservation
   latent_dim: 10
   n_envs: 8
@@ -23,6 +25,7 @@ SeCBAD-AntVel-v0:
   normalize_states: true
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
+  policy_kwargs: "dict(log_std_init=-1)"
   env_wrapper: envs.PreviousRewardObservation
   latent_dim: 10
   n_envs: 8

@@ -64,6 +64,8 @@ class SeCBADPPO(PPO):
     :param n_elbo: prefixes per episode in the ELBO
     :param n_decode: decoded steps per prefix
     :param kl_weight: weight of the KL term
+    :param decode_future: the ELBO decodes the prefix's whole segment (True, as VariBAD decodes the
+        whole episode) or only its steps up to the prefix (Eq. 3 as written)
     :param context_prior: ``(mean, std, noise_std)`` of the context source's conjugate model; default
         from the env's ``context_prior``
     :param context_noise_floor: smallest noise std of that model (contexts without noise)
@@ -108,6 +110,7 @@ class SeCBADPPO(PPO):
         n_elbo: int = 50,
         n_decode: int = 50,
         kl_weight: float = 0.1,
+        decode_future: bool = True,
         context_prior: Optional[Tuple] = None,
         context_noise_floor: float = 0.05,
         normalize_states: bool = False,
@@ -129,6 +132,7 @@ class SeCBADPPO(PPO):
         self.vae_learning_rate, self.vae_buffer_size = vae_learning_rate, vae_buffer_size
         self.vae_batch_size, self.vae_updates = vae_batch_size, vae_updates
         self.n_elbo, self.n_decode, self.kl_weight = n_elbo, n_decode, kl_weight
+        self.decode_future = decode_future
         self.context_prior, self.context_noise_floor = context_prior, context_noise_floor
         self.normalize_states = normalize_states
         super().__init__(
@@ -281,7 +285,7 @@ class SeCBADPPO(PPO):
             segmentation = self._elbo_segmentation(batch, segment_start, stored)
             terms = segment_elbo(
                 self.policy.vae, batch, segmentation, n_elbo=self.n_elbo, n_decode=self.n_decode,
-                kl_weight=self.kl_weight, generator=self._vae_generator,
+                kl_weight=self.kl_weight, decode_future=self.decode_future, generator=self._vae_generator,
             )
             self.vae_optimizer.zero_grad(set_to_none=True)
             terms["loss"].backward()
