@@ -64,11 +64,14 @@ def make_env(algo: str, env_id: str, render: bool = False) -> gym.Env:
 def behaviour(info: Dict[str, Any], env: gym.Env) -> float:
     """What the agent does that the context is about: the forward velocity (cheetah direction and
     velocity tasks), the x position (goal task), the heading of the velocity (ant direction), the
-    speed (ant velocity), the agent's cell (grid world)."""
+    speed (ant velocity), the agent's cell (grid world), the x position (mazes; the context's first
+    entry is the goal's x)."""
     task = type(env.unwrapped).__name__
     if task == "GridWorldEnv":
         cell = env.unwrapped._cell
         return float(cell[0] * env.unwrapped.shape[1] + cell[1])
+    if task in ("PointMazeSegmentEnv", "AntMazeSegmentEnv"):
+        return float(info["position"][0])
     if task == "CheetahGoalEnv":
         return float(info["x_position"])
     if task == "AntDirEnv":

@@ -1,4 +1,4 @@
-"""Raw steps/s of each SeCBAD MuJoCo task against its base gymnasium env (prints; asserts nothing).
+"""Raw steps/s of each SeCBAD MuJoCo task and maze against its base gymnasium(-robotics) env (prints; asserts nothing).
 
 The goal is a context-machinery overhead under 10%. Both envs run the same random actions without
 TimeLimit wrappers; terminated Ant episodes are reset (resets are timed too, equally for both).
@@ -13,6 +13,9 @@ import gymnasium as gym
 import numpy as np
 
 import envs  # noqa: F401  (registers the ids)
+import gymnasium_robotics
+
+gym.register_envs(gymnasium_robotics)
 
 PAIRS = {
     "SeCBAD-AntDir-v0": ("Ant-v5", {"include_cfrc_ext_in_observation": False}),
@@ -20,6 +23,8 @@ PAIRS = {
     "SeCBAD-CheetahDir-v0": ("HalfCheetah-v5", {}),
     "SeCBAD-CheetahVel-v0": ("HalfCheetah-v5", {}),
     "SeCBAD-CheetahGoal-v0": ("HalfCheetah-v5", {"exclude_current_positions_from_observation": False}),
+    "SeCBAD-PointMaze-v0": ("PointMaze_UMaze-v3", {"continuing_task": True, "reset_target": False}),
+    "SeCBAD-AntMaze-v0": ("AntMaze_UMaze-v5", {"continuing_task": True, "reset_target": False, "include_cfrc_ext_in_observation": False}),
 }
 
 

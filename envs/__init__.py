@@ -8,6 +8,8 @@
 | ``SeCBAD-CheetahVel-v0`` | HalfCheetah matches a target velocity |
 | ``SeCBAD-CheetahGoal-v0`` | HalfCheetah reaches a goal position |
 | ``SeCBAD-GridWorld-v0`` | the paper's grid world with a hidden, moving goal |
+| ``SeCBAD-PointMaze-v0`` | a point mass in a U-maze chasing a hidden goal that moves |
+| ``SeCBAD-AntMaze-v0`` | the same with AntMaze's ant |
 
 Every id takes ``max_episode_steps`` (default 200) and the context-process keyword arguments of
 :mod:`envs.segments` through ``gymnasium.make``.
@@ -16,6 +18,7 @@ Every id takes ``max_episode_steps`` (default 200) and the context-process keywo
 from gymnasium.envs.registration import register, registry
 
 from envs.gridworld import GridWorldEnv
+from envs.mazes import AntMazeSegmentEnv, PointMazeSegmentEnv
 from envs.mujoco_tasks import AntDirEnv, AntVelEnv, CheetahDirEnv, CheetahGoalEnv, CheetahVelEnv
 from envs.segments import SEGMENT_DEFAULTS, SegmentProcess
 from envs.wrappers import OracleContextObservation, PreviousRewardObservation
@@ -28,6 +31,8 @@ ENV_IDS = {
     "SeCBAD-CheetahVel-v0": "envs.mujoco_tasks:CheetahVelEnv",
     "SeCBAD-CheetahGoal-v0": "envs.mujoco_tasks:CheetahGoalEnv",
     "SeCBAD-GridWorld-v0": "envs.gridworld:GridWorldEnv",
+    "SeCBAD-PointMaze-v0": "envs.mazes:PointMazeSegmentEnv",
+    "SeCBAD-AntMaze-v0": "envs.mazes:AntMazeSegmentEnv",
 }
 
 for _env_id, _entry_point in ENV_IDS.items():
@@ -38,12 +43,14 @@ __all__ = [
     "ENV_IDS",
     "SEGMENT_DEFAULTS",
     "AntDirEnv",
+    "AntMazeSegmentEnv",
     "AntVelEnv",
     "CheetahDirEnv",
     "CheetahGoalEnv",
     "CheetahVelEnv",
     "GridWorldEnv",
     "OracleContextObservation",
+    "PointMazeSegmentEnv",
     "PreviousRewardObservation",
     "SegmentProcess",
 ]

@@ -15,6 +15,8 @@ from envs import OracleContextObservation
 from sb3_secbad.inference import hazard_from_spec
 
 MUJOCO_IDS = [env_id for env_id in envs.ENV_IDS if "GridWorld" not in env_id]
+#: the paper's five locomotion tasks (the mazes have their own tests)
+TASK_IDS = [env_id for env_id in MUJOCO_IDS if "Maze" not in env_id]
 
 
 @pytest.mark.parametrize("env_id", list(envs.ENV_IDS))
@@ -119,7 +121,7 @@ def expected_task_term(env_id, info):
     return -abs(info["x_position"] - x[0])
 
 
-@pytest.mark.parametrize("env_id", MUJOCO_IDS)
+@pytest.mark.parametrize("env_id", TASK_IDS)
 def test_reward_formulas(env_id):
     env = gym.make(env_id)
     _, _, infos = rollout(env, seed=5, n_steps=60)

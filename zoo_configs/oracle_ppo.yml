@@ -109,3 +109,40 @@ SeCBAD-GridWorld-v0:
   ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
+
+# SeCBAD-PointMaze-v0: budget 5e+05 steps, about 1 min on a 2-core CPU (estimated from measured steps/s); goal cells of the U-maze move between segments.
+SeCBAD-PointMaze-v0:
+  n_timesteps: !!float 5e5
+  policy: MlpPolicy
+  env_wrapper: envs.OracleContextObservation
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-AntMaze-v0: budget 1e+06 steps, about 7 min on a 2-core CPU (estimated from measured steps/s); goal cells of the U-maze move between segments.
+SeCBAD-AntMaze-v0:
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
+  n_timesteps: !!float 1e6
+  policy: MlpPolicy
+  env_wrapper: envs.OracleContextObservation
+  policy_kwargs: "dict(log_std_init=-1, net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
