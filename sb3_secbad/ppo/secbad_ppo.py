@@ -225,7 +225,7 @@ class SeCBADPPO(PPO):
         if not isinstance(self.env, BeliefVecEnv):
             self.env = BeliefVecEnv(
                 self.env, self.policy, self.segment_source, self.rollout_belief, self.vae_buffer,
-                    context_prior=self._rollout_context_prior(), seed=self.seed,
+                context_prior=self._rollout_context_prior(), seed=self.seed,
             )
             self._last_obs = None  # the wrapped env's first observation carries the belief
         return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
