@@ -3,7 +3,7 @@ SeCBAD-CheetahDir-v0 with 8 envs, in one run, as ratios to ppo (prints; asserts 
 
 Goal: secbad_ppo >= 0.35 x ppo and >= 4 x recurrent_ppo.
 
-Usage: ``python benchmarks/bench_training.py [--steps 16384] [--env SeCBAD-CheetahDir-v0]``
+Usage: ``python benchmarks/bench_training.py [--steps 16384] [--env SeCBAD-CheetahDir-v0] [--threads 1]``
 """
 
 import argparse
@@ -31,7 +31,10 @@ def main() -> None:
     parser.add_argument("--env", default="SeCBAD-CheetahDir-v0")
     parser.add_argument("--n-envs", type=int, default=8)
     parser.add_argument("--rounds", type=int, default=2, help="timed rounds per algorithm, interleaved; the best is kept")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = parser.parse_args()
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.env}, {args.n_envs} envs, n_steps 256")
     algos = ("ppo", "secbad_ppo", "varibad_ppo", "recurrent_ppo")
     models = {algo: make_model(algo, args.env, args.n_envs) for algo in algos}
