@@ -223,3 +223,19 @@ def test_short_training_improves_return():
     # the optimum is about 0.9 x 29 steps on the goal; a random walk about 0.23 per step
     assert trained > untrained + 10.0
     assert trained > 20.0
+
+
+def test_running_normalizer_matches_batch_statistics():
+    from sb3_secbad.ppo.policies import RunningNormalizer
+
+    normalizer = RunningNormalizer(3)
+    generator = torch.Generator().manual_seed(0)
+    batches = [torch.randn(8, 3, generator=generator) * torch.tensor([1.0, 5.0, 0.1]) + 2.0 for _ in range(40)]
+    for batch in batches:
+        normalizer.update(batch)
+    values = torch.cat(batches).double()
+    torch.testing.assert_close(normalizer.mean.double(), values.mean(dim=0), atol=1e-5, rtol=0)
+    torch.testing.assert_close(normalizer.var.double(), values.var(dim=0, unbiased=False), rtol=1e-4, atol=1e-6)
+    normalised = normalizer(values.float())
+    assert normalised.abs().max() <= 10.0
+    torch.testing.assert_close(normalised.mean(dim=0), torch.zeros(3), atol=1e-3, rtol=0)
