@@ -82,12 +82,11 @@ class BeliefVecEnv(VecEnvWrapper):
 
     def _augment(self, obs: Dict[str, np.ndarray], mean: torch.Tensor, logvar: torch.Tensor) -> Dict[str, np.ndarray]:
         """The policy's observation: the (normalised) state, r_{t-1} and the normalised belief."""
-        states = torch.as_tensor(np.asarray(obs[OBSERVATION_KEY]), dtype=torch.float32, device=self.policy.device)
-        return {
-            **obs,
-            OBSERVATION_KEY: self.policy.state_features(states).cpu().numpy(),
-            BELIEF_KEY: self.policy.belief_features(mean, logvar).cpu().numpy(),
-        }
+        augmented = {**obs, BELIEF_KEY: self.policy.belief_features(mean, logvar).cpu().numpy()}
+        if self.policy.state_normalizer is not None:
+            states = torch.as_tensor(np.asarray(obs[OBSERVATION_KEY]), dtype=torch.float32, device=self.policy.device)
+            augmented[OBSERVATION_KEY] = self.policy.state_features(states).cpu().numpy()
+        return augmented
 
     # ------------------------------------------------------------------ episode recording
     def _allocate(self, capacity: int, context_dim: int) -> None:
