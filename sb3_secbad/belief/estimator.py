@@ -111,13 +111,15 @@ class OnlineBeliefEstimator:
         reward: torch.Tensor,
         obs: torch.Tensor,
         generator: Optional[torch.Generator] = None,
+        candidates: Optional[Tuple[torch.Tensor, torch.Tensor]] = None,
     ) -> torch.Tensor:
         """Eq. 6: ``log E_{c ~ belief}[p(s_t, r_{t-1} | s_{t-1}, a_{t-1}, c)]`` for every candidate,
         a Monte-Carlo average over ``n_samples`` draws, in log space.
 
+        :param candidates: the ``(hidden, count)`` of the ``C + 1`` candidates, if already built
         :return: ``(n_envs, C + 1)``, column 0 the new-segment candidate (prior N(0, I))
         """
-        hidden, count = self._candidates()
+        hidden, count = self._candidates() if candidates is None else candidates
         mean, logvar = self.vae.latent_params(hidden, count)
         noise = torch.randn(self.n_envs, 1, self.n_samples, self.vae.latent_dim, device=self.device, generator=generator)
         latent = mean.unsqueeze(2) + torch.exp(0.5 * logvar).unsqueeze(2) * noise
@@ -148,11 +150,13 @@ class OnlineBeliefEstimator:
         :param generator: torch generator for the latent draws
         """
         n_columns = self.filter.capacity + 1
+        # the candidates' states before e_t: scored (trajectory source), then advanced with e_t
+        candidates = self._candidates()
         if episode_start is None:
             episode_start = torch.zeros(self.n_envs, dtype=torch.bool, device=self.device)
         episode_start = torch.as_tensor(episode_start, device=self.device).bool()
         if self.segment_source == "trajectory":
-            log_likelihood = self.transition_log_predictive(prev_obs, action, reward, obs, generator)
+            log_likelihood = self.transition_log_predictive(prev_obs, action, reward, obs, generator, candidates)
             # an episode's first step carries no transition: nothing to score
             log_likelihood = torch.where(episode_start.unsqueeze(1), 0.0, log_likelihood)
         elif self.segment_source == "context":
@@ -173,7 +177,7 @@ class OnlineBeliefEstimator:
         if self.context_model is not None:
             self.context_model.update(context, keep_index)
 
-        hidden, count = self._candidates()
+        hidden, count = candidates
         gru_input = self.vae.embed(obs, action, reward).unsqueeze(1)
         hidden = self.vae.advance(hidden, gru_input)
         count = count + 1.0
