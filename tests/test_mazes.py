@@ -7,21 +7,9 @@ from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs  # noqa: F401  (registers the ids)
+from test_envs import rollout
 
 MAZES = {"SeCBAD-PointMaze-v0": 4, "SeCBAD-AntMaze-v0": 29}
-
-
-def rollout(env, seed, n_steps=60):
-    env.action_space.seed(0)
-    actions = [env.action_space.sample() for _ in range(n_steps)]
-    observation, info = env.reset(seed=seed)
-    observations, rewards, infos = [observation], [], [info]
-    for action in actions:
-        observation, reward, terminated, truncated, info = env.step(action)
-        observations.append(observation)
-        rewards.append(reward)
-        infos.append(info)
-    return np.array(observations), np.array(rewards), infos
 
 
 @pytest.mark.parametrize("env_id", MAZES)
@@ -36,7 +24,7 @@ def test_checkers_and_spaces(env_id):
 @pytest.mark.parametrize("env_id", MAZES)
 def test_determinism_reward_and_goal_changes(env_id):
     env = gym.make(env_id, segment_distribution="fixed", segment_params={"length": 15}, noise_std=0.2)
-    first, second = rollout(env, 3), rollout(env, 3)
+    first, second = rollout(env, 3, 60), rollout(env, 3, 60)
     np.testing.assert_array_equal(first[0], second[0])
     np.testing.assert_array_equal(first[1], second[1])
     goals = set()
