@@ -10,6 +10,7 @@
 | ``SeCBAD-GridWorld-v0`` | the paper's grid world with a hidden, moving goal |
 | ``SeCBAD-PointMaze-v0`` | a point mass in a U-maze chasing a hidden goal that moves |
 | ``SeCBAD-AntMaze-v0`` | the same with AntMaze's ant |
+| ``SeCBAD-RTC-v0`` | a video sender picks its bitrate over a link with hidden capacity and RTT |
 
 Every id takes ``max_episode_steps`` (default 200) and the context-process keyword arguments of
 :mod:`envs.segments` through ``gymnasium.make``.
@@ -19,6 +20,7 @@ from gymnasium.envs.registration import register, registry
 
 from envs.gridworld import GridWorldEnv
 from envs.mazes import AntMazeSegmentEnv, PointMazeSegmentEnv
+from envs.rtc import RTCEnv
 from envs.mujoco_tasks import AntDirEnv, AntVelEnv, CheetahDirEnv, CheetahGoalEnv, CheetahVelEnv
 from envs.segments import SEGMENT_DEFAULTS, SegmentProcess
 from envs.wrappers import OracleContextObservation, PreviousRewardObservation
@@ -33,6 +35,7 @@ ENV_IDS = {
     "SeCBAD-GridWorld-v0": "envs.gridworld:GridWorldEnv",
     "SeCBAD-PointMaze-v0": "envs.mazes:PointMazeSegmentEnv",
     "SeCBAD-AntMaze-v0": "envs.mazes:AntMazeSegmentEnv",
+    "SeCBAD-RTC-v0": "envs.rtc.env:RTCEnv",
 }
 
 for _env_id, _entry_point in ENV_IDS.items():
@@ -52,5 +55,6 @@ __all__ = [
     "OracleContextObservation",
     "PointMazeSegmentEnv",
     "PreviousRewardObservation",
+    "RTCEnv",
     "SegmentProcess",
 ]
