@@ -14,7 +14,7 @@ import envs
 from envs import OracleContextObservation
 from sb3_secbad.inference import hazard_from_spec
 
-MUJOCO_IDS = [env_id for env_id in envs.ENV_IDS if "GridWorld" not in env_id]
+MUJOCO_IDS = [env_id for env_id in envs.ENV_IDS if "GridWorld" not in env_id and "RTC" not in env_id]
 #: the paper's five locomotion tasks (the mazes have their own tests)
 TASK_IDS = [env_id for env_id in MUJOCO_IDS if "Maze" not in env_id]
 
@@ -178,7 +178,7 @@ def test_pickle_round_trip_keeps_arguments():
     assert clone.latent_context_space.high[0] == 1.0
 
 
-@pytest.mark.parametrize("env_id", ["SeCBAD-GridWorld-v0", "SeCBAD-AntDir-v0"])
+@pytest.mark.parametrize("env_id", ["SeCBAD-GridWorld-v0", "SeCBAD-AntDir-v0", "SeCBAD-RTC-v0"])
 def test_oracle_wrapper_appends_latent_context(env_id):
     env = OracleContextObservation(gym.make(env_id))
     observation, info = env.reset(seed=0)

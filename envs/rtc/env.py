@@ -11,7 +11,8 @@ uniform, so the capacity is log-uniform in ``capacity_kbps_range`` and the RTT u
 around the segment's level. ``info["context"]`` is ``x_t``. With ``trace=...`` the link replays the
 trace instead and ``x_t`` is the step's time-averaged capacity and RTT, normalised the same way (not
 clipped); a step starts a segment when the trace segment at its start differs from the previous
-step's.
+step's. As with sampled contexts, the reset step is the first step of the trace ``[0, step)`` and the
+first transition runs under the second, ``[step, 2 step)``.
 
 **Action.** ``Box(-1, 1, (1,))``, mapped log-scale to ``bitrate_kbps_range`` (default 10 kbps..8 Mbps):
 ``target = low * (high / low) ** ((a + 1) / 2)``.
@@ -81,6 +82,20 @@ def _check_positive(name: str, value: float) -> float:
     if not np.isfinite(number) or number <= 0:
         raise ValueError(f"{name}: expected a float > 0, got {value!r}")
     return number
+
+
+def bitrate_from_action(action: np.ndarray, bitrate_range_bps: Tuple[float, float]) -> float:
+    """The target bitrate (bit/s) of an action in ``[-1, 1]`` (clipped): log-scale over the range."""
+    value = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -1.0, 1.0))
+    low, high = math.log(bitrate_range_bps[0]), math.log(bitrate_range_bps[1])
+    return float(math.exp(low + (value + 1.0) / 2.0 * (high - low)))
+
+
+def action_from_bitrate(bitrate_bps: float, bitrate_range_bps: Tuple[float, float]) -> np.ndarray:
+    """The action that asks for ``bitrate_bps`` (clipped to the range), shape ``(1,)``."""
+    low, high = math.log(bitrate_range_bps[0]), math.log(bitrate_range_bps[1])
+    fraction = (math.log(max(float(bitrate_bps), 1e-12)) - low) / (high - low)
+    return np.array([np.clip(2.0 * fraction - 1.0, -1.0, 1.0)], dtype=np.float32)
 
 
 class RTCEnv(gym.Env):
@@ -203,15 +218,11 @@ class RTCEnv(gym.Env):
 
     def bitrate_from_action(self, action: np.ndarray) -> float:
         """The target bitrate (bit/s) of an action in ``[-1, 1]`` (clipped)."""
-        value = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -1.0, 1.0))
-        low, high = self._log_bitrate
-        return float(math.exp(low + (value + 1.0) / 2.0 * (high - low)))
+        return bitrate_from_action(action, self.bitrate_range_bps)
 
     def action_from_bitrate(self, bitrate_bps: float) -> np.ndarray:
         """The action that asks for ``bitrate_bps`` (clipped to the bitrate range)."""
-        low, high = self._log_bitrate
-        fraction = (math.log(max(float(bitrate_bps), 1e-12)) - low) / (high - low)
-        return np.array([np.clip(2.0 * fraction - 1.0, -1.0, 1.0)], dtype=np.float32)
+        return action_from_bitrate(bitrate_bps, self.bitrate_range_bps)
 
     def conditions_from_context(self, context: np.ndarray) -> Tuple[float, float]:
         """Capacity (bit/s) and RTT (s) of a normalised context (clipped to ``[0, 1]``)."""
@@ -259,8 +270,11 @@ class RTCEnv(gym.Env):
         pieces = self._trace.intervals(t0, t0 + self.step_s)
         weights = np.array([end - start for start, end, _ in pieces])
         indices = [index for _, _, index in pieces]
-        capacity = float(weights @ self._trace.capacity_bps[indices] / weights.sum())
-        rtt = float(weights @ self._trace.rtt[indices] / weights.sum())
+        if len(pieces) == 1:
+            capacity, rtt = float(self._trace.capacity_bps[indices[0]]), float(self._trace.rtt[indices[0]])
+        else:
+            capacity = float(weights @ self._trace.capacity_bps[indices] / weights.sum())
+            rtt = float(weights @ self._trace.rtt[indices] / weights.sum())
         segment = indices[0]
         if segment != self._trace_segment:
             self._segment_length = 1
@@ -319,9 +333,11 @@ class RTCEnv(gym.Env):
         info: Dict[str, Any] = {}
         if self._trace is not None:
             capacity, rtt = self._trace_step_info(info)
+            # the reset step is the trace's first step, so the step simulated over [t0, t1) of the
+            # link's clock is the trace's [t0 + step, t1 + step)
             pieces = [
-                (start, end, self._trace.capacity_bps[i], self._trace.rtt[i], self._trace.loss[i])
-                for start, end, i in self._trace.intervals(t0, t1)
+                (start - self.step_s, end - self.step_s, self._trace.capacity_bps[i], self._trace.rtt[i], self._trace.loss[i])
+                for start, end, i in self._trace.intervals(t1, t1 + self.step_s)
             ]
         else:
             self.process.advance(self.np_random)
