@@ -4,12 +4,16 @@
                        --model ppo:logs/ppo/SeCBAD-CheetahDir-v0_1/SeCBAD-CheetahDir-v0.zip \\
                        --env SeCBAD-CheetahDir-v0 --n-episodes 10 --json results.json --plot case.png
     python evaluate.py -f logs --algo secbad_ppo --env SeCBAD-CheetahDir-v0 --exp-id 1 --load-best
+    python evaluate.py --model gcc --model secbad_ppo:logs/secbad_ppo/SeCBAD-RTC-v0_1/SeCBAD-RTC-v0.zip \\
+                       --env SeCBAD-RTC-v0 --n-episodes 20
 
 Every model runs the same seeded episodes (episode ``i`` is reset with ``seed + i``). The table has
 the return (mean, std) and, for SeCBAD-family models, segment detection against the true segments:
 F1 (tolerance ``--tolerance`` steps), mean delay, false alarms per 100 steps, accuracy of G*_t, all
 from the trajectory posterior the model acts on. VecNormalize statistics that rl-zoo3 saved beside a
-model are applied to its observations.
+model are applied to its observations. On SeCBAD-RTC-v0 the table adds the QoE (receive rate, one-way
+delay, loss, link utilisation: per-episode means of the steps, then means over episodes), and
+``gcc`` (``--model gcc`` or ``--algo gcc``, no file) runs Google Congestion Control on the same seeds.
 """
 
 import argparse
@@ -25,9 +29,15 @@ import numpy as np
 import envs
 from sb3_secbad import ALGOS
 from sb3_secbad.inference import segment_detection_metrics
+from envs.rtc.gcc import GCCPolicy
 from sb3_secbad.ppo import SeCBADPolicy
 
 SECBAD_FAMILY = ("secbad_ppo", "varibad_ppo")
+#: heuristics that evaluate without a model file
+HEURISTICS = ("gcc",)
+RTC_ENV = "SeCBAD-RTC-v0"
+#: QoE columns of the RTC table: info key, result key, scale to the printed unit
+QOE = (("receive_rate", "receive_kbps", 1e-3), ("delay", "delay_ms", 1e3), ("loss_rate", "loss_pct", 100.0), ("utilization", "utilization_pct", 100.0))
 
 
 def find_zoo_model(folder: str, algo: str, env_id: str, exp_id: int, load_best: bool, load_checkpoint: Optional[int]) -> pathlib.Path:
@@ -65,8 +75,10 @@ def behaviour(info: Dict[str, Any], env: gym.Env) -> float:
     """What the agent does that the context is about: the forward velocity (cheetah direction and
     velocity tasks), the x position (goal task), the heading of the velocity (ant direction), the
     speed (ant velocity), the agent's cell (grid world), the x position (mazes; the context's first
-    entry is the goal's x)."""
+    entry is the goal's x), the target bitrate (RTC, normalised like the capacity)."""
     task = type(env.unwrapped).__name__
+    if task == "RTCEnv":  # the target bitrate on the context's capacity scale
+        return float(env.unwrapped.context_from_conditions(info["target_rate"], info["rtt"])[0])
     if task == "GridWorldEnv":
         cell = env.unwrapped._cell
         return float(cell[0] * env.unwrapped.shape[1] + cell[1])
@@ -97,12 +109,12 @@ def run_episode(model, algo: str, env: gym.Env, seed: int, deterministic: bool, 
     normalizer = getattr(model, "_evaluation_normalizer", None)
     obs, info = env.reset(seed=seed)
     state, start = None, True
-    trace: Dict[str, list] = {k: [] for k in ("reward", "segment_start", "true_length", "latent", "behaviour", "map_length", "belief")}
+    trace: Dict[str, list] = {k: [] for k in ("reward", "segment_start", "true_length", "latent", "behaviour", "map_length", "belief", "qoe")}
     done = False
     while not done:
         model_obs = obs if normalizer is None else normalizer.normalize_obs(obs)
         action, state = model.predict(model_obs, state=state, episode_start=np.array([start]), deterministic=deterministic)
-        if isinstance(model.policy, SeCBADPolicy):
+        if isinstance(getattr(model, "policy", None), SeCBADPolicy):
             trace["map_length"].append(int(state.estimator.map_length()[0]))
             trace["belief"].append(state.estimator.belief("map")[0][0].cpu().numpy())
         trace["segment_start"].append(bool(info.get("segment_start", False)))
@@ -116,16 +128,24 @@ def run_episode(model, algo: str, env: gym.Env, seed: int, deterministic: bool, 
         obs, reward, terminated, truncated, info = env.step(action)
         trace["reward"].append(float(reward))
         trace["behaviour"].append(behaviour(info, env))
+        if "receive_rate" in info:
+            trace["qoe"].append([info[key] for key, _, _ in QOE])
         start, done = False, terminated or truncated
     return {k: np.asarray(v) for k, v in trace.items()}
 
 
 def evaluate_model(model, algo: str, env_id: str, n_episodes: int, seed: int, deterministic: bool, tolerance: int):
     env = make_env(algo, env_id)
+    if algo == "gcc":
+        model = GCCPolicy(env)
     episodes = [run_episode(model, algo, env, seed + i, deterministic) for i in range(n_episodes)]
     returns = np.array([e["reward"].sum() for e in episodes])
     result: Dict[str, Any] = {"return_mean": float(returns.mean()), "return_std": float(returns.std()), "returns": returns.tolist()}
-    if isinstance(model.policy, SeCBADPolicy):
+    if episodes[0]["qoe"].size:
+        per_episode = np.array([e["qoe"].mean(axis=0) for e in episodes])
+        for column, (_, key, scale) in enumerate(QOE):
+            result[key] = float(per_episode[:, column].mean() * scale)
+    if isinstance(getattr(model, "policy", None), SeCBADPolicy):
         totals: Dict[str, List[float]] = {}
         for episode in episodes:
             metrics = segment_detection_metrics(episode["segment_start"], episode["map_length"], episode["true_length"], tolerance)
@@ -157,12 +177,15 @@ def case_study_plot(path: str, traces: Dict[str, Dict[str, np.ndarray]]) -> None
     axes[2].set_ylabel("segment length")
     axes[2].set_xlabel("step t")
     for axis in axes:
-        axis.legend(fontsize=7, loc="upper left")
+        if axis.get_legend_handles_labels()[0]:
+            axis.legend(fontsize=7, loc="upper left")
     figure.tight_layout()
     figure.savefig(path, dpi=120)
 
 
 def write_video(path: str, model, algo: str, env_id: str, seed: int, deterministic: bool) -> None:
+    if env_id == RTC_ENV:
+        raise SystemExit(f"--video: {RTC_ENV} has nothing to render; use --plot for its case-study figure")
     try:
         env = make_env(algo, env_id, render=True)
         frames: list = []
@@ -198,21 +221,26 @@ def load_model(algo: str, path: pathlib.Path, env_id: str):
 def parse_models(args) -> List[Tuple[str, pathlib.Path]]:
     models = []
     for item in args.model or []:
+        if item in HEURISTICS:
+            models.append((item, None))
+            continue
         if ":" not in item:
             raise SystemExit(f"--model: expected ALGO:PATH with ALGO in {sorted(ALGOS)}, got {item!r}")
         algo, path = item.split(":", 1)
         models.append((algo, pathlib.Path(path)))
-    if args.folder:
+    if args.algo in HEURISTICS and not args.folder:
+        models.append((args.algo, None))
+    elif args.folder:
         if not args.algo:
             raise SystemExit("-f/--folder needs --algo")
         models.append((args.algo, find_zoo_model(args.folder, args.algo, args.env, args.exp_id, args.load_best, args.load_checkpoint)))
     if not models:
         raise SystemExit("give --model ALGO:PATH (repeatable) or -f FOLDER --algo ALGO --env ENV")
     for algo, path in models:
-        if algo == "gcc":
-            raise SystemExit("--algo gcc: the RTC environment and its GCC baseline are not part of this release yet")
-        if algo not in ALGOS:
-            raise SystemExit(f"--model/--algo: expected one of {sorted(ALGOS)}, got {algo!r}")
+        if algo in HEURISTICS and args.env != RTC_ENV:
+            raise SystemExit(f"--model/--algo {algo}: GCC controls the bitrate of {RTC_ENV}, not {args.env}")
+        if algo not in ALGOS and algo not in HEURISTICS:
+            raise SystemExit(f"--model/--algo: expected one of {sorted(ALGOS) + list(HEURISTICS)}, got {algo!r}")
     return models
 
 
@@ -243,8 +271,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     results, first_traces = {}, {}
     models = parse_models(args)
     for algo, path in models:
-        model = load_model(algo, path, args.env)
-        name = f"{algo}:{path.stem}" if sum(a == algo for a, _ in models) > 1 else algo
+        model = None if path is None else load_model(algo, path, args.env)
+        name = f"{algo}:{path.stem}" if path is not None and sum(a == algo for a, _ in models) > 1 else algo
         results[name], episodes = evaluate_model(model, algo, args.env, args.n_episodes, args.seed, args.deterministic, args.tolerance)
         first_traces[name] = episodes[0]
         if args.video and len(results) == 1:
@@ -252,6 +280,9 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
 
     columns = ["return_mean", "return_std", "f1", "mean_delay", "false_alarms_per_100", "map_accuracy"]
     headers = ["return", "std", "F1", "delay", "FA/100", "G* acc"]
+    if args.env == RTC_ENV:
+        columns += [key for _, key, _ in QOE]
+        headers += ["recv kbps", "OWD ms", "loss %", "util %"]
     print(f"{args.env}, {args.n_episodes} episodes, seeds {args.seed}..{args.seed + args.n_episodes - 1}")
     print(f"{'model':<28}" + "".join(f"{h:>10}" for h in headers))
     for name, result in results.items():

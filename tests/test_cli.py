@@ -151,3 +151,26 @@ def test_evaluate_applies_saved_vec_normalize_statistics(tmp_path):
     normalizer = evaluate.find_normalizer(run_dir / "SeCBAD-GridWorld-v0.zip")
     assert normalizer is not None and not normalizer.training
     run(ROOT / "evaluate.py", "-f", tmp_path, "--algo", "ppo", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "1", cwd=tmp_path)
+
+
+def test_rtc_model_against_gcc_with_qoe(tmp_path):
+    run(ROOT / "train.py", "--algo", "secbad_ppo", "--env", "SeCBAD-RTC-v0", "-n", "256", "-f", tmp_path, "--seed", "1",
+        "--eval-freq", "-1", *SMALL, cwd=tmp_path)
+    model = tmp_path / "secbad_ppo" / "SeCBAD-RTC-v0_1" / "SeCBAD-RTC-v0.zip"
+    output = run(ROOT / "evaluate.py", "--model", "gcc", "--model", f"secbad_ppo:{model}", "--env", "SeCBAD-RTC-v0",
+                 "--n-episodes", "2", "--json", tmp_path / "r.json", "--plot", tmp_path / "case.png", cwd=tmp_path)
+    results = json.loads((tmp_path / "r.json").read_text())["results"]
+    assert set(results) == {"gcc", "secbad_ppo"}
+    for name in results:
+        assert {"receive_kbps", "delay_ms", "loss_pct", "utilization_pct"} <= set(results[name])
+        assert 0 < results[name]["receive_kbps"] < 8000 and results[name]["delay_ms"] >= 10
+    assert "f1" in results["secbad_ppo"] and "f1" not in results["gcc"]
+    assert "recv kbps" in output and (tmp_path / "case.png").stat().st_size > 10_000
+    # the same through --algo, and the errors of a heuristic used where it does not apply
+    run(ROOT / "evaluate.py", "--algo", "gcc", "--env", "SeCBAD-RTC-v0", "--n-episodes", "1", cwd=tmp_path)
+    assert "GCC controls the bitrate of SeCBAD-RTC-v0" in one_line_failure(
+        ROOT / "evaluate.py", "--algo", "gcc", "--env", "SeCBAD-GridWorld-v0", cwd=tmp_path
+    )
+    assert "has nothing to render" in one_line_failure(
+        ROOT / "evaluate.py", "--model", "gcc", "--env", "SeCBAD-RTC-v0", "--n-episodes", "1", "--video", tmp_path / "v.mp4", cwd=tmp_path
+    )

@@ -138,3 +138,20 @@ SeCBAD-AntMaze-v0:
   ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
+
+# SeCBAD-RTC-v0: budget 5e+05 steps (28 h of simulated calls), about 1 min on a 2-core CPU; the paper trains in AlphaRTC, whose budget it does not state.
+SeCBAD-RTC-v0:
+  n_timesteps: !!float 5e5
+  policy: MlpPolicy
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5

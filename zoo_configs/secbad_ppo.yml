@@ -192,3 +192,25 @@ SeCBAD-AntMaze-v0:
   ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
+
+# SeCBAD-RTC-v0: budget 5e+05 steps (28 h of simulated calls), about 5 min on a 2-core CPU; the paper trains in AlphaRTC, whose budget it does not state.
+SeCBAD-RTC-v0:
+  n_timesteps: !!float 5e5
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  latent_dim: 5
+  segment_source: context
+  top_k: 32
+  max_segment_length: 200
+  hazard: env
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
