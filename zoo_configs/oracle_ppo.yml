@@ -147,9 +147,9 @@ SeCBAD-AntMaze-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-RTC-v0: budget 5e+05 steps (28 h of simulated calls), about 1 min on a 2-core CPU; the paper trains in AlphaRTC, whose budget it does not state.
+# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), about 1 min on a 2-core CPU; the paper trains in AlphaRTC, whose budget it does not state.
 SeCBAD-RTC-v0:
-  n_timesteps: !!float 5e5
+  n_timesteps: !!float 1e6
   policy: MlpPolicy
   env_wrapper: envs.OracleContextObservation
   policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"

@@ -193,9 +193,9 @@ SeCBAD-AntMaze-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-RTC-v0: budget 5e+05 steps (28 h of simulated calls), about 5 min on a 2-core CPU; the paper trains in AlphaRTC, whose budget it does not state.
+# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), about 5 min on a 2-core CPU; the paper trains in AlphaRTC, whose budget it does not state.
 SeCBAD-RTC-v0:
-  n_timesteps: !!float 5e5
+  n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
   latent_dim: 5
