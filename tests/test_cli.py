@@ -174,3 +174,23 @@ def test_rtc_model_against_gcc_with_qoe(tmp_path):
     assert "has nothing to render" in one_line_failure(
         ROOT / "evaluate.py", "--model", "gcc", "--env", "SeCBAD-RTC-v0", "--n-episodes", "1", "--video", tmp_path / "v.mp4", cwd=tmp_path
     )
+
+
+def test_video_of_a_mujoco_episode(tmp_path):
+    """With Mesa's EGL (software rendering, no GPU) the video is written; where no GL backend exists
+    the command says so in one line."""
+    import os
+
+    import imageio
+
+    run(ROOT / "train.py", "--algo", "ppo", "--env", "SeCBAD-CheetahDir-v0", "-n", "128", "-f", tmp_path, "--eval-freq", "-1",
+        *SMALL, cwd=tmp_path)
+    arguments = [sys.executable, str(ROOT / "evaluate.py"), "-f", str(tmp_path), "--algo", "ppo", "--env", "SeCBAD-CheetahDir-v0",
+                 "--n-episodes", "1", "--video", str(tmp_path / "episode.mp4")]
+    result = subprocess.run(arguments, cwd=tmp_path, capture_output=True, text=True, timeout=600, env={**os.environ, "MUJOCO_GL": "egl"})
+    if result.returncode == 0:
+        frames = imageio.mimread(tmp_path / "episode.mp4", memtest=False)
+        assert len(frames) == 200 and frames[0].ndim == 3 and frames[0].std() > 1  # a real picture, not a blank
+    else:
+        assert "Traceback" not in result.stderr
+        assert "MuJoCo needs an offscreen GL backend" in result.stderr.strip().splitlines()[-1]
