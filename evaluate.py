@@ -151,7 +151,12 @@ def evaluate_model(model, algo: str, env_id: str, n_episodes: int, seed: int, de
             metrics = segment_detection_metrics(episode["segment_start"], episode["map_length"], episode["true_length"], tolerance)
             for key, value in metrics.items():
                 totals.setdefault(key, []).append(value)
-        result.update({key: float(np.nanmean(values)) for key, values in totals.items() if key not in ("n_changes", "n_detections")})
+        for key, values in totals.items():
+            if key not in ("n_changes", "n_detections"):
+                finite = np.asarray(values, dtype=np.float64)
+                finite = finite[~np.isnan(finite)]
+                # no episode had a detection: the mean delay is undefined (JSON null)
+                result[key] = float(finite.mean()) if finite.size else None
     return result, episodes
 
 
@@ -286,7 +291,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     print(f"{args.env}, {args.n_episodes} episodes, seeds {args.seed}..{args.seed + args.n_episodes - 1}")
     print(f"{'model':<28}" + "".join(f"{h:>10}" for h in headers))
     for name, result in results.items():
-        cells = [f"{result[c]:>10.2f}" if c in result else f"{'-':>10}" for c in columns]
+        cells = [f"{result[c]:>10.2f}" if result.get(c) is not None else f"{'-':>10}" for c in columns]
         print(f"{name:<28}" + "".join(cells))
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps({"env": args.env, "seed": args.seed, "results": results}, indent=2))

@@ -7,6 +7,10 @@ Each algorithm is evaluated every ``--eval-freq`` steps on ``--eval-episodes`` s
 Usage:
   python benchmarks/learning_curves.py train --algo secbad_ppo --steps 1000000 --out logs/curves
   python benchmarks/learning_curves.py plot --out logs/curves
+  python benchmarks/learning_curves.py plot --zoo logs --env SeCBAD-RTC-v0 --out docs/results/rtc_1M
+
+``plot --zoo FOLDER`` draws the evaluations of rl-zoo3 runs instead (``train.py --eval-freq N``
+writes ``FOLDER/<algo>/<env>_<id>/evaluations.npz``; the latest run of each algorithm is drawn).
 """
 
 import argparse
@@ -83,13 +87,26 @@ def plot(args) -> None:
     import matplotlib.pyplot as plt
 
     root = pathlib.Path(args.out)
+    if args.zoo:
+        runs = {}
+        for path in pathlib.Path(args.zoo).glob(f"*/{args.env}_*/evaluations.npz"):
+            run_id = int(path.parent.name.rsplit("_", 1)[1])
+            if run_id >= runs.get(path.parent.parent.name, (0, None))[0]:
+                runs[path.parent.parent.name] = (run_id, path)
+        paths = [path for _, path in sorted(runs.values(), key=lambda item: item[1].parent.parent.name)]
+    else:
+        paths = sorted(root.glob("*/evaluations.npz"))
+    if not paths:
+        raise SystemExit(f"no evaluations.npz under {args.zoo or root}")
+    root.mkdir(parents=True, exist_ok=True)
     figure, axis = plt.subplots(figsize=(7, 4))
-    for path in sorted(root.glob("*/evaluations.npz")):
+    for path in paths:
+        name = path.parent.parent.name if args.zoo else path.parent.name
         data = np.load(path)
         mean, std = data["results"].mean(axis=1), data["results"].std(axis=1)
-        axis.plot(data["timesteps"], mean, label=path.parent.name)
+        axis.plot(data["timesteps"], mean, label=name)
         axis.fill_between(data["timesteps"], mean - std, mean + std, alpha=0.2)
-        print(f"{path.parent.name:<14} final {mean[-1]:9.1f}  best {mean.max():9.1f}")
+        print(f"{name:<14} final {mean[-1]:9.1f}  best {mean.max():9.1f}")
     axis.set_xlabel("environment steps")
     axis.set_ylabel("mean evaluation return")
     axis.set_title(args.env)
@@ -111,6 +128,7 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", default="logs/curves")
+    parser.add_argument("--zoo", help="plot: an rl-zoo3 log folder to read the runs of --env from")
     args = parser.parse_args()
     train(args) if args.command == "train" else plot(args)
 

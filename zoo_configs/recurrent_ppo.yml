@@ -139,7 +139,7 @@ SeCBAD-AntMaze-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-RTC-v0: budget 2e+05 steps (11 h of simulated calls), about 10 min on a 2-core CPU; the paper trains in AlphaRTC, whose budget it does not state.
+# SeCBAD-RTC-v0: budget 2e+05 steps (11 h of simulated calls), 13 min measured on a 2-core CPU (two runs in parallel, one thread each), evaluation return 85.8 (GCC: -19); the paper trains in AlphaRTC, whose budget it does not state.
 SeCBAD-RTC-v0:
   n_timesteps: !!float 2e5
   policy: MlpLstmPolicy
