@@ -239,3 +239,19 @@ def test_running_normalizer_matches_batch_statistics():
     normalised = normalizer(values.float())
     assert normalised.abs().max() <= 10.0
     torch.testing.assert_close(normalised.mean(dim=0), torch.zeros(3), atol=1e-3, rtol=0)
+
+
+def test_reward_normalisation_with_an_eval_callback():
+    """VecNormalize(norm_reward=True) under the belief wrapper: EvalCallback synchronises its
+    statistics into a VecNormalize eval env (the two stacks match layer by layer)."""
+    from stable_baselines3.common.callbacks import EvalCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    train_env = VecNormalize(grid_env(), norm_obs=False, norm_reward=True)
+    eval_env = VecNormalize(grid_env(n_envs=1, seed=5), norm_obs=False, norm_reward=False, training=False)
+    model = small_model(env=train_env)
+    callback = EvalCallback(eval_env, n_eval_episodes=1, eval_freq=32, verbose=0)
+    model.learn(128, callback=callback)
+    assert isinstance(model.env, BeliefVecEnv) and model.get_env() is train_env
+    assert np.isfinite(callback.last_mean_reward) and eval_env.ret_rms.count == train_env.ret_rms.count > 1
+    assert model.get_vec_normalize_env() is train_env

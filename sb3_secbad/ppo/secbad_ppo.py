@@ -230,6 +230,13 @@ class SeCBADPPO(PPO):
             self._last_obs = None  # the wrapped env's first observation carries the belief
         return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
 
+    def get_env(self):
+        """The training env as it was given, without the rollout's :class:`BeliefVecEnv` layer, so
+        that callbacks mirroring it see the wrappers their own env has (``EvalCallback`` syncs
+        ``VecNormalize`` statistics layer by layer)."""
+        env = super().get_env()
+        return env.venv if isinstance(env, BeliefVecEnv) else env
+
     def set_env(self, env, force_reset: bool = True) -> None:
         if isinstance(env, BeliefVecEnv):
             env = env.venv
