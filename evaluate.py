@@ -161,26 +161,34 @@ def evaluate_model(model, algo: str, env_id: str, n_episodes: int, seed: int, de
 
 
 def case_study_plot(path: str, traces: Dict[str, Dict[str, np.ndarray]]) -> None:
-    """The paper's case-study figure for one episode: context vs behaviour, belief, G*_t."""
+    """The paper's case-study figure for one episode: context vs behaviour, belief, G*_t; on RTC a
+    fourth row with the one-way delay each agent caused (the paper's latency row)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     first = next(iter(traces.values()))
+    with_delay = first["qoe"].size > 0
+    figure, axes = plt.subplots(4 if with_delay else 3, 1, figsize=(10, 10.5 if with_delay else 8), sharex=True)
     axes[0].plot(first["latent"][:, 0], color="k", lw=2, label="true context")
+    delay_column = [key for key, _, _ in QOE].index("delay")
     for name, trace in traces.items():
         axes[0].plot(trace["behaviour"], lw=1, label=f"{name}: behaviour")
         if trace["belief"].size:
             for dim in range(trace["belief"].shape[1]):
                 axes[1].plot(trace["belief"][:, dim], lw=1, label=f"{name}: belief mean {dim}")
             axes[2].plot(trace["map_length"], "--", lw=1, label=f"{name}: $G^*_t$")
+        if with_delay:
+            axes[3].plot(trace["qoe"][:, delay_column] * 1e3, lw=1, label=name)
     axes[2].plot(first["true_length"], color="k", lw=1, label="true $G_t$")
     axes[0].set_ylabel("context / behaviour")
     axes[1].set_ylabel("belief mean")
     axes[2].set_ylabel("segment length")
-    axes[2].set_xlabel("step t")
+    if with_delay:
+        axes[3].set_ylabel("one-way delay (ms)")
+        axes[3].set_yscale("log")
+    axes[-1].set_xlabel("step t")
     for axis in axes:
         if axis.get_legend_handles_labels()[0]:
             axis.legend(fontsize=7, loc="upper left")
