@@ -482,3 +482,19 @@ def test_gcc_policy_on_a_vec_env():
         starts = dones
     targets = [controller.target for controller in policy.controllers]
     assert len(set(targets)) == 3  # each env has its own controller
+
+
+def test_pickle_round_trip_mid_episode():
+    import pickle
+
+    env = gym.make("SeCBAD-RTC-v0", queue_bytes=50_000).unwrapped
+    env.reset(seed=0)
+    for _ in range(10):
+        env.step(np.array([0.3], dtype=np.float32))
+    clone = pickle.loads(pickle.dumps(env))
+    assert clone.queue_bytes == 50_000
+    for _ in range(10):
+        action = np.array([0.5], dtype=np.float32)
+        first, second = env.step(action), clone.step(action)
+        np.testing.assert_array_equal(first[0], second[0])
+        assert first[1] == second[1]

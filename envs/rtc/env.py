@@ -98,6 +98,48 @@ def action_from_bitrate(bitrate_bps: float, bitrate_range_bps: Tuple[float, floa
     return np.array([np.clip(2.0 * fraction - 1.0, -1.0, 1.0)], dtype=np.float32)
 
 
+# module-level samplers (not lambdas), so that the env pickles
+def _standard_normal(rng: np.random.Generator, size: int) -> np.ndarray:
+    return rng.standard_normal(size)
+
+
+def _uniform(rng: np.random.Generator, size: int) -> np.ndarray:
+    return rng.random(size)
+
+
+def _uniform_context(rng: np.random.Generator) -> np.ndarray:
+    """A segment's latent context: uniform on the normalised square."""
+    return rng.uniform(0.0, 1.0, 2)
+
+
+class _DrawPool:
+    """Draws of one distribution taken from a block (one generator call per 4096 draws, a measurable
+    share of a step otherwise); the stream stays a function of the reset seed.
+
+    :param sample: ``sample(rng, size) -> array`` of fresh draws
+    """
+
+    def __init__(self, sample):
+        self.sample = sample
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget the block (at reset)."""
+        self.values, self.used = np.zeros(0), 0
+
+    def take(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """The next ``count`` draws (a view)."""
+        if self.used + count > self.values.shape[0]:
+            self.values, self.used = self.sample(rng, max(_POOL_SIZE, count)), 0
+        taken = self.values[self.used : self.used + count]
+        self.used += count
+        return taken
+
+    def give_back(self, count: int) -> None:
+        """Return the last ``count`` draws unused, so that the next take starts with them."""
+        self.used -= count
+
+
 class RTCEnv(gym.Env):
     """Bandwidth control for real-time video over a piecewise-stable bottleneck (module docstring).
 
@@ -173,7 +215,7 @@ class RTCEnv(gym.Env):
             raise ValueError(f"trace_rtt_ms: expected a float >= 0, got {trace_rtt_ms!r}")
         self.traces = self._load_traces(trace)
 
-        self.process = SegmentProcess(lambda rng: rng.uniform(0.0, 1.0, 2), noise_std, segment_distribution, segment_params)
+        self.process = SegmentProcess(_uniform_context, noise_std, segment_distribution, segment_params)
         self.observation_space = spaces.Box(0.0, 1.0, (len(OBSERVATION_NAMES),), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.latent_context_space = spaces.Box(0.0, 1.0, (2,), np.float32)
@@ -183,6 +225,8 @@ class RTCEnv(gym.Env):
         self._log_bitrate = np.log(self.bitrate_range_bps)
         self._long_term_weight = 1.0 - math.exp(-self.step_s / self.long_term_s)
         self.link_state = link.LinkState()
+        self._normals = _DrawPool(_standard_normal)
+        self._uniforms = _DrawPool(_uniform)
         self.last_feedback: Dict[str, Any] = {}
         self._reset_state()
 
@@ -201,12 +245,9 @@ class RTCEnv(gym.Env):
         self._step_index = 0
         self._trace: Optional[LinkTrace] = None
         self._trace_segment = -1
-        self._normals = np.zeros(0)
-        self._normals_used = 0
-        self._uniforms = np.zeros(0)
-        self._uniforms_used = 0
+        self._normals.clear()
+        self._uniforms.clear()
         self._long = np.zeros(3)  # receive rate (normalised), loss, delay (normalised)
-        self._conditions = (0.0, 0.0, 0.0)
 
     @property
     def segment_spec(self) -> Dict[str, Any]:
@@ -288,18 +329,6 @@ class RTCEnv(gym.Env):
         info["segment_length"] = self._segment_length
         return capacity, rtt
 
-    def _draw(self, pool: str, count: int) -> np.ndarray:
-        """``count`` draws from a pooled stream (one generator call per 4096 draws; the stream is a
-        function of the reset seed)."""
-        values, used = getattr(self, f"_{pool}"), getattr(self, f"_{pool}_used")
-        if used + count > values.shape[0]:
-            size = max(_POOL_SIZE, count)
-            values = self.np_random.standard_normal(size) if pool == "normals" else self.np_random.random(size)
-            used = 0
-            setattr(self, f"_{pool}", values)
-        setattr(self, f"_{pool}_used", used + count)
-        return values[used : used + count]
-
     def _simulate(self, t0: float, t1: float, target: float, capacity: float, rtt: float, loss: float):
         """One constant-conditions piece of a step; returns its statistics and delivered packets."""
         state = self.link_state
@@ -309,19 +338,20 @@ class RTCEnv(gym.Env):
         state.reserve(new_packets)
         if self.frame_size_noise > 0:
             sigma = self.frame_size_noise
-            normals = self._draw("normals", max(frames, 1))
+            normals = self._normals.take(self.np_random, max(frames, 1))
             factors = np.minimum(np.exp(sigma * normals - 0.5 * sigma * sigma), MAX_FRAME_FACTOR)
         else:
             factors = np.ones(max(frames, 1))
-        uniforms = self._draw("uniforms", int(state.istate[link.N_PENDING]) + new_packets)
+        uniforms = self._uniforms.take(self.np_random, int(state.istate[link.N_PENDING]) + new_packets)
         n_delivered = link.simulate_interval(
             t0, t1, target, capacity / 8.0, rtt / 2.0, loss, self.queue_bytes, self.packet_bytes, self.fps,
             self.pacing_factor, factors, uniforms, state.fstate, state.istate, state.pending, state.inflight,
             state.delivered, state.stats,
         )
         # give back what the piece did not use, so the streams do not depend on the bounds above
-        self._normals_used -= factors.shape[0] - int(state.stats[link.FRAMES_USED]) if self.frame_size_noise > 0 else 0
-        self._uniforms_used -= uniforms.shape[0] - int(state.stats[link.UNIFORMS_USED])
+        if self.frame_size_noise > 0:
+            self._normals.give_back(factors.shape[0] - int(state.stats[link.FRAMES_USED]))
+        self._uniforms.give_back(uniforms.shape[0] - int(state.stats[link.UNIFORMS_USED]))
         return state.stats.copy(), state.delivered[:, :n_delivered].copy()
 
     def step(self, action):
