@@ -10,7 +10,10 @@
 # candidates is 3x slower).
 # SeCBAD-AntDir-v0: budget 1e+06 steps, 16.5 min measured on a 2-core CPU; the agent then stays up (evaluation
 # return 190, the survive bonus) but does not follow the direction yet; the paper trains far longer (its curves run
-# to 1e8 frames).
+# to 1e8 frames). Tuned MuJoCo PPO settings do not change that (reward normalisation, gamma 0.99, GAE 0.95,
+# 10 epochs, lr 3e-4, clip 0.2, no entropy bonus; measured, seed 0, 5 evaluation episodes): oracle_ppo, which sees
+# the direction, reaches 331 in 1M steps, while secbad_ppo stays at 186 (1M) and 189 (3M, 47 min) and ppo at 193 (1M): the
+# missing piece is inferring the direction, which needs an agent that already moves, not PPO tuning.
 SeCBAD-AntDir-v0:
   normalize_states: true
   n_timesteps: !!float 1e6
