@@ -498,3 +498,14 @@ def test_pickle_round_trip_mid_episode():
         first, second = env.step(action), clone.step(action)
         np.testing.assert_array_equal(first[0], second[0])
         assert first[1] == second[1]
+
+
+def test_trace_replay_example_writes_its_figure(tmp_path):
+    import subprocess
+    import sys
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "examples" / "rtc_trace_replay.py"
+    result = subprocess.run([sys.executable, str(script), "--out", str(tmp_path / "trace.png")], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "staircase.json: 374 steps" in result.stdout and "gcc" in result.stdout
+    assert (tmp_path / "trace.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
