@@ -471,17 +471,19 @@ def test_gcc_loss_based_controller():
 
 
 def test_gcc_policy_on_a_vec_env():
-    vec_env = DummyVecEnv([lambda: gym.make("SeCBAD-RTC-v0") for _ in range(3)])
+    capacities = (2e5, 1e6, 5e6)
+    vec_env = DummyVecEnv([lambda c=c: gym.make("SeCBAD-RTC-v0", trace=constant_trace(c, 0.1)) for c in capacities])
     policy = GCCPolicy(vec_env)
     observations = vec_env.reset()
     starts = np.ones(3, dtype=bool)
-    for _ in range(20):
+    for _ in range(100):
         actions, state = policy.predict(observations, episode_start=starts)
         assert actions.shape == (3, 1) and state is None and np.all(np.abs(actions) <= 1)
         observations, _, dones, _ = vec_env.step(actions)
         starts = dones
+    # each env has its own controller: after 20 s the slow link has backed off, the fast one not
     targets = [controller.target for controller in policy.controllers]
-    assert len(set(targets)) == 3  # each env has its own controller
+    assert targets[0] < 1.2 * capacities[0] < targets[1] < targets[2]
 
 
 def test_pickle_round_trip_mid_episode():
