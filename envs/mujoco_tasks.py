@@ -21,17 +21,7 @@ from gymnasium.envs.mujoco.ant_v5 import AntEnv
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
-from envs.segments import SegmentProcess
-
-
-def _check_range(name: str, value: Tuple[float, float]) -> Tuple[float, float]:
-    try:
-        low, high = (float(v) for v in value)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name}: expected a (low, high) pair of floats, got {value!r}") from error
-    if not (np.isfinite(low) and np.isfinite(high) and low < high):
-        raise ValueError(f"{name}: expected finite low < high, got {value!r}")
-    return low, high
+from envs.segments import SegmentProcess, check_range
 
 
 def _check_base_kwargs(task: type, base: type, kwargs: Dict[str, Any]) -> None:
@@ -71,7 +61,7 @@ class _PiecewiseContextMixin:
             low, high = float(choices.min()), float(choices.max())
             moments = {"mean": np.full(dim, choices.mean()), "std": np.full(dim, choices.std())}
         else:
-            low, high = _check_range(range_name, context_range)
+            low, high = check_range(range_name, context_range)
             sample = lambda rng: rng.uniform(low, high, dim)
             moments = _uniform_moments(low, high, dim, 0.0)
         self.process = SegmentProcess(sample, noise_std, segment_distribution, segment_params)

@@ -19,7 +19,7 @@ that environments do not import the library):
 - ``"fixed"``: every segment lasts ``length`` steps, default 80.
 """
 
-from typing import Any, Callable, Dict, Mapping, Optional
+from typing import Any, Callable, Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
@@ -60,6 +60,19 @@ def _check_segment_params(name: str, params: Mapping[str, Any]) -> Dict[str, Any
     if not isinstance(length, (int, np.integer)) or isinstance(length, bool) or length < 1:
         raise ValueError(f"segment_params: 'length' must be an integer >= 1, got {length!r}")
     return {"length": int(length)}
+
+
+def check_range(name: str, value, lowest: Optional[float] = None) -> Tuple[float, float]:
+    """Check a ``(low, high)`` pair of finite floats with ``low < high`` (and ``lowest <= low`` when
+    ``lowest`` is given); returns it as floats."""
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name}: expected a (low, high) pair of floats, got {value!r}") from error
+    bound = "" if lowest is None else f"{lowest} <= "
+    if not (np.isfinite(low) and np.isfinite(high) and low < high and (lowest is None or lowest <= low)):
+        raise ValueError(f"{name}: expected finite {bound}low < high, got {value!r}")
+    return low, high
 
 
 def check_noise_std(noise_std: float) -> float:

@@ -51,7 +51,7 @@ from gymnasium import spaces
 
 from envs.rtc import link
 from envs.rtc.traces import LinkTrace, PathLike, load_trace
-from envs.segments import SegmentProcess
+from envs.segments import SegmentProcess, check_range
 
 #: frame size factors are log-normal with mean 1, clipped to this
 MAX_FRAME_FACTOR = 4.0
@@ -65,16 +65,6 @@ OBSERVATION_NAMES = (
     "delay_short",
     "delay_long",
 )
-
-
-def _check_range(name: str, value: Tuple[float, float], lowest: float) -> Tuple[float, float]:
-    try:
-        low, high = (float(v) for v in value)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name}: expected a (low, high) pair of floats, got {value!r}") from error
-    if not (np.isfinite(low) and np.isfinite(high) and lowest <= low < high):
-        raise ValueError(f"{name}: expected finite {lowest} <= low < high, got {value!r}")
-    return low, high
 
 
 def _check_positive(name: str, value: float) -> float:
@@ -195,8 +185,8 @@ class RTCEnv(gym.Env):
             raise ValueError(f"render_mode: SeCBAD-RTC-v0 does not render, expected None, got {render_mode!r}")
         self.render_mode = None
         self.step_s = _check_positive("step_ms", step_ms) / 1000.0
-        self.capacity_range_bps = tuple(v * 1000.0 for v in _check_range("capacity_kbps_range", capacity_kbps_range, 1e-3))
-        self.rtt_range_s = tuple(v / 1000.0 for v in _check_range("rtt_ms_range", rtt_ms_range, 0.0))
+        self.capacity_range_bps = tuple(v * 1000.0 for v in check_range("capacity_kbps_range", capacity_kbps_range, 1e-3))
+        self.rtt_range_s = tuple(v / 1000.0 for v in check_range("rtt_ms_range", rtt_ms_range, 0.0))
         self.random_loss = float(random_loss)
         if not 0.0 <= self.random_loss < 1.0:
             raise ValueError(f"random_loss: expected a probability in [0, 1), got {random_loss!r}")
@@ -207,7 +197,7 @@ class RTCEnv(gym.Env):
         self.frame_size_noise = float(frame_size_noise)
         if not np.isfinite(self.frame_size_noise) or self.frame_size_noise < 0:
             raise ValueError(f"frame_size_noise: expected a float >= 0, got {frame_size_noise!r}")
-        self.bitrate_range_bps = tuple(v * 1000.0 for v in _check_range("bitrate_kbps_range", bitrate_kbps_range, 1e-3))
+        self.bitrate_range_bps = tuple(v * 1000.0 for v in check_range("bitrate_kbps_range", bitrate_kbps_range, 1e-3))
         self.long_term_s = _check_positive("long_term_s", long_term_s)
         self.mahimahi_bin_ms = _check_positive("mahimahi_bin_ms", mahimahi_bin_ms)
         self.trace_rtt_ms = float(trace_rtt_ms)
