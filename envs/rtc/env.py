@@ -43,7 +43,7 @@ episode start, in reception order) with ``loss_rate`` and ``now``, also kept as
 
 import inspect
 import math
-from typing import Any, Dict, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import gymnasium as gym
 import numpy as np
@@ -294,9 +294,9 @@ class RTCEnv(gym.Env):
             self.process.write_info(info)
         return np.zeros(self.observation_space.shape, dtype=np.float32), info
 
-    def _trace_step_info(self, info: Dict[str, Any]) -> Tuple[float, float]:
+    def _trace_step_info(self, info: Dict[str, Any]) -> Tuple[float, float, List[Tuple[float, float, int]]]:
         """Context info of the trace's step ``self._step_index``; returns the step's mean capacity
-        and RTT."""
+        and RTT and its constant-conditions pieces ``(start, end, segment)`` in trace time."""
         t0 = self._step_index * self.step_s
         pieces = self._trace.intervals(t0, t0 + self.step_s)
         weights = np.array([end - start for start, end, _ in pieces])
@@ -317,7 +317,7 @@ class RTCEnv(gym.Env):
         info["latent_context"] = context.copy()
         info["segment_start"] = self._segment_length == 1
         info["segment_length"] = self._segment_length
-        return capacity, rtt
+        return capacity, rtt, pieces
 
     def _simulate(self, t0: float, t1: float, target: float, capacity: float, rtt: float, loss: float):
         """One constant-conditions piece of a step; returns its statistics and delivered packets."""
@@ -352,12 +352,12 @@ class RTCEnv(gym.Env):
         t0, t1 = (self._step_index - 1) * self.step_s, self._step_index * self.step_s
         info: Dict[str, Any] = {}
         if self._trace is not None:
-            capacity, rtt = self._trace_step_info(info)
+            capacity, rtt, trace_pieces = self._trace_step_info(info)
             # the reset step is the trace's first step, so the step simulated over [t0, t1) of the
             # link's clock is the trace's [t0 + step, t1 + step)
             pieces = [
                 (start - self.step_s, end - self.step_s, self._trace.capacity_bps[i], self._trace.rtt[i], self._trace.loss[i])
-                for start, end, i in self._trace.intervals(t1, t1 + self.step_s)
+                for start, end, i in trace_pieces
             ]
         else:
             self.process.advance(self.np_random)
