@@ -74,17 +74,28 @@ def _check_positive(name: str, value: float) -> float:
     return number
 
 
+def log_fraction(value: float, value_range: Tuple[float, float]) -> float:
+    """Where ``value > 0`` lies on the log scale of ``value_range``: 0 at its low end, 1 at its high
+    end (not clipped)."""
+    low, high = math.log(value_range[0]), math.log(value_range[1])
+    return (math.log(value) - low) / (high - low)
+
+
+def from_log_fraction(fraction: float, value_range: Tuple[float, float]) -> float:
+    """The value at ``fraction`` of the log scale of ``value_range`` (inverse of :func:`log_fraction`)."""
+    low, high = math.log(value_range[0]), math.log(value_range[1])
+    return float(math.exp(low + fraction * (high - low)))
+
+
 def bitrate_from_action(action: np.ndarray, bitrate_range_bps: Tuple[float, float]) -> float:
     """The target bitrate (bit/s) of an action in ``[-1, 1]`` (clipped): log-scale over the range."""
     value = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -1.0, 1.0))
-    low, high = math.log(bitrate_range_bps[0]), math.log(bitrate_range_bps[1])
-    return float(math.exp(low + (value + 1.0) / 2.0 * (high - low)))
+    return from_log_fraction((value + 1.0) / 2.0, bitrate_range_bps)
 
 
 def action_from_bitrate(bitrate_bps: float, bitrate_range_bps: Tuple[float, float]) -> np.ndarray:
     """The action that asks for ``bitrate_bps`` (clipped to the range), shape ``(1,)``."""
-    low, high = math.log(bitrate_range_bps[0]), math.log(bitrate_range_bps[1])
-    fraction = (math.log(max(float(bitrate_bps), 1e-12)) - low) / (high - low)
+    fraction = log_fraction(max(float(bitrate_bps), 1e-12), bitrate_range_bps)
     return np.array([np.clip(2.0 * fraction - 1.0, -1.0, 1.0)], dtype=np.float32)
 
 
@@ -211,8 +222,6 @@ class RTCEnv(gym.Env):
         self.latent_context_space = spaces.Box(0.0, 1.0, (2,), np.float32)
         self.context_prior = {"mean": np.full(2, 0.5), "std": np.full(2, 1.0 / np.sqrt(12.0)), "noise_std": self.process.noise_std}
 
-        self._log_capacity = np.log(self.capacity_range_bps)
-        self._log_bitrate = np.log(self.bitrate_range_bps)
         self._long_term_weight = 1.0 - math.exp(-self.step_s / self.long_term_s)
         self.link_state = link.LinkState()
         self._normals = _DrawPool(_standard_normal)
@@ -258,25 +267,23 @@ class RTCEnv(gym.Env):
     def conditions_from_context(self, context: np.ndarray) -> Tuple[float, float]:
         """Capacity (bit/s) and RTT (s) of a normalised context (clipped to ``[0, 1]``)."""
         fraction = np.clip(np.asarray(context, dtype=np.float64), 0.0, 1.0)
-        capacity = math.exp(self._log_capacity[0] + fraction[0] * (self._log_capacity[1] - self._log_capacity[0]))
+        capacity = from_log_fraction(float(fraction[0]), self.capacity_range_bps)
         rtt = self.rtt_range_s[0] + fraction[1] * (self.rtt_range_s[1] - self.rtt_range_s[0])
         return capacity, rtt
 
     def context_from_conditions(self, capacity_bps: float, rtt_s: float) -> np.ndarray:
         """The normalised context of a capacity (bit/s) and RTT (s) (not clipped)."""
-        log_low, log_high = self._log_capacity
         return np.array(
             [
-                (math.log(capacity_bps) - log_low) / (log_high - log_low),
+                log_fraction(capacity_bps, self.capacity_range_bps),
                 (rtt_s - self.rtt_range_s[0]) / (self.rtt_range_s[1] - self.rtt_range_s[0]),
             ]
         )
 
     def _normalised_rate(self, rate_bps: float) -> float:
-        low, high = self._log_bitrate
         if rate_bps <= 0:
             return 0.0
-        return min(max((math.log(rate_bps) - low) / (high - low), 0.0), 1.0)
+        return min(max(log_fraction(rate_bps, self.bitrate_range_bps), 0.0), 1.0)
 
     # -- gymnasium API ---------------------------------------------------------------------------
 
