@@ -281,6 +281,7 @@ class GCCPolicy:
         self.env = env
         self.gcc_kwargs = gcc_kwargs
         self.controllers: List[GoogleCongestionControl] = []
+        self._bitrate_ranges: List[Tuple[float, float]] = []
 
     def _attribute(self, name: str) -> List[Any]:
         if hasattr(self.env, "get_attr"):  # a VecEnv
@@ -305,13 +306,13 @@ class GCCPolicy:
         feedbacks = self._attribute("last_feedback")
         if len(self.controllers) != len(feedbacks):
             self.controllers = [GoogleCongestionControl(**self.gcc_kwargs) for _ in feedbacks]
+            self._bitrate_ranges = self._attribute("bitrate_range_bps")  # fixed per env: read once
         starts = np.ones(len(feedbacks), dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(-1)
-        ranges = self._attribute("bitrate_range_bps")
         actions = []
         for index, (feedback, controller) in enumerate(zip(feedbacks, self.controllers)):
             if starts[index % starts.size]:
                 controller.reset()
             target = controller.update(feedback["send_time"], feedback["recv_time"], feedback["size"], feedback["loss_rate"], feedback["now"])
-            actions.append(action_from_bitrate(target, ranges[index]))
+            actions.append(action_from_bitrate(target, self._bitrate_ranges[index]))
         batch = np.stack(actions).astype(np.float32)
         return (batch if hasattr(self.env, "get_attr") else batch[0]), None
