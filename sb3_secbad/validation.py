@@ -93,3 +93,15 @@ def check_probability(name: str, value: object, low_open: bool = True) -> float:
     if not (0.0 < number <= 1.0 if low_open else 0.0 <= number <= 1.0):
         raise ValueError(f"{name}: expected a number in {interval}, got {number}")
     return number
+
+
+def check_non_negative(name: str, value: object) -> float:
+    """Check that ``value`` is a finite real number >= 0.
+
+    :param name: the argument's name, for the error message
+    :param value: the value to check
+    :return: the value as ``float``
+    """
+    if isinstance(value, bool) or not isinstance(value, Real) or not np.isfinite(float(value)) or float(value) < 0:
+        raise ValueError(f"{name}: expected a finite number >= 0, got {_describe(value)}")
+    return float(value)

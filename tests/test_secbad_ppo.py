@@ -4,6 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
@@ -255,3 +256,91 @@ def test_reward_normalisation_with_an_eval_callback():
     assert isinstance(model.env, BeliefVecEnv) and model.get_env() is train_env
     assert np.isfinite(callback.last_mean_reward) and eval_env.ret_rms.count == train_env.ret_rms.count > 1
     assert model.get_vec_normalize_env() is train_env
+
+
+def _one_rollout(model):
+    """Collect one rollout without any update (the VAE stays as it was while rewards were paid)."""
+    _, callback = model._setup_learn(model.n_steps * model.n_envs, None)
+    callback.on_training_start(locals(), globals())
+    model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+    return model.rollout_buffer.rewards.copy()
+
+
+def _recomputed_bonus(model, weight, episode_length):
+    """The bonus w (r_p - r_hat_p)^2 of every rollout step from the recorded episodes, with the belief
+    the policy acted on re-encoded from scratch: the whole GRU run over the current true segment's
+    transitions (``nn.GRU`` on the sequence, not the estimator's stepwise candidates)."""
+    vae = model.policy.vae
+    n_envs, bonus = model.n_envs, np.zeros((model.n_steps, model.n_envs), dtype=np.float32)
+    episodes = list(model.vae_buffer.episodes)
+    with torch.no_grad():
+        for index, episode in enumerate(episodes):
+            env, rollout_episode = index % n_envs, index // n_envs
+            obs, actions, rewards = (torch.as_tensor(x) for x in (episode.obs, episode.actions, episode.rewards))
+            for p in range(episode_length):
+                starts = [q for q in range(1, p + 1) if episode.segment_start[q]]
+                first = starts[-1] if starts else 1  # transitions first..p (row q: s_{q-1} -> s_q)
+                if p >= first:
+                    inputs = vae.embed(obs[first : p + 1], actions[first - 1 : p], rewards[first - 1 : p])
+                    hidden = vae.encode_sequences(inputs.unsqueeze(0))[0, -1]
+                    mean = vae.mean_head(hidden)
+                else:
+                    mean = torch.zeros(vae.latent_dim)
+                predicted = vae.reward_decoder(torch.cat([obs[p], actions[p], obs[p + 1]]), mean)
+                bonus[rollout_episode * episode_length + p, env] = weight * float(rewards[p] - predicted[0]) ** 2
+    return bonus
+
+
+def test_exploration_bonus_is_the_reward_error_under_the_acted_belief():
+    length, weight = 16, 0.7
+    env_kwargs = dict(max_episode_steps=length, segment_params={"mean": 6, "std": 1, "min_length": 3})
+    common = dict(n_steps=2 * length, segment_source="oracle", rollout_belief="map")
+    # built and rolled out one after the other: construction seeds torch's global generator
+    plain = small_model(env=grid_env(**env_kwargs), **common)
+    env_rewards = _one_rollout(plain)
+    shaped = small_model(env=grid_env(**env_kwargs), exploration_bonus=weight, **common)
+    shaped_rewards = _one_rollout(shaped)
+    # the same seeds, the same policy: the bonus changes the rewards PPO learns from, nothing else
+    np.testing.assert_array_equal(plain.rollout_buffer.actions, shaped.rollout_buffer.actions)
+    assert any(episode.segment_start[1:].any() for episode in shaped.vae_buffer.episodes)
+    expected = _recomputed_bonus(shaped, weight, length)
+    assert expected.min() > 0
+    np.testing.assert_allclose(shaped_rewards - env_rewards, expected, rtol=1e-4, atol=1e-6)
+    # the VAE and the Monitor keep the env's own rewards
+    for plain_episode, shaped_episode in zip(plain.vae_buffer.episodes, shaped.vae_buffer.episodes):
+        np.testing.assert_array_equal(plain_episode.rewards, shaped_episode.rewards)
+    np.testing.assert_allclose(shaped.env.pop_exploration_bonus(), expected.mean(), rtol=1e-4)
+
+
+def test_exploration_weight_falls_linearly_to_zero():
+    model = small_model(exploration_bonus=2.0, exploration_fraction=0.4)
+    for remaining, expected in ((1.0, 2.0), (0.9, 1.5), (0.7, 0.5), (0.6, 0.0), (0.1, 0.0)):
+        model._current_progress_remaining = remaining
+        assert model.exploration_weight() == pytest.approx(expected)
+
+    class WeightSpy(BaseCallback):
+        def _on_rollout_start(self) -> None:
+            paid.append(self.model.env.exploration_weight)
+
+        def _on_step(self) -> bool:
+            return True
+
+    paid = []
+    model.learn(4 * 64, callback=WeightSpy())  # rollouts of 64 steps at 0, 25, 50 and 75 % of the run
+    assert paid == pytest.approx([2.0, 2.0 * (1 - 0.25 / 0.4), 0.0, 0.0])
+    assert small_model().exploration_weight() == 0.0
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(exploration_bonus=-1.0), "exploration_bonus: expected a finite number >= 0, got -1.0"),
+        (dict(exploration_bonus=float("nan")), "exploration_bonus: expected a finite number >= 0, got nan"),
+        (dict(exploration_fraction=0.0), "exploration_fraction: expected a number in (0, 1], got 0.0"),
+        (dict(exploration_bonus=1.0, decode_reward=False, decode_state=True), "exploration_bonus: the reward-error bonus needs the reward decoder"),
+    ],
+)
+def test_exploration_bonus_arguments(kwargs, message):
+    with pytest.raises(ValueError) as error:
+        small_model(**kwargs)
+    assert message in str(error.value)

@@ -11,7 +11,13 @@ time-outs) already holds the normalised belief ``b_t``. On each step the wrapper
 2. records the episode (states, executed actions, rewards, contexts, true segment starts, and for
    the ``trajectory`` source a segmentation drawn from the estimator's posteriors) and hands
    complete episodes to the VAE buffer;
-3. keeps segment-detection statistics of finished episodes for logging.
+3. keeps segment-detection statistics of finished episodes for logging;
+4. optionally adds an exploration bonus to the reward PPO sees (``exploration_weight`` > 0):
+   ``w (r_{t-1} - r_hat)^2``, the squared error of the reward decoder's prediction of the
+   transition's reward under the belief mean the policy acted on (HyperX's VAE-error bonus,
+   Zintgraf et al. 2021). Where the belief cannot yet explain the reward (an agent that moves while
+   the direction is unknown) the bonus pays for gathering the data the VAE learns from; the
+   recorded episodes, the VAE and the Monitor keep the env's own rewards.
 
 The reward the VAE sees is ``previous_reward`` from the observation (the env's own reward, also under
 ``VecNormalize(norm_reward=True)``).
@@ -69,6 +75,11 @@ class BeliefVecEnv(VecEnvWrapper):
         self._record: Dict[str, np.ndarray] = {}
         self.finished_metrics: List[Dict[str, np.ndarray]] = []
         self.entropy_sum, self.entropy_count = 0.0, 0
+        #: weight of the reward-error exploration bonus (set by the algorithm's schedule; 0: none)
+        self.exploration_weight = 0.0
+        self.bonus_sum, self.bonus_count = 0.0, 0
+        # the belief mean each env's policy acted on (the bonus scores the next transition under it)
+        self._acted_mean = torch.zeros(venv.num_envs, policy.vae.latent_dim, device=policy.device)
 
     def _reset_infos(self) -> List[dict]:
         """The reset info of every env's current episode (kept by the base VecEnv)."""
@@ -82,6 +93,8 @@ class BeliefVecEnv(VecEnvWrapper):
 
     def _augment(self, obs: Dict[str, np.ndarray], mean: torch.Tensor, logvar: torch.Tensor) -> Dict[str, np.ndarray]:
         """The policy's observation: the (normalised) state, r_{t-1} and the normalised belief."""
+        if mean.shape[0] == self.num_envs:
+            self._acted_mean = mean
         augmented = {**obs, BELIEF_KEY: self.policy.belief_features(mean, logvar).cpu().numpy()}
         if self.policy.state_normalizer is not None:
             states = torch.as_tensor(np.asarray(obs[OBSERVATION_KEY]), dtype=torch.float32, device=self.policy.device)
@@ -164,6 +177,33 @@ class BeliefVecEnv(VecEnvWrapper):
         self.finished_metrics, self.entropy_sum, self.entropy_count = [], 0.0, 0
         return summary
 
+    def pop_exploration_bonus(self) -> Optional[float]:
+        """Mean exploration bonus per step since the last call (``None`` if none was paid)."""
+        if self.bonus_count == 0:
+            return None
+        mean = self.bonus_sum / self.bonus_count
+        self.bonus_sum, self.bonus_count = 0.0, 0
+        return mean
+
+    @torch.no_grad()
+    def exploration_bonus(self, previous_obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, arrived: torch.Tensor) -> np.ndarray:
+        """``exploration_weight * (r - r_hat)^2`` per env: ``r_hat`` the reward decoder's mean for the
+        transition ``(s_{t-1}, a_{t-1}, s_t)`` under the belief mean the policy acted on at ``t - 1``.
+
+        :param previous_obs: ``(n_envs, obs_dim)`` raw s_{t-1}
+        :param actions: ``(n_envs, action_dim)`` a_{t-1} as the VAE sees it
+        :param rewards: ``(n_envs,)`` the env's r_{t-1}
+        :param arrived: ``(n_envs, obs_dim)`` raw s_t (the terminal observation where an episode ended)
+        """
+        decoder = self.policy.vae.reward_decoder
+        if decoder is None:
+            raise ValueError("exploration_weight: the reward-error bonus needs the reward decoder (decode_reward=True)")
+        predicted = decoder(torch.cat([previous_obs, actions, arrived], dim=-1), self._acted_mean).squeeze(-1)
+        bonus = (self.exploration_weight * (rewards - predicted) ** 2).cpu().numpy()
+        self.bonus_sum += float(bonus.sum())
+        self.bonus_count += self.num_envs
+        return bonus
+
     def reset(self) -> Dict[str, np.ndarray]:
         obs = self.venv.reset()
         states = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32, device=self.policy.device)
@@ -192,6 +232,9 @@ class BeliefVecEnv(VecEnvWrapper):
                 previous_reward[env] = float(np.asarray(terminal[PREVIOUS_REWARD_KEY]).reshape(-1)[0])
         contexts = self._context(infos)
         segment_start = torch.as_tensor([bool(info.get("segment_start", False)) for info in infos])
+        if self.exploration_weight > 0:
+            bonus = self.exploration_bonus(self._previous_obs, self._actions, torch.as_tensor(previous_reward, device=self.policy.device), arrived)
+            rewards = np.asarray(rewards, dtype=np.float32) + bonus.astype(np.float32)
         with torch.no_grad():
             self.estimator.step(
                 self._previous_obs, self._actions, torch.as_tensor(previous_reward, device=self.policy.device), arrived,

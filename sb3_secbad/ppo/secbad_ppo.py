@@ -23,6 +23,7 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_secbad.belief import episode_segmentation, segment_elbo
@@ -31,6 +32,7 @@ from sb3_secbad.inference import ConstantHazard
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
 from sb3_secbad.ppo.policies import BELIEF_KEY, SeCBADPolicy, check_observation_space
+from sb3_secbad.validation import check_non_negative, check_probability
 
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
 
@@ -71,6 +73,11 @@ class SeCBADPPO(PPO):
     :param context_noise_floor: smallest noise std of that model (contexts without noise)
     :param normalize_states: the actor-critic sees running-normalised states, the VAE the raw ones
         (use this instead of ``VecNormalize(norm_obs=True)``)
+    :param exploration_bonus: initial weight ``w`` of the reward-error exploration bonus
+        ``w (r - r_hat)^2`` added to the reward PPO learns from (``r_hat``: the reward decoder's
+        prediction under the belief the policy acted on; see
+        :class:`~sb3_secbad.ppo.belief_vec_env.BeliefVecEnv`); 0 disables it
+    :param exploration_fraction: fraction of the training run over which ``w`` falls linearly to 0
     """
 
     policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {"SeCBADPolicy": SeCBADPolicy}
@@ -114,6 +121,8 @@ class SeCBADPPO(PPO):
         context_prior: Optional[Tuple] = None,
         context_noise_floor: float = 0.05,
         normalize_states: bool = False,
+        exploration_bonus: float = 0.0,
+        exploration_fraction: float = 0.5,
         _init_setup_model: bool = True,
         **kwargs,
     ):
@@ -135,6 +144,10 @@ class SeCBADPPO(PPO):
         self.decode_future = decode_future
         self.context_prior, self.context_noise_floor = context_prior, context_noise_floor
         self.normalize_states = normalize_states
+        self.exploration_bonus = check_non_negative("exploration_bonus", exploration_bonus)
+        self.exploration_fraction = check_probability("exploration_fraction", exploration_fraction)
+        if self.exploration_bonus > 0 and not decode_reward:
+            raise ValueError("exploration_bonus: the reward-error bonus needs the reward decoder; set decode_reward=True or exploration_bonus=0")
         super().__init__(
             policy, env, learning_rate=learning_rate, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
             gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, ent_coef=ent_coef, vf_coef=vf_coef,
@@ -302,6 +315,18 @@ class SeCBADPPO(PPO):
         self.vae_optimizer.zero_grad(set_to_none=True)
         return totals
 
+    def exploration_weight(self) -> float:
+        """The bonus weight at the current progress: ``exploration_bonus`` falling linearly to 0 at
+        ``exploration_fraction`` of the run."""
+        return LinearSchedule(self.exploration_bonus, 0.0, self.exploration_fraction)(self._current_progress_remaining)
+
+    def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps: int) -> bool:
+        if isinstance(env, BeliefVecEnv):
+            # the progress of this rollout's start (SB3 updates it only after each rollout)
+            self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
+            env.exploration_weight = self.exploration_weight()
+        return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+
     def train(self) -> None:
         vae_terms = self.train_vae()
         if vae_terms is not None:
@@ -312,6 +337,10 @@ class SeCBADPPO(PPO):
             if detection is not None:
                 for key, value in detection.items():
                     self.logger.record(f"belief/{key}", value)
+            bonus = self.env.pop_exploration_bonus()
+            if bonus is not None:
+                self.logger.record("belief/exploration_bonus", bonus)
+                self.logger.record("belief/exploration_weight", self.env.exploration_weight)
         super().train()
 
 
