@@ -260,6 +260,9 @@ def test_reward_normalisation_with_an_eval_callback():
 
 def _one_rollout(model):
     """Collect one rollout without any update (the VAE stays as it was while rewards were paid)."""
+    for env in getattr(model.env, "envs", []):  # the model's set-up reset is not part of the rollout
+        if isinstance(getattr(env, "env", None), ContextLog):
+            env.env.contexts.clear()
     _, callback = model._setup_learn(model.n_steps * model.n_envs, None)
     callback.on_training_start(locals(), globals())
     model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
@@ -338,9 +341,86 @@ def test_exploration_weight_falls_linearly_to_zero():
         (dict(exploration_bonus=float("nan")), "exploration_bonus: expected a finite number >= 0, got nan"),
         (dict(exploration_fraction=0.0), "exploration_fraction: expected a number in (0, 1], got 0.0"),
         (dict(exploration_bonus=1.0, decode_reward=False, decode_state=True), "exploration_bonus: the reward-error bonus needs the reward decoder"),
+        (dict(context_guidance=1.5), "context_guidance: expected a number in [0, 1], got 1.5"),
+        (dict(context_guidance_fraction=0.0), "context_guidance_fraction: expected a number in (0, 1], got 0.0"),
     ],
 )
 def test_exploration_bonus_arguments(kwargs, message):
     with pytest.raises(ValueError) as error:
         small_model(**kwargs)
     assert message in str(error.value)
+
+
+class ContextLog(gym.Wrapper):
+    """Keeps every ``info["context"]`` the env reports (resets and steps), for the hint tests."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.contexts = []
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.contexts.append(np.asarray(info["context"], dtype=np.float64).copy())
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.contexts.append(np.asarray(info["context"], dtype=np.float64).copy())
+        return obs, reward, terminated, truncated, info
+
+
+def logged_grid_env(length=16):
+    wrap = lambda env: envs.PreviousRewardObservation(ContextLog(env))
+    return make_vec_env("SeCBAD-GridWorld-v0", n_envs=2, seed=0, wrapper_class=wrap, env_kwargs={**GRID, "max_episode_steps": length})
+
+
+def _logged_contexts(model, env_index, length=16):
+    """The contexts of one env in the order the policy saw its observations (a finished episode's
+    last context belongs to its terminal observation, which the policy never acts on)."""
+    log = model.env.venv.envs[env_index].get_wrapper_attr("contexts")
+    seen = []
+    for start in range(0, len(log), length + 1):
+        seen += log[start : start + length]  # reset + (length - 1) steps; the last step is terminal
+    return np.array(seen)
+
+
+def test_context_guidance_shows_the_normalised_context_and_keeps_guided_episodes_from_the_vae():
+    model = small_model(env=logged_grid_env(), context_guidance=1.0, context_guidance_fraction=1.0)
+    assert "context_hint" in model.policy.observation_space.spaces
+    _one_rollout(model)  # the first rollout starts at progress 0: every episode is guided
+    prior = model.env.get_attr("context_prior", indices=[0])[0]
+    hints = model.rollout_buffer.observations["context_hint"]  # (n_steps, n_envs, context_dim + 1)
+    for env_index in range(model.n_envs):
+        contexts = _logged_contexts(model, env_index)[: model.n_steps]
+        np.testing.assert_allclose(hints[:, env_index, :-1], (contexts - prior["mean"]) / prior["std"], rtol=1e-5, atol=1e-6)
+        assert np.all(hints[:, env_index, -1] == 1.0)
+    assert len(model.vae_buffer) == 0 and model.env.pop_guided_fraction() == 1.0
+
+
+def test_context_guidance_probability_mixes_whole_episodes():
+    model = small_model(env=logged_grid_env(length=8), context_guidance=0.5, context_guidance_fraction=1.0, n_steps=160)
+    _one_rollout(model)
+    hints = model.rollout_buffer.observations["context_hint"]
+    flags = hints[..., -1]
+    per_episode = flags.T.reshape(model.n_envs, -1, 8)  # 20 episodes of 8 steps per env
+    assert np.all(per_episode == per_episode[..., :1])  # whole episodes are guided or not
+    assert np.all(hints[flags == 0] == 0.0)
+    guided = int(per_episode[..., 0].sum())
+    assert 0 < guided < per_episode[..., 0].size
+    # every episode ended inside the rollout: the unguided ones went to the VAE, the guided ones did not
+    assert len(model.vae_buffer) == int((per_episode[..., 0] == 0).sum())
+
+
+def test_guided_model_predicts_without_the_context(tmp_path):
+    model = small_model(env=logged_grid_env(), context_guidance=1.0)
+    model.learn(64)
+    seen = []
+    extractor = model.policy.pi_features_extractor
+    original = extractor.forward
+    extractor.forward = lambda observations: (seen.append(observations["context_hint"].clone()), original(observations))[1]
+    actions, _ = rollout_actions(model, seed=3, n_steps=10)
+    assert len(seen) == 10 and all(float(hint.abs().max()) == 0.0 for hint in seen)
+    model.save(tmp_path / "guided")
+    loaded = SeCBADPPO.load(tmp_path / "guided")
+    np.testing.assert_array_equal(rollout_actions(loaded, seed=3, n_steps=10)[0], actions)
+    assert model.guidance_probability() < 1.0 and small_model().policy.observation_space.spaces.keys() == {"observation", "previous_reward", "belief"}

@@ -17,7 +17,13 @@ time-outs) already holds the normalised belief ``b_t``. On each step the wrapper
    transition's reward under the belief mean the policy acted on (HyperX's VAE-error bonus,
    Zintgraf et al. 2021). Where the belief cannot yet explain the reward (an agent that moves while
    the direction is unknown) the bonus pays for gathering the data the VAE learns from; the
-   recorded episodes, the VAE and the Monitor keep the env's own rewards.
+   recorded episodes, the VAE and the Monitor keep the env's own rewards;
+5. optionally guides episodes with the true context (``guidance_probability`` > 0): each episode is
+   guided with that probability, and its policy observations carry ``context_hint`` = (the
+   normalised ``info["context"]``, 1) instead of zeros. The policy can then learn to act on the
+   context (to walk in the direction) before its belief knows it; guided episodes never reach the
+   VAE, whose data must show how the unguided agent's own behaviour reveals the context (a guided
+   agent's motion would itself give the context away). The algorithm anneals the probability to 0.
 
 The reward the VAE sees is ``previous_reward`` from the observation (the env's own reward, also under
 ``VecNormalize(norm_reward=True)``).
@@ -31,7 +37,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_secbad.inference import sample_segmentation, segment_detection_metrics
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
-from sb3_secbad.ppo.policies import BELIEF_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
+from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
 
 #: segmentations drawn per finished episode; the VAE update picks one at random
 _SEGMENTATION_DRAWS = 4
@@ -47,6 +53,8 @@ class BeliefVecEnv(VecEnvWrapper):
     :param episode_buffer: where complete episodes go
     :param context_prior: the conjugate context model's ``(mean, std, noise_std)`` (``context`` source)
     :param seed: seed of the estimator's random draws
+    :param context_scale: ``(mean, std)`` that normalise the context of ``context_hint`` (needed when
+        the policy's observation space has that key)
     """
 
     def __init__(
@@ -58,6 +66,7 @@ class BeliefVecEnv(VecEnvWrapper):
         episode_buffer: EpisodeBuffer,
         context_prior=None,
         seed: Optional[int] = None,
+        context_scale=None,
     ):
         super().__init__(venv, observation_space=policy.observation_space)
         self.policy = policy
@@ -80,6 +89,15 @@ class BeliefVecEnv(VecEnvWrapper):
         self.bonus_sum, self.bonus_count = 0.0, 0
         # the belief mean each env's policy acted on (the bonus scores the next transition under it)
         self._acted_mean = torch.zeros(venv.num_envs, policy.vae.latent_dim, device=policy.device)
+        #: probability that a new episode is guided by the true context (set by the algorithm)
+        self.guidance_probability = 0.0
+        self.with_hint = CONTEXT_HINT_KEY in policy.observation_space.spaces
+        if self.with_hint and context_scale is None:
+            raise ValueError("context_scale: the policy's observations have 'context_hint'; pass the context's (mean, std)")
+        self.context_scale = None if context_scale is None else tuple(np.asarray(x, dtype=np.float32).reshape(-1) for x in context_scale)
+        self.guided = np.zeros(venv.num_envs, dtype=bool)
+        self.guided_episodes, self.finished_episodes = 0, 0
+        self._guidance_rng = np.random.default_rng(seed)
 
     def _reset_infos(self) -> List[dict]:
         """The reset info of every env's current episode (kept by the base VecEnv)."""
@@ -91,11 +109,22 @@ class BeliefVecEnv(VecEnvWrapper):
             return None
         return torch.as_tensor(np.stack([np.asarray(info["context"], dtype=np.float32).reshape(-1) for info in infos]))
 
-    def _augment(self, obs: Dict[str, np.ndarray], mean: torch.Tensor, logvar: torch.Tensor) -> Dict[str, np.ndarray]:
-        """The policy's observation: the (normalised) state, r_{t-1} and the normalised belief."""
+    def _augment(
+        self, obs: Dict[str, np.ndarray], mean: torch.Tensor, logvar: torch.Tensor,
+        contexts: Optional[torch.Tensor] = None, guided: Optional[np.ndarray] = None,
+    ) -> Dict[str, np.ndarray]:
+        """The policy's observation: the (normalised) state, r_{t-1}, the normalised belief (and the
+        context hint: the normalised contexts where ``guided``, zeros elsewhere)."""
         if mean.shape[0] == self.num_envs:
             self._acted_mean = mean
         augmented = {**obs, BELIEF_KEY: self.policy.belief_features(mean, logvar).cpu().numpy()}
+        if self.with_hint:
+            if contexts is None:
+                raise ValueError("context_hint: guiding episodes needs info['context'] from the env (the SeCBAD info contract)")
+            guided = self.guided if guided is None else guided
+            center, scale = self.context_scale
+            hint = np.concatenate([(contexts.numpy() - center) / scale, np.ones((len(guided), 1), np.float32)], axis=1)
+            augmented[CONTEXT_HINT_KEY] = (hint * guided[:, None]).astype(np.float32)
         if self.policy.state_normalizer is not None:
             states = torch.as_tensor(np.asarray(obs[OBSERVATION_KEY]), dtype=torch.float32, device=self.policy.device)
             augmented[OBSERVATION_KEY] = self.policy.state_features(states).cpu().numpy()
@@ -147,13 +176,17 @@ class BeliefVecEnv(VecEnvWrapper):
         actions = record["actions"][env, :steps].copy()
         rewards = record["rewards"][env, :steps].copy()
         actions[-1], rewards[-1] = 0.0, 0.0  # the last state has no action
-        self.episode_buffer.add(
-            EpisodeRecord(
-                obs=record["obs"][env, :steps].copy(), actions=actions, rewards=rewards,
-                contexts=record["contexts"][env, :steps].copy(), segment_start=record["segment_start"][env, :steps].copy(),
-                segmentation=segmentation,
+        self.finished_episodes += 1
+        if self.guided[env]:  # the guided agent's behaviour gives the context away: not VAE data
+            self.guided_episodes += 1
+        else:
+            self.episode_buffer.add(
+                EpisodeRecord(
+                    obs=record["obs"][env, :steps].copy(), actions=actions, rewards=rewards,
+                    contexts=record["contexts"][env, :steps].copy(), segment_start=record["segment_start"][env, :steps].copy(),
+                    segmentation=segmentation,
+                )
             )
-        )
         true_length = record["true_length"][env, :steps]
         if (true_length > 0).all():
             self.finished_metrics.append(
@@ -176,6 +209,19 @@ class BeliefVecEnv(VecEnvWrapper):
         summary["posterior_entropy"] = self.entropy_sum / max(self.entropy_count, 1)
         self.finished_metrics, self.entropy_sum, self.entropy_count = [], 0.0, 0
         return summary
+
+    def pop_guided_fraction(self) -> Optional[float]:
+        """Fraction of the episodes finished since the last call that were guided (``None`` if none)."""
+        if self.finished_episodes == 0:
+            return None
+        fraction = self.guided_episodes / self.finished_episodes
+        self.guided_episodes, self.finished_episodes = 0, 0
+        return fraction
+
+    def _draw_guidance(self, mask: np.ndarray) -> None:
+        """Decide for the masked envs' new episodes whether they are guided."""
+        if self.with_hint:
+            self.guided[mask] = self._guidance_rng.random(int(mask.sum())) < self.guidance_probability
 
     def pop_exploration_bonus(self) -> Optional[float]:
         """Mean exploration bonus per step since the last call (``None`` if none was paid)."""
@@ -214,7 +260,8 @@ class BeliefVecEnv(VecEnvWrapper):
         self._rows[:] = 0
         self._write_rows(everyone, states, infos, contexts)
         self._previous_obs = states
-        return self._augment(obs, *self.estimator.belief(self.belief_mode, self.generator))
+        self._draw_guidance(everyone)
+        return self._augment(obs, *self.estimator.belief(self.belief_mode, self.generator), contexts)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = self.policy.action_features(actions)
@@ -257,7 +304,10 @@ class BeliefVecEnv(VecEnvWrapper):
                 terminal = infos[env].get("terminal_observation")
                 if terminal is not None:
                     single = {key: np.asarray(value)[None] for key, value in terminal.items()}
-                    augmented = self._augment(single, mean[env : env + 1], logvar[env : env + 1])
+                    augmented = self._augment(
+                        single, mean[env : env + 1], logvar[env : env + 1],
+                        None if contexts is None else contexts[env : env + 1], self.guided[env : env + 1],
+                    )
                     infos[env]["terminal_observation"] = {key: value[0] for key, value in augmented.items()}
                 self._finish_episode(env)
             reset_infos = self._reset_infos()
@@ -265,5 +315,8 @@ class BeliefVecEnv(VecEnvWrapper):
             self.estimator.restart(torch.as_tensor(done_mask, device=self.estimator.device), context=reset_contexts)
             self._write_rows(done_mask, states, reset_infos, reset_contexts)
             mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
+            self._draw_guidance(done_mask)
+            if contexts is not None and reset_contexts is not None:
+                contexts = torch.where(torch.as_tensor(done_mask).unsqueeze(1), reset_contexts, contexts)
         self._previous_obs = states
-        return self._augment(obs, mean, logvar), rewards, dones, infos
+        return self._augment(obs, mean, logvar, contexts), rewards, dones, infos

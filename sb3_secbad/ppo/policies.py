@@ -23,6 +23,9 @@ from sb3_secbad.belief import BeliefVAE, OnlineBeliefEstimator
 OBSERVATION_KEY = "observation"
 PREVIOUS_REWARD_KEY = "previous_reward"
 BELIEF_KEY = "belief"
+#: training-only key of ``SeCBADPPO(context_guidance > 0)``: the normalised true context and a flag
+#: (both 0 when the episode is not guided, and always 0 in ``predict``)
+CONTEXT_HINT_KEY = "context_hint"
 
 WRAPPER_HINT = (
     "wrap the environment with envs.PreviousRewardObservation "
@@ -97,7 +100,7 @@ class BeliefFeaturesExtractor(BaseFeaturesExtractor):
     """Embeds the state and the belief separately (each to ``embedding_dim`` units with tanh, as in
     VariBAD) and concatenates them. Swap it through ``policy_kwargs=dict(features_extractor_class=...)``;
     a replacement receives the dict observation with keys ``observation``, ``previous_reward`` and
-    ``belief``.
+    ``belief`` (and ``context_hint`` with ``SeCBADPPO(context_guidance > 0)``, embedded with the belief).
 
     :param observation_space: the policy's Dict observation space
     :param embedding_dim: units of each embedding
@@ -107,13 +110,17 @@ class BeliefFeaturesExtractor(BaseFeaturesExtractor):
         super().__init__(observation_space, features_dim=2 * embedding_dim)
         state_dim = observation_space[OBSERVATION_KEY].shape[0]
         belief_dim = observation_space[BELIEF_KEY].shape[0]
+        self.with_hint = CONTEXT_HINT_KEY in observation_space.spaces
+        if self.with_hint:
+            belief_dim += observation_space[CONTEXT_HINT_KEY].shape[0]
         self.state_embedding = nn.Sequential(nn.Linear(state_dim, embedding_dim), nn.Tanh())
         self.belief_embedding = nn.Sequential(nn.Linear(belief_dim, embedding_dim), nn.Tanh())
 
     def forward(self, observations: Dict[str, torch.Tensor]) -> torch.Tensor:
-        return torch.cat(
-            [self.state_embedding(observations[OBSERVATION_KEY]), self.belief_embedding(observations[BELIEF_KEY])], dim=1
-        )
+        belief = observations[BELIEF_KEY]
+        if self.with_hint:
+            belief = torch.cat([belief, observations[CONTEXT_HINT_KEY]], dim=1)
+        return torch.cat([self.state_embedding(observations[OBSERVATION_KEY]), self.belief_embedding(belief)], dim=1)
 
 
 @dataclass
@@ -265,6 +272,8 @@ class SeCBADPolicy(ActorCriticPolicy):
                 PREVIOUS_REWARD_KEY: reward_tensor.unsqueeze(1),
                 BELIEF_KEY: self.belief_features(mean, logvar),
             }
+            if CONTEXT_HINT_KEY in self.observation_space.spaces:  # the true context is a training aid only
+                policy_obs[CONTEXT_HINT_KEY] = torch.zeros(n_envs, self.observation_space[CONTEXT_HINT_KEY].shape[0], device=self.device)
             actions = self._predict(policy_obs, deterministic=deterministic).cpu().numpy()
         if isinstance(self.action_space, spaces.Box):
             actions = actions.reshape((-1, *self.action_space.shape))

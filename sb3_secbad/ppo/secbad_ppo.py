@@ -31,7 +31,7 @@ from sb3_secbad.belief.estimator import BELIEF_MODES
 from sb3_secbad.inference import ConstantHazard
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
-from sb3_secbad.ppo.policies import BELIEF_KEY, SeCBADPolicy, check_observation_space
+from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, SeCBADPolicy, check_observation_space
 from sb3_secbad.validation import check_non_negative, check_probability
 
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
@@ -78,6 +78,12 @@ class SeCBADPPO(PPO):
         prediction under the belief the policy acted on; see
         :class:`~sb3_secbad.ppo.belief_vec_env.BeliefVecEnv`); 0 disables it
     :param exploration_fraction: fraction of the training run over which ``w`` falls linearly to 0
+    :param context_guidance: initial probability that a training episode is guided: its policy
+        observations carry the true context (``info["context"]``, normalised with the env's
+        ``context_prior``) in an extra ``context_hint`` input; guided episodes are kept from the
+        VAE. ``predict`` always gives zeros there. 0 disables it (no extra input)
+    :param context_guidance_fraction: fraction of the run over which that probability falls
+        linearly to 0 (the rest of the run trains the policy on its belief alone)
     """
 
     policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {"SeCBADPolicy": SeCBADPolicy}
@@ -123,6 +129,8 @@ class SeCBADPPO(PPO):
         normalize_states: bool = False,
         exploration_bonus: float = 0.0,
         exploration_fraction: float = 0.5,
+        context_guidance: float = 0.0,
+        context_guidance_fraction: float = 0.5,
         _init_setup_model: bool = True,
         **kwargs,
     ):
@@ -148,6 +156,8 @@ class SeCBADPPO(PPO):
         self.exploration_fraction = check_probability("exploration_fraction", exploration_fraction)
         if self.exploration_bonus > 0 and not decode_reward:
             raise ValueError("exploration_bonus: the reward-error bonus needs the reward decoder; set decode_reward=True or exploration_bonus=0")
+        self.context_guidance = check_probability("context_guidance", context_guidance, low_open=False)
+        self.context_guidance_fraction = check_probability("context_guidance_fraction", context_guidance_fraction)
         super().__init__(
             policy, env, learning_rate=learning_rate, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
             gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, ent_coef=ent_coef, vf_coef=vf_coef,
@@ -198,6 +208,12 @@ class SeCBADPPO(PPO):
             self.env.reset()  # fills reset_infos, from which the context size is read
         belief_space = spaces.Box(-np.inf, np.inf, (2 * self.latent_dim,), np.float32)
         self.policy_observation_space = spaces.Dict({**env_space.spaces, BELIEF_KEY: belief_space})
+        if self.context_guidance > 0:
+            context_dim = self._context_dim()
+            if context_dim < 1:
+                raise ValueError("context_guidance: guiding episodes needs info['context'] from the env (the SeCBAD info contract)")
+            hint_space = spaces.Box(-np.inf, np.inf, (context_dim + 1,), np.float32)
+            self.policy_observation_space = spaces.Dict({**self.policy_observation_space.spaces, CONTEXT_HINT_KEY: hint_space})
         estimator_kwargs = dict(
             hazard=self._resolve_hazard(), max_segment_length=self.max_segment_length, top_k=self.top_k, n_samples=self.n_samples
         )
@@ -234,12 +250,22 @@ class SeCBADPPO(PPO):
         mean, std, noise = prior
         return (mean, std, np.maximum(np.asarray(noise, dtype=np.float64), self.context_noise_floor))
 
+    def _context_scale(self):
+        """``(mean, std)`` of the context for the guidance hint (``None`` without guidance)."""
+        if self.context_guidance == 0:
+            return None
+        described = self._env_attribute("context_prior")
+        if described is None:
+            raise ValueError("context_guidance: the env has no `context_prior` (mean and std of the context) to normalise the hint")
+        return described["mean"], np.maximum(np.asarray(described["std"], dtype=np.float64), 1e-6)
+
     def _setup_learn(self, total_timesteps: int, callback=None, reset_num_timesteps: bool = True, tb_log_name: str = "run", progress_bar: bool = False):
         if not isinstance(self.env, BeliefVecEnv):
             self.env = BeliefVecEnv(
                 self.env, self.policy, self.segment_source, self.rollout_belief, self.vae_buffer,
-                context_prior=self._rollout_context_prior(), seed=self.seed,
+                context_prior=self._rollout_context_prior(), seed=self.seed, context_scale=self._context_scale(),
             )
+            self.env.guidance_probability = self.guidance_probability()  # before the first reset draws
             self._last_obs = None  # the wrapped env's first observation carries the belief
         return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
 
@@ -320,11 +346,17 @@ class SeCBADPPO(PPO):
         ``exploration_fraction`` of the run."""
         return LinearSchedule(self.exploration_bonus, 0.0, self.exploration_fraction)(self._current_progress_remaining)
 
+    def guidance_probability(self) -> float:
+        """The probability that a new episode is guided: ``context_guidance`` falling linearly to 0
+        at ``context_guidance_fraction`` of the run."""
+        return LinearSchedule(self.context_guidance, 0.0, self.context_guidance_fraction)(self._current_progress_remaining)
+
     def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps: int) -> bool:
         if isinstance(env, BeliefVecEnv):
             # the progress of this rollout's start (SB3 updates it only after each rollout)
             self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
             env.exploration_weight = self.exploration_weight()
+            env.guidance_probability = self.guidance_probability()
         return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
 
     def train(self) -> None:
@@ -341,6 +373,9 @@ class SeCBADPPO(PPO):
             if bonus is not None:
                 self.logger.record("belief/exploration_bonus", bonus)
                 self.logger.record("belief/exploration_weight", self.env.exploration_weight)
+            guided = self.env.pop_guided_fraction() if self.context_guidance > 0 else None
+            if guided is not None:
+                self.logger.record("belief/guided_episodes", guided)
         super().train()
 
 
