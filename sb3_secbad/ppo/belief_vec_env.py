@@ -43,6 +43,26 @@ from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, OBSERVATION_KE
 _SEGMENTATION_DRAWS = 4
 
 
+class MeanSinceRead:
+    """A mean of logged quantities that starts over each time it is read (once per rollout)."""
+
+    def __init__(self):
+        self.total, self.count = 0.0, 0
+
+    def add(self, total: float, count: int) -> None:
+        """Add ``count`` values whose sum is ``total``."""
+        self.total += total
+        self.count += count
+
+    def pop(self) -> Optional[float]:
+        """The mean since the last call (``None`` if nothing was added), then start over."""
+        if self.count == 0:
+            return None
+        mean = self.total / self.count
+        self.total, self.count = 0.0, 0
+        return mean
+
+
 class BeliefVecEnv(VecEnvWrapper):
     """Adds the rollout estimator's belief to every observation and records episodes.
 
@@ -83,10 +103,10 @@ class BeliefVecEnv(VecEnvWrapper):
         self._rows = np.zeros(venv.num_envs, dtype=np.int64)
         self._record: Dict[str, np.ndarray] = {}
         self.finished_metrics: List[Dict[str, np.ndarray]] = []
-        self.entropy_sum, self.entropy_count = 0.0, 0
+        self.posterior_entropy = MeanSinceRead()
         #: weight of the reward-error exploration bonus (set by the algorithm's schedule; 0: none)
         self.exploration_weight = 0.0
-        self.bonus_sum, self.bonus_count = 0.0, 0
+        self.paid_bonus = MeanSinceRead()
         # the belief mean each env's policy acted on (the bonus scores the next transition under it)
         self._acted_mean = torch.zeros(venv.num_envs, policy.vae.latent_dim, device=policy.device)
         #: probability that a new episode is guided by the true context (set by the algorithm)
@@ -96,7 +116,7 @@ class BeliefVecEnv(VecEnvWrapper):
             raise ValueError("context_scale: the policy's observations have 'context_hint'; pass the context's (mean, std)")
         self.context_scale = None if context_scale is None else tuple(np.asarray(x, dtype=np.float32).reshape(-1) for x in context_scale)
         self.guided = np.zeros(venv.num_envs, dtype=bool)
-        self.guided_episodes, self.finished_episodes = 0, 0
+        self.guided_share = MeanSinceRead()
         self._guidance_rng = np.random.default_rng(seed)
 
     def _reset_infos(self) -> List[dict]:
@@ -176,10 +196,8 @@ class BeliefVecEnv(VecEnvWrapper):
         actions = record["actions"][env, :steps].copy()
         rewards = record["rewards"][env, :steps].copy()
         actions[-1], rewards[-1] = 0.0, 0.0  # the last state has no action
-        self.finished_episodes += 1
-        if self.guided[env]:  # the guided agent's behaviour gives the context away: not VAE data
-            self.guided_episodes += 1
-        else:
+        self.guided_share.add(float(self.guided[env]), 1)
+        if not self.guided[env]:  # the guided agent's behaviour gives the context away: not VAE data
             self.episode_buffer.add(
                 EpisodeRecord(
                     obs=record["obs"][env, :steps].copy(), actions=actions, rewards=rewards,
@@ -206,17 +224,13 @@ class BeliefVecEnv(VecEnvWrapper):
             for key in metrics:
                 metrics[key].append(result[key])
         summary = {key: float(np.nanmean(values)) if not np.all(np.isnan(values)) else float("nan") for key, values in metrics.items()}
-        summary["posterior_entropy"] = self.entropy_sum / max(self.entropy_count, 1)
-        self.finished_metrics, self.entropy_sum, self.entropy_count = [], 0.0, 0
+        summary["posterior_entropy"] = self.posterior_entropy.pop() or 0.0
+        self.finished_metrics = []
         return summary
 
     def pop_guided_fraction(self) -> Optional[float]:
         """Fraction of the episodes finished since the last call that were guided (``None`` if none)."""
-        if self.finished_episodes == 0:
-            return None
-        fraction = self.guided_episodes / self.finished_episodes
-        self.guided_episodes, self.finished_episodes = 0, 0
-        return fraction
+        return self.guided_share.pop()
 
     def _draw_guidance(self, mask: np.ndarray) -> None:
         """Decide for the masked envs' new episodes whether they are guided."""
@@ -225,11 +239,7 @@ class BeliefVecEnv(VecEnvWrapper):
 
     def pop_exploration_bonus(self) -> Optional[float]:
         """Mean exploration bonus per step since the last call (``None`` if none was paid)."""
-        if self.bonus_count == 0:
-            return None
-        mean = self.bonus_sum / self.bonus_count
-        self.bonus_sum, self.bonus_count = 0.0, 0
-        return mean
+        return self.paid_bonus.pop()
 
     @torch.no_grad()
     def exploration_bonus(self, previous_obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, arrived: torch.Tensor) -> np.ndarray:
@@ -246,8 +256,7 @@ class BeliefVecEnv(VecEnvWrapper):
             raise ValueError("exploration_weight: the reward-error bonus needs the reward decoder (decode_reward=True)")
         predicted = decoder(torch.cat([previous_obs, actions, arrived], dim=-1), self._acted_mean).squeeze(-1)
         bonus = (self.exploration_weight * (rewards - predicted) ** 2).cpu().numpy()
-        self.bonus_sum += float(bonus.sum())
-        self.bonus_count += self.num_envs
+        self.paid_bonus.add(float(bonus.sum()), self.num_envs)
         return bonus
 
     def reset(self) -> Dict[str, np.ndarray]:
@@ -291,8 +300,7 @@ class BeliefVecEnv(VecEnvWrapper):
             self.policy.belief_normalizer.update(torch.cat([mean, logvar], dim=-1))
             if self.policy.state_normalizer is not None:
                 self.policy.state_normalizer.update(arrived)
-        self.entropy_sum += float(self.estimator.posterior_entropy().sum())
-        self.entropy_count += self.num_envs
+        self.posterior_entropy.add(float(self.estimator.posterior_entropy().sum()), self.num_envs)
         # the action and reward of the row of s_{t-1}, then the row of s_t
         everyone = np.arange(self.num_envs)
         self._record["actions"][everyone, self._rows - 1] = self._actions.cpu().numpy()
