@@ -1,5 +1,6 @@
 """train.py and evaluate.py end to end on small budgets."""
 
+import inspect
 import json
 import pathlib
 import subprocess
@@ -7,8 +8,10 @@ import sys
 
 import pytest
 import yaml
+from stable_baselines3 import PPO
 
 import envs
+from sb3_secbad import ALGOS as SECBAD_ALGOS
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from train import zoo_arguments  # noqa: E402
@@ -34,6 +37,15 @@ def test_every_config_has_every_env():
                 assert config[env_id]["env_wrapper"] == "envs.PreviousRewardObservation"
             if algo == "oracle_ppo":
                 assert config[env_id]["env_wrapper"] == "envs.OracleContextObservation"
+
+
+def test_config_keys_are_zoo_keys_or_constructor_arguments():
+    zoo_keys = {"n_timesteps", "policy", "normalize", "env_wrapper", "n_envs", "frame_stack", "callback", "vec_env_wrapper"}
+    for algo in ("secbad_ppo", "varibad_ppo"):
+        accepted = set(inspect.signature(SECBAD_ALGOS[algo].__init__).parameters) | set(inspect.signature(PPO.__init__).parameters)
+        config = yaml.load((ROOT / "zoo_configs" / f"{algo}.yml").read_text(), Loader=yaml.UnsafeLoader)
+        for env_id, entry in config.items():
+            assert set(entry) - zoo_keys <= accepted, (algo, env_id, set(entry) - zoo_keys - accepted)
 
 
 def test_default_arguments():

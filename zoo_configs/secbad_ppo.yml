@@ -8,15 +8,21 @@
 # at e^-1 (log_std_init -1): with std 1 the Ant's control cost (about 2.4 per step) exceeds its
 # survive bonus (1) and PPO first learns to fall. top_k 32 keeps the per-step cost flat (dense 200
 # candidates is 3x slower).
-# SeCBAD-AntDir-v0: budget 1e+06 steps, 16.5 min measured on a 2-core CPU; the agent then stays up (evaluation
-# return 190, the survive bonus) but does not follow the direction yet; the paper trains far longer (its curves run
-# to 1e8 frames). Tuned MuJoCo PPO settings do not change that (reward normalisation, gamma 0.99, GAE 0.95,
-# 10 epochs, lr 3e-4, clip 0.2, no entropy bonus; measured, seed 0, 5 evaluation episodes): oracle_ppo, which sees
-# the direction, reaches 331 in 1M steps, while secbad_ppo stays at 186 (1M) and 189 (3M, 47 min) and ppo at 193 (1M): the
-# missing piece is inferring the direction, which needs an agent that already moves, not PPO tuning.
+# SeCBAD-AntDir-v0: budget 2e+06 steps, about 35 min on a 2-core CPU (the paper's curves run to 1e8 frames).
+# With the paper's settings above the agent only learns to stand (1M steps: evaluation 190, the survive
+# bonus; tuned PPO settings alone: 186 at 1M, 189 at 3M): it cannot infer the direction without moving and
+# has no reason to move while the direction is unknown. Two changes make it walk the direction (measured,
+# seed 0): (1) context guidance: each training episode shows the policy the true direction
+# (`context_hint`) with a probability falling from 1 to 0 over the first half of the run, so the policy
+# learns to walk towards a direction; the unguided episodes, the only ones the VAE sees, then show how
+# walking reveals the direction through the reward; (2) 8 VAE updates per rollout instead of 1 (the
+# paper's 1e8 frames give the VAE ~30k updates, 1M steps here only ~500). With MuJoCo PPO settings
+# (reward normalisation, gamma 0.99, GAE 0.95, 10 epochs, lr 3e-4, clip 0.2, no entropy bonus): after 1M
+# steps the unguided agent walks along the direction at 0.57 m/s (return 257); after 2M see the README.
 SeCBAD-AntDir-v0:
+  normalize: "dict(norm_obs=False, norm_reward=True)"
   normalize_states: true
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 2e6
   policy: SeCBADPolicy
   policy_kwargs: "dict(log_std_init=-1)"
   env_wrapper: envs.PreviousRewardObservation
@@ -25,15 +31,18 @@ SeCBAD-AntDir-v0:
   top_k: 32
   max_segment_length: 200
   hazard: env
+  context_guidance: 1.0
+  context_guidance_fraction: 0.5
+  vae_updates: 8
   n_envs: 8
-  learning_rate: !!float 7e-4
+  learning_rate: !!float 3e-4
   n_steps: 256
   batch_size: 512
-  n_epochs: 4
-  gamma: 0.97
-  gae_lambda: 0.9
-  clip_range: 0.1
-  ent_coef: 0.01
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
 
