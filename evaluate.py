@@ -257,6 +257,22 @@ def parse_models(args) -> List[Tuple[str, pathlib.Path]]:
     return models
 
 
+def model_names(models: List[Tuple[str, Optional[pathlib.Path]]]) -> List[str]:
+    """A distinct table name per model: the algorithm, then as much of the path as it takes
+    (``algo:stem``, ``algo:folder/stem``, ``algo:path``), ``#i`` for a model given twice."""
+    def levels(algo: str, path: Optional[pathlib.Path]) -> List[str]:
+        if path is None:
+            return [algo] * 4
+        return [algo, f"{algo}:{path.stem}", f"{algo}:{path.parent.name}/{path.stem}", f"{algo}:{path}"]
+
+    candidates = [levels(algo, path) for algo, path in models]
+    for level in range(4):
+        names = [options[level] for options in candidates]
+        if len(set(names)) == len(names):
+            return names
+    return [f"{name} #{index + 1}" for index, name in enumerate(names)]
+
+
 def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", action="append", help="ALGO:PATH of a saved model (repeat to compare)")
@@ -283,9 +299,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
 
     results, first_traces = {}, {}
     models = parse_models(args)
-    for algo, path in models:
+    for (algo, path), name in zip(models, model_names(models)):
         model = None if path is None else load_model(algo, path, args.env)
-        name = f"{algo}:{path.stem}" if path is not None and sum(a == algo for a, _ in models) > 1 else algo
         results[name], episodes = evaluate_model(model, algo, args.env, args.n_episodes, args.seed, args.deterministic, args.tolerance)
         first_traces[name] = episodes[0]
         if args.video and len(results) == 1:
@@ -297,10 +312,11 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         columns += [key for _, key, _ in QOE]
         headers += ["recv kbps", "OWD ms", "loss %", "util %"]
     print(f"{args.env}, {args.n_episodes} episodes, seeds {args.seed}..{args.seed + args.n_episodes - 1}")
-    print(f"{'model':<28}" + "".join(f"{h:>10}" for h in headers))
+    width = max(28, *(len(name) + 2 for name in results))
+    print(f"{'model':<{width}}" + "".join(f"{h:>10}" for h in headers))
     for name, result in results.items():
         cells = [f"{result[c]:>10.2f}" if result.get(c) is not None else f"{'-':>10}" for c in columns]
-        print(f"{name:<28}" + "".join(cells))
+        print(f"{name:<{width}}" + "".join(cells))
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps({"env": args.env, "seed": args.seed, "results": results}, indent=2))
     if args.plot:

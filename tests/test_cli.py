@@ -83,6 +83,19 @@ def test_evaluate_compares_models_on_the_same_seeds(trained, tmp_path):
     assert "G* acc" in output
 
 
+def test_evaluate_names_every_model_apart():
+    from evaluate import model_names
+
+    a, b = pathlib.Path("runs/a/SeCBAD-AntDir-v0.zip"), pathlib.Path("runs/b/SeCBAD-AntDir-v0.zip")
+    assert model_names([("secbad_ppo", a), ("ppo", b), ("gcc", None)]) == ["secbad_ppo", "ppo", "gcc"]
+    assert model_names([("secbad_ppo", a), ("secbad_ppo", a.with_name("best_model.zip"))]) == [
+        "secbad_ppo:SeCBAD-AntDir-v0", "secbad_ppo:best_model"]
+    # the same file name in two runs (the zoo layout): the run folder tells them apart
+    assert model_names([("secbad_ppo", a), ("secbad_ppo", b), ("ppo", b)]) == [
+        "secbad_ppo:a/SeCBAD-AntDir-v0", "secbad_ppo:b/SeCBAD-AntDir-v0", "ppo:b/SeCBAD-AntDir-v0"]
+    assert model_names([("ppo", a), ("ppo", a)]) == [f"ppo:{a} #1", f"ppo:{a} #2"]
+
+
 def test_evaluate_zoo_layout_best_and_checkpoint(trained, tmp_path):
     run(ROOT / "evaluate.py", "-f", trained, "--algo", "recurrent_ppo", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "1", cwd=tmp_path)
     checkpoint = sorted((trained / "oracle_ppo" / "SeCBAD-GridWorld-v0_1").glob("rl_model_*_steps.zip"))[0]
