@@ -8,7 +8,8 @@
 # at e^-1 (log_std_init -1): with std 1 the Ant's control cost (about 2.4 per step) exceeds its
 # survive bonus (1) and PPO first learns to fall. top_k 32 keeps the per-step cost flat (dense 200
 # candidates is 3x slower).
-# SeCBAD-AntDir-v0: budget 2e+06 steps, about 35 min on a 2-core CPU (the paper's curves run to 1e8 frames).
+# SeCBAD-AntDir-v0: budget 2e+06 steps, about 35 min on a 2-core CPU (42 min measured with the cores shared by a
+# second run); the paper's curves run to 1e8 frames.
 # With the paper's settings above the agent only learns to stand (1M steps: evaluation 190, the survive
 # bonus; tuned PPO settings alone: 186 at 1M, 189 at 3M): it cannot infer the direction without moving and
 # has no reason to move while the direction is unknown. Two changes make it walk the direction (measured,
@@ -17,8 +18,9 @@
 # learns to walk towards a direction; the unguided episodes, the only ones the VAE sees, then show how
 # walking reveals the direction through the reward; (2) 8 VAE updates per rollout instead of 1 (the
 # paper's 1e8 frames give the VAE ~30k updates, 1M steps here only ~500). With MuJoCo PPO settings
-# (reward normalisation, gamma 0.99, GAE 0.95, 10 epochs, lr 3e-4, clip 0.2, no entropy bonus): after 1M
-# steps the unguided agent walks along the direction at 0.57 m/s (return 257); after 2M see the README.
+# (reward normalisation, gamma 0.99, GAE 0.95, 10 epochs, lr 3e-4, clip 0.2, no entropy bonus): after 2M
+# steps the agent walks along the direction at 0.71 m/s without being told it (evaluation return 251 +- 46 on
+# 20 episodes; ppo 197, this entry with the paper's settings 194); details in the README.
 SeCBAD-AntDir-v0:
   normalize: "dict(norm_obs=False, norm_reward=True)"
   normalize_states: true
