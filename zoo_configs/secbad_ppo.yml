@@ -8,23 +8,20 @@
 # at e^-1 (log_std_init -1): with std 1 the Ant's control cost (about 2.4 per step) exceeds its
 # survive bonus (1) and PPO first learns to fall. top_k 32 keeps the per-step cost flat (dense 200
 # candidates is 3x slower).
-# SeCBAD-AntDir-v0: budget 2e+06 steps, about 35 min on a 2-core CPU (42 min measured with the cores shared by a
-# second run); the paper's curves run to 1e8 frames.
-# With the paper's settings above the agent only learns to stand (1M steps: evaluation 190, the survive
-# bonus; tuned PPO settings alone: 186 at 1M, 189 at 3M): it cannot infer the direction without moving and
-# has no reason to move while the direction is unknown. Two changes make it walk the direction (measured,
-# seed 0): (1) context guidance: each training episode shows the policy the true direction
-# (`context_hint`) with a probability falling from 1 to 0 over the first half of the run, so the policy
-# learns to walk towards a direction; the unguided episodes, the only ones the VAE sees, then show how
-# walking reveals the direction through the reward; (2) 8 VAE updates per rollout instead of 1 (the
-# paper's 1e8 frames give the VAE ~30k updates, 1M steps here only ~500). With MuJoCo PPO settings
-# (reward normalisation, gamma 0.99, GAE 0.95, 10 epochs, lr 3e-4, clip 0.2, no entropy bonus): after 2M
-# steps the agent walks along the direction at 0.71 m/s without being told it (evaluation return 251 +- 46 on
-# 20 episodes; ppo 197, this entry with the paper's settings 194); details in the README.
+# SeCBAD-AntDir-v0: budget 1e+06 steps, about 17 min on a 2-core CPU (19.3 min measured with the cores shared by a
+# second run); the paper's curves run to 1e8 frames. With the paper's settings above the agent only learns to stand
+# (evaluation 194, the survive bonus): the VAE gets one update per rollout, ~500 in 1M steps (the paper's 1e8 frames
+# give it ~30k), too few to learn to read the direction from the reward, so moving never pays. Here: 8 VAE updates
+# per rollout and MuJoCo PPO settings (reward normalisation, gamma 0.99, GAE 0.95, 10 epochs, lr 3e-4, clip 0.2, no
+# entropy bonus). Measured (seed 0, evaluate.py on 20 episodes): return 281 +- 47, walking along the direction at
+# 0.83 m/s without being told it (ppo 197, this entry with the paper's settings 194, oracle_ppo 395). The MuJoCo
+# settings with 1 VAE update stand for 3M steps (189); 8 updates with the paper's settings were not tried. `context_guidance` (the policy sees the
+# true direction in early episodes) is not needed here: with 1 VAE update it stands (195 at 1.15M), with 8 it
+# reaches 251 +- 46 in 2M steps, behind this entry.
 SeCBAD-AntDir-v0:
   normalize: "dict(norm_obs=False, norm_reward=True)"
   normalize_states: true
-  n_timesteps: !!float 2e6
+  n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   policy_kwargs: "dict(log_std_init=-1)"
   env_wrapper: envs.PreviousRewardObservation
@@ -33,8 +30,6 @@ SeCBAD-AntDir-v0:
   top_k: 32
   max_segment_length: 200
   hazard: env
-  context_guidance: 1.0
-  context_guidance_fraction: 0.5
   vae_updates: 8
   n_envs: 8
   learning_rate: !!float 3e-4
