@@ -190,7 +190,7 @@ class BeliefVecEnv(VecEnvWrapper):
     def _finish_episode(self, env: int) -> None:
         steps, record = int(self._rows[env]), self._record
         segmentation = None
-        if self._track_posterior:
+        if self._track_posterior and not self.guided[env]:  # a guided episode is not VAE data
             posteriors = torch.as_tensor(record["posterior"][env, :steps]).unsqueeze(1).expand(-1, _SEGMENTATION_DRAWS, -1)
             segmentation = sample_segmentation(posteriors, self.estimator.filter.hazard, generator=self.generator).T.numpy()
         actions = record["actions"][env, :steps].copy()
