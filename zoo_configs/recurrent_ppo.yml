@@ -1,20 +1,20 @@
 # sb3-contrib RecurrentPPO (LSTM policy), the same PPO settings; about 5x slower than secbad_ppo.
 # Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
-# SeCBAD-AntDir-v0: budget 3e+05 steps, about 12 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
+# SeCBAD-AntDir-v0: budget 3e+05 steps, about 12 min on a 2-core CPU; MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
 SeCBAD-AntDir-v0:
-  normalize: "{'norm_obs': True, 'norm_reward': False}"
+  normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_timesteps: !!float 3e5
   policy: MlpLstmPolicy
   policy_kwargs: "dict(log_std_init=-1, net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=nn.Tanh)"
   n_envs: 8
-  learning_rate: !!float 7e-4
+  learning_rate: !!float 3e-4
   n_steps: 256
   batch_size: 512
-  n_epochs: 4
-  gamma: 0.97
-  gae_lambda: 0.9
-  clip_range: 0.1
-  ent_coef: 0.01
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
 

@@ -8,16 +8,8 @@
 # at e^-1 (log_std_init -1): with std 1 the Ant's control cost (about 2.4 per step) exceeds its
 # survive bonus (1) and PPO first learns to fall. top_k 32 keeps the per-step cost flat (dense 200
 # candidates is 3x slower).
-# SeCBAD-AntDir-v0: budget 1e+06 steps, about 17 min on a 2-core CPU (19.3 min measured with the cores shared by a
-# second run); the paper's curves run to 1e8 frames. With the paper's settings above the agent only learns to stand
-# (evaluation 194, the survive bonus): the VAE gets one update per rollout, ~500 in 1M steps (the paper's 1e8 frames
-# give it ~30k), too few to learn to read the direction from the reward, so moving never pays. Here: 8 VAE updates
-# per rollout and MuJoCo PPO settings (reward normalisation, gamma 0.99, GAE 0.95, 10 epochs, lr 3e-4, clip 0.2, no
-# entropy bonus). Measured (seed 0, evaluate.py on 20 episodes): return 281 +- 47, walking along the direction at
-# 0.83 m/s without being told it (ppo 197, this entry with the paper's settings 194, oracle_ppo 395). The MuJoCo
-# settings with 1 VAE update stand for 3M steps (189); 8 updates with the paper's settings were not tried. `context_guidance` (the policy sees the
-# true direction in early episodes) is not needed here: with 1 VAE update it stands (195 at 1.15M), with 8 it
-# reaches 251 +- 46 in 2M steps, behind this entry.
+# SeCBAD-AntDir-v0: 1e6 steps, about 18 min on 2 cores. MuJoCo PPO settings and 8 VAE updates per rollout, shared with
+# every algorithm's AntDir entry (tests/test_zoo_fairness.py); results in docs/results/antdir.
 SeCBAD-AntDir-v0:
   normalize: "dict(norm_obs=False, norm_reward=True)"
   normalize_states: true

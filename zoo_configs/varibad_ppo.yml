@@ -1,22 +1,24 @@
 # VariBAD on the same machinery: one segment per episode (SeCBAD's code with that segmentation).
 # Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
-# SeCBAD-AntDir-v0: budget 1e+06 steps, about 14 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
+# SeCBAD-AntDir-v0: budget 1e+06 steps, about 14 min on a 2-core CPU; MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
 SeCBAD-AntDir-v0:
+  normalize: "dict(norm_obs=False, norm_reward=True)"
   normalize_states: true
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   policy_kwargs: "dict(log_std_init=-1)"
   env_wrapper: envs.PreviousRewardObservation
   latent_dim: 10
+  vae_updates: 8
   n_envs: 8
-  learning_rate: !!float 7e-4
+  learning_rate: !!float 3e-4
   n_steps: 256
   batch_size: 512
-  n_epochs: 4
-  gamma: 0.97
-  gae_lambda: 0.9
-  clip_range: 0.1
-  ent_coef: 0.01
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
 
