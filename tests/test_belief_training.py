@@ -41,6 +41,61 @@ def synthetic_episodes(n_episodes, n_steps, seed, mean_length=25.0):
     return batch, torch.as_tensor(starts), true_length
 
 
+def naive_elbo(vae, batch, starts, kl_weight, seed, n_draws):
+    """segment_elbo recomputed in plain loops: replay its draws (prefix keys, target keys, one latent
+    draw per prefix), encode each prefix by running the GRU over its own segment's transitions from
+    scratch, decode every step of the prefix's segment and take the KL to the previous posterior
+    (N(0, I) at a segment start)."""
+    starts = starts.clone()
+    starts[:, 0] = True
+    n_episodes, n_steps = starts.shape
+    latent_dim = vae.latent_dim
+    generator = torch.Generator().manual_seed(seed)
+
+    def posterior(b, k):
+        begin = max(i for i in range(k + 1) if starts[b, i])
+        rows = list(range(max(begin, 1), k + 1))  # the transitions that arrived at those rows
+        if not rows:
+            return torch.zeros(latent_dim), torch.zeros(latent_dim)
+        inputs = torch.stack([vae.embed(batch.obs[b, i], batch.actions[b, i - 1], batch.rewards[b, i - 1]) for i in rows])
+        output, _ = vae.gru(inputs.unsqueeze(0))
+        return vae.latent_params(output[0, -1], torch.tensor(float(len(rows))))
+
+    in_episode = torch.arange(n_steps).unsqueeze(0) < batch.episode_length.unsqueeze(1)
+    has_transition = torch.tensor([[k > 0 for k in range(n_steps)]] * n_episodes)
+    keys = torch.where(in_episode & has_transition, torch.rand((n_episodes, n_steps), generator=generator), -1.0)
+    ranked_keys, ranked_rows = torch.topk(keys, min(n_draws, n_steps), dim=1)
+    torch.rand((n_episodes, ranked_rows.shape[1], n_steps), generator=generator)
+    noise = torch.randn((n_episodes, ranked_rows.shape[1], latent_dim), generator=generator)
+    total, n_prefixes = 0.0, 0
+    for b in range(n_episodes):
+        length = int(batch.episode_length[b])
+        for p in range(ranked_rows.shape[1]):
+            if ranked_keys[b, p] < 0:
+                continue
+            k = int(ranked_rows[b, p])
+            mean, logvar = posterior(b, k)
+            latent = mean + torch.exp(0.5 * logvar) * noise[b, p]
+            begin = max(i for i in range(k + 1) if starts[b, i])
+            end = min([i for i in range(k + 1, length) if starts[b, i]] + [length]) - 1
+            log_lik = 0.0
+            for i in range(begin, end + 1):
+                if i > 0:
+                    r_hat = vae.reward_decoder(torch.cat([batch.obs[b, i - 1], batch.actions[b, i - 1], batch.obs[b, i]]), latent)
+                    log_lik += -0.5 * ((batch.rewards[b, i - 1] - r_hat[0]) ** 2 + math.log(2 * math.pi))
+                    if vae.state_decoder is not None:
+                        s_hat = vae.state_decoder(torch.cat([batch.obs[b, i - 1], batch.actions[b, i - 1]]), latent)
+                        log_lik += -0.5 * (((batch.obs[b, i] - s_hat) ** 2).sum() + 2 * math.log(2 * math.pi))
+                x_hat = vae.context_decoder(None, latent)
+                log_lik += -0.5 * ((batch.contexts[b, i, 0] - x_hat[0]) ** 2 + math.log(2 * math.pi))
+            prior_mean, prior_logvar = (torch.zeros(latent_dim), torch.zeros(latent_dim)) if starts[b, k] else posterior(b, k - 1)
+            var, prior_var = logvar.exp(), prior_logvar.exp()
+            kl = 0.5 * torch.sum(prior_logvar - logvar + (var + (mean - prior_mean) ** 2) / prior_var - 1)
+            total += -log_lik + kl_weight * kl
+            n_prefixes += 1
+    return total / n_prefixes, n_prefixes
+
+
 def test_elbo_matches_naive_computation():
     torch.manual_seed(0)
     vae = BeliefVAE(2, 1, context_dim=1, latent_dim=2, hidden_size=8, decode_state=True)
@@ -49,52 +104,26 @@ def test_elbo_matches_naive_computation():
     batch, starts, _ = synthetic_episodes(2, 12, seed=1, mean_length=5)
     batch.episode_length[1] = 9
     result = segment_elbo(vae, batch, starts, n_elbo=100, n_decode=100, kl_weight=0.3, generator=torch.Generator().manual_seed(2))
-    # naive: replay segment_elbo's draws (prefix keys, target keys, one latent draw per prefix) and
-    # decode every step of each prefix's segment in plain loops
-    generator = torch.Generator().manual_seed(2)
-    mean, logvar, count = encode_segments(vae, batch, starts)
-    in_episode = torch.arange(12).unsqueeze(0) < batch.episode_length.unsqueeze(1)
-    keys = torch.where(in_episode & (count > 0), torch.rand((2, 12), generator=generator), -1.0)
-    ranked_keys, ranked_rows = torch.topk(keys, 12, dim=1)
-    torch.rand((2, 12, 12), generator=generator)
-    noise = torch.randn((2, 12, 2), generator=generator)
-    valid = [(b, int(ranked_rows[b, p]), p) for b in range(2) for p in range(12) if ranked_keys[b, p] >= 0]
-    total, n_prefixes = 0.0, 0
-    for b, k, p in valid:
-        latent = mean[b, k] + torch.exp(0.5 * logvar[b, k]) * noise[b, p]
-        begin = max(i for i in range(k + 1) if starts[b, i] or i == 0)
-        end = min([i for i in range(k + 1, int(batch.episode_length[b])) if starts[b, i]] + [int(batch.episode_length[b])]) - 1
-        log_lik = 0.0
-        for i in range(begin, end + 1):
-            if i > 0:
-                r_hat = vae.reward_decoder(torch.cat([batch.obs[b, i - 1], batch.actions[b, i - 1], batch.obs[b, i]]), latent)
-                log_lik += -0.5 * ((batch.rewards[b, i - 1] - r_hat[0]) ** 2 + math.log(2 * math.pi))
-                s_hat = vae.state_decoder(torch.cat([batch.obs[b, i - 1], batch.actions[b, i - 1]]), latent)
-                log_lik += -0.5 * (((batch.obs[b, i] - s_hat) ** 2).sum() + 2 * math.log(2 * math.pi))
-            x_hat = vae.context_decoder(None, latent)
-            log_lik += -0.5 * ((batch.contexts[b, i, 0] - x_hat[0]) ** 2 + math.log(2 * math.pi))
-        prior_mean, prior_logvar = (torch.zeros(2), torch.zeros(2)) if starts[b, k] else (mean[b, k - 1], logvar[b, k - 1])
-        var, prior_var = logvar[b, k].exp(), prior_logvar.exp()
-        kl = 0.5 * torch.sum(prior_logvar - logvar[b, k] + (var + (mean[b, k] - prior_mean) ** 2) / prior_var - 1)
-        total += -log_lik + 0.3 * kl
-        n_prefixes += 1
+    expected, n_prefixes = naive_elbo(vae, batch, starts, kl_weight=0.3, seed=2, n_draws=100)
     assert n_prefixes == 11 + 8
-    assert result["loss"].item() == pytest.approx((total / n_prefixes).item(), rel=1e-4)
+    assert result["loss"].item() == pytest.approx(expected.item(), rel=1e-4)
 
 
-def test_varibad_mode_is_seCBAD_with_one_segment():
+def test_varibad_and_secbad_segmentations_give_their_own_elbo():
+    """On episodes with several segments, VariBAD's segmentation (one segment per episode: the
+    GRU runs over the whole episode, the decoder sees every step) and the true one give different
+    ELBOs, each equal to the naive loop with that segmentation."""
     torch.manual_seed(3)
     vae = BeliefVAE(2, 1, context_dim=1, latent_dim=2, hidden_size=8)
-    batch, starts, _ = synthetic_episodes(4, 40, seed=4, mean_length=100)  # one segment per episode
-    assert starts.sum() == 4
-    varibad = segment_elbo(vae, batch, episode_segmentation(batch), generator=torch.Generator().manual_seed(5))
-    oracle = segment_elbo(vae, batch, starts, generator=torch.Generator().manual_seed(5))
-    for key in varibad:
-        assert varibad[key].item() == oracle[key].item()
-    batch, starts, _ = synthetic_episodes(4, 40, seed=4, mean_length=12)
-    varibad = segment_elbo(vae, batch, episode_segmentation(batch), generator=torch.Generator().manual_seed(5))
-    oracle = segment_elbo(vae, batch, starts, generator=torch.Generator().manual_seed(5))
-    assert varibad["loss"].item() != oracle["loss"].item()
+    batch, starts, _ = synthetic_episodes(3, 30, seed=4, mean_length=10)
+    assert (starts.sum(dim=1) >= 2).all()
+    values = {}
+    for name, segmentation in (("varibad", episode_segmentation(batch)), ("secbad", starts)):
+        result = segment_elbo(vae, batch, segmentation, n_elbo=100, n_decode=100, kl_weight=0.1, generator=torch.Generator().manual_seed(5))
+        expected, _ = naive_elbo(vae, batch, segmentation, kl_weight=0.1, seed=5, n_draws=100)
+        assert result["loss"].item() == pytest.approx(expected.item(), rel=1e-4)
+        values[name] = result["loss"].item()
+    assert values["varibad"] != pytest.approx(values["secbad"], rel=1e-3)
 
 
 def test_backward_sampling_matches_exact_segmentation_posterior():

@@ -10,6 +10,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 import envs
 from sb3_secbad import ALGOS, SeCBADPPO, VariBADPPO
+from sb3_secbad.belief import segment_elbo
 from sb3_secbad.ppo import BeliefVecEnv
 
 GRID = dict(shape=(2, 3), segment_params={"mean": 20, "std": 4, "min_length": 8})
@@ -167,21 +168,33 @@ def test_save_load_continuous_actions(tmp_path):
     assert np.all(np.abs(before) <= 1.0)
 
 
-def test_varibad_equals_secbad_with_one_segment_when_context_never_changes():
-    never = dict(segment_distribution="fixed", segment_params={"length": 10_000}, max_episode_steps=40)
-    secbad = small_model(SeCBADPPO, env=grid_env(**never), segment_source="oracle")
-    varibad = small_model(VariBADPPO, env=grid_env(**never))
+def test_varibad_trains_on_whole_episodes_and_oracle_secbad_on_true_segments():
+    """On episodes whose context changes, each algorithm's VAE loss is the segment ELBO of its own
+    segmentation: VariBAD's one segment per episode (built here by hand), oracle SeCBAD's true
+    starts; the two differ."""
+    secbad = small_model(SeCBADPPO, env=grid_env(max_episode_steps=60), segment_source="oracle", vae_updates=1)
+    varibad = small_model(VariBADPPO, env=grid_env(max_episode_steps=60), vae_updates=1)
     varibad.policy.load_state_dict(secbad.policy.state_dict())
-    varibad.vae_optimizer.load_state_dict(secbad.vae_optimizer.state_dict())
-    secbad.learn(96)
+    secbad.learn(128)
     for episode in secbad.vae_buffer.episodes:
-        assert episode.segment_start.sum() == 1
         varibad.vae_buffer.add(episode)
-    varibad._vae_rng, secbad._vae_rng = np.random.default_rng(1), np.random.default_rng(1)
-    varibad._vae_generator.manual_seed(2)
-    secbad._vae_generator.manual_seed(2)
-    varibad.policy.vae.load_state_dict(secbad.policy.vae.state_dict())
-    assert varibad.train_vae() == secbad.train_vae()
+    assert any(episode.segment_start.sum() >= 2 for episode in secbad.vae_buffer.episodes)
+    losses = {}
+    for model in (secbad, varibad):
+        model.policy.vae.load_state_dict(secbad.policy.vae.state_dict())
+        batch, true_starts, _ = model.vae_buffer.sample(model.vae_batch_size, np.random.default_rng(1), model.device)
+        whole_episode = torch.zeros_like(true_starts)
+        whole_episode[:, 0] = True
+        segmentation = whole_episode if model is varibad else true_starts
+        expected = segment_elbo(
+            model.policy.vae, batch, segmentation, n_elbo=model.n_elbo, n_decode=model.n_decode, kl_weight=model.kl_weight,
+            generator=torch.Generator().manual_seed(2),
+        )["loss"].item()
+        model._vae_rng = np.random.default_rng(1)
+        model._vae_generator.manual_seed(2)
+        losses[model] = model.train_vae()["loss"]
+        assert losses[model] == pytest.approx(expected, rel=1e-6)
+    assert losses[secbad] != pytest.approx(losses[varibad], rel=1e-3)
     assert varibad.segment_source == "episode"
     # VariBAD also acts with one segment per episode
     _, state = varibad.predict({"observation": np.zeros((1, 2), np.float32), "previous_reward": np.zeros((1, 1), np.float32)})

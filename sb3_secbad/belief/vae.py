@@ -25,6 +25,18 @@ from torch import nn
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
+#: range of the encoder's log-variance: the KL divides by ``exp(prior_logvar)`` and the Monte-Carlo
+#: predictive multiplies by ``exp(0.5 * logvar)``, so an unbounded head could reach inf/NaN
+LOGVAR_BOUNDS = (-20.0, 5.0)
+
+
+def soft_clamp(values: torch.Tensor, low: float, high: float) -> torch.Tensor:
+    """A smooth clamp to ``[low, high]`` (``high - softplus(high - x)``, then the same from below):
+    nearly the identity well inside the range (off by ``softplus(-distance)``, 5e-5 at a distance
+    of 10), never outside it, and with a non-zero gradient everywhere, unlike ``torch.clamp``."""
+    capped = high - nn.functional.softplus(high - values)
+    return low + nn.functional.softplus(capped - low)
+
 
 def gaussian_log_likelihood(target: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
     """log N(target; mean, I), summed over the last dimension."""
@@ -167,13 +179,14 @@ class BeliefVAE(nn.Module):
 
     def latent_params(self, hidden: torch.Tensor, count: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """Mean and log-variance of q(c | the ``count`` transitions encoded in ``hidden``); N(0, I) where ``count`` is 0.
+        The log-variance is soft-clamped to :data:`LOGVAR_BOUNDS`.
 
         :param hidden: ``(*batch, H)``
         :param count: ``(*batch,)`` number of transitions of the segment
         """
         encoded = (count > 0).unsqueeze(-1)
         mean = torch.where(encoded, self.mean_head(hidden), 0.0)
-        logvar = torch.where(encoded, self.logvar_head(hidden), 0.0)
+        logvar = torch.where(encoded, soft_clamp(self.logvar_head(hidden), *LOGVAR_BOUNDS), 0.0)
         return mean, logvar
 
     def transition_log_likelihood(

@@ -72,8 +72,10 @@ class SegmentLengthFilter:
         self.device = torch.device(device)
         self.dtype = dtype
         self._table_size = 0
-        # upper bound on any candidate length, known on the host (no device sync needed)
-        self._longest_possible = 1
+        # per env, the observations absorbed since its episode started: a bound on its candidate
+        # lengths kept on the host (no device sync per step), reset with the episode, so the dense
+        # width and the hazard tables never grow with the number of steps of a training run
+        self._episode_steps = np.zeros(self.n_envs, dtype=np.int64)
         if self.max_segment_length is not None:
             self._build_tables(self.max_segment_length)
             if not torch.isfinite(self._log_hazard[-1]):
@@ -89,6 +91,7 @@ class SegmentLengthFilter:
         self._raw_lengths = self._slot_lengths.clone() if self.top_k is not None else self._slot_lengths
         self._keep_all = torch.arange(self.capacity, device=self.device).expand(shape)
         self._columns = torch.arange(self.capacity, device=self.device)
+        self._columns_with_new = torch.arange(self.capacity + 1, device=self.device)
         self.log_posterior = torch.full(shape, -torch.inf, dtype=dtype, device=self.device)
         self.log_evidence = torch.zeros(self.n_envs, dtype=dtype, device=self.device)
         self._pending_start = torch.ones(self.n_envs, dtype=torch.bool, device=self.device)
@@ -102,6 +105,13 @@ class SegmentLengthFilter:
         self._log_hazard = torch.as_tensor(log_h, dtype=self.dtype, device=self.device)
         self._log_survive = torch.as_tensor(log_1mh, dtype=self.dtype, device=self.device)
         self._table_size = size
+
+    @property
+    def longest_possible(self) -> int:
+        """An upper bound on every candidate length: the longest episode in progress (at most
+        ``max_segment_length``), 1 before any step."""
+        longest = max(1, int(self._episode_steps.max()))
+        return longest if self.max_segment_length is None else min(longest, self.max_segment_length)
 
     @property
     def lengths(self) -> torch.Tensor:
@@ -118,6 +128,7 @@ class SegmentLengthFilter:
             next observation may continue its segment)
         """
         mask = self._check_mask("mask", mask, default=True)
+        self._episode_steps[mask.cpu().numpy()] = 0 if pending else 1
         if pending:
             self._pending_start |= mask
         else:
@@ -142,7 +153,8 @@ class SegmentLengthFilter:
 
         :param log_likelihood: ``(n_envs, C + 1)`` log predictive likelihood of the newest observation
             under each candidate (layout in the module docstring); values of empty candidates are
-            ignored but must not be NaN or +inf
+            ignored but must not be NaN or +inf. Where every candidate scores -inf, the posterior
+            restarts at ``G_t = 1`` (probability 1) and the log evidence becomes -inf
         :param episode_start: bool ``(n_envs,)``, True where this observation is an episode's first
         :return: ``keep_index``, long ``(n_envs, C)``: the candidate column each new slot came from
         """
@@ -152,9 +164,11 @@ class SegmentLengthFilter:
             raise ValueError(f"log_likelihood: expected a tensor of shape {expected}, got {shape}")
         starts = self._check_mask("episode_start", episode_start, default=False) | self._pending_start
         self._pending_start = torch.zeros_like(self._pending_start)
-        self._longest_possible += 1
-        if self.max_segment_length is None and self._longest_possible > self._table_size:
-            self._build_tables(2 * self._table_size)
+        self._episode_steps += 1
+        if episode_start is not None:
+            self._episode_steps[np.asarray(torch.as_tensor(episode_start).cpu(), dtype=bool)] = 1
+        if self.max_segment_length is None and self.longest_possible > self._table_size:
+            self._build_tables(2 * self.longest_possible)
 
         if self.top_k is None:
             log_hazard = self._log_hazard[: self.capacity]
@@ -169,6 +183,11 @@ class SegmentLengthFilter:
             # an episode start is a certain change point: all prior mass on the new-segment candidate
             log_joint[starts, 1:] = -torch.inf
             log_joint[starts, 0] = log_likelihood[starts, 0].to(self.dtype)
+        impossible = ~torch.isfinite(log_joint.amax(dim=1))
+        if bool(impossible.any()):
+            # no candidate explains the observation (every score -inf): rather than a NaN posterior
+            # for good, the new-segment candidate takes all the mass; the evidence becomes -inf
+            log_joint[impossible] = torch.where(self._columns_with_new == 0, 0.0, -torch.inf).to(self.dtype)
 
         if self.top_k is None:
             # slot j holds length j + 1, so only the last column can exceed the cap
@@ -183,6 +202,7 @@ class SegmentLengthFilter:
             self._raw_lengths = torch.gather(grown, 1, keep_index)
         log_norm = _logsumexp(log_joint, dim=1)
         self.log_posterior = log_joint - log_norm.unsqueeze(1)
+        log_norm = torch.where(impossible, -torch.inf, log_norm)
         self.log_evidence = torch.where(starts, torch.zeros_like(self.log_evidence), self.log_evidence) + log_norm
         return keep_index
 
@@ -219,13 +239,13 @@ class SegmentLengthFilter:
     def dense_posterior(self, max_length: Optional[int] = None) -> torch.Tensor:
         """Posterior as a dense table ``P[:, g - 1] = p(G_t = g | data)``, ``g = 1..max_length``.
 
-        :param max_length: number of columns (default: ``max_segment_length``, else the longest possible length)
+        :param max_length: number of columns (default: ``max_segment_length``, else :attr:`longest_possible`)
         :return: ``(n_envs, max_length)`` tensor
         """
         if max_length is None:
-            max_length = self.max_segment_length or self._longest_possible
+            max_length = self.max_segment_length or self.longest_possible
         max_length = check_positive_int("max_length", max_length)
-        dense = torch.zeros(self.n_envs, max(max_length, self._longest_possible) + 1, dtype=self.dtype, device=self.device)
+        dense = torch.zeros(self.n_envs, max(max_length, self.longest_possible) + 1, dtype=self.dtype, device=self.device)
         dense.scatter_add_(1, self.lengths, self.posterior)
         return dense[:, 1 : max_length + 1]
 

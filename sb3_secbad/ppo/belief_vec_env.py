@@ -37,6 +37,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_secbad.inference import sample_segmentation, segment_detection_metrics
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
+from sb3_secbad.validation import check_finite_array
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
 
 #: segmentations drawn per finished episode; the VAE update picks one at random
@@ -286,6 +287,11 @@ class BeliefVecEnv(VecEnvWrapper):
             if terminal is not None:
                 arrived[env] = torch.as_tensor(terminal[OBSERVATION_KEY], dtype=torch.float32)
                 previous_reward[env] = float(np.asarray(terminal[PREVIOUS_REWARD_KEY]).reshape(-1)[0])
+        # a NaN or inf would poison the estimator and the VAE buffer for good: stop at the source
+        check_finite_array(f"rollout observation['{OBSERVATION_KEY}']", obs[OBSERVATION_KEY])
+        check_finite_array(f"rollout observation['{PREVIOUS_REWARD_KEY}'] (incl. terminal observations)", previous_reward)
+        if dones.any():
+            check_finite_array("rollout terminal_observation", arrived.cpu())
         contexts = self._context(infos)
         segment_start = torch.as_tensor([bool(info.get("segment_start", False)) for info in infos])
         if self.exploration_weight > 0:

@@ -19,6 +19,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from sb3_secbad.belief import BeliefVAE, OnlineBeliefEstimator
+from sb3_secbad.validation import check_finite_array
 
 OBSERVATION_KEY = "observation"
 PREVIOUS_REWARD_KEY = "previous_reward"
@@ -244,6 +245,8 @@ class SeCBADPolicy(ActorCriticPolicy):
         self.set_training_mode(False)
         if not isinstance(observation, dict) or {OBSERVATION_KEY, PREVIOUS_REWARD_KEY} - set(observation):
             raise ValueError(f"observation: expected a dict with keys '{OBSERVATION_KEY}' and '{PREVIOUS_REWARD_KEY}'; {WRAPPER_HINT}")
+        check_finite_array(f"observation['{OBSERVATION_KEY}']", observation[OBSERVATION_KEY])
+        check_finite_array(f"observation['{PREVIOUS_REWARD_KEY}']", observation[PREVIOUS_REWARD_KEY])
         states = np.asarray(observation[OBSERVATION_KEY], dtype=np.float32)
         vectorized = states.ndim == 2
         states = states.reshape(-1, self.vae.obs_dim)
