@@ -3,6 +3,10 @@
 1. Cost of one ``SegmentLengthFilter.step`` for n_envs in {1, 8, 64} and C in {32, 200, 1000}
    candidate slots, exact (``max_segment_length = C``) and pruned (``top_k = C``).
 2. Cost per step at t = 100 and at t = 2000 with ``top_k`` fixed and no cap: it must stay flat.
+3. The rollout's pattern over a training run (8 envs, ``top_k`` 32, cap 200, 200-step episodes
+   restarted with ``reset(mask)``, ``step`` then ``dense_posterior(200)`` as ``BeliefVecEnv`` records
+   it): cost per step 10k and 1M env-steps into the run; the ratio must stay near 1 (it was 14x
+   before the dense width followed the episode instead of a run-long step counter).
 
 Usage: ``python benchmarks/bench_segment_filter.py [--repeats N] [--device cpu]``
 """
@@ -59,6 +63,30 @@ def main() -> None:
     time_steps(segment_filter, log_lik, 2000 - 100 - args.repeats // 2 - args.repeats)
     late = time_steps(segment_filter, log_lik, args.repeats)
     print(f"t ~ 100: {early * 1e6:7.1f}   t ~ 2000: {late * 1e6:7.1f}   ratio late/early: {late / early:.2f}")
+
+    print("\n3. rollout pattern, 8 envs, top_k 32, cap 200: step + dense_posterior(200) per vector step (microseconds)")
+    n_envs, episode = 8, 200
+    segment_filter = SegmentLengthFilter(n_envs, hazard, max_segment_length=200, top_k=32, device=args.device)
+    log_lik = torch.randn(16, n_envs, 33, generator=generator).to(args.device)
+    vector_step = 0
+
+    def rollout(n_steps: int) -> float:
+        nonlocal vector_step
+        start = time.perf_counter()
+        for _ in range(n_steps):
+            vector_step += 1
+            if vector_step % episode == 0:
+                segment_filter.reset(torch.ones(n_envs, dtype=torch.bool, device=args.device), pending=False)
+            segment_filter.step(log_lik[vector_step % 16])
+            segment_filter.dense_posterior(200)
+        return (time.perf_counter() - start) / n_steps
+
+    costs = {}
+    for env_steps in (10_000, 1_000_000):
+        rollout(env_steps // n_envs - args.repeats - vector_step)
+        costs[env_steps] = rollout(args.repeats)
+    print(f"10k env-steps in: {costs[10_000] * 1e6:7.1f}   1M env-steps in: {costs[1_000_000] * 1e6:7.1f}   "
+          f"ratio 1M/10k: {costs[1_000_000] / costs[10_000]:.2f}")
 
 
 if __name__ == "__main__":
