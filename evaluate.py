@@ -8,9 +8,12 @@
                        --env SeCBAD-RTC-v0 --n-episodes 20
 
 Every model runs the same seeded episodes (episode ``i`` is reset with ``seed + i``). The table has
-the return (mean, std) and, for SeCBAD-family models, segment detection against the true segments:
-F1 (tolerance ``--tolerance`` steps), mean delay, false alarms per 100 steps, accuracy of G*_t, all
-from the trajectory posterior the model acts on. VecNormalize statistics that rl-zoo3 saved beside a
+the return (mean, std) and, for SeCBAD-family models, segment detection of the trajectory posterior
+the model acts on (p(G_t | tau_1:t), G*_t its most probable length) against the true segments: F1
+(tolerance ``--tolerance`` steps) on effective changes ("F1 eff": changes larger than the env's
+``change_spec`` threshold, which the data can reveal; a redrawn equal context is not one) and on all
+changes ("F1 all"), then on effective changes the mean delay, false alarms per 100 steps and the
+accuracy of G*_t. The JSON has every metric both ways (``*_effective`` and raw). VecNormalize statistics that rl-zoo3 saved beside a
 model are applied to its observations. On SeCBAD-RTC-v0 the table adds the QoE (receive rate, one-way
 delay, loss, link utilisation: per-episode means of the steps, then means over episodes), and
 ``gcc`` (``--model gcc`` or ``--algo gcc``, no file) runs Google Congestion Control on the same seeds.
@@ -28,7 +31,7 @@ import numpy as np
 
 import envs
 from sb3_secbad import ALGOS
-from sb3_secbad.inference import segment_detection_metrics
+from sb3_secbad.inference import detection_summary
 from envs.rtc.gcc import GCCPolicy
 from sb3_secbad.ppo import SeCBADPolicy
 
@@ -146,17 +149,9 @@ def evaluate_model(model, algo: str, env_id: str, n_episodes: int, seed: int, de
         for column, (_, key, scale) in enumerate(QOE):
             result[key] = float(per_episode[:, column].mean() * scale)
     if isinstance(getattr(model, "policy", None), SeCBADPolicy):
-        totals: Dict[str, List[float]] = {}
-        for episode in episodes:
-            metrics = segment_detection_metrics(episode["segment_start"], episode["map_length"], episode["true_length"], tolerance)
-            for key, value in metrics.items():
-                totals.setdefault(key, []).append(value)
-        for key, values in totals.items():
-            if key not in ("n_changes", "n_detections"):
-                finite = np.asarray(values, dtype=np.float64)
-                finite = finite[~np.isnan(finite)]
-                # no episode had a detection: the mean delay is undefined (JSON null)
-                result[key] = float(finite.mean()) if finite.size else None
+        # no episode had a detection: the mean delay is undefined (None, JSON null)
+        traces = [{**episode, "latent_context": episode["latent"]} for episode in episodes]
+        result.update(detection_summary(traces, tolerance, getattr(env.unwrapped, "change_spec", None)))
     return result, episodes
 
 
@@ -287,10 +282,11 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--deterministic", action="store_true", help="the mode of each action distribution")
     parser.add_argument("--tolerance", type=int, default=5, help="detection tolerance (steps)")
     parser.add_argument("--json", help="write the results as JSON here")
+    parser.add_argument("--markdown", help="write the table as Markdown here (for a results page)")
     parser.add_argument("--plot", help="write the case-study figure of the first episode here (PNG)")
     parser.add_argument("--video", help="write a video of the first episode of the first model here (MP4/GIF)")
     args = parser.parse_args(argv)
-    for option in ("json", "plot", "video"):
+    for option in ("json", "markdown", "plot", "video"):
         target = getattr(args, option)
         if target and not pathlib.Path(target).resolve().parent.is_dir():
             raise SystemExit(f"--{option}: folder of {target} does not exist")
@@ -306,17 +302,25 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         if args.video and len(results) == 1:
             write_video(args.video, model, algo, args.env, args.seed, args.deterministic)
 
-    columns = ["return_mean", "return_std", "f1", "mean_delay", "false_alarms_per_100", "map_accuracy"]
-    headers = ["return", "std", "F1", "delay", "FA/100", "G* acc"]
+    columns = ["return_mean", "return_std", "f1_effective", "f1", "mean_delay_effective", "false_alarms_per_100_effective", "map_accuracy_effective"]
+    headers = ["return", "std", "F1 eff", "F1 all", "delay", "FA/100", "G* acc"]
     if args.env == RTC_ENV:
         columns += [key for _, key, _ in QOE]
         headers += ["recv kbps", "OWD ms", "loss %", "util %"]
-    print(f"{args.env}, {args.n_episodes} episodes, seeds {args.seed}..{args.seed + args.n_episodes - 1}")
+    title = f"{args.env}, {args.n_episodes} episodes, seeds {args.seed}..{args.seed + args.n_episodes - 1}"
+    print(title)
     width = max(28, *(len(name) + 2 for name in results))
     print(f"{'model':<{width}}" + "".join(f"{h:>10}" for h in headers))
     for name, result in results.items():
         cells = [f"{result[c]:>10.2f}" if result.get(c) is not None else f"{'-':>10}" for c in columns]
         print(f"{name:<{width}}" + "".join(cells))
+    if args.markdown:
+        lines = [f"{title}, {'deterministic' if args.deterministic else 'stochastic'} actions", ""]
+        lines += ["| model | " + " | ".join(headers) + " |", "|---" * (len(headers) + 1) + "|"]
+        for name, result in results.items():
+            cells = [f"{result[c]:.2f}" if result.get(c) is not None else "-" for c in columns]
+            lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
+        pathlib.Path(args.markdown).write_text("\n".join(lines) + "\n")
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps({"env": args.env, "seed": args.seed, "results": results}, indent=2))
     if args.plot:

@@ -42,6 +42,8 @@ class GridWorldEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
+    #: a change counts when the goal moves to another cell (``sb3_secbad.inference.effective_segmentation``)
+    change_spec = {"threshold": 0.0, "period": None}
 
     def __init__(
         self,

@@ -34,6 +34,8 @@ class _MazeSegmentEnv(gym.Env):
 
     base_class: type
     metadata = {"render_modes": ["rgb_array", "depth_array", "human"], "render_fps": 50}
+    #: a change counts when the goal moves to another cell (``sb3_secbad.inference.effective_segmentation``)
+    change_spec = {"threshold": 0.0, "period": None}
 
     def __init__(
         self,

@@ -48,6 +48,11 @@ class _PiecewiseContextMixin:
     #: mean and std of a segment's context and the per-step noise std (a Gaussian description of
     #: the context process, for the conjugate model of ``sb3_secbad.inference``)
     context_prior: Dict[str, Any]
+    #: which context changes count as detectable (``sb3_secbad.inference.effective_segmentation``):
+    #: those whose largest per-dimension change exceeds ``threshold`` (around the circle if ``period``)
+    #: (velocities and positions: a change of 0.25 or less, 2.5 x the velocity tasks' noise, does
+    #: not count; CheetahDir's redraw of the same direction is a change of 0)
+    change_spec: Dict[str, Any] = {"threshold": 0.25, "period": None}
 
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         raise NotImplementedError
@@ -112,6 +117,10 @@ class AntDirEnv(_PiecewiseContextMixin, AntEnv):
     :param segment_distribution: see :mod:`envs.segments`
     :param segment_params: see :mod:`envs.segments`
     """
+
+    #: directions are angles: 0.1 and 6.2 rad are 0.18 apart; a turn of 0.2 rad (11 degrees, twice
+    #: the per-step noise) or less does not count as a change
+    change_spec = {"threshold": 0.2, "period": 2.0 * np.pi}
 
     def __init__(
         self,

@@ -74,13 +74,18 @@ def test_train_writes_zoo_layout(trained):
 def test_evaluate_compares_models_on_the_same_seeds(trained, tmp_path):
     models = [f"--model={algo}:{trained / algo / 'SeCBAD-GridWorld-v0_1' / 'SeCBAD-GridWorld-v0.zip'}" for algo in ("secbad_ppo", "varibad_ppo", "ppo")]
     output = run(ROOT / "evaluate.py", *models, "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "2", "--seed", "3",
-                 "--json", tmp_path / "r.json", "--plot", tmp_path / "case.png", cwd=tmp_path)
+                 "--json", tmp_path / "r.json", "--plot", tmp_path / "case.png", "--markdown", tmp_path / "t.md", cwd=tmp_path)
     results = json.loads((tmp_path / "r.json").read_text())["results"]
     assert set(results) == {"secbad_ppo", "varibad_ppo", "ppo"}
-    assert {"f1", "mean_delay", "false_alarms_per_100", "map_accuracy"} <= set(results["secbad_ppo"])
+    detection = {"f1", "mean_delay", "false_alarms_per_100", "map_accuracy"}
+    assert detection | {f"{key}_effective" for key in detection} <= set(results["secbad_ppo"])
     assert "f1" not in results["ppo"] and len(results["ppo"]["returns"]) == 2
     assert (tmp_path / "case.png").stat().st_size > 10_000
-    assert "G* acc" in output
+    assert "G* acc" in output and "F1 eff" in output
+    table = (tmp_path / "t.md").read_text().splitlines()
+    assert table[2] == "| model | return | std | F1 eff | F1 all | delay | FA/100 | G* acc |"
+    assert table[4].startswith("| `secbad_ppo` | ") and table[6].startswith("| `ppo` | ") and table[6].endswith("| - | - | - | - | - |")
+    assert table[4].split(" | ")[1] == f"{results['secbad_ppo']['return_mean']:.2f}"
 
 
 def test_evaluate_names_every_model_apart():
@@ -219,3 +224,36 @@ def test_video_of_a_mujoco_episode(tmp_path):
     else:
         assert "Traceback" not in result.stderr
         assert "MuJoCo needs an offscreen GL backend" in result.stderr.strip().splitlines()[-1]
+
+
+def test_errors_in_training_keep_their_traceback(monkeypatch, capsys):
+    """A bad argument ends in one line (exit 2); an error raised once rl-zoo3's learn() has started
+    is a bug or a failure of the run, and keeps its traceback."""
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    from train import run_zoo
+
+    monkeypatch.setattr(sys, "argv", ["train.py", "--algo", "ppo"])
+
+    def bad_argument():
+        raise ValueError("n_steps: expected an integer >= 1, got 0\nmore detail")
+
+    with pytest.raises(SystemExit) as exit_info:
+        run_zoo(bad_argument)
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err == "train.py: error: n_steps: expected an integer >= 1, got 0\n"
+
+    class FailingModel:
+        env = type("Env", (), {"close": lambda self: None})()
+
+        def learn(self, *args, **kwargs):
+            raise ValueError("rollout observation['observation']: expected finite values, got nan at index (0, 3)")
+
+    manager = ExperimentManager.__new__(ExperimentManager)
+    manager.n_timesteps, manager.callbacks, manager.verbose, manager.trained_agent = 10, [], 0, ""
+    manager.device, manager.log_interval, manager.tensorboard_log, manager.algo = "cpu", -1, None, "ppo"
+    manager.log_folder, manager.env_name, manager.progress = "logs", None, False
+
+    with pytest.raises(ValueError, match="expected finite values"):
+        run_zoo(lambda: ExperimentManager.learn(manager, FailingModel()))
+    assert ExperimentManager.learn.__name__ == "learn" and "run_zoo" not in ExperimentManager.learn.__qualname__

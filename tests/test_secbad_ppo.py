@@ -64,12 +64,55 @@ def test_learn_logs_vae_and_detection_metrics():
     model.learn(192)
     assert isinstance(model.env, BeliefVecEnv)
     logged = model.logger.name_to_value
-    expected = {"vae/loss", "vae/kl", "vae/reward", "vae/context", "belief/f1", "belief/mean_delay",
-                "belief/false_alarms_per_100", "belief/map_accuracy", "belief/posterior_entropy"}
+    # the rollout's numbers carry the name of the posterior that made them (here the context's)
+    group = "rollout_context_posterior"
+    expected = {"vae/loss", "vae/kl", "vae/reward", "vae/context", f"{group}/f1", f"{group}/f1_effective", f"{group}/mean_delay",
+                f"{group}/false_alarms_per_100", f"{group}/map_accuracy", f"{group}/map_accuracy_effective", f"{group}/posterior_entropy"}
     assert expected <= set(logged), expected - set(logged)
-    assert 0.0 <= logged["belief/map_accuracy"] <= 1.0
+    assert not any(key.startswith("belief/") for key in logged)
+    assert 0.0 <= logged[f"{group}/map_accuracy"] <= 1.0
     # VAE gradients never reach PPO's clipping
     assert all(p.grad is None for p in model.policy.vae.parameters())
+
+
+def test_trajectory_detection_callback_logs_what_evaluate_measures(tmp_path):
+    """The callback's detection of the trajectory posterior (the one predict uses) on a held-out
+    episode equals evaluate.py's, computed by its own single-env loop on the same seed."""
+    import csv
+
+    from stable_baselines3.common.logger import configure
+
+    from sb3_secbad.ppo import TrajectoryDetectionCallback
+
+    model = small_model(env=grid_env(max_episode_steps=30))
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    callback = TrajectoryDetectionCallback(eval_freq=64, n_episodes=1, seed=7)
+    model.learn(128, callback=callback)
+    assert [entry["timesteps"] for entry in callback.history] == [64, 128]
+    header = next(csv.reader(open(tmp_path / "progress.csv")))
+    for key in ("f1_effective", "f1", "mean_delay_effective", "false_alarms_per_100_effective", "map_accuracy_effective", "return", "seconds"):
+        assert f"eval_trajectory_posterior/{key}" in header
+    summary = callback.evaluate()
+    # the callback's env is the training env's spec (its keyword arguments and time limit)
+    assert callback.eval_env.envs[0].unwrapped.shape == (2, 3)
+    grid = dict(shape=(2, 3), max_episode_steps=30, segment_params=GRID["segment_params"])
+    expected, _ = evaluate_on(model, grid, seed=7)
+    assert summary["n_changes"] >= 1 and summary["n_detections"] >= 1
+    for key in ("f1", "f1_effective", "false_alarms_per_100_effective", "map_accuracy", "map_accuracy_effective", "n_changes_effective"):
+        assert summary[key] == pytest.approx(expected[key]), key
+    assert summary["return"] == pytest.approx(expected["return_mean"])
+
+
+def evaluate_on(model, env_kwargs, seed):
+    """evaluate.py's single-episode loop on a grid world with these keyword arguments."""
+    import evaluate
+    from sb3_secbad.inference import detection_summary
+
+    env = envs.PreviousRewardObservation(gym.make("SeCBAD-GridWorld-v0", **env_kwargs))
+    episode = evaluate.run_episode(model, "secbad_ppo", env, seed, deterministic=True)
+    result = detection_summary([{**episode, "latent_context": episode["latent"]}], 5, env.unwrapped.change_spec)
+    result["return_mean"] = float(episode["reward"].sum())
+    return result, episode
 
 
 def test_buffer_never_exceeds_its_size():

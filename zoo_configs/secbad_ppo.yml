@@ -17,6 +17,9 @@ SeCBAD-AntDir-v0:
   policy: SeCBADPolicy
   policy_kwargs: "dict(log_std_init=-1)"
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 10
   segment_source: context
   top_k: 32
@@ -42,6 +45,9 @@ SeCBAD-AntVel-v0:
   policy: SeCBADPolicy
   policy_kwargs: "dict(log_std_init=-1)"
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 10
   segment_source: context
   top_k: 32
@@ -65,6 +71,9 @@ SeCBAD-CheetahDir-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 5
   segment_source: context
   top_k: 32
@@ -87,6 +96,9 @@ SeCBAD-CheetahVel-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 5
   segment_source: context
   top_k: 32
@@ -109,6 +121,9 @@ SeCBAD-CheetahGoal-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 5
   segment_source: context
   top_k: 32
@@ -131,6 +146,9 @@ SeCBAD-GridWorld-v0:
   n_timesteps: !!float 5e5
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 5
   segment_source: context
   top_k: 32
@@ -153,6 +171,9 @@ SeCBAD-PointMaze-v0:
   n_timesteps: !!float 5e5
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 5
   segment_source: context
   top_k: 32
@@ -176,6 +197,9 @@ SeCBAD-AntMaze-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   policy_kwargs: "dict(log_std_init=-1)"
   latent_dim: 10
   segment_source: context
@@ -199,6 +223,9 @@ SeCBAD-RTC-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 5
   segment_source: context
   top_k: 32

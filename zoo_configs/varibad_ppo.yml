@@ -8,6 +8,9 @@ SeCBAD-AntDir-v0:
   policy: SeCBADPolicy
   policy_kwargs: "dict(log_std_init=-1)"
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 10
   vae_updates: 8
   n_envs: 8
@@ -29,6 +32,9 @@ SeCBAD-AntVel-v0:
   policy: SeCBADPolicy
   policy_kwargs: "dict(log_std_init=-1)"
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 10
   n_envs: 8
   learning_rate: !!float 7e-4
@@ -47,6 +53,9 @@ SeCBAD-CheetahDir-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 5
   n_envs: 8
   learning_rate: !!float 7e-4
@@ -65,6 +74,9 @@ SeCBAD-CheetahVel-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 5
   n_envs: 8
   learning_rate: !!float 7e-4
@@ -83,6 +95,9 @@ SeCBAD-CheetahGoal-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 5
   n_envs: 8
   learning_rate: !!float 7e-4
@@ -101,6 +116,9 @@ SeCBAD-GridWorld-v0:
   n_timesteps: !!float 5e5
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 5
   n_envs: 8
   learning_rate: !!float 7e-4
@@ -119,6 +137,9 @@ SeCBAD-PointMaze-v0:
   n_timesteps: !!float 5e5
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 5
   n_envs: 8
   learning_rate: !!float 7e-4
@@ -138,6 +159,9 @@ SeCBAD-AntMaze-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   policy_kwargs: "dict(log_std_init=-1)"
   latent_dim: 10
   n_envs: 8
@@ -157,6 +181,9 @@ SeCBAD-RTC-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
   env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
   latent_dim: 5
   n_envs: 8
   learning_rate: !!float 7e-4

@@ -166,6 +166,9 @@ class RTCEnv(gym.Env):
     """
 
     metadata = {"render_modes": []}
+    #: a change counts when the capacity or the RTT moves by more than 5 % of its (log) range
+    #: (``sb3_secbad.inference.effective_segmentation``)
+    change_spec = {"threshold": 0.05, "period": None}
 
     def __init__(
         self,

@@ -20,14 +20,16 @@ transition and has ``G = 1``; the segment of step ``t`` owns the transition that
 Segment sources decide what drives step 2:
 
 - ``"trajectory"``: the VAE's predictive above, p(G_t | tau_1:t), as at test time;
-- ``"context"``: the exact conjugate model of the observable context x_t, p(G_t | x_1:t) (the
-  paper's training choice); needs ``context`` at every step;
+- ``"context"``: p(G_t | x_1:t) under a conjugate Gaussian model of the observable context x_t (the
+  paper's training choice); exact for that surrogate (a Gaussian with the context prior's mean and
+  std), not for the uniform or +-1 priors the tasks draw from; needs ``context`` at every step;
 - ``"oracle"``: the true segmentation (``segment_start`` from the env info), the authors' code;
 - ``"episode"``: one segment per episode (VariBAD).
 
-Beliefs (``belief(mode)``): ``"map"`` (the slot of the most probable G_t, the paper's evaluation
-choice), ``"sample"`` (G_t drawn from the posterior, the paper's training choice), ``"mixture"``
-(mean and variance of the mixture of Eq. 8, moment matched).
+Beliefs (``belief(mode)``): ``"map"`` (the slot of the most probable G_t, G*; the paper's text uses
+G* for the belief the policy sees, and evaluation here uses it), ``"sample"`` (G_t drawn from the
+posterior; our default for collecting training data, not the paper's), ``"mixture"`` (mean and
+variance of the mixture of Eq. 8, moment matched; what the paper's Algorithm 1 collects data with).
 """
 
 import math

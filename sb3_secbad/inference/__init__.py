@@ -18,10 +18,11 @@ from sb3_secbad.inference.hazards import (
     hazard_from_samples,
     hazard_from_spec,
 )
-from sb3_secbad.inference.metrics import segment_detection_metrics
+from sb3_secbad.inference.metrics import DETECTION_KEYS, detection_summary, effective_segmentation, segment_detection_metrics
 from sb3_secbad.inference.segment_filter import SegmentLengthFilter
 
 __all__ = [
+    "DETECTION_KEYS",
     "SEGMENT_DISTRIBUTIONS",
     "CallableHazard",
     "CategoricalSegmentModel",
@@ -33,6 +34,8 @@ __all__ = [
     "SegmentLengthFilter",
     "as_hazard",
     "categorical_segment_posterior",
+    "detection_summary",
+    "effective_segmentation",
     "episode_belief",
     "gaussian_filter_series",
     "gaussian_segment_posterior",

@@ -7,8 +7,12 @@ starts at ``s = T - G_T + 1``, so ``G_{s-1}`` is drawn from
     p(G_{s-1} = g | data_1:T, G_s = 1)  ∝  P[s - 1, g] * H(g)
 
 (the data of later segments carry no information on earlier ones once a change at ``s`` is known),
-and so on back to the episode's first step. This is how SeCBAD's training draws the segmentation
-that restricts encoder and decoders to one segment.
+and so on back to the episode's first step.
+
+This is *our* choice for the segmentation that restricts the ELBO's encoder and decoders to one
+segment (``SeCBADPPO`` with ``segment_source`` ``"context"`` or ``"trajectory"``): a whole,
+consistent segmentation per stored episode. The paper instead draws a length g per step from the
+filtered posterior p(G_t | data_1:t), which may give segmentations that no single path explains.
 """
 
 from typing import Optional

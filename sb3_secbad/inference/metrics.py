@@ -5,11 +5,21 @@ previous one (``G*_t != G*_{t-1} + 1``): the estimator now places the current se
 elsewhere. A true change point ``c`` (a step with ``segment_start``, the episode's first excluded) is
 detected when an unmatched detection falls in ``[c, c + tolerance]``; the earliest one is matched and
 its delay is ``t - c``. Unmatched detections are false alarms.
+
+*Effective* changes (:func:`effective_segmentation`): a change point whose new latent context equals
+the old one, or differs from it by no more than a task-defined threshold (CheetahDir redraws the
+same direction half of the time), leaves no trace in the data. The effective segmentation merges
+the segments on either side of such a change; its metrics count only the changes that can be
+detected, and a detection at a merged change is a false alarm. Each environment states its
+threshold in ``change_spec`` (``{"threshold": float, "period": float or None}``).
 """
 
-from typing import Dict
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
+
+#: the per-episode detection metrics that are averaged over episodes (the counts are summed)
+DETECTION_KEYS = ("f1", "precision", "recall", "mean_delay", "false_alarms_per_100", "map_accuracy")
 
 
 def segment_detection_metrics(
@@ -58,3 +68,79 @@ def segment_detection_metrics(
         "n_changes": float(n_changes),
         "n_detections": float(n_detections),
     }
+
+
+def effective_segmentation(
+    segment_start: np.ndarray, latent_context: np.ndarray, threshold: float = 0.0, period: Optional[float] = None
+) -> Tuple[np.ndarray, np.ndarray]:
+    """The segmentation that keeps only effective changes, and its segment lengths.
+
+    A change at step ``c`` is effective when ``max_i d(latent[c, i], latent[c - 1, i]) > threshold``,
+    with ``d`` the absolute difference, taken around the circle when ``period`` is given (angles:
+    ``period = 2 pi``, so 0.1 and 6.2 rad are 0.18 apart). Row 0 (the episode start) always starts a
+    segment.
+
+    :param segment_start: ``(T,)`` or ``(n, T)`` bool, the true segment starts
+    :param latent_context: ``(T, d)`` or ``(n, T, d)`` (or without the last axis for d = 1), the
+        latent context of each step
+    :param threshold: largest change that does not count
+    :param period: period of a circular context (``None``: not circular)
+    :return: ``(starts, lengths)``, bool and int arrays of ``segment_start``'s shape: the effective
+        starts and the effective G_t (steps since the last effective start, 1 on it)
+    """
+    starts = np.asarray(segment_start, dtype=bool)
+    latent = np.asarray(latent_context, dtype=np.float64)
+    if latent.ndim == starts.ndim:
+        latent = latent[..., None]
+    if latent.shape[:-1] != starts.shape:
+        raise ValueError(f"latent_context: expected leading shape {starts.shape} (that of segment_start), got {latent.shape}")
+    difference = np.abs(np.diff(latent, axis=-2))
+    if period is not None:
+        difference = np.minimum(difference % period, period - difference % period)
+    effective = starts.copy()
+    effective[..., 1:] &= difference.max(axis=-1) > threshold
+    effective[..., 0] = True
+    steps = np.broadcast_to(np.arange(starts.shape[-1]), starts.shape)
+    last_start = np.maximum.accumulate(np.where(effective, steps, 0), axis=-1)
+    return effective, steps - last_start + 1
+
+
+def detection_summary(
+    episodes: Sequence[Mapping[str, np.ndarray]], tolerance: int = 5, change_spec: Optional[Mapping[str, float]] = None
+) -> Dict[str, Optional[float]]:
+    """Detection metrics of G*_t averaged over episodes, on all changes and on effective ones.
+
+    :param episodes: one mapping per episode with ``segment_start``, ``map_length``, ``true_length``
+        and ``latent_context`` (``(T, d)``; without it the effective metrics equal the raw ones)
+    :param tolerance: largest delay that still counts as a detection
+    :param change_spec: the env's ``{"threshold", "period"}`` (default: any change of the context
+        counts)
+    :return: the :data:`DETECTION_KEYS` averaged over episodes (``None`` where no episode defines
+        one, e.g. the delay when nothing was detected), the same with the suffix ``_effective``, and
+        the summed counts ``n_changes``, ``n_changes_effective``, ``n_detections``
+    """
+    spec = {"threshold": 0.0, "period": None, **(change_spec or {})}
+    per_episode: Dict[str, List[float]] = {}
+    for episode in episodes:
+        starts, map_length = episode["segment_start"], episode["map_length"]
+        raw = segment_detection_metrics(starts, map_length, episode["true_length"], tolerance)
+        latent = episode.get("latent_context")
+        if latent is None:
+            effective = raw
+        else:
+            effective_starts, effective_length = effective_segmentation(starts, latent, spec["threshold"], spec["period"])
+            effective = segment_detection_metrics(effective_starts, map_length, effective_length, tolerance)
+        for suffix, result in (("", raw), ("_effective", effective)):
+            for key in DETECTION_KEYS:
+                per_episode.setdefault(key + suffix, []).append(result[key])
+        for key, value in (("n_changes", raw["n_changes"]), ("n_changes_effective", effective["n_changes"]), ("n_detections", raw["n_detections"])):
+            per_episode.setdefault(key, []).append(value)
+    summary: Dict[str, Optional[float]] = {}
+    for key, values in per_episode.items():
+        if key.startswith("n_"):
+            summary[key] = float(np.sum(values))
+            continue
+        finite = np.asarray(values, dtype=np.float64)
+        finite = finite[~np.isnan(finite)]
+        summary[key] = float(finite.mean()) if finite.size else None
+    return summary

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from sb3_secbad.inference import sample_segmentation, segment_detection_metrics
+from sb3_secbad.inference import detection_summary, sample_segmentation
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
 from sb3_secbad.validation import check_finite_array
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
@@ -76,6 +76,8 @@ class BeliefVecEnv(VecEnvWrapper):
     :param seed: seed of the estimator's random draws
     :param context_scale: ``(mean, std)`` that normalise the context of ``context_hint`` (needed when
         the policy's observation space has that key)
+    :param change_spec: the env's ``change_spec`` (which context changes count as effective in the
+        detection statistics; default: any change)
     """
 
     def __init__(
@@ -88,8 +90,10 @@ class BeliefVecEnv(VecEnvWrapper):
         context_prior=None,
         seed: Optional[int] = None,
         context_scale=None,
+        change_spec=None,
     ):
         super().__init__(venv, observation_space=policy.observation_space)
+        self.change_spec = change_spec
         self.policy = policy
         self.segment_source = segment_source
         self.belief_mode = belief_mode
@@ -152,13 +156,13 @@ class BeliefVecEnv(VecEnvWrapper):
         return augmented
 
     # ------------------------------------------------------------------ episode recording
-    def _allocate(self, capacity: int, context_dim: int) -> None:
+    def _allocate(self, capacity: int, context_dim: int, latent_dim: int) -> None:
         """Per-env arrays of the episodes in progress (grown by doubling)."""
         n, vae = self.num_envs, self.policy.vae
         shapes = {
             "obs": ((vae.obs_dim,), np.float32), "actions": ((vae.action_dim,), np.float32), "rewards": ((), np.float32),
             "contexts": ((context_dim,), np.float32), "segment_start": ((), bool), "true_length": ((), np.int64),
-            "map_length": ((), np.int64),
+            "map_length": ((), np.int64), "latent": ((latent_dim,), np.float32),
         }
         if self._track_posterior:
             shapes["posterior"] = ((self._posterior_width,), np.float32)
@@ -173,10 +177,10 @@ class BeliefVecEnv(VecEnvWrapper):
         envs = np.flatnonzero(mask)
         context_dim = 0 if contexts is None else contexts.shape[1]
         if not self._record:
-            self._allocate(256, context_dim)
+            self._allocate(256, context_dim, np.size(infos[0].get("latent_context", 0.0)))
         rows = self._rows[envs]
         if rows.size and rows.max() >= self._record["obs"].shape[1]:
-            self._allocate(2 * self._record["obs"].shape[1], context_dim)
+            self._allocate(2 * self._record["obs"].shape[1], context_dim, self._record["latent"].shape[-1])
         record = self._record
         record["obs"][envs, rows] = states.cpu().numpy()[envs]
         if contexts is not None:
@@ -184,6 +188,7 @@ class BeliefVecEnv(VecEnvWrapper):
         record["segment_start"][envs, rows] = [bool(infos[e].get("segment_start", rows[i] == 0)) for i, e in enumerate(envs)]
         record["true_length"][envs, rows] = [int(infos[e].get("segment_length", 0)) for e in envs]
         record["map_length"][envs, rows] = self.estimator.map_length().cpu().numpy()[envs]
+        record["latent"][envs, rows] = [np.asarray(infos[e].get("latent_context", 0.0), dtype=np.float32).reshape(-1) for e in envs]
         if self._track_posterior:
             record["posterior"][envs, rows] = self.estimator.filter.dense_posterior(self._posterior_width).cpu().numpy()[envs]
         self._rows[envs] += 1
@@ -210,21 +215,19 @@ class BeliefVecEnv(VecEnvWrapper):
         if (true_length > 0).all():
             self.finished_metrics.append(
                 {"segment_start": record["segment_start"][env, :steps].copy(), "map_length": record["map_length"][env, :steps].copy(),
-                 "true_length": true_length.copy()}
+                 "true_length": true_length.copy(), "latent_context": record["latent"][env, :steps].copy()}
             )
         self._rows[env] = 0
 
     def pop_detection_metrics(self, tolerance: int = 5) -> Optional[Dict[str, float]]:
-        """Detection metrics over the episodes finished since the last call (``None`` if none),
-        with the mean posterior entropy over the steps since then."""
+        """Detection metrics of the *rollout* posterior (the one ``segment_source`` drives) over the
+        episodes finished since the last call (``None`` if none), on all and on effective changes
+        (:func:`~sb3_secbad.inference.detection_summary`; NaN where undefined), with the mean
+        posterior entropy over the steps since then."""
         if not self.finished_metrics:
             return None
-        metrics = {"f1": [], "mean_delay": [], "false_alarms_per_100": [], "map_accuracy": []}
-        for episode in self.finished_metrics:
-            result = segment_detection_metrics(episode["segment_start"], episode["map_length"], episode["true_length"], tolerance)
-            for key in metrics:
-                metrics[key].append(result[key])
-        summary = {key: float(np.nanmean(values)) if not np.all(np.isnan(values)) else float("nan") for key, values in metrics.items()}
+        summary = detection_summary(self.finished_metrics, tolerance, self.change_spec)
+        summary = {key: float("nan") if value is None else value for key, value in summary.items() if not key.startswith("n_")}
         summary["posterior_entropy"] = self.posterior_entropy.pop() or 0.0
         self.finished_metrics = []
         return summary

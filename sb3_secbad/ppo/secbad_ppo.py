@@ -8,7 +8,10 @@ the VAE's gradients cleared (``set_to_none``) so that PPO's gradient clipping ne
 then PPO's update.
 
 Segment sources (``segment_source``), for the rollout belief and the ELBO's segmentation:
-``context`` (default, the paper's training choice: exact p(G_t | x_1:t) from ``info["context"]``),
+``context`` (default, the paper's training choice: p(G_t | x_1:t) from ``info["context"]``, exact for
+the conjugate Gaussian surrogate of the context prior: the prior's mean and std, the env's noise std
+with a floor of ``context_noise_floor``; uniform and +-1 priors are not Gaussian, so it is an
+approximation there),
 ``oracle`` (``info["segment_start"]``, the authors' code) and ``trajectory`` (p(G_t | tau_1:t), as at
 test time). Evaluation (``predict``) always uses the trajectory posterior.
 """
@@ -46,7 +49,9 @@ class SeCBADPPO(PPO):
     :param policy: ``"SeCBADPolicy"`` or a subclass
     :param env: env with ``envs.PreviousRewardObservation`` observations and the SeCBAD info contract
     :param segment_source: ``"context"``, ``"oracle"`` or ``"trajectory"``
-    :param rollout_belief: belief mode in rollouts (``"sample"``, ``"map"``, ``"mixture"``)
+    :param rollout_belief: belief mode in rollouts: ``"sample"`` (G_t drawn from the posterior, our
+        default), ``"mixture"`` (Eq. 8, what the paper's Algorithm 1 collects data with) or ``"map"``
+        (G*, the belief the paper's text describes)
     :param predict_belief: belief mode in ``predict`` (``"map"``, ``"mixture"``)
     :param hazard: segment-length prior: ``"env"`` (the exact hazard of the env's ``segment_spec``;
         constant 1/80 when the env describes none),
@@ -264,6 +269,7 @@ class SeCBADPPO(PPO):
             self.env = BeliefVecEnv(
                 self.env, self.policy, self.segment_source, self.rollout_belief, self.vae_buffer,
                 context_prior=self._rollout_context_prior(), seed=self.seed, context_scale=self._context_scale(),
+                change_spec=self._env_attribute("change_spec"),
             )
             self.env.guidance_probability = self.guidance_probability()  # before the first reset draws
             self._last_obs = None  # the wrapped env's first observation carries the belief
@@ -367,8 +373,10 @@ class SeCBADPPO(PPO):
         if isinstance(self.env, BeliefVecEnv):
             detection = self.env.pop_detection_metrics()
             if detection is not None:
+                # the posterior of the training segment source (privileged for "context" and
+                # "oracle"), not the trajectory posterior predict uses: see TrajectoryDetectionCallback
                 for key, value in detection.items():
-                    self.logger.record(f"belief/{key}", value)
+                    self.logger.record(f"rollout_{self.segment_source}_posterior/{key}", value)
             bonus = self.env.pop_exploration_bonus()
             if bonus is not None:
                 self.logger.record("belief/exploration_bonus", bonus)

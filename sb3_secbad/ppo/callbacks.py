@@ -1,0 +1,138 @@
+"""Callbacks for the SeCBAD family.
+
+:class:`TrajectoryDetectionCallback` measures, during training, the change detection of the
+posterior that ``predict`` acts on (p(G_t | tau_1:t), from the agent's own transitions), which is the
+one that matters at test time. The rollout statistics that ``SeCBADPPO`` logs under
+``rollout_<source>_posterior/`` come from the training segment source, which with the default
+``segment_source="context"`` reads the privileged context x_t and says nothing about what the agent
+detects on its own.
+"""
+
+import dataclasses
+import time
+from typing import Any, Callable, Dict, List, Optional
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_secbad.inference import detection_summary
+from sb3_secbad.validation import check_positive_int
+
+#: the TensorBoard group of the trajectory posterior's detection on held-out episodes
+LOG_GROUP = "eval_trajectory_posterior"
+
+
+def _previous_reward_wrapper(env: gym.Env) -> gym.Env:
+    import envs  # the SeCBAD environments' wrapper; imported here so the library does not need envs
+
+    return envs.PreviousRewardObservation(env)
+
+
+class TrajectoryDetectionCallback(BaseCallback):
+    """Every ``eval_freq`` training steps, run ``n_episodes`` held-out seeded episodes (one env each,
+    stepped together, so the cost is one batched ``predict`` per step) and log the detection of
+    the trajectory posterior of ``predict``: F1 within ``tolerance`` steps, mean delay, false
+    alarms per 100 steps and the accuracy of G*_t, on effective changes (``*_effective``, the env's
+    ``change_spec``) and on all changes, with the mean return and the seconds it took.
+
+    The episodes are the same at every evaluation (seeds ``seed .. seed + n_episodes - 1``), so the
+    curve shows the model changing, not the episodes. Usable in a zoo YAML::
+
+        callback:
+          - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+              eval_freq: 50000
+
+    :param eval_freq: training steps (summed over envs) between evaluations
+    :param n_episodes: held-out episodes per evaluation
+    :param seed: seed of the first episode
+    :param tolerance: largest delay (steps) that still counts as a detection
+    :param deterministic: act with the mode of the action distribution
+    :param env_factory: builds one evaluation env (with the observation wrapper the model needs);
+        default: the training env's registered spec (id and keyword arguments) with
+        ``envs.PreviousRewardObservation``
+    :param verbose: SB3's verbosity (the values go to the SB3 logger, printed with its table)
+    """
+
+    def __init__(
+        self,
+        eval_freq: int = 50_000,
+        n_episodes: int = 8,
+        seed: int = 10_000,
+        tolerance: int = 5,
+        deterministic: bool = True,
+        env_factory: Optional[Callable[[], gym.Env]] = None,
+        verbose: int = 0,
+    ):
+        super().__init__(verbose)
+        self.eval_freq = check_positive_int("eval_freq", eval_freq)
+        self.n_episodes = check_positive_int("n_episodes", n_episodes)
+        self.seed, self.tolerance, self.deterministic = seed, tolerance, deterministic
+        self.env_factory = env_factory
+        self.eval_env: Optional[DummyVecEnv] = None
+        self.change_spec: Optional[Dict[str, Any]] = None
+        self._next_evaluation = self.eval_freq
+        #: the summaries of every evaluation so far, with their ``timesteps``
+        self.history: List[Dict[str, Any]] = []
+
+    def _default_factory(self) -> Callable[[], gym.Env]:
+        spec = self.training_env.get_attr("spec", indices=[0])[0]
+        if spec is None:
+            raise ValueError("env_factory: the training env was not made by gymnasium.make (no spec); pass env_factory")
+        # the registered env with its keyword arguments and time limit; the observation wrapper is ours
+        spec = dataclasses.replace(spec, additional_wrappers=())
+        return lambda: _previous_reward_wrapper(gym.make(spec))
+
+    def _init_callback(self) -> None:
+        self.eval_env = DummyVecEnv([self.env_factory or self._default_factory()] * self.n_episodes)
+        self.change_spec = getattr(self.eval_env.envs[0].unwrapped, "change_spec", None)
+        self._next_evaluation = self.num_timesteps + self.eval_freq
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next_evaluation:
+            self._next_evaluation += self.eval_freq
+            self.evaluate()
+        return True
+
+    def run_episodes(self) -> List[Dict[str, np.ndarray]]:
+        """One episode per evaluation env, from the fixed seeds; per-step arrays of each."""
+        env = self.eval_env
+        env.seed(self.seed)
+        obs = env.reset()
+        infos = list(env.reset_infos)
+        traces = [{key: [] for key in ("segment_start", "true_length", "latent_context", "map_length", "reward")} for _ in infos]
+        running = np.ones(self.n_episodes, dtype=bool)
+        state, starts = None, np.ones(self.n_episodes, dtype=bool)
+        while running.any():
+            actions, state = self.model.predict(obs, state=state, episode_start=starts, deterministic=self.deterministic)
+            map_length = state.estimator.map_length().cpu().numpy()
+            for index in np.flatnonzero(running):
+                trace, info = traces[index], infos[index]
+                trace["segment_start"].append(bool(info["segment_start"]))
+                trace["true_length"].append(int(info["segment_length"]))
+                trace["latent_context"].append(np.asarray(info["latent_context"], dtype=np.float64).reshape(-1))
+                trace["map_length"].append(int(map_length[index]))
+            obs, rewards, dones, infos = env.step(actions)
+            for index in np.flatnonzero(running):
+                traces[index]["reward"].append(float(rewards[index]))
+            running &= ~dones
+            starts = dones
+        return [{key: np.asarray(values) for key, values in trace.items()} for trace in traces]
+
+    def evaluate(self) -> Dict[str, Any]:
+        """Run the held-out episodes now and log their detection; returns the summary."""
+        started = time.perf_counter()
+        episodes = self.run_episodes()
+        summary: Dict[str, Any] = detection_summary(episodes, self.tolerance, self.change_spec)
+        summary["return"] = float(np.mean([episode["reward"].sum() for episode in episodes]))
+        summary["seconds"] = time.perf_counter() - started
+        for key, value in summary.items():
+            if value is not None:
+                self.logger.record(f"{LOG_GROUP}/{key}", value)
+        self.history.append({"timesteps": self.num_timesteps, **summary})
+        return summary
+
+    def _on_training_end(self) -> None:
+        if self.eval_env is not None:
+            self.eval_env.close()

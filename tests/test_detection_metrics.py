@@ -1,0 +1,134 @@
+"""segment_detection_metrics, effective_segmentation and detection_summary on hand-computed cases."""
+
+import numpy as np
+import pytest
+
+from sb3_secbad.inference import detection_summary, effective_segmentation, segment_detection_metrics
+
+T = 10
+CHANGE = 4  # a true change point at step 4: true G = 1, 2, 3, 4, 1, 2, 3, 4, 5, 6
+
+
+def truth(change=CHANGE):
+    starts = np.zeros(T, dtype=bool)
+    starts[0] = True
+    if change is not None:
+        starts[change] = True
+    lengths = np.ones(T, dtype=int)
+    for t in range(1, T):
+        lengths[t] = 1 if starts[t] else lengths[t - 1] + 1
+    return starts, lengths
+
+
+def growing_from(*resets):
+    """G*_t that restarts at 1 at each of ``resets`` (and at 0) and grows by one otherwise."""
+    estimate = np.ones(T, dtype=int)
+    for t in range(1, T):
+        estimate[t] = 1 if t in resets else estimate[t - 1] + 1
+    return estimate
+
+
+def metrics(estimate, change=CHANGE, tolerance=5):
+    starts, lengths = truth(change)
+    return segment_detection_metrics(starts, estimate, lengths, tolerance)
+
+
+def test_exact_hit():
+    result = metrics(growing_from(4))
+    assert (result["precision"], result["recall"], result["f1"]) == (1.0, 1.0, 1.0)
+    assert (result["mean_delay"], result["false_alarms_per_100"], result["map_accuracy"]) == (0.0, 0.0, 1.0)
+    assert (result["n_changes"], result["n_detections"]) == (1.0, 1.0)
+
+
+def test_late_hit_inside_the_tolerance():
+    # G* finds the change 3 steps late, with the right length (4 at step 7)
+    estimate = growing_from()
+    estimate[7:] = [4, 5, 6]
+    result = metrics(estimate, tolerance=5)
+    assert (result["f1"], result["mean_delay"], result["false_alarms_per_100"]) == (1.0, 3.0, 0.0)
+    # steps 4, 5, 6 have G* = 5, 6, 7 instead of 1, 2, 3
+    assert result["map_accuracy"] == pytest.approx(7 / 10)
+
+
+def test_late_hit_outside_the_tolerance_is_a_miss_and_a_false_alarm():
+    estimate = growing_from()
+    estimate[7:] = [4, 5, 6]
+    result = metrics(estimate, tolerance=2)
+    assert (result["precision"], result["recall"], result["f1"]) == (0.0, 0.0, 0.0)
+    assert np.isnan(result["mean_delay"])
+    assert result["false_alarms_per_100"] == pytest.approx(100 * 1 / 10)
+
+
+def test_spurious_detection_without_a_change():
+    result = metrics(growing_from(6), change=None)
+    # no change: recall is 1 by convention, the one detection is a false alarm
+    assert (result["precision"], result["recall"], result["f1"]) == (0.0, 1.0, 0.0)
+    assert result["false_alarms_per_100"] == pytest.approx(10.0)
+    assert result["map_accuracy"] == pytest.approx(6 / 10)
+
+
+def test_revoked_reset_counts_the_revocation_as_a_false_alarm():
+    # G* restarts at the change, then takes it back (6 = the old segment grown): two detections
+    estimate = growing_from(4)
+    estimate[5:] = [6, 7, 8, 9, 10]
+    result = metrics(estimate)
+    assert (result["n_detections"], result["precision"], result["recall"]) == (2.0, 0.5, 1.0)
+    assert result["f1"] == pytest.approx(2 / 3)
+    assert (result["mean_delay"], result["false_alarms_per_100"]) == (0.0, 10.0)
+    assert result["map_accuracy"] == pytest.approx(5 / 10)
+
+
+def test_two_detections_for_one_change_match_once():
+    estimate = growing_from(4, 6)
+    result = metrics(estimate)
+    assert (result["n_detections"], result["precision"], result["recall"], result["mean_delay"]) == (2.0, 0.5, 1.0, 0.0)
+    assert result["false_alarms_per_100"] == pytest.approx(10.0)
+
+
+def test_a_change_that_is_not_effective_is_no_miss():
+    starts, lengths = truth()
+    latent = np.full((T, 1), 1.0)  # the new segment redrew the same context (CheetahDir)
+    estimate = growing_from()  # G* never restarts: nothing in the data says it should
+    raw = segment_detection_metrics(starts, estimate, lengths)
+    assert (raw["recall"], raw["f1"]) == (0.0, 0.0)
+    effective_starts, effective_lengths = effective_segmentation(starts, latent)
+    assert effective_starts.tolist() == [True] + [False] * 9
+    assert effective_lengths.tolist() == list(range(1, 11))
+    summary = detection_summary([{"segment_start": starts, "map_length": estimate, "true_length": lengths, "latent_context": latent}])
+    assert (summary["f1_effective"], summary["map_accuracy_effective"], summary["n_changes_effective"]) == (1.0, 1.0, 0.0)
+    assert (summary["f1"], summary["n_changes"]) == (0.0, 1.0)
+    # a reset at the change that is not effective is a false alarm of the effective metrics
+    summary = detection_summary([{"segment_start": starts, "map_length": growing_from(4), "true_length": lengths, "latent_context": latent}])
+    assert (summary["f1"], summary["f1_effective"], summary["false_alarms_per_100_effective"]) == (1.0, 0.0, 10.0)
+
+
+def test_effective_segmentation_thresholds_and_angles():
+    starts = np.zeros(9, dtype=bool)
+    starts[[0, 3, 6]] = True
+    # angles: 0.05 -> 6.25 is 0.083 rad around the circle (not effective at threshold 0.2); 6.25 -> 3.0 is
+    latent = np.array([0.05] * 3 + [6.25] * 3 + [3.0] * 3)
+    effective, lengths = effective_segmentation(starts, latent, threshold=0.2, period=2 * np.pi)
+    assert np.flatnonzero(effective).tolist() == [0, 6]
+    assert lengths.tolist() == [1, 2, 3, 4, 5, 6, 1, 2, 3]
+    # without the period the first change is 6.2 apart
+    assert np.flatnonzero(effective_segmentation(starts, latent, threshold=0.2)[0]).tolist() == [0, 3, 6]
+    # the largest per-dimension change must exceed the threshold (equal does not)
+    two_d = np.array([[0.0, 0.0]] * 3 + [[0.1, 0.25]] * 3 + [[0.1, 0.51]] * 3)
+    assert np.flatnonzero(effective_segmentation(starts, two_d, threshold=0.25)[0]).tolist() == [0, 6]
+    # batched episodes keep their own first row
+    batched, _ = effective_segmentation(np.stack([starts, starts]), np.stack([latent, latent]), 0.2, 2 * np.pi)
+    assert batched.tolist() == [effective.tolist()] * 2
+    with pytest.raises(ValueError, match="latent_context: expected leading shape"):
+        effective_segmentation(starts, latent[:5])
+
+
+def test_detection_summary_averages_episodes_and_leaves_undefined_values_out():
+    starts, lengths = truth()
+    latent = np.concatenate([np.zeros((CHANGE, 1)), np.ones((T - CHANGE, 1))])
+    hit = {"segment_start": starts, "map_length": growing_from(4), "true_length": lengths, "latent_context": latent}
+    miss = {**hit, "map_length": growing_from()}
+    summary = detection_summary([hit, miss])
+    assert summary["f1"] == summary["f1_effective"] == pytest.approx(0.5)
+    assert summary["mean_delay"] == 0.0  # the miss has no delay: it is left out of the mean
+    assert detection_summary([miss])["mean_delay"] is None
+    assert (summary["n_changes"], summary["n_detections"]) == (2.0, 1.0)
