@@ -46,15 +46,30 @@ def register() -> None:
 
 
 def run_zoo(entry_point, with_config: bool = True) -> None:
-    """Run an rl-zoo3 entry point with our defaults; bad input ends in one line on stderr and exit
-    status 2 instead of a traceback."""
+    """Run an rl-zoo3 entry point with our defaults. Bad input (an error raised while the run is set
+    up: arguments, hyperparameters, env) ends in one line on stderr and exit status 2 instead of a
+    traceback; an error raised once training has started keeps its traceback."""
+    from rl_zoo3.exp_manager import ExperimentManager
+
     sys.argv = [sys.argv[0]] + zoo_arguments(sys.argv[1:], with_config)
+    original_learn = ExperimentManager.learn
+    training = []
+
+    def learn(self, model):
+        training.append(True)
+        return original_learn(self, model)
+
+    ExperimentManager.learn = learn
     try:
         entry_point()
     except (ValueError, KeyError, TypeError, AssertionError, FileNotFoundError, AttributeError, ImportError) as error:
+        if training:
+            raise
         message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         print(f"{pathlib.Path(sys.argv[0]).name}: error: {message}", file=sys.stderr)
         raise SystemExit(2) from None
+    finally:
+        ExperimentManager.learn = original_learn
 
 
 def main() -> None:

@@ -16,10 +16,12 @@ Every id takes ``max_episode_steps`` (default 200) and the context-process keywo
 :mod:`envs.segments` through ``gymnasium.make``.
 """
 
+import importlib
+from typing import Any
+
 from gymnasium.envs.registration import register, registry
 
 from envs.gridworld import GridWorldEnv
-from envs.mazes import AntMazeSegmentEnv, PointMazeSegmentEnv
 from envs.rtc import RTCEnv
 from envs.mujoco_tasks import AntDirEnv, AntVelEnv, CheetahDirEnv, CheetahGoalEnv, CheetahVelEnv
 from envs.segments import SEGMENT_DEFAULTS, SegmentProcess
@@ -41,6 +43,17 @@ ENV_IDS = {
 for _env_id, _entry_point in ENV_IDS.items():
     if _env_id not in registry:
         register(id=_env_id, entry_point=_entry_point, max_episode_steps=200)
+
+#: classes imported on first access: the mazes import gymnasium-robotics (and its notice), which only
+#: maze users need
+_LAZY = {"AntMazeSegmentEnv": "envs.mazes", "PointMazeSegmentEnv": "envs.mazes"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'envs' has no attribute {name!r}")
+
 
 __all__ = [
     "ENV_IDS",

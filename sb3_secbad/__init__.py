@@ -1,19 +1,37 @@
-"""sb3-secbad: SeCBAD (NeurIPS 2022) for Stable-Baselines3."""
+"""sb3-secbad: SeCBAD (NeurIPS 2022) for Stable-Baselines3.
 
-from sb3_contrib import RecurrentPPO
-from stable_baselines3 import PPO
+The SB3 layer (``SeCBADPPO``, ``VariBADPPO``, ``SeCBADPolicy``, ``ALGOS``) loads on first access, so
+``import sb3_secbad.inference`` (numpy/torch only) does not import Stable-Baselines3 or sb3-contrib.
+"""
 
-from sb3_secbad.ppo import SeCBADPolicy, SeCBADPPO, VariBADPPO
+import importlib
+from typing import Any
+
 from sb3_secbad.version import __version__
 
-#: algorithm name -> class, for train.py / evaluate.py (rl-zoo3 style). ``oracle_ppo`` is PPO on
-#: observations that include the latent context (``envs.OracleContextObservation`` in its YAML).
-ALGOS = {
-    "secbad_ppo": SeCBADPPO,
-    "varibad_ppo": VariBADPPO,
-    "oracle_ppo": PPO,
-    "ppo": PPO,
-    "recurrent_ppo": RecurrentPPO,
-}
+_SB3_LAYER = ("SeCBADPPO", "SeCBADPolicy", "VariBADPPO")
+
+
+def _algorithms() -> dict:
+    """Algorithm name -> class, for train.py / evaluate.py (rl-zoo3 style). ``oracle_ppo`` is PPO on
+    observations that include the latent context (``envs.OracleContextObservation`` in its YAML)."""
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3 import PPO
+
+    from sb3_secbad.ppo import SeCBADPPO, VariBADPPO
+
+    return {"secbad_ppo": SeCBADPPO, "varibad_ppo": VariBADPPO, "oracle_ppo": PPO, "ppo": PPO, "recurrent_ppo": RecurrentPPO}
+
+
+def __getattr__(name: str) -> Any:
+    if name == "ALGOS":
+        value = _algorithms()
+    elif name in _SB3_LAYER:
+        value = getattr(importlib.import_module("sb3_secbad.ppo"), name)
+    else:
+        raise AttributeError(f"module 'sb3_secbad' has no attribute {name!r}")
+    globals()[name] = value  # loaded once
+    return value
+
 
 __all__ = ["ALGOS", "SeCBADPPO", "SeCBADPolicy", "VariBADPPO", "__version__"]

@@ -213,3 +213,21 @@ def test_bad_arguments(env_id, kwargs, message):
 def test_gridworld_unknown_kwarg():
     with pytest.raises(ValueError, match="unknown keyword arguments \\['goal_cell'\\]; allowed: \\[.*'goal_cells'.*\\]"):
         gym.make("SeCBAD-GridWorld-v0", goal_cell=(0, 0))
+
+
+def test_imports_stay_light():
+    """``import sb3_secbad.inference`` loads no SB3, ``import envs`` no gymnasium-robotics (and so
+    prints no notice) until a maze is used; the lazy names still resolve."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, sb3_secbad.inference, envs\n"
+        "assert 'stable_baselines3' not in sys.modules and 'sb3_contrib' not in sys.modules\n"
+        "assert 'gymnasium_robotics' not in sys.modules\n"
+        "import sb3_secbad\n"
+        "assert sb3_secbad.ALGOS['secbad_ppo'] is sb3_secbad.SeCBADPPO\n"
+        "assert envs.PointMazeSegmentEnv.__module__ == 'envs.mazes'\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
