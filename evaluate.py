@@ -13,10 +13,11 @@ the model acts on (p(G_t | tau_1:t), G*_t its most probable length) against the 
 (tolerance ``--tolerance`` steps) on effective changes ("F1 eff": changes larger than the env's
 ``change_spec`` threshold, which the data can reveal; a redrawn equal context is not one) and on all
 changes ("F1 all"), then on effective changes the mean delay, false alarms per 100 steps and the
-accuracy of G*_t. The JSON has every metric both ways (``*_effective`` and raw). VecNormalize statistics that rl-zoo3 saved beside a
-model are applied to its observations. On SeCBAD-RTC-v0 the table adds the QoE (receive rate, one-way
-delay, loss, link utilisation: per-episode means of the steps, then means over episodes), and
-``gcc`` (``--model gcc`` or ``--algo gcc``, no file) runs Google Congestion Control on the same seeds.
+accuracy of G*_t. The JSON has every metric both ways (``*_effective`` and raw). VecNormalize
+statistics that rl-zoo3 saved beside a model are applied to its observations. On SeCBAD-RTC-v0 the
+table adds the QoE (receive rate, one-way delay, loss, link utilisation: per-episode means of the
+steps, then means over episodes), and ``gcc`` (``--model gcc`` or ``--algo gcc``, no file) runs
+Google Congestion Control on the same seeds.
 """
 
 import argparse
@@ -30,9 +31,9 @@ import gymnasium as gym
 import numpy as np
 
 import envs
+from envs.rtc.gcc import GCCPolicy
 from sb3_secbad import ALGOS
 from sb3_secbad.inference import detection_summary
-from envs.rtc.gcc import GCCPolicy
 from sb3_secbad.ppo import SeCBADPolicy
 
 SECBAD_FAMILY = ("secbad_ppo", "varibad_ppo")
@@ -40,10 +41,17 @@ SECBAD_FAMILY = ("secbad_ppo", "varibad_ppo")
 HEURISTICS = ("gcc",)
 RTC_ENV = "SeCBAD-RTC-v0"
 #: QoE columns of the RTC table: info key, result key, scale to the printed unit
-QOE = (("receive_rate", "receive_kbps", 1e-3), ("delay", "delay_ms", 1e3), ("loss_rate", "loss_pct", 100.0), ("utilization", "utilization_pct", 100.0))
+QOE = (
+    ("receive_rate", "receive_kbps", 1e-3),
+    ("delay", "delay_ms", 1e3),
+    ("loss_rate", "loss_pct", 100.0),
+    ("utilization", "utilization_pct", 100.0),
+)
 
 
-def find_zoo_model(folder: str, algo: str, env_id: str, exp_id: int, load_best: bool, load_checkpoint: Optional[int]) -> pathlib.Path:
+def find_zoo_model(
+    folder: str, algo: str, env_id: str, exp_id: int, load_best: bool, load_checkpoint: Optional[int]
+) -> pathlib.Path:
     """The model file of an rl-zoo3 log folder ``folder/algo/env_id_exp_id`` (``exp_id`` 0: the latest)."""
     root = pathlib.Path(folder) / algo
     if exp_id == 0:
@@ -107,12 +115,16 @@ def find_normalizer(path: pathlib.Path):
     return None
 
 
-def run_episode(model, algo: str, env: gym.Env, seed: int, deterministic: bool, frames: Optional[list] = None) -> Dict[str, np.ndarray]:
+def run_episode(
+    model, algo: str, env: gym.Env, seed: int, deterministic: bool, frames: Optional[list] = None
+) -> Dict[str, np.ndarray]:
     """One seeded episode; per-step arrays of the rewards, the truth and the model's estimates."""
     normalizer = getattr(model, "_evaluation_normalizer", None)
     obs, info = env.reset(seed=seed)
     state, start = None, True
-    trace: Dict[str, list] = {k: [] for k in ("reward", "segment_start", "true_length", "latent", "behaviour", "map_length", "belief", "qoe")}
+    trace: Dict[str, list] = {
+        k: [] for k in ("reward", "segment_start", "true_length", "latent", "behaviour", "map_length", "belief", "qoe")
+    }
     done = False
     while not done:
         model_obs = obs if normalizer is None else normalizer.normalize_obs(obs)
@@ -143,7 +155,11 @@ def evaluate_model(model, algo: str, env_id: str, n_episodes: int, seed: int, de
         model = GCCPolicy(env)
     episodes = [run_episode(model, algo, env, seed + i, deterministic) for i in range(n_episodes)]
     returns = np.array([e["reward"].sum() for e in episodes])
-    result: Dict[str, Any] = {"return_mean": float(returns.mean()), "return_std": float(returns.std()), "returns": returns.tolist()}
+    result: Dict[str, Any] = {
+        "return_mean": float(returns.mean()),
+        "return_std": float(returns.std()),
+        "returns": returns.tolist(),
+    }
     if episodes[0]["qoe"].size:
         per_episode = np.array([e["qoe"].mean(axis=0) for e in episodes])
         for column, (_, key, scale) in enumerate(QOE):
@@ -241,7 +257,9 @@ def parse_models(args) -> List[Tuple[str, pathlib.Path]]:
     elif args.folder:
         if not args.algo:
             raise SystemExit("-f/--folder needs --algo")
-        models.append((args.algo, find_zoo_model(args.folder, args.algo, args.env, args.exp_id, args.load_best, args.load_checkpoint)))
+        models.append(
+            (args.algo, find_zoo_model(args.folder, args.algo, args.env, args.exp_id, args.load_best, args.load_checkpoint))
+        )
     if not models:
         raise SystemExit("give --model ALGO:PATH (repeatable) or -f FOLDER --algo ALGO --env ENV")
     for algo, path in models:
@@ -255,6 +273,7 @@ def parse_models(args) -> List[Tuple[str, pathlib.Path]]:
 def model_names(models: List[Tuple[str, Optional[pathlib.Path]]]) -> List[str]:
     """A distinct table name per model: the algorithm, then as much of the path as it takes
     (``algo:stem``, ``algo:folder/stem``, ``algo:path``), ``#i`` for a model given twice."""
+
     def levels(algo: str, path: Optional[pathlib.Path]) -> List[str]:
         if path is None:
             return [algo] * 4
@@ -297,12 +316,22 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     models = parse_models(args)
     for (algo, path), name in zip(models, model_names(models)):
         model = None if path is None else load_model(algo, path, args.env)
-        results[name], episodes = evaluate_model(model, algo, args.env, args.n_episodes, args.seed, args.deterministic, args.tolerance)
+        results[name], episodes = evaluate_model(
+            model, algo, args.env, args.n_episodes, args.seed, args.deterministic, args.tolerance
+        )
         first_traces[name] = episodes[0]
         if args.video and len(results) == 1:
             write_video(args.video, model, algo, args.env, args.seed, args.deterministic)
 
-    columns = ["return_mean", "return_std", "f1_effective", "f1", "mean_delay_effective", "false_alarms_per_100_effective", "map_accuracy_effective"]
+    columns = [
+        "return_mean",
+        "return_std",
+        "f1_effective",
+        "f1",
+        "mean_delay_effective",
+        "false_alarms_per_100_effective",
+        "map_accuracy_effective",
+    ]
     headers = ["return", "std", "F1 eff", "F1 all", "delay", "FA/100", "G* acc"]
     if args.env == RTC_ENV:
         columns += [key for _, key, _ in QOE]

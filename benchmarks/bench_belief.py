@@ -61,7 +61,10 @@ def main() -> None:
     ]
     hazard = ClippedNormalHazard(80, 20, 10)
     decoders = "reward + state" if args.decode_state else "reward"
-    print(f"torch {torch.__version__}, {args.threads} thread(s), 8 envs, obs {OBS}, act {ACT}, latent {LATENT}, decoders: {decoders}")
+    print(
+        f"torch {torch.__version__}, {args.threads} thread(s), 8 envs, obs {OBS}, act {ACT}, latent {LATENT}, "
+        f"decoders: {decoders}"
+    )
     baseline = time_plain_gru(vae, data, warmup)
     print(f"\n{'estimator':<44}{'ms/step':>9}{'env-steps/s':>13}{'x plain GRU':>13}")
     print(f"{'plain GRU encoder, one state per env':<44}{baseline * 1e3:>9.3f}{N_ENVS / baseline:>13.0f}{1.0:>13.1f}")
@@ -77,8 +80,11 @@ def main() -> None:
 
     episodes, length = 10, 200
     batch = TrajectoryBatch(
-        torch.randn(episodes, length, OBS), torch.randn(episodes, length, ACT), torch.randn(episodes, length),
-        torch.randn(episodes, length, 1), torch.full((episodes,), length),
+        torch.randn(episodes, length, OBS),
+        torch.randn(episodes, length, ACT),
+        torch.randn(episodes, length),
+        torch.randn(episodes, length, 1),
+        torch.full((episodes,), length),
     )
     starts = torch.rand(episodes, length) < 1 / 80
     optimizer = torch.optim.Adam(vae.parameters(), lr=1e-3)

@@ -10,10 +10,10 @@ import argparse
 import time
 
 import gymnasium as gym
+import gymnasium_robotics
 import numpy as np
 
 import envs  # noqa: F401  (registers the ids)
-import gymnasium_robotics
 
 gym.register_envs(gymnasium_robotics)
 
@@ -24,7 +24,10 @@ PAIRS = {
     "SeCBAD-CheetahVel-v0": ("HalfCheetah-v5", {}),
     "SeCBAD-CheetahGoal-v0": ("HalfCheetah-v5", {"exclude_current_positions_from_observation": False}),
     "SeCBAD-PointMaze-v0": ("PointMaze_UMaze-v3", {"continuing_task": True, "reset_target": False}),
-    "SeCBAD-AntMaze-v0": ("AntMaze_UMaze-v5", {"continuing_task": True, "reset_target": False, "include_cfrc_ext_in_observation": False}),
+    "SeCBAD-AntMaze-v0": (
+        "AntMaze_UMaze-v5",
+        {"continuing_task": True, "reset_target": False, "include_cfrc_ext_in_observation": False},
+    ),
 }
 
 

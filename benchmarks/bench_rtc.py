@@ -56,7 +56,12 @@ def run_sender(name: str, choose: Callable, episodes: int) -> Dict[str, float]:
         returns.append(np.sum(rewards))
         for key in QOE_KEYS:
             qoe[key].append(np.mean(steps[key]))
-    return {"name": name, "return": float(np.mean(returns)), "return_std": float(np.std(returns)), **{k: float(np.mean(v)) for k, v in qoe.items()}}
+    return {
+        "name": name,
+        "return": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
+        **{k: float(np.mean(v)) for k, v in qoe.items()},
+    }
 
 
 def main() -> None:

@@ -85,8 +85,10 @@ def main() -> None:
     for env_steps in (10_000, 1_000_000):
         rollout(env_steps // n_envs - args.repeats - vector_step)
         costs[env_steps] = rollout(args.repeats)
-    print(f"10k env-steps in: {costs[10_000] * 1e6:7.1f}   1M env-steps in: {costs[1_000_000] * 1e6:7.1f}   "
-          f"ratio 1M/10k: {costs[1_000_000] / costs[10_000]:.2f}")
+    print(
+        f"10k env-steps in: {costs[10_000] * 1e6:7.1f}   1M env-steps in: {costs[1_000_000] * 1e6:7.1f}   "
+        f"ratio 1M/10k: {costs[1_000_000] / costs[10_000]:.2f}"
+    )
 
 
 if __name__ == "__main__":

@@ -28,8 +28,16 @@ from sb3_secbad import ALGOS
 
 #: the PPO settings every algorithm shares (the paper's, with 8 envs x 256 steps per update)
 PPO_SETTINGS = dict(
-    learning_rate=7e-4, n_steps=256, batch_size=512, n_epochs=4, gamma=0.97, gae_lambda=0.9, clip_range=0.1,
-    ent_coef=0.01, vf_coef=0.5, max_grad_norm=0.5,
+    learning_rate=7e-4,
+    n_steps=256,
+    batch_size=512,
+    n_epochs=4,
+    gamma=0.97,
+    gae_lambda=0.9,
+    clip_range=0.1,
+    ent_coef=0.01,
+    vf_coef=0.5,
+    max_grad_norm=0.5,
 )
 
 
@@ -43,7 +51,10 @@ class ProgressPrinter(BaseCallback):
     def _on_step(self) -> bool:
         if self.num_timesteps % self.every < self.training_env.num_envs:
             rate = self.num_timesteps / (time.time() - self.start)
-            print(f"{self.num_timesteps:>9} steps  {rate:7.0f} steps/s  last eval {self.evaluation.last_mean_reward:9.1f}", flush=True)
+            print(
+                f"{self.num_timesteps:>9} steps  {rate:7.0f} steps/s  last eval {self.evaluation.last_mean_reward:9.1f}",
+                flush=True,
+            )
         return True
 
 
@@ -66,13 +77,24 @@ def train(args) -> None:
         policy_kwargs = dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), activation_fn=torch.nn.Tanh)
         model = ALGOS[args.algo]("MlpPolicy", env, seed=args.seed, policy_kwargs=policy_kwargs, **PPO_SETTINGS)
     evaluation = EvalCallback(
-        eval_env, n_eval_episodes=args.eval_episodes, eval_freq=max(args.eval_freq // args.n_envs, 1),
-        log_path=str(out), best_model_save_path=None, deterministic=True, verbose=0,
+        eval_env,
+        n_eval_episodes=args.eval_episodes,
+        eval_freq=max(args.eval_freq // args.n_envs, 1),
+        log_path=str(out),
+        best_model_save_path=None,
+        deterministic=True,
+        verbose=0,
     )
     start = time.time()
     model.learn(args.steps, callback=[evaluation, ProgressPrinter(50_000, evaluation)])
     model.save(out / "final_model")
-    summary = {"algo": args.algo, "env": args.env, "steps": args.steps, "seed": args.seed, "minutes": (time.time() - start) / 60}
+    summary = {
+        "algo": args.algo,
+        "env": args.env,
+        "steps": args.steps,
+        "seed": args.seed,
+        "minutes": (time.time() - start) / 60,
+    }
     data = np.load(out / "evaluations.npz")
     summary["final_mean_return"] = float(data["results"][-1].mean())
     summary["best_mean_return"] = float(data["results"].mean(axis=1).max())

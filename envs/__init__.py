@@ -22,8 +22,8 @@ from typing import Any
 from gymnasium.envs.registration import register, registry
 
 from envs.gridworld import GridWorldEnv
-from envs.rtc import RTCEnv
 from envs.mujoco_tasks import AntDirEnv, AntVelEnv, CheetahDirEnv, CheetahGoalEnv, CheetahVelEnv
+from envs.rtc import RTCEnv
 from envs.segments import SEGMENT_DEFAULTS, SegmentProcess
 from envs.wrappers import OracleContextObservation, PreviousRewardObservation
 

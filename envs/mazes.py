@@ -48,8 +48,13 @@ class _MazeSegmentEnv(gym.Env):
     ):
         for fixed in ("continuing_task", "reset_target", "reward_type"):
             if fixed in maze_kwargs:
-                raise ValueError(f"{type(self).__name__}: '{fixed}' is fixed by the task (goals change by segment), got {maze_kwargs[fixed]!r}")
-        self.maze_env = self.base_class(maze_map=maze_map, render_mode=render_mode, continuing_task=True, reset_target=False, **maze_kwargs)
+                raise ValueError(
+                    f"{type(self).__name__}: '{fixed}' is fixed by the task (goals change by segment), "
+                    f"got {maze_kwargs[fixed]!r}"
+                )
+        self.maze_env = self.base_class(
+            maze_map=maze_map, render_mode=render_mode, continuing_task=True, reset_target=False, **maze_kwargs
+        )
         self.render_mode = render_mode
         self.goal_locations = np.array(self.maze_env.maze.unique_goal_locations, dtype=np.float64)
         if len(self.goal_locations) < 2:
@@ -61,7 +66,8 @@ class _MazeSegmentEnv(gym.Env):
         low, high = self.goal_locations.min(axis=0), self.goal_locations.max(axis=0)
         self.latent_context_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         self.context_prior = {
-            "mean": self.goal_locations.mean(axis=0), "std": np.maximum(self.goal_locations.std(axis=0), 0.5),
+            "mean": self.goal_locations.mean(axis=0),
+            "std": np.maximum(self.goal_locations.std(axis=0), 0.5),
             "noise_std": self.process.noise_std,
         }
         size = self._state(self.maze_env.observation_space.sample()).shape[0]

@@ -57,17 +57,34 @@ class _PiecewiseContextMixin:
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         raise NotImplementedError
 
-    def _setup(self, base: type, noise_std, segment_distribution, segment_params, kwargs, dim=1, range_name="", context_range=None, choices=None) -> None:
+    def _setup(
+        self,
+        base: type,
+        noise_std,
+        segment_distribution,
+        segment_params,
+        kwargs,
+        dim=1,
+        range_name="",
+        context_range=None,
+        choices=None,
+    ) -> None:
         """Build the context process (uniform on ``context_range`` per dimension, or uniform over
         ``choices``), check the base env's keyword arguments and build the base env."""
         if choices is not None:
             choices = np.asarray(choices, dtype=np.float64)
-            sample = lambda rng: rng.choice(choices, size=dim)
+
+            def sample(rng):
+                return rng.choice(choices, size=dim)
+
             low, high = float(choices.min()), float(choices.max())
             moments = {"mean": np.full(dim, choices.mean()), "std": np.full(dim, choices.std())}
         else:
             low, high = check_range(range_name, context_range)
-            sample = lambda rng: rng.uniform(low, high, dim)
+
+            def sample(rng):
+                return rng.uniform(low, high, dim)
+
             moments = _uniform_moments(low, high, dim, 0.0)
         self.process = SegmentProcess(sample, noise_std, segment_distribution, segment_params)
         self.latent_context_space = spaces.Box(np.float32(low), np.float32(high), (dim,), np.float32)
@@ -220,7 +237,9 @@ class CheetahVelEnv(_CheetahTask):
         segment_params: Optional[Dict[str, Any]] = None,
         **kwargs,
     ):
-        self._setup(HalfCheetahEnv, noise_std, segment_distribution, segment_params, kwargs, 1, "velocity_range", velocity_range)
+        self._setup(
+            HalfCheetahEnv, noise_std, segment_distribution, segment_params, kwargs, 1, "velocity_range", velocity_range
+        )
         utils.EzPickle.__init__(self, noise_std, velocity_range, segment_distribution, segment_params, **kwargs)
 
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:

@@ -38,9 +38,7 @@ def _check_segment_params(name: str, params: Mapping[str, Any]) -> Dict[str, Any
         raise ValueError(f"segment_distribution: expected one of {sorted(SEGMENT_DEFAULTS)}, got {name!r}")
     unknown = set(params) - set(SEGMENT_DEFAULTS[name])
     if unknown:
-        raise ValueError(
-            f"segment_params: '{name}' takes {sorted(SEGMENT_DEFAULTS[name])}, got unknown {sorted(unknown)}"
-        )
+        raise ValueError(f"segment_params: '{name}' takes {sorted(SEGMENT_DEFAULTS[name])}, got unknown {sorted(unknown)}")
     merged = {**SEGMENT_DEFAULTS[name], **params}
     if name == "clipped_normal":
         mean, std, min_length = float(merged["mean"]), float(merged["std"]), merged["min_length"]

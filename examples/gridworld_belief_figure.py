@@ -41,7 +41,9 @@ def main() -> None:
 
     figure, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
     for axis, table, title in zip(
-        axes[:3], (truth, vanilla, secbad), ("true goal $s^*$", "vanilla belief (one goal per episode)", "SeCBAD belief (Eq. 8)")
+        axes[:3],
+        (truth, vanilla, secbad),
+        ("true goal $s^*$", "vanilla belief (one goal per episode)", "SeCBAD belief (Eq. 8)"),
     ):
         axis.imshow(table.T, origin="lower", aspect="auto", cmap="viridis", vmin=0, vmax=1, interpolation="nearest")
         axis.set_ylabel("goal cell")
@@ -53,7 +55,9 @@ def main() -> None:
     axes[3].legend(loc="upper left", fontsize=8)
     figure.tight_layout()
     figure.savefig(args.out, dpi=120)
-    print(f"mean belief on the true goal: vanilla {vanilla[steps, goals].mean():.3f}, SeCBAD {secbad[steps, goals].mean():.3f}")
+    print(
+        f"mean belief on the true goal: vanilla {vanilla[steps, goals].mean():.3f}, SeCBAD {secbad[steps, goals].mean():.3f}"
+    )
     print(f"wrote {args.out}")
 
 

@@ -52,8 +52,14 @@ def main() -> None:
     for axis, (name, posterior) in zip(axes[1:], posteriors.items()):
         top = min(posterior.shape[1], 2 * int(true_length.max()))
         axis.imshow(
-            posterior[:, :top].T, origin="lower", aspect="auto", cmap="Blues", interpolation="nearest",
-            extent=(-0.5, args.steps - 0.5, 0.5, top + 0.5), vmin=0, vmax=1,
+            posterior[:, :top].T,
+            origin="lower",
+            aspect="auto",
+            cmap="Blues",
+            interpolation="nearest",
+            extent=(-0.5, args.steps - 0.5, 0.5, top + 0.5),
+            vmin=0,
+            vmax=1,
         )
         map_length = posterior.argmax(axis=1) + 1
         axis.plot(true_length, color="k", lw=1, label="true $G_t$")
@@ -62,7 +68,10 @@ def main() -> None:
         axis.set_title(name, fontsize=9)
         axis.legend(loc="upper left", fontsize=8)
         detected = np.mean([np.any(map_length[c : c + 5] <= 5) for c in changes])
-        print(f"{name}: accuracy of G*_t {np.mean(map_length == true_length):.3f}, changes detected within 5 steps {detected:.2f}")
+        print(
+            f"{name}: accuracy of G*_t {np.mean(map_length == true_length):.3f}, "
+            f"changes detected within 5 steps {detected:.2f}"
+        )
     axes[-1].set_xlabel("step t")
     figure.tight_layout()
     figure.savefig(args.out, dpi=120)

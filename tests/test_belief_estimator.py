@@ -69,7 +69,9 @@ def test_incremental_equals_reencoding(limits):
                 # the reset step is step 1 of the first segment and carries no transition
                 expected_count = length - 1 if length == first_segment_steps else length
                 assert counts[env, slot] == expected_count
-                expected = reencode(vae, history[len(history) - expected_count :]) if expected_count else vae.initial_hidden(1)[0]
+                expected = (
+                    reencode(vae, history[len(history) - expected_count :]) if expected_count else vae.initial_hidden(1)[0]
+                )
                 torch.testing.assert_close(estimator.hidden[env, slot], expected, atol=1e-5, rtol=0)
 
 
@@ -179,9 +181,13 @@ def test_mid_batch_reset_only_affects_its_env():
     n_steps, reset_step = 30, 12
     steps = random_steps(n_steps, 2, seed=10, reset_at=[(reset_step, 0)])
     contexts = torch.as_tensor(np.repeat([[[0.0], [1.0]], [[2.0], [-1.0]]], [15, 15], axis=0), dtype=torch.float32)
-    batched = OnlineBeliefEstimator(vae, 2, 0.05, max_segment_length=30, segment_source="context", context_prior=(0.0, 2.0, 0.3))
+    batched = OnlineBeliefEstimator(
+        vae, 2, 0.05, max_segment_length=30, segment_source="context", context_prior=(0.0, 2.0, 0.3)
+    )
     fresh = OnlineBeliefEstimator(vae, 1, 0.05, max_segment_length=30, segment_source="context", context_prior=(0.0, 2.0, 0.3))
-    untouched = OnlineBeliefEstimator(vae, 1, 0.05, max_segment_length=30, segment_source="context", context_prior=(0.0, 2.0, 0.3))
+    untouched = OnlineBeliefEstimator(
+        vae, 1, 0.05, max_segment_length=30, segment_source="context", context_prior=(0.0, 2.0, 0.3)
+    )
     for t, (prev_obs, action, reward, obs, start) in enumerate(steps):
         batched.step(prev_obs, action, reward, obs, start, context=contexts[t])
         untouched.step(prev_obs[1:], action[1:], reward[1:], obs[1:], start[1:], context=contexts[t, 1:])
@@ -237,7 +243,9 @@ def test_mixture_belief_moments():
 
 def test_bad_arguments():
     vae = BeliefVAE(OBS, ACT, latent_dim=2, hidden_size=8)
-    with pytest.raises(ValueError, match="segment_source: expected one of \\['trajectory', 'context', 'oracle', 'episode'\\], got 'true'"):
+    with pytest.raises(
+        ValueError, match="segment_source: expected one of \\['trajectory', 'context', 'oracle', 'episode'\\], got 'true'"
+    ):
         OnlineBeliefEstimator(vae, 1, 0.1, segment_source="true")
     with pytest.raises(ValueError, match="context_prior: the 'context' source needs"):
         OnlineBeliefEstimator(vae, 1, 0.1, segment_source="context", context_prior=(0.0, 1.0, 0.1))

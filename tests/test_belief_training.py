@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from sb3_secbad.belief import BeliefVAE, OnlineBeliefEstimator, TrajectoryBatch, encode_segments, episode_segmentation, segment_elbo
+from sb3_secbad.belief import (
+    BeliefVAE,
+    OnlineBeliefEstimator,
+    TrajectoryBatch,
+    encode_segments,
+    episode_segmentation,
+    segment_elbo,
+)
 from sb3_secbad.inference import ClippedNormalHazard, gaussian_filter_series, sample_segmentation, segment_detection_metrics
 
 
@@ -36,8 +43,13 @@ def synthetic_episodes(n_episodes, n_steps, seed, mean_length=25.0):
     true_length = np.zeros((n_episodes, n_steps), dtype=int)
     for k in range(n_steps):
         true_length[:, k] = np.where(starts[:, k], 1, true_length[:, k - 1] + 1 if k else 1)
-    as_tensor = lambda a: torch.as_tensor(a, dtype=torch.float32)
-    batch = TrajectoryBatch(as_tensor(obs), as_tensor(actions), as_tensor(rewards), as_tensor(contexts), torch.full((n_episodes,), n_steps))
+
+    def as_tensor(a):
+        return torch.as_tensor(a, dtype=torch.float32)
+
+    batch = TrajectoryBatch(
+        as_tensor(obs), as_tensor(actions), as_tensor(rewards), as_tensor(contexts), torch.full((n_episodes,), n_steps)
+    )
     return batch, torch.as_tensor(starts), true_length
 
 
@@ -81,14 +93,18 @@ def naive_elbo(vae, batch, starts, kl_weight, seed, n_draws):
             log_lik = 0.0
             for i in range(begin, end + 1):
                 if i > 0:
-                    r_hat = vae.reward_decoder(torch.cat([batch.obs[b, i - 1], batch.actions[b, i - 1], batch.obs[b, i]]), latent)
+                    r_hat = vae.reward_decoder(
+                        torch.cat([batch.obs[b, i - 1], batch.actions[b, i - 1], batch.obs[b, i]]), latent
+                    )
                     log_lik += -0.5 * ((batch.rewards[b, i - 1] - r_hat[0]) ** 2 + math.log(2 * math.pi))
                     if vae.state_decoder is not None:
                         s_hat = vae.state_decoder(torch.cat([batch.obs[b, i - 1], batch.actions[b, i - 1]]), latent)
                         log_lik += -0.5 * (((batch.obs[b, i] - s_hat) ** 2).sum() + 2 * math.log(2 * math.pi))
                 x_hat = vae.context_decoder(None, latent)
                 log_lik += -0.5 * ((batch.contexts[b, i, 0] - x_hat[0]) ** 2 + math.log(2 * math.pi))
-            prior_mean, prior_logvar = (torch.zeros(latent_dim), torch.zeros(latent_dim)) if starts[b, k] else posterior(b, k - 1)
+            prior_mean, prior_logvar = (
+                (torch.zeros(latent_dim), torch.zeros(latent_dim)) if starts[b, k] else posterior(b, k - 1)
+            )
             var, prior_var = logvar.exp(), prior_logvar.exp()
             kl = 0.5 * torch.sum(prior_logvar - logvar + (var + (mean - prior_mean) ** 2) / prior_var - 1)
             total += -log_lik + kl_weight * kl
@@ -103,7 +119,9 @@ def test_elbo_matches_naive_computation():
         vae.logvar_head.weight.mul_(0.1)
     batch, starts, _ = synthetic_episodes(2, 12, seed=1, mean_length=5)
     batch.episode_length[1] = 9
-    result = segment_elbo(vae, batch, starts, n_elbo=100, n_decode=100, kl_weight=0.3, generator=torch.Generator().manual_seed(2))
+    result = segment_elbo(
+        vae, batch, starts, n_elbo=100, n_decode=100, kl_weight=0.3, generator=torch.Generator().manual_seed(2)
+    )
     expected, n_prefixes = naive_elbo(vae, batch, starts, kl_weight=0.3, seed=2, n_draws=100)
     assert n_prefixes == 11 + 8
     assert result["loss"].item() == pytest.approx(expected.item(), rel=1e-4)
@@ -119,7 +137,9 @@ def test_varibad_and_secbad_segmentations_give_their_own_elbo():
     assert (starts.sum(dim=1) >= 2).all()
     values = {}
     for name, segmentation in (("varibad", episode_segmentation(batch)), ("secbad", starts)):
-        result = segment_elbo(vae, batch, segmentation, n_elbo=100, n_decode=100, kl_weight=0.1, generator=torch.Generator().manual_seed(5))
+        result = segment_elbo(
+            vae, batch, segmentation, n_elbo=100, n_decode=100, kl_weight=0.1, generator=torch.Generator().manual_seed(5)
+        )
         expected, _ = naive_elbo(vae, batch, segmentation, kl_weight=0.1, seed=5, n_draws=100)
         assert result["loss"].item() == pytest.approx(expected.item(), rel=1e-4)
         values[name] = result["loss"].item()
@@ -131,11 +151,13 @@ def test_backward_sampling_matches_exact_segmentation_posterior():
     x = np.array([0.1, -0.2, 1.4, 1.5, 1.1, -0.3])
     hazard = 0.25
     posteriors, _ = gaussian_filter_series(torch.as_tensor(x).reshape(6, 1, 1), hazard, 0.0, 1.0, 0.4)
+
     # exact p(segmentation | x_1:6) by enumeration
     def log_marginal(segment):
         n = len(segment)
         cov = np.ones((n, n)) + 0.16 * np.eye(n)
         return -0.5 * (n * math.log(2 * math.pi) + np.linalg.slogdet(cov)[1] + segment @ np.linalg.solve(cov, segment))
+
     exact = {}
     for changes in itertools.product([False, True], repeat=5):
         starts = (True,) + changes
@@ -155,9 +177,14 @@ def test_backward_sampling_matches_exact_segmentation_posterior():
 def test_backward_sampling_respects_episode_length_and_minimum_length():
     posteriors, _ = gaussian_filter_series(
         torch.as_tensor(np.repeat([0.0, 3.0, -2.0], 12)).reshape(36, 1, 1).expand(36, 3, 1).contiguous(),
-        ClippedNormalHazard(12, 2, 5), 0.0, 2.0, 0.2,
+        ClippedNormalHazard(12, 2, 5),
+        0.0,
+        2.0,
+        0.2,
     )
-    draws = sample_segmentation(posteriors, ClippedNormalHazard(12, 2, 5), torch.tensor([36, 20, 7]), torch.Generator().manual_seed(0))
+    draws = sample_segmentation(
+        posteriors, ClippedNormalHazard(12, 2, 5), torch.tensor([36, 20, 7]), torch.Generator().manual_seed(0)
+    )
     assert draws[0].all()
     assert draws[:, 0].nonzero().flatten().tolist() == [0, 12, 24]
     assert draws[20:, 1].sum() == 0 and draws[7:, 2].sum() == 0
@@ -171,7 +198,9 @@ def train(vae, batch, starts, n_updates, seed):
     losses = []
     for _ in range(n_updates):
         index = torch.randint(0, batch.rewards.shape[0], (16,), generator=generator)
-        sub = TrajectoryBatch(batch.obs[index], batch.actions[index], batch.rewards[index], batch.contexts[index], batch.episode_length[index])
+        sub = TrajectoryBatch(
+            batch.obs[index], batch.actions[index], batch.rewards[index], batch.contexts[index], batch.episode_length[index]
+        )
         loss = segment_elbo(vae, sub, starts[index], n_elbo=16, n_decode=16, generator=generator)["loss"]
         optimizer.zero_grad()
         loss.backward()
@@ -203,7 +232,14 @@ def test_trained_model_detects_segment_changes(trained_vae):
     for k in range(80):
         first = torch.full((20,), k == 0)
         previous = max(k - 1, 0)
-        estimator.step(batch.obs[:, previous], batch.actions[:, previous], batch.rewards[:, previous], batch.obs[:, k], first, generator=generator)
+        estimator.step(
+            batch.obs[:, previous],
+            batch.actions[:, previous],
+            batch.rewards[:, previous],
+            batch.obs[:, k],
+            first,
+            generator=generator,
+        )
         map_length[:, k] = estimator.map_length().numpy()
     metrics = segment_detection_metrics(starts.numpy(), map_length, true_length, tolerance=5)
     assert metrics["n_changes"] >= 40
@@ -228,7 +264,9 @@ def test_encode_segments_equals_reencoding_each_prefix():
             assert count[b, k] == len(rows)
             hidden = vae.initial_hidden(1)
             for i in rows:
-                hidden = cell(vae.embed(batch.obs[b, i][None], batch.actions[b, i - 1][None], batch.rewards[b, i - 1][None]), hidden)
+                hidden = cell(
+                    vae.embed(batch.obs[b, i][None], batch.actions[b, i - 1][None], batch.rewards[b, i - 1][None]), hidden
+                )
             expected_mean, expected_logvar = vae.latent_params(hidden, torch.tensor([float(len(rows))]))
             torch.testing.assert_close(mean[b, k], expected_mean[0], atol=1e-5, rtol=0)
             torch.testing.assert_close(logvar[b, k], expected_logvar[0], atol=1e-5, rtol=0)

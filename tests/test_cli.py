@@ -42,7 +42,9 @@ def test_every_config_has_every_env():
 def test_config_keys_are_zoo_keys_or_constructor_arguments():
     zoo_keys = {"n_timesteps", "policy", "normalize", "env_wrapper", "n_envs", "frame_stack", "callback", "vec_env_wrapper"}
     for algo in ("secbad_ppo", "varibad_ppo"):
-        accepted = set(inspect.signature(SECBAD_ALGOS[algo].__init__).parameters) | set(inspect.signature(PPO.__init__).parameters)
+        accepted = set(inspect.signature(SECBAD_ALGOS[algo].__init__).parameters) | set(
+            inspect.signature(PPO.__init__).parameters
+        )
         config = yaml.load((ROOT / "zoo_configs" / f"{algo}.yml").read_text(), Loader=yaml.UnsafeLoader)
         for env_id, entry in config.items():
             assert set(entry) - zoo_keys <= accepted, (algo, env_id, set(entry) - zoo_keys - accepted)
@@ -58,8 +60,25 @@ def test_default_arguments():
 def trained(tmp_path_factory):
     logs = tmp_path_factory.mktemp("logs")
     for algo in ALGOS:
-        run(ROOT / "train.py", "--algo", algo, "--env", "SeCBAD-GridWorld-v0", "-n", "256", "-f", logs, "--seed", "1",
-            "--eval-freq", "-1", "--save-freq", "128", *SMALL, cwd=logs)
+        run(
+            ROOT / "train.py",
+            "--algo",
+            algo,
+            "--env",
+            "SeCBAD-GridWorld-v0",
+            "-n",
+            "256",
+            "-f",
+            logs,
+            "--seed",
+            "1",
+            "--eval-freq",
+            "-1",
+            "--save-freq",
+            "128",
+            *SMALL,
+            cwd=logs,
+        )
     return logs
 
 
@@ -72,9 +91,27 @@ def test_train_writes_zoo_layout(trained):
 
 
 def test_evaluate_compares_models_on_the_same_seeds(trained, tmp_path):
-    models = [f"--model={algo}:{trained / algo / 'SeCBAD-GridWorld-v0_1' / 'SeCBAD-GridWorld-v0.zip'}" for algo in ("secbad_ppo", "varibad_ppo", "ppo")]
-    output = run(ROOT / "evaluate.py", *models, "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "2", "--seed", "3",
-                 "--json", tmp_path / "r.json", "--plot", tmp_path / "case.png", "--markdown", tmp_path / "t.md", cwd=tmp_path)
+    models = [
+        f"--model={algo}:{trained / algo / 'SeCBAD-GridWorld-v0_1' / 'SeCBAD-GridWorld-v0.zip'}"
+        for algo in ("secbad_ppo", "varibad_ppo", "ppo")
+    ]
+    output = run(
+        ROOT / "evaluate.py",
+        *models,
+        "--env",
+        "SeCBAD-GridWorld-v0",
+        "--n-episodes",
+        "2",
+        "--seed",
+        "3",
+        "--json",
+        tmp_path / "r.json",
+        "--plot",
+        tmp_path / "case.png",
+        "--markdown",
+        tmp_path / "t.md",
+        cwd=tmp_path,
+    )
     results = json.loads((tmp_path / "r.json").read_text())["results"]
     assert set(results) == {"secbad_ppo", "varibad_ppo", "ppo"}
     detection = {"f1", "mean_delay", "false_alarms_per_100", "map_accuracy"}
@@ -84,7 +121,11 @@ def test_evaluate_compares_models_on_the_same_seeds(trained, tmp_path):
     assert "G* acc" in output and "F1 eff" in output
     table = (tmp_path / "t.md").read_text().splitlines()
     assert table[2] == "| model | return | std | F1 eff | F1 all | delay | FA/100 | G* acc |"
-    assert table[4].startswith("| `secbad_ppo` | ") and table[6].startswith("| `ppo` | ") and table[6].endswith("| - | - | - | - | - |")
+    assert (
+        table[4].startswith("| `secbad_ppo` | ")
+        and table[6].startswith("| `ppo` | ")
+        and table[6].endswith("| - | - | - | - | - |")
+    )
     assert table[4].split(" | ")[1] == f"{results['secbad_ppo']['return_mean']:.2f}"
 
 
@@ -94,49 +135,138 @@ def test_evaluate_names_every_model_apart():
     a, b = pathlib.Path("runs/a/SeCBAD-AntDir-v0.zip"), pathlib.Path("runs/b/SeCBAD-AntDir-v0.zip")
     assert model_names([("secbad_ppo", a), ("ppo", b), ("gcc", None)]) == ["secbad_ppo", "ppo", "gcc"]
     assert model_names([("secbad_ppo", a), ("secbad_ppo", a.with_name("best_model.zip"))]) == [
-        "secbad_ppo:SeCBAD-AntDir-v0", "secbad_ppo:best_model"]
+        "secbad_ppo:SeCBAD-AntDir-v0",
+        "secbad_ppo:best_model",
+    ]
     # the same file name in two runs (the zoo layout): the run folder tells them apart
     assert model_names([("secbad_ppo", a), ("secbad_ppo", b), ("ppo", b)]) == [
-        "secbad_ppo:a/SeCBAD-AntDir-v0", "secbad_ppo:b/SeCBAD-AntDir-v0", "ppo:b/SeCBAD-AntDir-v0"]
+        "secbad_ppo:a/SeCBAD-AntDir-v0",
+        "secbad_ppo:b/SeCBAD-AntDir-v0",
+        "ppo:b/SeCBAD-AntDir-v0",
+    ]
     assert model_names([("ppo", a), ("ppo", a)]) == [f"ppo:{a} #1", f"ppo:{a} #2"]
 
 
 def test_evaluate_zoo_layout_best_and_checkpoint(trained, tmp_path):
-    run(ROOT / "evaluate.py", "-f", trained, "--algo", "recurrent_ppo", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "1", cwd=tmp_path)
+    run(
+        ROOT / "evaluate.py",
+        "-f",
+        trained,
+        "--algo",
+        "recurrent_ppo",
+        "--env",
+        "SeCBAD-GridWorld-v0",
+        "--n-episodes",
+        "1",
+        cwd=tmp_path,
+    )
     checkpoint = sorted((trained / "oracle_ppo" / "SeCBAD-GridWorld-v0_1").glob("rl_model_*_steps.zip"))[0]
     steps = checkpoint.stem.split("_")[2]
-    run(ROOT / "evaluate.py", "-f", trained, "--algo", "oracle_ppo", "--env", "SeCBAD-GridWorld-v0", "--exp-id", "1",
-        "--load-checkpoint", steps, "--n-episodes", "1", cwd=tmp_path)
+    run(
+        ROOT / "evaluate.py",
+        "-f",
+        trained,
+        "--algo",
+        "oracle_ppo",
+        "--env",
+        "SeCBAD-GridWorld-v0",
+        "--exp-id",
+        "1",
+        "--load-checkpoint",
+        steps,
+        "--n-episodes",
+        "1",
+        cwd=tmp_path,
+    )
 
 
 def test_continue_training_from_a_trained_agent(trained):
     agent = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
-    run(ROOT / "train.py", "--algo", "secbad_ppo", "--env", "SeCBAD-GridWorld-v0", "-n", "128", "-f", trained, "-i", agent,
-        "--eval-freq", "-1", *SMALL, cwd=trained)
+    run(
+        ROOT / "train.py",
+        "--algo",
+        "secbad_ppo",
+        "--env",
+        "SeCBAD-GridWorld-v0",
+        "-n",
+        "128",
+        "-f",
+        trained,
+        "-i",
+        agent,
+        "--eval-freq",
+        "-1",
+        *SMALL,
+        cwd=trained,
+    )
     assert (trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_2" / "SeCBAD-GridWorld-v0.zip").exists()
 
 
 def test_optuna_study_in_shared_storage(tmp_path):
     storage = f"sqlite:///{tmp_path / 'study.db'}"
     for _ in range(2):  # two "machines" add trials to one study
-        run(ROOT / "train.py", "--algo", "secbad_ppo", "--env", "SeCBAD-GridWorld-v0", "-n", "256", "-f", tmp_path, "-optimize",
-            "--n-trials", "1", "--n-jobs", "1", "--n-evaluations", "1", "--eval-episodes", "1", "--storage", storage,
-            "--study-name", "shared", "--sampler", "random", "--pruner", "none", *SMALL, cwd=tmp_path)
+        run(
+            ROOT / "train.py",
+            "--algo",
+            "secbad_ppo",
+            "--env",
+            "SeCBAD-GridWorld-v0",
+            "-n",
+            "256",
+            "-f",
+            tmp_path,
+            "-optimize",
+            "--n-trials",
+            "1",
+            "--n-jobs",
+            "1",
+            "--n-evaluations",
+            "1",
+            "--eval-episodes",
+            "1",
+            "--storage",
+            storage,
+            "--study-name",
+            "shared",
+            "--sampler",
+            "random",
+            "--pruner",
+            "none",
+            *SMALL,
+            cwd=tmp_path,
+        )
     import optuna
 
     assert len(optuna.load_study(study_name="shared", storage=storage).trials) == 2
 
 
 def test_clear_errors(tmp_path):
-    result = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), "--env", "SeCBAD-GridWorld-v0"], capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "evaluate.py"), "--env", "SeCBAD-GridWorld-v0"], capture_output=True, text=True
+    )
     assert result.returncode != 0 and "give --model ALGO:PATH" in result.stderr
-    result = subprocess.run([sys.executable, str(ROOT / "evaluate.py"), "--env", "Nope-v0", "--model", "ppo:x"], capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "evaluate.py"), "--env", "Nope-v0", "--model", "ppo:x"], capture_output=True, text=True
+    )
     assert "--env: expected one of" in result.stderr
 
 
 def test_rl_zoo_enjoy_runs_our_model(trained):
-    run(ROOT / "enjoy.py", "--algo", "secbad_ppo", "--env", "SeCBAD-GridWorld-v0", "-f", trained, "--exp-id", "1",
-        "-n", "50", "--no-render", cwd=trained)
+    run(
+        ROOT / "enjoy.py",
+        "--algo",
+        "secbad_ppo",
+        "--env",
+        "SeCBAD-GridWorld-v0",
+        "-f",
+        trained,
+        "--exp-id",
+        "1",
+        "-n",
+        "50",
+        "--no-render",
+        cwd=trained,
+    )
 
 
 def one_line_failure(*arguments, cwd):
@@ -149,7 +279,9 @@ def one_line_failure(*arguments, cwd):
 def test_bad_input_gives_one_line_errors(trained, tmp_path):
     grid = ["--env", "SeCBAD-GridWorld-v0"]
     assert "invalid choice: 'nope'" in one_line_failure(ROOT / "train.py", "--algo", "nope", *grid, cwd=tmp_path)
-    assert "not found in gym registry" in one_line_failure(ROOT / "train.py", "--algo", "ppo", "--env", "SeCBAD-Nope-v0", cwd=tmp_path)
+    assert "not found in gym registry" in one_line_failure(
+        ROOT / "train.py", "--algo", "ppo", "--env", "SeCBAD-Nope-v0", cwd=tmp_path
+    )
     assert "unexpected keyword argument 'foo'" in one_line_failure(
         ROOT / "train.py", "--algo", "secbad_ppo", *grid, "-n", "64", "-f", tmp_path, "-params", "foo:1", cwd=tmp_path
     )
@@ -165,30 +297,85 @@ def test_bad_input_gives_one_line_errors(trained, tmp_path):
     grid_model = trained / "ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
     existing = tmp_path / "keep.json"
     existing.write_text("keep")
-    message = one_line_failure(ROOT / "evaluate.py", "--model", f"ppo:{grid_model}", "--env", "SeCBAD-CheetahVel-v0",
-                               "--json", existing, cwd=tmp_path)
+    message = one_line_failure(
+        ROOT / "evaluate.py", "--model", f"ppo:{grid_model}", "--env", "SeCBAD-CheetahVel-v0", "--json", existing, cwd=tmp_path
+    )
     assert "trained on other spaces" in message
     assert existing.read_text() == "keep"
 
 
 def test_evaluate_applies_saved_vec_normalize_statistics(tmp_path):
-    run(ROOT / "train.py", "--algo", "ppo", "--env", "SeCBAD-GridWorld-v0", "-n", "256", "-f", tmp_path, "--eval-freq", "-1",
-        *SMALL, "normalize:\"{'norm_obs': True, 'norm_reward': False}\"", cwd=tmp_path)
+    run(
+        ROOT / "train.py",
+        "--algo",
+        "ppo",
+        "--env",
+        "SeCBAD-GridWorld-v0",
+        "-n",
+        "256",
+        "-f",
+        tmp_path,
+        "--eval-freq",
+        "-1",
+        *SMALL,
+        "normalize:\"{'norm_obs': True, 'norm_reward': False}\"",
+        cwd=tmp_path,
+    )
     run_dir = tmp_path / "ppo" / "SeCBAD-GridWorld-v0_1"
     assert (run_dir / "SeCBAD-GridWorld-v0" / "vecnormalize.pkl").exists()
     import evaluate
 
     normalizer = evaluate.find_normalizer(run_dir / "SeCBAD-GridWorld-v0.zip")
     assert normalizer is not None and not normalizer.training
-    run(ROOT / "evaluate.py", "-f", tmp_path, "--algo", "ppo", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "1", cwd=tmp_path)
+    run(
+        ROOT / "evaluate.py",
+        "-f",
+        tmp_path,
+        "--algo",
+        "ppo",
+        "--env",
+        "SeCBAD-GridWorld-v0",
+        "--n-episodes",
+        "1",
+        cwd=tmp_path,
+    )
 
 
 def test_rtc_model_against_gcc_with_qoe(tmp_path):
-    run(ROOT / "train.py", "--algo", "secbad_ppo", "--env", "SeCBAD-RTC-v0", "-n", "256", "-f", tmp_path, "--seed", "1",
-        "--eval-freq", "-1", *SMALL, cwd=tmp_path)
+    run(
+        ROOT / "train.py",
+        "--algo",
+        "secbad_ppo",
+        "--env",
+        "SeCBAD-RTC-v0",
+        "-n",
+        "256",
+        "-f",
+        tmp_path,
+        "--seed",
+        "1",
+        "--eval-freq",
+        "-1",
+        *SMALL,
+        cwd=tmp_path,
+    )
     model = tmp_path / "secbad_ppo" / "SeCBAD-RTC-v0_1" / "SeCBAD-RTC-v0.zip"
-    output = run(ROOT / "evaluate.py", "--model", "gcc", "--model", f"secbad_ppo:{model}", "--env", "SeCBAD-RTC-v0",
-                 "--n-episodes", "2", "--json", tmp_path / "r.json", "--plot", tmp_path / "case.png", cwd=tmp_path)
+    output = run(
+        ROOT / "evaluate.py",
+        "--model",
+        "gcc",
+        "--model",
+        f"secbad_ppo:{model}",
+        "--env",
+        "SeCBAD-RTC-v0",
+        "--n-episodes",
+        "2",
+        "--json",
+        tmp_path / "r.json",
+        "--plot",
+        tmp_path / "case.png",
+        cwd=tmp_path,
+    )
     results = json.loads((tmp_path / "r.json").read_text())["results"]
     assert set(results) == {"gcc", "secbad_ppo"}
     for name in results:
@@ -202,7 +389,16 @@ def test_rtc_model_against_gcc_with_qoe(tmp_path):
         ROOT / "evaluate.py", "--algo", "gcc", "--env", "SeCBAD-GridWorld-v0", cwd=tmp_path
     )
     assert "has nothing to render" in one_line_failure(
-        ROOT / "evaluate.py", "--model", "gcc", "--env", "SeCBAD-RTC-v0", "--n-episodes", "1", "--video", tmp_path / "v.mp4", cwd=tmp_path
+        ROOT / "evaluate.py",
+        "--model",
+        "gcc",
+        "--env",
+        "SeCBAD-RTC-v0",
+        "--n-episodes",
+        "1",
+        "--video",
+        tmp_path / "v.mp4",
+        cwd=tmp_path,
     )
 
 
@@ -213,11 +409,38 @@ def test_video_of_a_mujoco_episode(tmp_path):
 
     import imageio
 
-    run(ROOT / "train.py", "--algo", "ppo", "--env", "SeCBAD-CheetahDir-v0", "-n", "128", "-f", tmp_path, "--eval-freq", "-1",
-        *SMALL, cwd=tmp_path)
-    arguments = [sys.executable, str(ROOT / "evaluate.py"), "-f", str(tmp_path), "--algo", "ppo", "--env", "SeCBAD-CheetahDir-v0",
-                 "--n-episodes", "1", "--video", str(tmp_path / "episode.mp4")]
-    result = subprocess.run(arguments, cwd=tmp_path, capture_output=True, text=True, timeout=600, env={**os.environ, "MUJOCO_GL": "egl"})
+    run(
+        ROOT / "train.py",
+        "--algo",
+        "ppo",
+        "--env",
+        "SeCBAD-CheetahDir-v0",
+        "-n",
+        "128",
+        "-f",
+        tmp_path,
+        "--eval-freq",
+        "-1",
+        *SMALL,
+        cwd=tmp_path,
+    )
+    arguments = [
+        sys.executable,
+        str(ROOT / "evaluate.py"),
+        "-f",
+        str(tmp_path),
+        "--algo",
+        "ppo",
+        "--env",
+        "SeCBAD-CheetahDir-v0",
+        "--n-episodes",
+        "1",
+        "--video",
+        str(tmp_path / "episode.mp4"),
+    ]
+    result = subprocess.run(
+        arguments, cwd=tmp_path, capture_output=True, text=True, timeout=600, env={**os.environ, "MUJOCO_GL": "egl"}
+    )
     if result.returncode == 0:
         frames = imageio.mimread(tmp_path / "episode.mp4", memtest=False)
         assert len(frames) == 200 and frames[0].ndim == 3 and frames[0].std() > 1  # a real picture, not a blank

@@ -94,11 +94,15 @@ def test_a_change_that_is_not_effective_is_no_miss():
     effective_starts, effective_lengths = effective_segmentation(starts, latent)
     assert effective_starts.tolist() == [True] + [False] * 9
     assert effective_lengths.tolist() == list(range(1, 11))
-    summary = detection_summary([{"segment_start": starts, "map_length": estimate, "true_length": lengths, "latent_context": latent}])
+    summary = detection_summary(
+        [{"segment_start": starts, "map_length": estimate, "true_length": lengths, "latent_context": latent}]
+    )
     assert (summary["f1_effective"], summary["map_accuracy_effective"], summary["n_changes_effective"]) == (1.0, 1.0, 0.0)
     assert (summary["f1"], summary["n_changes"]) == (0.0, 1.0)
     # a reset at the change that is not effective is a false alarm of the effective metrics
-    summary = detection_summary([{"segment_start": starts, "map_length": growing_from(4), "true_length": lengths, "latent_context": latent}])
+    summary = detection_summary(
+        [{"segment_start": starts, "map_length": growing_from(4), "true_length": lengths, "latent_context": latent}]
+    )
     assert (summary["f1"], summary["f1_effective"], summary["false_alarms_per_100_effective"]) == (1.0, 0.0, 10.0)
 
 

@@ -53,7 +53,10 @@ def test_info_contract_and_seeded_determinism(env_id):
     other = rollout(env, seed=4, n_steps=40)
     np.testing.assert_array_equal(first[0], second[0])
     np.testing.assert_array_equal(first[1], second[1])
-    contexts = lambda run: np.concatenate([info["context"] for info in run[2]])
+
+    def contexts(run):
+        return np.concatenate([info["context"] for info in run[2]])
+
     assert not np.array_equal(contexts(first), contexts(other))
     for t, (info, again) in enumerate(zip(first[2], second[2])):
         for key in ("context", "latent_context", "segment_start", "segment_length"):
@@ -67,13 +70,16 @@ def test_info_contract_and_seeded_determinism(env_id):
 
 @pytest.mark.parametrize(
     "distribution, params",
-    [("clipped_normal", {}), ("clipped_normal", {"mean": 30, "std": 8, "min_length": 5}), ("geometric", {"rate": 0.1}), ("fixed", {"length": 13})],
+    [
+        ("clipped_normal", {}),
+        ("clipped_normal", {"mean": 30, "std": 8, "min_length": 5}),
+        ("geometric", {"rate": 0.1}),
+        ("fixed", {"length": 13}),
+    ],
 )
 def test_segment_statistics(distribution, params):
     n_steps = 20_000
-    env = gym.make(
-        "SeCBAD-GridWorld-v0", max_episode_steps=n_steps, segment_distribution=distribution, segment_params=params
-    )
+    env = gym.make("SeCBAD-GridWorld-v0", max_episode_steps=n_steps, segment_distribution=distribution, segment_params=params)
     _, info = env.reset(seed=0)
     lengths, previous, completed = [], info, []
     for _ in range(n_steps - 1):
@@ -87,7 +93,11 @@ def test_segment_statistics(distribution, params):
         lengths.append(info["segment_length"])
         previous = info
     spec = env.unwrapped.segment_spec
-    expected = {"clipped_normal": lambda: hazard_from_spec(spec).mean_length(), "geometric": lambda: 1 / spec["rate"], "fixed": lambda: spec["length"]}[distribution]()
+    expected = {
+        "clipped_normal": lambda: hazard_from_spec(spec).mean_length(),
+        "geometric": lambda: 1 / spec["rate"],
+        "fixed": lambda: spec["length"],
+    }[distribution]()
     assert abs(np.mean(completed) - expected) < 0.05 * expected
     if distribution == "clipped_normal":
         assert min(completed) >= spec["min_length"]
@@ -146,7 +156,9 @@ def test_cheetah_goal_observation_holds_x_position():
     assert observation[0] == info["x_position"]
 
 
-@pytest.mark.parametrize("env_id, range_name", [("SeCBAD-CheetahVel-v0", "velocity_range"), ("SeCBAD-AntDir-v0", "direction_range")])
+@pytest.mark.parametrize(
+    "env_id, range_name", [("SeCBAD-CheetahVel-v0", "velocity_range"), ("SeCBAD-AntDir-v0", "direction_range")]
+)
 def test_observation_does_not_contain_the_context(env_id, range_name):
     """Same seed and actions, different context ranges: identical observations, different contexts."""
     low_env = gym.make(env_id, **{range_name: (0.0, 1.0)})
@@ -194,11 +206,31 @@ def test_oracle_wrapper_appends_latent_context(env_id):
     "env_id, kwargs, message",
     [
         ("SeCBAD-CheetahVel-v0", {"noise_std": -0.1}, "noise_std: expected a float >= 0, got -0.1"),
-        ("SeCBAD-AntDir-v0", {"segment_distribution": "poisson"}, "expected one of \\['clipped_normal', 'fixed', 'geometric'\\], got 'poisson'"),
-        ("SeCBAD-CheetahDir-v0", {"segment_params": {"mean": 5, "min_length": 10}}, "'min_length' \\(10\\) must not exceed 'mean' \\(5\\)"),
-        ("SeCBAD-CheetahDir-v0", {"segment_params": {"rate": 0.1}}, "'clipped_normal' takes \\['mean', 'min_length', 'std'\\], got unknown \\['rate'\\]"),
-        ("SeCBAD-GridWorld-v0", {"segment_distribution": "geometric", "segment_params": {"rate": 0}}, "'rate' must lie in \\(0, 1\\]"),
-        ("SeCBAD-GridWorld-v0", {"goal_cells": [(0, 0), (4, 1)]}, "goal_cells: expected cells with 0 <= row < 4 and 0 <= col < 5, got \\(4, 1\\)"),
+        (
+            "SeCBAD-AntDir-v0",
+            {"segment_distribution": "poisson"},
+            "expected one of \\['clipped_normal', 'fixed', 'geometric'\\], got 'poisson'",
+        ),
+        (
+            "SeCBAD-CheetahDir-v0",
+            {"segment_params": {"mean": 5, "min_length": 10}},
+            "'min_length' \\(10\\) must not exceed 'mean' \\(5\\)",
+        ),
+        (
+            "SeCBAD-CheetahDir-v0",
+            {"segment_params": {"rate": 0.1}},
+            "'clipped_normal' takes \\['mean', 'min_length', 'std'\\], got unknown \\['rate'\\]",
+        ),
+        (
+            "SeCBAD-GridWorld-v0",
+            {"segment_distribution": "geometric", "segment_params": {"rate": 0}},
+            "'rate' must lie in \\(0, 1\\]",
+        ),
+        (
+            "SeCBAD-GridWorld-v0",
+            {"goal_cells": [(0, 0), (4, 1)]},
+            "goal_cells: expected cells with 0 <= row < 4 and 0 <= col < 5, got \\(4, 1\\)",
+        ),
         ("SeCBAD-GridWorld-v0", {"start_cell": (0, 9)}, "start_cell: expected cells with 0 <= row < 4 and 0 <= col < 5"),
         ("SeCBAD-GridWorld-v0", {"p0": 0.1, "p1": 0.5}, "p0, p1: expected 0 <= p1 < p0 <= 1"),
         ("SeCBAD-CheetahGoal-v0", {"goal_range": (3.0, -3.0)}, "goal_range: expected finite low < high"),

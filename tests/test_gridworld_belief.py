@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 
 import envs  # noqa: F401  (registers the ids)
-from sb3_secbad.inference import ClippedNormalHazard, categorical_segment_posterior, episode_belief, hazard_from_spec
-
 from envs.gridworld import walk_fixed_path as walk
+from sb3_secbad.inference import ClippedNormalHazard, categorical_segment_posterior, episode_belief, hazard_from_spec
 
 EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
 
@@ -55,7 +54,9 @@ def brute_force(log_likelihood, hazard_fn):
     ],
 )
 def test_exact_belief_matches_brute_force(hazard, hazard_fn):
-    _, _, log_likelihood, _ = walk(seed=2, n_steps=8, shape=(2, 3), p0=0.8, p1=0.3, segment_distribution="fixed", segment_params={"length": 3})
+    _, _, log_likelihood, _ = walk(
+        seed=2, n_steps=8, shape=(2, 3), p0=0.8, p1=0.3, segment_distribution="fixed", segment_params={"length": 3}
+    )
     expected_lengths, expected_beliefs = brute_force(log_likelihood, hazard_fn)
     lengths, beliefs = categorical_segment_posterior(log_likelihood, hazard)
     np.testing.assert_allclose(lengths, expected_lengths, atol=1e-10, rtol=0)
@@ -98,7 +99,9 @@ def test_figure_script_writes_png(tmp_path):
     out = tmp_path / "belief.png"
     result = subprocess.run(
         [sys.executable, str(EXAMPLES / "gridworld_belief_figure.py"), "--steps", "120", "--out", str(out)],
-        capture_output=True, text=True, check=True,
+        capture_output=True,
+        text=True,
+        check=True,
     )
     assert out.stat().st_size > 10_000
     assert "mean belief on the true goal: vanilla" in result.stdout

@@ -20,7 +20,10 @@ from sb3_secbad.inference import (
 
 def clipped_normal_pmf(mean, std, min_length, max_length):
     """pmf of max(int(N(mean, std^2)), min_length) on 1..max_length, from math.erf."""
-    phi = lambda z: 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
+
+    def phi(z):
+        return 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
+
     pmf = np.zeros(max_length)
     pmf[min_length - 1] = phi((min_length + 1 - mean) / std)
     for k in range(min_length + 1, max_length + 1):
@@ -46,7 +49,10 @@ def test_clipped_normal_far_tail_is_finite_and_increasing():
 
 def test_clipped_normal_matches_monte_carlo_of_reference_sampler():
     """The reference code draws max(int(N(80, 20)), 10); the Monte-Carlo hazard approaches the exact one."""
-    sampler = lambda rng, size: np.maximum(rng.normal(80, 20, size).astype(int), 10)
+
+    def sampler(rng, size):
+        return np.maximum(rng.normal(80, 20, size).astype(int), 10)
+
     estimate = hazard_from_sampler(sampler, n_samples=400_000, seed=1)
     exact = ClippedNormalHazard(80, 20, 10)
     k = np.arange(1, 101)

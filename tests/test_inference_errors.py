@@ -33,7 +33,9 @@ def test_hazard_out_of_range(hazard):
 def test_callable_hazard_out_of_range():
     with pytest.raises(ValueError, match="hazard: expected H\\(k\\) in \\(0, 1\\], got H\\(1\\) = 2.0"):
         gaussian_segment_posterior(X, lambda k: 2.0 * np.ones(k.shape), 0.0, 1.0, 1.0)
-    with pytest.raises(ValueError, match="hazard: expected H\\(k\\) of shape \\(64,\\) for k of shape \\(64,\\), got \\(3,\\)"):
+    with pytest.raises(
+        ValueError, match="hazard: expected H\\(k\\) of shape \\(64,\\) for k of shape \\(64,\\), got \\(3,\\)"
+    ):
         gaussian_segment_posterior(X, lambda k: np.ones(3) * 0.1, 0.0, 1.0, 1.0)
 
 

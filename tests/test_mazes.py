@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from test_envs import rollout
 
 import envs  # noqa: F401  (registers the ids)
-from test_envs import rollout
 
 MAZES = {"SeCBAD-PointMaze-v0": 4, "SeCBAD-AntMaze-v0": 29}
 
@@ -31,7 +31,10 @@ def test_determinism_reward_and_goal_changes(env_id):
     for t, (reward, info) in enumerate(zip(first[1], first[2][1:]), start=1):
         # documented reward: minus the distance to the noisy goal x_t, which is within noise of the goal
         assert reward == pytest.approx(-np.linalg.norm(info["position"] - info["context"]), abs=1e-5)
-        assert abs(reward + np.linalg.norm(info["position"] - info["latent_context"])) <= np.linalg.norm(info["context"] - info["latent_context"]) + 1e-5
+        assert (
+            abs(reward + np.linalg.norm(info["position"] - info["latent_context"]))
+            <= np.linalg.norm(info["context"] - info["latent_context"]) + 1e-5
+        )
         assert info["segment_length"] == t % 15 + 1
         goals.add(tuple(info["latent_context"]))
         if info["segment_start"]:

@@ -5,13 +5,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from test_secbad_ppo import small_model
 
 import envs
 from sb3_secbad.belief import BeliefVAE, OnlineBeliefEstimator, TrajectoryBatch, segment_elbo
 from sb3_secbad.belief.vae import LOGVAR_BOUNDS, soft_clamp
 from sb3_secbad.inference import SegmentLengthFilter
-
-from test_secbad_ppo import grid_env, small_model
 
 
 def test_soft_clamp_bounds_values_keeps_the_middle_and_has_gradients():
@@ -20,7 +19,9 @@ def test_soft_clamp_bounds_values_keeps_the_middle_and_has_gradients():
     clamped = soft_clamp(values, low, high)
     assert bool((clamped >= low).all()) and bool((clamped <= high).all())
     # well inside the range: the identity up to softplus(-distance to the nearest bound)
-    assert float(clamped[2].detach()) == pytest.approx(-2.0, abs=float(torch.nn.functional.softplus(torch.tensor(-7.0))) * 1.01)
+    assert float(clamped[2].detach()) == pytest.approx(
+        -2.0, abs=float(torch.nn.functional.softplus(torch.tensor(-7.0))) * 1.01
+    )
     clamped.sum().backward()
     assert bool((values.grad[1:-1] > 0).all())
 
@@ -42,10 +43,16 @@ def test_huge_logvar_heads_keep_the_elbo_and_the_predictive_finite():
     with torch.no_grad():
         vae.logvar_head.bias.fill_(-1e4)  # the KL divides by exp(prior_logvar)
     rng = np.random.default_rng(1)
-    as_tensor = lambda a: torch.as_tensor(a, dtype=torch.float32)
+
+    def as_tensor(a):
+        return torch.as_tensor(a, dtype=torch.float32)
+
     batch = TrajectoryBatch(
-        as_tensor(rng.normal(size=(2, 20, 2))), as_tensor(rng.normal(size=(2, 20, 1))), as_tensor(rng.normal(size=(2, 20))),
-        as_tensor(rng.normal(size=(2, 20, 1))), torch.full((2,), 20),
+        as_tensor(rng.normal(size=(2, 20, 2))),
+        as_tensor(rng.normal(size=(2, 20, 1))),
+        as_tensor(rng.normal(size=(2, 20))),
+        as_tensor(rng.normal(size=(2, 20, 1))),
+        torch.full((2,), 20),
     )
     starts = torch.zeros(2, 20, dtype=torch.bool)
     starts[:, [0, 9]] = True
@@ -130,14 +137,19 @@ def env_with_reward(value):
     from stable_baselines3.common.env_util import make_vec_env
 
     return make_vec_env(
-        "SeCBAD-GridWorld-v0", n_envs=2, seed=0, env_kwargs=dict(shape=(2, 3), max_episode_steps=20),
+        "SeCBAD-GridWorld-v0",
+        n_envs=2,
+        seed=0,
+        env_kwargs=dict(shape=(2, 3), max_episode_steps=20),
         wrapper_class=lambda e: envs.PreviousRewardObservation(RewardAt(e, value)),
     )
 
 
 def test_a_non_finite_reward_in_a_rollout_raises_a_one_line_error():
     model = small_model(env=env_with_reward(float("nan")))
-    with pytest.raises(ValueError, match=r"^rollout observation\['previous_reward'\].*: expected finite values, got nan at index \(0,\)$"):
+    with pytest.raises(
+        ValueError, match=r"^rollout observation\['previous_reward'\].*: expected finite values, got nan at index \(0,\)$"
+    ):
         model.learn(64)
 
 

@@ -9,7 +9,9 @@ README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
 
 
 def test_readme_python_example_runs(capsys):
-    blocks = [b for b in re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S) if "gaussian_segment_posterior" in b]
+    blocks = [
+        b for b in re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S) if "gaussian_segment_posterior" in b
+    ]
     assert blocks, "README has no segment-posterior example"
     namespace = {}
     exec(compile(blocks[0], str(README), "exec"), namespace)

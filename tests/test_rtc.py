@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-import envs
 from envs.rtc import link
 from envs.rtc.gcc import GCCPolicy, GoogleCongestionControl
 from envs.rtc.make_traces import TRACE_FOLDER, write_traces
@@ -135,8 +134,24 @@ def test_link_kernel_matches_reference_simulation(seed):
     for (t0, t1, target, capacity, prop, loss), reference in zip(pieces, expected):
         state.reserve(2000)
         n = link.simulate_interval(
-            t0, t1, target, capacity, prop, loss, queue_bytes, 1200.0, 30.0, 2.5, factors[frames_used:],
-            uniforms[uniforms_used:], state.fstate, state.istate, state.pending, state.inflight, state.delivered, state.stats,
+            t0,
+            t1,
+            target,
+            capacity,
+            prop,
+            loss,
+            queue_bytes,
+            1200.0,
+            30.0,
+            2.5,
+            factors[frames_used:],
+            uniforms[uniforms_used:],
+            state.fstate,
+            state.istate,
+            state.pending,
+            state.inflight,
+            state.delivered,
+            state.stats,
         )
         stats = state.stats
         frames_used += int(stats[link.FRAMES_USED])
@@ -145,7 +160,9 @@ def test_link_kernel_matches_reference_simulation(seed):
         assert stats[link.BYTES_SENT] == pytest.approx(sent_bytes, rel=1e-12, abs=1e-9)
         assert (stats[link.PACKETS_SENT], stats[link.PACKETS_DROPPED], stats[link.PACKETS_LOST]) == (sent, dropped, lost)
         assert stats[link.BYTES_RECEIVED] == pytest.approx(received, rel=1e-9, abs=1e-6)
-        np.testing.assert_allclose(state.delivered[:3, :n].T[:, [0, 1, 2]], np.array(delivered).reshape(-1, 3), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(
+            state.delivered[:3, :n].T[:, [0, 1, 2]], np.array(delivered).reshape(-1, 3), rtol=0, atol=1e-9
+        )
         total_dropped += dropped
     assert total_dropped > 0  # the scenario does overflow the queue
 
@@ -253,7 +270,10 @@ def test_reward_and_observation_from_info():
     env = gym.make("SeCBAD-RTC-v0")
     observations, rewards, infos = run(env, np.random.default_rng(5).uniform(-1, 1, 200))
     low, high = env.unwrapped.bitrate_range_bps
-    normalised = lambda rate: np.clip(np.log(max(rate, 1e-300) / low) / np.log(high / low), 0, 1)
+
+    def normalised(rate):
+        return np.clip(np.log(max(rate, 1e-300) / low) / np.log(high / low), 0, 1)
+
     weight = 1 - np.exp(-0.2 / 1.0)
     long = None
     for observation, reward, info in zip(observations, rewards, infos):
@@ -278,9 +298,7 @@ def test_context_maps_to_capacity_and_rtt():
         _, _, _, _, info = env.step(env.action_space.sample())
         capacity, rtt = info["capacity"], info["rtt"]
         assert 2e5 <= capacity <= 6e6 and 0.02 <= rtt <= 0.4
-        np.testing.assert_allclose(
-            info["context"], [np.log(capacity / 2e5) / np.log(30), (rtt - 0.02) / 0.38], atol=1e-6
-        )
+        np.testing.assert_allclose(info["context"], [np.log(capacity / 2e5) / np.log(30), (rtt - 0.02) / 0.38], atol=1e-6)
     assert env.bitrate_from_action(np.array([-1.0])) == pytest.approx(1e4)
     assert env.bitrate_from_action(np.array([1.0])) == pytest.approx(8e6)
     assert env.bitrate_from_action(env.action_from_bitrate(123456.0)) == pytest.approx(123456.0, rel=1e-6)
@@ -394,10 +412,22 @@ def test_mahimahi_bins_count_opportunities(tmp_path):
         ("  \n", "the file is empty"),
         ('{"uplink": {"trace_pattern": [', "not valid JSON \\(line 1, column"),
         ('{"uplink": {"trace_pattern": []}}', "at least one segment"),
-        ('{"uplink": {"trace_pattern": [{"duration": 1000, "capacity": -5}]}}', "segment 0: 'capacity' must be > 0 kbps, got -5"),
-        ('{"uplink": {"trace_pattern": [{"duration": 1000, "capacity": 500}, {"duration": 0, "capacity": 500}]}}', "segment 1: 'duration' must be > 0 ms"),
-        ('{"uplink": {"trace_pattern": [{"duration": 1000, "capacity": "fast"}]}}', "segment 0: 'capacity' must be a number, got 'fast'"),
-        ('{"uplink": {"trace_pattern": [{"duration": 1000, "capacity": 500, "loss": 150}]}}', "'loss' must be a percentage in \\[0, 100\\], got 150"),
+        (
+            '{"uplink": {"trace_pattern": [{"duration": 1000, "capacity": -5}]}}',
+            "segment 0: 'capacity' must be > 0 kbps, got -5",
+        ),
+        (
+            '{"uplink": {"trace_pattern": [{"duration": 1000, "capacity": 500}, {"duration": 0, "capacity": 500}]}}',
+            "segment 1: 'duration' must be > 0 ms",
+        ),
+        (
+            '{"uplink": {"trace_pattern": [{"duration": 1000, "capacity": "fast"}]}}',
+            "segment 0: 'capacity' must be a number, got 'fast'",
+        ),
+        (
+            '{"uplink": {"trace_pattern": [{"duration": 1000, "capacity": 500, "loss": 150}]}}',
+            "'loss' must be a percentage in \\[0, 100\\], got 150",
+        ),
         ("10\n20\nabc\n", "line 3: expected a non-negative integer timestamp in ms, got 'abc'"),
         ("10\n5\n", "timestamps must not decrease, got 10 then 5"),
         ("0\n0\n", "the last timestamp must be > 0 ms"),
@@ -507,7 +537,9 @@ def test_trace_replay_example_writes_its_figure(tmp_path):
     import sys
 
     script = pathlib.Path(__file__).resolve().parents[1] / "examples" / "rtc_trace_replay.py"
-    result = subprocess.run([sys.executable, str(script), "--out", str(tmp_path / "trace.png")], capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [sys.executable, str(script), "--out", str(tmp_path / "trace.png")], capture_output=True, text=True, timeout=300
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     assert "staircase.json: 374 steps" in result.stdout and "gcc" in result.stdout
     assert (tmp_path / "trace.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

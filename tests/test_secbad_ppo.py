@@ -18,7 +18,10 @@ GRID = dict(shape=(2, 3), segment_params={"mean": 20, "std": 4, "min_length": 8}
 
 def grid_env(n_envs=2, seed=0, **kwargs):
     return make_vec_env(
-        "SeCBAD-GridWorld-v0", n_envs=n_envs, seed=seed, wrapper_class=envs.PreviousRewardObservation,
+        "SeCBAD-GridWorld-v0",
+        n_envs=n_envs,
+        seed=seed,
+        wrapper_class=envs.PreviousRewardObservation,
         env_kwargs={**GRID, **kwargs},
     )
 
@@ -50,7 +53,13 @@ def test_registered_algorithm_names():
 
 def test_paper_defaults():
     model = small_model(n_steps=64)
-    assert (model.learning_rate, model.clip_range(1.0), model.ent_coef, model.vf_coef, model.max_grad_norm) == (7e-4, 0.1, 0.01, 0.5, 0.5)
+    assert (model.learning_rate, model.clip_range(1.0), model.ent_coef, model.vf_coef, model.max_grad_norm) == (
+        7e-4,
+        0.1,
+        0.01,
+        0.5,
+        0.5,
+    )
     assert model.policy.net_arch == dict(pi=[128, 128], vf=[128, 128])
     assert model.policy.activation_fn is torch.nn.Tanh
     assert model.segment_source == "context" and model.rollout_belief == "sample" and model.predict_belief == "map"
@@ -66,8 +75,19 @@ def test_learn_logs_vae_and_detection_metrics():
     logged = model.logger.name_to_value
     # the rollout's numbers carry the name of the posterior that made them (here the context's)
     group = "rollout_context_posterior"
-    expected = {"vae/loss", "vae/kl", "vae/reward", "vae/context", f"{group}/f1", f"{group}/f1_effective", f"{group}/mean_delay",
-                f"{group}/false_alarms_per_100", f"{group}/map_accuracy", f"{group}/map_accuracy_effective", f"{group}/posterior_entropy"}
+    expected = {
+        "vae/loss",
+        "vae/kl",
+        "vae/reward",
+        "vae/context",
+        f"{group}/f1",
+        f"{group}/f1_effective",
+        f"{group}/mean_delay",
+        f"{group}/false_alarms_per_100",
+        f"{group}/map_accuracy",
+        f"{group}/map_accuracy_effective",
+        f"{group}/posterior_entropy",
+    }
     assert expected <= set(logged), expected - set(logged)
     assert not any(key.startswith("belief/") for key in logged)
     assert 0.0 <= logged[f"{group}/map_accuracy"] <= 1.0
@@ -90,7 +110,15 @@ def test_trajectory_detection_callback_logs_what_evaluate_measures(tmp_path):
     model.learn(128, callback=callback)
     assert [entry["timesteps"] for entry in callback.history] == [64, 128]
     header = next(csv.reader(open(tmp_path / "progress.csv")))
-    for key in ("f1_effective", "f1", "mean_delay_effective", "false_alarms_per_100_effective", "map_accuracy_effective", "return", "seconds"):
+    for key in (
+        "f1_effective",
+        "f1",
+        "mean_delay_effective",
+        "false_alarms_per_100_effective",
+        "map_accuracy_effective",
+        "return",
+        "seconds",
+    ):
         assert f"eval_trajectory_posterior/{key}" in header
     summary = callback.evaluate()
     # the callback's env is the training env's spec (its keyword arguments and time limit)
@@ -98,7 +126,14 @@ def test_trajectory_detection_callback_logs_what_evaluate_measures(tmp_path):
     grid = dict(shape=(2, 3), max_episode_steps=30, segment_params=GRID["segment_params"])
     expected, _ = evaluate_on(model, grid, seed=7)
     assert summary["n_changes"] >= 1 and summary["n_detections"] >= 1
-    for key in ("f1", "f1_effective", "false_alarms_per_100_effective", "map_accuracy", "map_accuracy_effective", "n_changes_effective"):
+    for key in (
+        "f1",
+        "f1_effective",
+        "false_alarms_per_100_effective",
+        "map_accuracy",
+        "map_accuracy_effective",
+        "n_changes_effective",
+    ):
         assert summary[key] == pytest.approx(expected[key]), key
     assert summary["return"] == pytest.approx(expected["return_mean"])
 
@@ -230,7 +265,12 @@ def test_varibad_trains_on_whole_episodes_and_oracle_secbad_on_true_segments():
         whole_episode[:, 0] = True
         segmentation = whole_episode if model is varibad else true_starts
         expected = segment_elbo(
-            model.policy.vae, batch, segmentation, n_elbo=model.n_elbo, n_decode=model.n_decode, kl_weight=model.kl_weight,
+            model.policy.vae,
+            batch,
+            segmentation,
+            n_elbo=model.n_elbo,
+            n_decode=model.n_decode,
+            kl_weight=model.kl_weight,
             generator=torch.Generator().manual_seed(2),
         )["loss"].item()
         model._vae_rng = np.random.default_rng(1)
@@ -245,9 +285,13 @@ def test_varibad_trains_on_whole_episodes_and_oracle_secbad_on_true_segments():
 
 
 def test_unsupported_observation_spaces():
-    with pytest.raises(ValueError, match="expected a Dict with keys 'observation' .* and 'previous_reward'.*envs.PreviousRewardObservation"):
+    with pytest.raises(
+        ValueError, match="expected a Dict with keys 'observation' .* and 'previous_reward'.*envs.PreviousRewardObservation"
+    ):
         SeCBADPPO("SeCBADPolicy", make_vec_env("SeCBAD-GridWorld-v0", n_envs=1))
-    image = gym.spaces.Dict({"observation": gym.spaces.Box(0, 255, (8, 8, 3), np.uint8), "previous_reward": gym.spaces.Box(-1, 1, (1,))})
+    image = gym.spaces.Dict(
+        {"observation": gym.spaces.Box(0, 255, (8, 8, 3), np.uint8), "previous_reward": gym.spaces.Box(-1, 1, (1,))}
+    )
 
     class ImageEnv(gym.Env):
         observation_space = image
@@ -396,7 +440,10 @@ def test_exploration_weight_falls_linearly_to_zero():
         (dict(exploration_bonus=-1.0), "exploration_bonus: expected a finite number >= 0, got -1.0"),
         (dict(exploration_bonus=float("nan")), "exploration_bonus: expected a finite number >= 0, got nan"),
         (dict(exploration_fraction=0.0), "exploration_fraction: expected a number in (0, 1], got 0.0"),
-        (dict(exploration_bonus=1.0, decode_reward=False, decode_state=True), "exploration_bonus: the reward-error bonus needs the reward decoder"),
+        (
+            dict(exploration_bonus=1.0, decode_reward=False, decode_state=True),
+            "exploration_bonus: the reward-error bonus needs the reward decoder",
+        ),
         (dict(context_guidance=1.5), "context_guidance: expected a number in [0, 1], got 1.5"),
         (dict(context_guidance_fraction=0.0), "context_guidance_fraction: expected a number in (0, 1], got 0.0"),
     ],
@@ -426,8 +473,12 @@ class ContextLog(gym.Wrapper):
 
 
 def logged_grid_env(length=16):
-    wrap = lambda env: envs.PreviousRewardObservation(ContextLog(env))
-    return make_vec_env("SeCBAD-GridWorld-v0", n_envs=2, seed=0, wrapper_class=wrap, env_kwargs={**GRID, "max_episode_steps": length})
+    def wrap(env):
+        return envs.PreviousRewardObservation(ContextLog(env))
+
+    return make_vec_env(
+        "SeCBAD-GridWorld-v0", n_envs=2, seed=0, wrapper_class=wrap, env_kwargs={**GRID, "max_episode_steps": length}
+    )
 
 
 def _logged_contexts(model, env_index, length=16):
@@ -479,4 +530,8 @@ def test_guided_model_predicts_without_the_context(tmp_path):
     model.save(tmp_path / "guided")
     loaded = SeCBADPPO.load(tmp_path / "guided")
     np.testing.assert_array_equal(rollout_actions(loaded, seed=3, n_steps=10)[0], actions)
-    assert model.guidance_probability() < 1.0 and small_model().policy.observation_space.spaces.keys() == {"observation", "previous_reward", "belief"}
+    assert model.guidance_probability() < 1.0 and small_model().policy.observation_space.spaces.keys() == {
+        "observation",
+        "previous_reward",
+        "belief",
+    }

@@ -131,7 +131,7 @@ def test_long_series_with_huge_jumps_and_outlier_stays_finite():
 @pytest.mark.parametrize("cap", [None, 40])
 def test_batched_torch_equals_per_env(cap):
     rng = np.random.default_rng(2)
-    n_steps, n_envs, dim = 120, 5, 2
+    _n_steps, n_envs, dim = 120, 5, 2
     means = np.repeat(rng.normal(0, 2, (6, n_envs, dim)), 20, axis=0)
     x = means + rng.normal(0, 0.3, means.shape)
     hazard = ClippedNormalHazard(20, 5, 4)

@@ -26,13 +26,34 @@ CLASSES = {"secbad_ppo": SeCBADPPO, "varibad_ppo": VariBADPPO, "ppo": PPO, "orac
 BELIEF_FAMILY = ("secbad_ppo", "varibad_ppo")
 
 PPO_KEYS = (
-    "n_timesteps", "n_envs", "learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range",
-    "ent_coef", "vf_coef", "max_grad_norm",
+    "n_timesteps",
+    "n_envs",
+    "learning_rate",
+    "n_steps",
+    "batch_size",
+    "n_epochs",
+    "gamma",
+    "gae_lambda",
+    "clip_range",
+    "ent_coef",
+    "vf_coef",
+    "max_grad_norm",
 )
 NETWORK_KEYS = ("net_arch", "activation_fn", "log_std_init")
 BELIEF_KEYS = (
-    "latent_dim", "decode_state", "decode_reward", "decode_context", "vae_kwargs", "vae_learning_rate", "vae_buffer_size",
-    "vae_batch_size", "vae_updates", "n_elbo", "n_decode", "kl_weight", "decode_future",
+    "latent_dim",
+    "decode_state",
+    "decode_reward",
+    "decode_context",
+    "vae_kwargs",
+    "vae_learning_rate",
+    "vae_buffer_size",
+    "vae_batch_size",
+    "vae_updates",
+    "n_elbo",
+    "n_decode",
+    "kl_weight",
+    "decode_future",
 )
 
 #: the only differences allowed, each with its reason
@@ -61,7 +82,10 @@ def policy_settings(entry):
     if isinstance(kwargs, str):  # rl-zoo3 evaluates it with nn, th and np in scope
         kwargs = eval(kwargs, {"nn": nn, "th": th, "np": np})
     if entry["policy"] == "SeCBADPolicy":
-        defaults = {"net_arch": dict(pi=[128, 128], vf=[128, 128]), "activation_fn": constructor_default(SeCBADPolicy, "activation_fn")}
+        defaults = {
+            "net_arch": dict(pi=[128, 128], vf=[128, 128]),
+            "activation_fn": constructor_default(SeCBADPolicy, "activation_fn"),
+        }
     else:  # SB3's MlpPolicy / MlpLstmPolicy: [64, 64] for both heads, tanh
         defaults = {"net_arch": dict(pi=[64, 64], vf=[64, 64]), "activation_fn": nn.Tanh}
     defaults["log_std_init"] = constructor_default(ActorCriticPolicy, "log_std_init")
@@ -124,7 +148,9 @@ def test_every_algorithm_has_the_same_ppo_settings(env_id):
     settings = {}
     for algo, entry in present.items():
         settings[algo] = {
-            **resolved(algo, entry, PPO_KEYS), **policy_settings(entry), "normalisation": normalisation(algo, entry),
+            **resolved(algo, entry, PPO_KEYS),
+            **policy_settings(entry),
+            "normalisation": normalisation(algo, entry),
         }
     assert differences(settings, PPO_KEYS + NETWORK_KEYS + ("normalisation",)) == []
 

@@ -223,7 +223,11 @@ class RTCEnv(gym.Env):
         self.observation_space = spaces.Box(0.0, 1.0, (len(OBSERVATION_NAMES),), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.latent_context_space = spaces.Box(0.0, 1.0, (2,), np.float32)
-        self.context_prior = {"mean": np.full(2, 0.5), "std": np.full(2, 1.0 / np.sqrt(12.0)), "noise_std": self.process.noise_std}
+        self.context_prior = {
+            "mean": np.full(2, 0.5),
+            "std": np.full(2, 1.0 / np.sqrt(12.0)),
+            "noise_std": self.process.noise_std,
+        }
 
         self._long_term_weight = 1.0 - math.exp(-self.step_s / self.long_term_s)
         self.link_state = link.LinkState()
@@ -239,7 +243,9 @@ class RTCEnv(gym.Env):
         if not items:
             raise ValueError("trace: expected a path, a LinkTrace or a non-empty list of them, got an empty list")
         return tuple(
-            item if isinstance(item, LinkTrace) else load_trace(item, mahimahi_bin_ms=self.mahimahi_bin_ms, rtt_ms=self.trace_rtt_ms)
+            item
+            if isinstance(item, LinkTrace)
+            else load_trace(item, mahimahi_bin_ms=self.mahimahi_bin_ms, rtt_ms=self.trace_rtt_ms)
             for item in items
         )
 
@@ -344,9 +350,24 @@ class RTCEnv(gym.Env):
             factors = np.ones(max(frames, 1))
         uniforms = self._uniforms.take(self.np_random, int(state.istate[link.N_PENDING]) + new_packets)
         n_delivered = link.simulate_interval(
-            t0, t1, target, capacity / 8.0, rtt / 2.0, loss, self.queue_bytes, self.packet_bytes, self.fps,
-            self.pacing_factor, factors, uniforms, state.fstate, state.istate, state.pending, state.inflight,
-            state.delivered, state.stats,
+            t0,
+            t1,
+            target,
+            capacity / 8.0,
+            rtt / 2.0,
+            loss,
+            self.queue_bytes,
+            self.packet_bytes,
+            self.fps,
+            self.pacing_factor,
+            factors,
+            uniforms,
+            state.fstate,
+            state.istate,
+            state.pending,
+            state.inflight,
+            state.delivered,
+            state.stats,
         )
         # give back what the piece did not use, so the streams do not depend on the bounds above
         if self.frame_size_noise > 0:

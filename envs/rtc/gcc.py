@@ -26,7 +26,7 @@ so evaluation code can run it like a model; it reads the feedback of the environ
 (``RTCEnv.last_feedback``) from a gymnasium env or a VecEnv.
 """
 
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, List, Optional, Tuple
 
 import numpy as np
 
@@ -248,7 +248,9 @@ class GoogleCongestionControl:
         """
         send_time, recv_time, size = (np.asarray(v, dtype=np.float64).reshape(-1) for v in (send_time, recv_time, size))
         if not (send_time.shape == recv_time.shape == size.shape):
-            raise ValueError(f"send_time, recv_time, size: expected equal lengths, got {send_time.shape}, {recv_time.shape}, {size.shape}")
+            raise ValueError(
+                f"send_time, recv_time, size: expected equal lengths, got {send_time.shape}, {recv_time.shape}, {size.shape}"
+            )
         elapsed = 0.0 if self._last_update is None else max(now - self._last_update, 0.0)
         if send_time.size:
             self._min_delay = min(self._min_delay, float(np.min(recv_time - send_time)))
@@ -307,12 +309,16 @@ class GCCPolicy:
         if len(self.controllers) != len(feedbacks):
             self.controllers = [GoogleCongestionControl(**self.gcc_kwargs) for _ in feedbacks]
             self._bitrate_ranges = self._attribute("bitrate_range_bps")  # fixed per env: read once
-        starts = np.ones(len(feedbacks), dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(-1)
+        starts = (
+            np.ones(len(feedbacks), dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(-1)
+        )
         actions = []
         for index, (feedback, controller) in enumerate(zip(feedbacks, self.controllers)):
             if starts[index % starts.size]:
                 controller.reset()
-            target = controller.update(feedback["send_time"], feedback["recv_time"], feedback["size"], feedback["loss_rate"], feedback["now"])
+            target = controller.update(
+                feedback["send_time"], feedback["recv_time"], feedback["size"], feedback["loss_rate"], feedback["now"]
+            )
             actions.append(action_from_bitrate(target, self._bitrate_ranges[index]))
         batch = np.stack(actions).astype(np.float32)
         return (batch if hasattr(self.env, "get_attr") else batch[0]), None

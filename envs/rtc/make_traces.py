@@ -60,7 +60,9 @@ def write_traces(folder: pathlib.Path, seed: int = 0) -> Tuple[pathlib.Path, ...
         (f"random_{seed}", random_trace(seed), random_trace(seed, whole_seconds=True)),
     ):
         save_alphartc_trace(trace, folder / f"{name}.json")
-        save_mahimahi_trace(mahimahi_from_capacity(mahimahi.durations * 1000.0, mahimahi.capacity_bps), folder / f"{name}.mahi")
+        save_mahimahi_trace(
+            mahimahi_from_capacity(mahimahi.durations * 1000.0, mahimahi.capacity_bps), folder / f"{name}.mahi"
+        )
         written += [folder / f"{name}.json", folder / f"{name}.mahi"]
     return tuple(written)
 

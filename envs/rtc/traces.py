@@ -46,7 +46,10 @@ class LinkTrace:
     name: str = "trace"
 
     def __post_init__(self):
-        arrays = {key: np.asarray(getattr(self, key), dtype=np.float64).reshape(-1) for key in ("durations", "capacity_bps", "rtt", "loss")}
+        arrays = {
+            key: np.asarray(getattr(self, key), dtype=np.float64).reshape(-1)
+            for key in ("durations", "capacity_bps", "rtt", "loss")
+        }
         if len({array.shape for array in arrays.values()}) != 1 or arrays["durations"].size == 0:
             shapes = {key: array.shape for key, array in arrays.items()}
             raise ValueError(f"trace {self.name}: expected one or more segments with equal-length fields, got shapes {shapes}")
@@ -58,7 +61,9 @@ class LinkTrace:
         ):
             bad = np.flatnonzero(~(np.isfinite(arrays[key]) & ok(arrays[key])))
             if bad.size:
-                raise ValueError(f"trace {self.name}: segment {bad[0]} {key} must be finite and {expected}, got {arrays[key][bad[0]]!r}")
+                raise ValueError(
+                    f"trace {self.name}: segment {bad[0]} {key} must be finite and {expected}, got {arrays[key][bad[0]]!r}"
+                )
             object.__setattr__(self, key, arrays[key])
         object.__setattr__(self, "_ends", np.cumsum(arrays["durations"]))
 
@@ -115,7 +120,9 @@ def load_alphartc_trace(path: PathLike, rtt_ms: float = 100.0) -> LinkTrace:
     try:
         document = json.loads(text)
     except json.JSONDecodeError as error:
-        raise ValueError(f"trace {os.fspath(path)}: not valid JSON (line {error.lineno}, column {error.colno}: {error.msg})") from error
+        raise ValueError(
+            f"trace {os.fspath(path)}: not valid JSON (line {error.lineno}, column {error.colno}: {error.msg})"
+        ) from error
     pattern = document.get("uplink", {}).get("trace_pattern") if isinstance(document, dict) else None
     if not isinstance(pattern, list) or not pattern:
         _fail(path, 'expected {"uplink": {"trace_pattern": [segments...]}} with at least one segment')

@@ -108,7 +108,9 @@ def _segment_bounds(segment_start: torch.Tensor, episode_length: torch.Tensor):
     return begin, end
 
 
-def _kl_diagonal(mean: torch.Tensor, logvar: torch.Tensor, prior_mean: torch.Tensor, prior_logvar: torch.Tensor) -> torch.Tensor:
+def _kl_diagonal(
+    mean: torch.Tensor, logvar: torch.Tensor, prior_mean: torch.Tensor, prior_logvar: torch.Tensor
+) -> torch.Tensor:
     """KL(N(mean, e^logvar) || N(prior_mean, e^prior_logvar)), summed over the last dimension."""
     return 0.5 * (prior_logvar - logvar + (logvar.exp() + (mean - prior_mean) ** 2) / prior_logvar.exp() - 1.0).sum(dim=-1)
 

@@ -113,7 +113,12 @@ class BeliefVAE(nn.Module):
         decode_context: bool = True,
     ):
         super().__init__()
-        for name, value in (("obs_dim", obs_dim), ("action_dim", action_dim), ("latent_dim", latent_dim), ("hidden_size", hidden_size)):
+        for name, value in (
+            ("obs_dim", obs_dim),
+            ("action_dim", action_dim),
+            ("latent_dim", latent_dim),
+            ("hidden_size", hidden_size),
+        ):
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}: expected an integer >= 1, got {value!r}")
         if not (decode_state or decode_reward):
@@ -218,7 +223,9 @@ class BeliefVAE(nn.Module):
     def context_log_likelihood(self, context: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
         """``log p(x_t | c)``; ``context (*batch, context_dim)``, ``latent (*batch, *extra, latent_dim)``."""
         if self.context_decoder is None:
-            raise ValueError("context_log_likelihood: this model has no context decoder (context_dim=0 or decode_context=False)")
+            raise ValueError(
+                "context_log_likelihood: this model has no context decoder (context_dim=0 or decode_context=False)"
+            )
         extra = latent.ndim - context.ndim
         target = context.reshape(context.shape[:-1] + (1,) * extra + context.shape[-1:])
         return gaussian_log_likelihood(target, self.context_decoder(None, latent))

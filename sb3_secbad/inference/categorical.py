@@ -49,7 +49,9 @@ class CategoricalSegmentModel:
         :return: ``(n_envs, C + 1)`` log predictive of obs_t under each candidate
         """
         log_belief = self.log_prior + self._candidates()
-        log_predictive = torch.logsumexp(log_belief + log_likelihood.unsqueeze(1), dim=-1) - torch.logsumexp(log_belief, dim=-1)
+        log_predictive = torch.logsumexp(log_belief + log_likelihood.unsqueeze(1), dim=-1) - torch.logsumexp(
+            log_belief, dim=-1
+        )
         # a candidate whose own data rule out every hypothesis has predictive 0 (not -inf - -inf = NaN)
         return torch.nan_to_num(log_predictive, nan=-torch.inf)
 
@@ -133,7 +135,7 @@ def categorical_segment_posterior(
 
 
 def episode_belief(log_likelihood: np.ndarray, log_prior: Optional[np.ndarray] = None) -> np.ndarray:
-    """"Vanilla" belief that ignores segments: one context for the whole episode.
+    """ "Vanilla" belief that ignores segments: one context for the whole episode.
 
     :param log_likelihood: ``(T, K)``, ``[t - 1, k] = log p(obs_t | c = k)``
     :param log_prior: ``(K,)`` log prior (default uniform)
@@ -142,4 +144,3 @@ def episode_belief(log_likelihood: np.ndarray, log_prior: Optional[np.ndarray] =
     values = _check_log_likelihood(log_likelihood)
     log_belief = _check_log_prior(log_prior, values.shape[1]) + np.cumsum(values, axis=0)
     return torch.softmax(torch.as_tensor(log_belief), dim=1).numpy()
-

@@ -225,9 +225,7 @@ def hazard_from_spec(spec: Mapping) -> Hazard:
     :return: its hazard
     """
     if not isinstance(spec, Mapping) or spec.get("name") not in SEGMENT_DISTRIBUTIONS:
-        raise ValueError(
-            f"spec: expected a mapping with 'name' in {sorted(SEGMENT_DISTRIBUTIONS)}, got {spec!r}"
-        )
+        raise ValueError(f"spec: expected a mapping with 'name' in {sorted(SEGMENT_DISTRIBUTIONS)}, got {spec!r}")
     name = spec["name"]
     expected = set(SEGMENT_DISTRIBUTIONS[name])
     given = set(spec) - {"name"}

@@ -133,7 +133,11 @@ def detection_summary(
         for suffix, result in (("", raw), ("_effective", effective)):
             for key in DETECTION_KEYS:
                 per_episode.setdefault(key + suffix, []).append(result[key])
-        for key, value in (("n_changes", raw["n_changes"]), ("n_changes_effective", effective["n_changes"]), ("n_detections", raw["n_detections"])):
+        for key, value in (
+            ("n_changes", raw["n_changes"]),
+            ("n_changes_effective", effective["n_changes"]),
+            ("n_detections", raw["n_detections"]),
+        ):
             per_episode.setdefault(key, []).append(value)
     summary: Dict[str, Optional[float]] = {}
     for key, values in per_episode.items():

@@ -37,8 +37,8 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_secbad.inference import detection_summary, sample_segmentation
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
-from sb3_secbad.validation import check_finite_array
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
+from sb3_secbad.validation import check_finite_array
 
 #: segmentations drawn per finished episode; the VAE update picks one at random
 _SEGMENTATION_DRAWS = 4
@@ -119,7 +119,9 @@ class BeliefVecEnv(VecEnvWrapper):
         self.with_hint = CONTEXT_HINT_KEY in policy.observation_space.spaces
         if self.with_hint and context_scale is None:
             raise ValueError("context_scale: the policy's observations have 'context_hint'; pass the context's (mean, std)")
-        self.context_scale = None if context_scale is None else tuple(np.asarray(x, dtype=np.float32).reshape(-1) for x in context_scale)
+        self.context_scale = (
+            None if context_scale is None else tuple(np.asarray(x, dtype=np.float32).reshape(-1) for x in context_scale)
+        )
         self.guided = np.zeros(venv.num_envs, dtype=bool)
         self.guided_share = MeanSinceRead()
         self._guidance_rng = np.random.default_rng(seed)
@@ -135,8 +137,12 @@ class BeliefVecEnv(VecEnvWrapper):
         return torch.as_tensor(np.stack([np.asarray(info["context"], dtype=np.float32).reshape(-1) for info in infos]))
 
     def _augment(
-        self, obs: Dict[str, np.ndarray], mean: torch.Tensor, logvar: torch.Tensor,
-        contexts: Optional[torch.Tensor] = None, guided: Optional[np.ndarray] = None,
+        self,
+        obs: Dict[str, np.ndarray],
+        mean: torch.Tensor,
+        logvar: torch.Tensor,
+        contexts: Optional[torch.Tensor] = None,
+        guided: Optional[np.ndarray] = None,
     ) -> Dict[str, np.ndarray]:
         """The policy's observation: the (normalised) state, r_{t-1}, the normalised belief (and the
         context hint: the normalised contexts where ``guided``, zeros elsewhere)."""
@@ -145,7 +151,9 @@ class BeliefVecEnv(VecEnvWrapper):
         augmented = {**obs, BELIEF_KEY: self.policy.belief_features(mean, logvar).cpu().numpy()}
         if self.with_hint:
             if contexts is None:
-                raise ValueError("context_hint: guiding episodes needs info['context'] from the env (the SeCBAD info contract)")
+                raise ValueError(
+                    "context_hint: guiding episodes needs info['context'] from the env (the SeCBAD info contract)"
+                )
             guided = self.guided if guided is None else guided
             center, scale = self.context_scale
             hint = np.concatenate([(contexts.numpy() - center) / scale, np.ones((len(guided), 1), np.float32)], axis=1)
@@ -160,9 +168,14 @@ class BeliefVecEnv(VecEnvWrapper):
         """Per-env arrays of the episodes in progress (grown by doubling)."""
         n, vae = self.num_envs, self.policy.vae
         shapes = {
-            "obs": ((vae.obs_dim,), np.float32), "actions": ((vae.action_dim,), np.float32), "rewards": ((), np.float32),
-            "contexts": ((context_dim,), np.float32), "segment_start": ((), bool), "true_length": ((), np.int64),
-            "map_length": ((), np.int64), "latent": ((latent_dim,), np.float32),
+            "obs": ((vae.obs_dim,), np.float32),
+            "actions": ((vae.action_dim,), np.float32),
+            "rewards": ((), np.float32),
+            "contexts": ((context_dim,), np.float32),
+            "segment_start": ((), bool),
+            "true_length": ((), np.int64),
+            "map_length": ((), np.int64),
+            "latent": ((latent_dim,), np.float32),
         }
         if self._track_posterior:
             shapes["posterior"] = ((self._posterior_width,), np.float32)
@@ -188,7 +201,9 @@ class BeliefVecEnv(VecEnvWrapper):
         record["segment_start"][envs, rows] = [bool(infos[e].get("segment_start", rows[i] == 0)) for i, e in enumerate(envs)]
         record["true_length"][envs, rows] = [int(infos[e].get("segment_length", 0)) for e in envs]
         record["map_length"][envs, rows] = self.estimator.map_length().cpu().numpy()[envs]
-        record["latent"][envs, rows] = [np.asarray(infos[e].get("latent_context", 0.0), dtype=np.float32).reshape(-1) for e in envs]
+        record["latent"][envs, rows] = [
+            np.asarray(infos[e].get("latent_context", 0.0), dtype=np.float32).reshape(-1) for e in envs
+        ]
         if self._track_posterior:
             record["posterior"][envs, rows] = self.estimator.filter.dense_posterior(self._posterior_width).cpu().numpy()[envs]
         self._rows[envs] += 1
@@ -206,16 +221,23 @@ class BeliefVecEnv(VecEnvWrapper):
         if not self.guided[env]:  # the guided agent's behaviour gives the context away: not VAE data
             self.episode_buffer.add(
                 EpisodeRecord(
-                    obs=record["obs"][env, :steps].copy(), actions=actions, rewards=rewards,
-                    contexts=record["contexts"][env, :steps].copy(), segment_start=record["segment_start"][env, :steps].copy(),
+                    obs=record["obs"][env, :steps].copy(),
+                    actions=actions,
+                    rewards=rewards,
+                    contexts=record["contexts"][env, :steps].copy(),
+                    segment_start=record["segment_start"][env, :steps].copy(),
                     segmentation=segmentation,
                 )
             )
         true_length = record["true_length"][env, :steps]
         if (true_length > 0).all():
             self.finished_metrics.append(
-                {"segment_start": record["segment_start"][env, :steps].copy(), "map_length": record["map_length"][env, :steps].copy(),
-                 "true_length": true_length.copy(), "latent_context": record["latent"][env, :steps].copy()}
+                {
+                    "segment_start": record["segment_start"][env, :steps].copy(),
+                    "map_length": record["map_length"][env, :steps].copy(),
+                    "true_length": true_length.copy(),
+                    "latent_context": record["latent"][env, :steps].copy(),
+                }
             )
         self._rows[env] = 0
 
@@ -246,7 +268,9 @@ class BeliefVecEnv(VecEnvWrapper):
         return self.paid_bonus.pop()
 
     @torch.no_grad()
-    def exploration_bonus(self, previous_obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, arrived: torch.Tensor) -> np.ndarray:
+    def exploration_bonus(
+        self, previous_obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, arrived: torch.Tensor
+    ) -> np.ndarray:
         """``exploration_weight * (r - r_hat)^2`` per env: ``r_hat`` the reward decoder's mean for the
         transition ``(s_{t-1}, a_{t-1}, s_t)`` under the belief mean the policy acted on at ``t - 1``.
 
@@ -298,12 +322,19 @@ class BeliefVecEnv(VecEnvWrapper):
         contexts = self._context(infos)
         segment_start = torch.as_tensor([bool(info.get("segment_start", False)) for info in infos])
         if self.exploration_weight > 0:
-            bonus = self.exploration_bonus(self._previous_obs, self._actions, torch.as_tensor(previous_reward, device=self.policy.device), arrived)
+            bonus = self.exploration_bonus(
+                self._previous_obs, self._actions, torch.as_tensor(previous_reward, device=self.policy.device), arrived
+            )
             rewards = np.asarray(rewards, dtype=np.float32) + bonus.astype(np.float32)
         with torch.no_grad():
             self.estimator.step(
-                self._previous_obs, self._actions, torch.as_tensor(previous_reward, device=self.policy.device), arrived,
-                context=contexts, segment_start=segment_start, generator=self.generator,
+                self._previous_obs,
+                self._actions,
+                torch.as_tensor(previous_reward, device=self.policy.device),
+                arrived,
+                context=contexts,
+                segment_start=segment_start,
+                generator=self.generator,
             )
             mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
             self.policy.belief_normalizer.update(torch.cat([mean, logvar], dim=-1))
@@ -322,8 +353,11 @@ class BeliefVecEnv(VecEnvWrapper):
                 if terminal is not None:
                     single = {key: np.asarray(value)[None] for key, value in terminal.items()}
                     augmented = self._augment(
-                        single, mean[env : env + 1], logvar[env : env + 1],
-                        None if contexts is None else contexts[env : env + 1], self.guided[env : env + 1],
+                        single,
+                        mean[env : env + 1],
+                        logvar[env : env + 1],
+                        None if contexts is None else contexts[env : env + 1],
+                        self.guided[env : env + 1],
                     )
                     infos[env]["terminal_observation"] = {key: value[0] for key, value in augmented.items()}
                 self._finish_episode(env)

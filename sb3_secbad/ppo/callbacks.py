@@ -101,7 +101,9 @@ class TrajectoryDetectionCallback(BaseCallback):
         env.seed(self.seed)
         obs = env.reset()
         infos = list(env.reset_infos)
-        traces = [{key: [] for key in ("segment_start", "true_length", "latent_context", "map_length", "reward")} for _ in infos]
+        traces = [
+            {key: [] for key in ("segment_start", "true_length", "latent_context", "map_length", "reward")} for _ in infos
+        ]
         running = np.ones(self.n_episodes, dtype=bool)
         state, starts = None, np.ones(self.n_episodes, dtype=bool)
         while running.any():

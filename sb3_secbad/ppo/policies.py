@@ -29,8 +29,7 @@ BELIEF_KEY = "belief"
 CONTEXT_HINT_KEY = "context_hint"
 
 WRAPPER_HINT = (
-    "wrap the environment with envs.PreviousRewardObservation "
-    "(zoo YAML: `env_wrapper: envs.PreviousRewardObservation`)"
+    "wrap the environment with envs.PreviousRewardObservation (zoo YAML: `env_wrapper: envs.PreviousRewardObservation`)"
 )
 
 
@@ -39,7 +38,9 @@ def check_observation_space(observation_space: spaces.Space) -> Tuple[int, ...]:
 
     :raises ValueError: naming the wrapper to add, for any other space
     """
-    if not isinstance(observation_space, spaces.Dict) or {OBSERVATION_KEY, PREVIOUS_REWARD_KEY} - set(observation_space.spaces):
+    if not isinstance(observation_space, spaces.Dict) or {OBSERVATION_KEY, PREVIOUS_REWARD_KEY} - set(
+        observation_space.spaces
+    ):
         raise ValueError(
             f"observation_space: expected a Dict with keys '{OBSERVATION_KEY}' (a flat Box) and "
             f"'{PREVIOUS_REWARD_KEY}', got {observation_space!r}; {WRAPPER_HINT}"
@@ -174,7 +175,9 @@ class SeCBADPolicy(ActorCriticPolicy):
     ):
         check_observation_space(observation_space)
         if BELIEF_KEY not in observation_space.spaces:
-            raise ValueError(f"observation_space: expected the '{BELIEF_KEY}' key the algorithm adds, got {observation_space!r}")
+            raise ValueError(
+                f"observation_space: expected the '{BELIEF_KEY}' key the algorithm adds, got {observation_space!r}"
+            )
         if predict_belief not in ("map", "mixture", "sample"):
             raise ValueError(f"predict_belief: expected 'map', 'mixture' or 'sample', got {predict_belief!r}")
         if predict_source not in ("trajectory", "episode"):
@@ -182,8 +185,13 @@ class SeCBADPolicy(ActorCriticPolicy):
         if net_arch is None:
             net_arch = dict(pi=[128, 128], vf=[128, 128])
         super().__init__(
-            observation_space, action_space, lr_schedule, net_arch=net_arch, activation_fn=activation_fn,
-            features_extractor_class=features_extractor_class, **kwargs,
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            features_extractor_class=features_extractor_class,
+            **kwargs,
         )
         self.vae_kwargs = dict(vae_kwargs or {})
         self.context_dim = context_dim
@@ -192,7 +200,10 @@ class SeCBADPolicy(ActorCriticPolicy):
         self.predict_source = predict_source
         # built after the actor-critic, so PPO's optimizer does not hold the VAE's parameters
         self.vae = BeliefVAE(
-            observation_space[OBSERVATION_KEY].shape[0], action_feature_dim(action_space), context_dim=context_dim, **self.vae_kwargs
+            observation_space[OBSERVATION_KEY].shape[0],
+            action_feature_dim(action_space),
+            context_dim=context_dim,
+            **self.vae_kwargs,
         )
         self.belief_normalizer = RunningNormalizer(2 * self.vae.latent_dim)
         self.normalize_states = normalize_states
@@ -202,8 +213,11 @@ class SeCBADPolicy(ActorCriticPolicy):
     def _get_constructor_parameters(self) -> Dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
-            vae_kwargs=self.vae_kwargs, context_dim=self.context_dim,
-            estimator_kwargs=self.estimator_kwargs, predict_belief=self.predict_belief, predict_source=self.predict_source,
+            vae_kwargs=self.vae_kwargs,
+            context_dim=self.context_dim,
+            estimator_kwargs=self.estimator_kwargs,
+            predict_belief=self.predict_belief,
+            predict_source=self.predict_source,
             normalize_states=self.normalize_states,
         )
         return data
@@ -244,7 +258,9 @@ class SeCBADPolicy(ActorCriticPolicy):
         """
         self.set_training_mode(False)
         if not isinstance(observation, dict) or {OBSERVATION_KEY, PREVIOUS_REWARD_KEY} - set(observation):
-            raise ValueError(f"observation: expected a dict with keys '{OBSERVATION_KEY}' and '{PREVIOUS_REWARD_KEY}'; {WRAPPER_HINT}")
+            raise ValueError(
+                f"observation: expected a dict with keys '{OBSERVATION_KEY}' and '{PREVIOUS_REWARD_KEY}'; {WRAPPER_HINT}"
+            )
         check_finite_array(f"observation['{OBSERVATION_KEY}']", observation[OBSERVATION_KEY])
         check_finite_array(f"observation['{PREVIOUS_REWARD_KEY}']", observation[PREVIOUS_REWARD_KEY])
         states = np.asarray(observation[OBSERVATION_KEY], dtype=np.float32)
@@ -267,7 +283,12 @@ class SeCBADPolicy(ActorCriticPolicy):
         reward_tensor = torch.as_tensor(rewards, device=self.device)
         with torch.no_grad():
             state.estimator.step(
-                state.previous_obs, state.previous_action, reward_tensor, obs_tensor, starts.to(self.device), generator=state.generator
+                state.previous_obs,
+                state.previous_action,
+                reward_tensor,
+                obs_tensor,
+                starts.to(self.device),
+                generator=state.generator,
             )
             mean, logvar = state.estimator.belief(self.predict_belief, generator=state.generator)
             policy_obs = {
@@ -276,7 +297,9 @@ class SeCBADPolicy(ActorCriticPolicy):
                 BELIEF_KEY: self.belief_features(mean, logvar),
             }
             if CONTEXT_HINT_KEY in self.observation_space.spaces:  # the true context is a training aid only
-                policy_obs[CONTEXT_HINT_KEY] = torch.zeros(n_envs, self.observation_space[CONTEXT_HINT_KEY].shape[0], device=self.device)
+                policy_obs[CONTEXT_HINT_KEY] = torch.zeros(
+                    n_envs, self.observation_space[CONTEXT_HINT_KEY].shape[0], device=self.device
+                )
             actions = self._predict(policy_obs, deterministic=deterministic).cpu().numpy()
         if isinstance(self.action_space, spaces.Box):
             actions = actions.reshape((-1, *self.action_space.shape))

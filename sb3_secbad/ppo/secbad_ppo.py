@@ -141,7 +141,10 @@ class SeCBADPPO(PPO):
     ):
         if self.forced_segment_source is None and segment_source not in TRAINING_SOURCES:
             raise ValueError(f"segment_source: expected one of {list(TRAINING_SOURCES)}, got {segment_source!r}")
-        for name, value, allowed in (("rollout_belief", rollout_belief, BELIEF_MODES), ("predict_belief", predict_belief, BELIEF_MODES)):
+        for name, value, allowed in (
+            ("rollout_belief", rollout_belief, BELIEF_MODES),
+            ("predict_belief", predict_belief, BELIEF_MODES),
+        ):
             if value not in allowed:
                 raise ValueError(f"{name}: expected one of {list(allowed)}, got {value!r}")
         self.segment_source = self.forced_segment_source or segment_source
@@ -160,13 +163,27 @@ class SeCBADPPO(PPO):
         self.exploration_bonus = check_non_negative("exploration_bonus", exploration_bonus)
         self.exploration_fraction = check_probability("exploration_fraction", exploration_fraction)
         if self.exploration_bonus > 0 and not decode_reward:
-            raise ValueError("exploration_bonus: the reward-error bonus needs the reward decoder; set decode_reward=True or exploration_bonus=0")
+            raise ValueError(
+                "exploration_bonus: the reward-error bonus needs the reward decoder; "
+                "set decode_reward=True or exploration_bonus=0"
+            )
         self.context_guidance = check_probability("context_guidance", context_guidance, low_open=False)
         self.context_guidance_fraction = check_probability("context_guidance_fraction", context_guidance_fraction)
         super().__init__(
-            policy, env, learning_rate=learning_rate, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
-            gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, ent_coef=ent_coef, vf_coef=vf_coef,
-            max_grad_norm=max_grad_norm, _init_setup_model=False, **kwargs,
+            policy,
+            env,
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            n_epochs=n_epochs,
+            gamma=gamma,
+            gae_lambda=gae_lambda,
+            clip_range=clip_range,
+            ent_coef=ent_coef,
+            vf_coef=vf_coef,
+            max_grad_norm=max_grad_norm,
+            _init_setup_model=False,
+            **kwargs,
         )
         if _init_setup_model:
             self._setup_model()
@@ -216,19 +233,30 @@ class SeCBADPPO(PPO):
         if self.context_guidance > 0:
             context_dim = self._context_dim()
             if context_dim < 1:
-                raise ValueError("context_guidance: guiding episodes needs info['context'] from the env (the SeCBAD info contract)")
+                raise ValueError(
+                    "context_guidance: guiding episodes needs info['context'] from the env (the SeCBAD info contract)"
+                )
             hint_space = spaces.Box(-np.inf, np.inf, (context_dim + 1,), np.float32)
             self.policy_observation_space = spaces.Dict({**self.policy_observation_space.spaces, CONTEXT_HINT_KEY: hint_space})
         estimator_kwargs = dict(
-            hazard=self._resolve_hazard(), max_segment_length=self.max_segment_length, top_k=self.top_k, n_samples=self.n_samples
+            hazard=self._resolve_hazard(),
+            max_segment_length=self.max_segment_length,
+            top_k=self.top_k,
+            n_samples=self.n_samples,
         )
         vae_kwargs = dict(
-            latent_dim=self.latent_dim, decode_state=self.decode_state, decode_reward=self.decode_reward,
-            decode_context=self.decode_context, **self.vae_kwargs,
+            latent_dim=self.latent_dim,
+            decode_state=self.decode_state,
+            decode_reward=self.decode_reward,
+            decode_context=self.decode_context,
+            **self.vae_kwargs,
         )
         self.policy_kwargs = {
-            **self.policy_kwargs, "vae_kwargs": vae_kwargs, "context_dim": self._context_dim(),
-            "estimator_kwargs": estimator_kwargs, "predict_belief": self.predict_belief,
+            **self.policy_kwargs,
+            "vae_kwargs": vae_kwargs,
+            "context_dim": self._context_dim(),
+            "estimator_kwargs": estimator_kwargs,
+            "predict_belief": self.predict_belief,
             "predict_source": "episode" if self.segment_source == "episode" else "trajectory",
             "normalize_states": self.normalize_states,
         }
@@ -261,14 +289,29 @@ class SeCBADPPO(PPO):
             return None
         described = self._env_attribute("context_prior")
         if described is None:
-            raise ValueError("context_guidance: the env has no `context_prior` (mean and std of the context) to normalise the hint")
+            raise ValueError(
+                "context_guidance: the env has no `context_prior` (mean and std of the context) to normalise the hint"
+            )
         return described["mean"], np.maximum(np.asarray(described["std"], dtype=np.float64), 1e-6)
 
-    def _setup_learn(self, total_timesteps: int, callback=None, reset_num_timesteps: bool = True, tb_log_name: str = "run", progress_bar: bool = False):
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback=None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ):
         if not isinstance(self.env, BeliefVecEnv):
             self.env = BeliefVecEnv(
-                self.env, self.policy, self.segment_source, self.rollout_belief, self.vae_buffer,
-                context_prior=self._rollout_context_prior(), seed=self.seed, context_scale=self._context_scale(),
+                self.env,
+                self.policy,
+                self.segment_source,
+                self.rollout_belief,
+                self.vae_buffer,
+                context_prior=self._rollout_context_prior(),
+                seed=self.seed,
+                context_scale=self._context_scale(),
                 change_spec=self._env_attribute("change_spec"),
             )
             self.env.guidance_probability = self.guidance_probability()  # before the first reset draws
@@ -336,8 +379,14 @@ class SeCBADPPO(PPO):
             batch, segment_start, stored = self.vae_buffer.sample(self.vae_batch_size, self._vae_rng, self.device)
             segmentation = self._elbo_segmentation(batch, segment_start, stored)
             terms = segment_elbo(
-                self.policy.vae, batch, segmentation, n_elbo=self.n_elbo, n_decode=self.n_decode,
-                kl_weight=self.kl_weight, decode_future=self.decode_future, generator=self._vae_generator,
+                self.policy.vae,
+                batch,
+                segmentation,
+                n_elbo=self.n_elbo,
+                n_decode=self.n_decode,
+                kl_weight=self.kl_weight,
+                decode_future=self.decode_future,
+                generator=self._vae_generator,
             )
             self.vae_optimizer.zero_grad(set_to_none=True)
             terms["loss"].backward()
