@@ -37,7 +37,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_secbad.inference import detection_summary, sample_segmentation
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
-from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
+from sb3_secbad.ppo.policies import CONTEXT_HINT_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
 from sb3_secbad.validation import check_finite_array
 
 #: segmentations drawn per finished episode; the VAE update picks one at random
@@ -144,11 +144,9 @@ class BeliefVecEnv(VecEnvWrapper):
         contexts: Optional[torch.Tensor] = None,
         guided: Optional[np.ndarray] = None,
     ) -> Dict[str, np.ndarray]:
-        """The policy's observation: the (normalised) state, r_{t-1}, the normalised belief (and the
-        context hint: the normalised contexts where ``guided``, zeros elsewhere)."""
-        if mean.shape[0] == self.num_envs:
-            self._acted_mean = mean
-        augmented = {**obs, BELIEF_KEY: self.policy.belief_features(mean, logvar).cpu().numpy()}
+        """The policy's observation (:meth:`SeCBADPolicy.policy_observation`) as numpy, with the
+        context hint: the normalised contexts where ``guided``, zeros elsewhere."""
+        hint = None
         if self.with_hint:
             if contexts is None:
                 raise ValueError(
@@ -157,11 +155,12 @@ class BeliefVecEnv(VecEnvWrapper):
             guided = self.guided if guided is None else guided
             center, scale = self.context_scale
             hint = np.concatenate([(contexts.numpy() - center) / scale, np.ones((len(guided), 1), np.float32)], axis=1)
-            augmented[CONTEXT_HINT_KEY] = (hint * guided[:, None]).astype(np.float32)
-        if self.policy.state_normalizer is not None:
-            states = torch.as_tensor(np.asarray(obs[OBSERVATION_KEY]), dtype=torch.float32, device=self.policy.device)
-            augmented[OBSERVATION_KEY] = self.policy.state_features(states).cpu().numpy()
-        return augmented
+            hint = torch.as_tensor((hint * guided[:, None]).astype(np.float32), device=self.policy.device)
+        # the env's own dtypes are kept (the rollout buffer stores what the env gives)
+        states = torch.as_tensor(np.asarray(obs[OBSERVATION_KEY]), device=self.policy.device)
+        previous_reward = torch.as_tensor(np.asarray(obs[PREVIOUS_REWARD_KEY]), device=self.policy.device)
+        observation = self.policy.policy_observation(states, previous_reward, mean, logvar, hint)
+        return {key: value.cpu().numpy() for key, value in observation.items()}
 
     # ------------------------------------------------------------------ episode recording
     def _allocate(self, capacity: int, context_dim: int, latent_dim: int) -> None:
@@ -298,7 +297,9 @@ class BeliefVecEnv(VecEnvWrapper):
         self._write_rows(everyone, states, infos, contexts)
         self._previous_obs = states
         self._draw_guidance(everyone)
-        return self._augment(obs, *self.estimator.belief(self.belief_mode, self.generator), contexts)
+        mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
+        self._acted_mean = mean  # the bonus of the next transition scores it under this belief
+        return self._augment(obs, mean, logvar, contexts)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = self.policy.action_features(actions)
@@ -370,4 +371,5 @@ class BeliefVecEnv(VecEnvWrapper):
             if contexts is not None and reset_contexts is not None:
                 contexts = torch.where(torch.as_tensor(done_mask).unsqueeze(1), reset_contexts, contexts)
         self._previous_obs = states
+        self._acted_mean = mean  # the bonus of the next transition scores it under this belief
         return self._augment(obs, mean, logvar, contexts), rewards, dones, infos

@@ -235,11 +235,40 @@ class SeCBADPolicy(ActorCriticPolicy):
 
     def state_features(self, states: torch.Tensor) -> torch.Tensor:
         """The state as the actor-critic sees it (normalised when ``normalize_states``)."""
-        return states if self.state_normalizer is None else self.state_normalizer(states)
+        return states if self.state_normalizer is None else self.state_normalizer(states.float())
 
     def belief_features(self, mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
         """Normalised (mean, log-variance), the policy's belief input."""
         return self.belief_normalizer(torch.cat([mean, logvar], dim=-1))
+
+    def policy_observation(
+        self,
+        states: torch.Tensor,
+        previous_reward: torch.Tensor,
+        mean: torch.Tensor,
+        logvar: torch.Tensor,
+        context_hint: Optional[torch.Tensor] = None,
+    ) -> Dict[str, torch.Tensor]:
+        """The actor-critic's observation, built in this one place for the rollouts and ``predict``.
+
+        :param states: ``(n, obs_dim)`` raw s_t (normalised here when ``normalize_states``)
+        :param previous_reward: ``(n,)`` or ``(n, 1)`` r_{t-1}
+        :param mean: ``(n, latent_dim)`` belief mean
+        :param logvar: ``(n, latent_dim)`` belief log-variance
+        :param context_hint: ``(n, context_dim + 1)`` the training-only hint of guided episodes; zeros
+            when ``None`` (``predict`` always); ignored without that key in the observation space
+        :return: the dict of the policy's observation space
+        """
+        observation = {
+            OBSERVATION_KEY: self.state_features(states),
+            PREVIOUS_REWARD_KEY: previous_reward.reshape(-1, 1),
+            BELIEF_KEY: self.belief_features(mean, logvar),
+        }
+        if CONTEXT_HINT_KEY in self.observation_space.spaces:  # the true context is a training aid only
+            if context_hint is None:
+                context_hint = torch.zeros(len(states), self.observation_space[CONTEXT_HINT_KEY].shape[0], device=self.device)
+            observation[CONTEXT_HINT_KEY] = context_hint
+        return observation
 
     def predict(
         self,
@@ -291,15 +320,7 @@ class SeCBADPolicy(ActorCriticPolicy):
                 generator=state.generator,
             )
             mean, logvar = state.estimator.belief(self.predict_belief, generator=state.generator)
-            policy_obs = {
-                OBSERVATION_KEY: self.state_features(obs_tensor),
-                PREVIOUS_REWARD_KEY: reward_tensor.unsqueeze(1),
-                BELIEF_KEY: self.belief_features(mean, logvar),
-            }
-            if CONTEXT_HINT_KEY in self.observation_space.spaces:  # the true context is a training aid only
-                policy_obs[CONTEXT_HINT_KEY] = torch.zeros(
-                    n_envs, self.observation_space[CONTEXT_HINT_KEY].shape[0], device=self.device
-                )
+            policy_obs = self.policy_observation(obs_tensor, reward_tensor, mean, logvar)
             actions = self._predict(policy_obs, deterministic=deterministic).cpu().numpy()
         if isinstance(self.action_space, spaces.Box):
             actions = actions.reshape((-1, *self.action_space.shape))
