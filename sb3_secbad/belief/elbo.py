@@ -21,7 +21,7 @@ from typing import Dict, Optional
 
 import torch
 
-from sb3_secbad.belief.vae import BeliefVAE, gaussian_log_likelihood
+from sb3_secbad.belief.vae import BeliefVAE
 
 
 @dataclass
@@ -176,18 +176,15 @@ def segment_elbo(
     has_transition = target_valid & (target > 0)
     previous = (target - 1).clamp(min=0)
     terms = {}
+    prev_obs, action, obs = batch.obs[index, previous], batch.actions[index, previous], batch.obs[index, target]
     if vae.reward_decoder is not None:
-        inputs = torch.cat([batch.obs[index, previous], batch.actions[index, previous], batch.obs[index, target]], dim=-1)
-        predicted = vae.reward_decoder(inputs, latent)
-        log_likelihood = gaussian_log_likelihood(batch.rewards[index, previous].unsqueeze(-1), predicted)
+        log_likelihood = vae.reward_log_likelihood(prev_obs, action, batch.rewards[index, previous], obs, latent)
         terms["reward"] = (log_likelihood * has_transition).sum(dim=-1)
     if vae.state_decoder is not None:
-        inputs = torch.cat([batch.obs[index, previous], batch.actions[index, previous]], dim=-1)
-        predicted = vae.state_decoder(inputs, latent)
-        log_likelihood = gaussian_log_likelihood(batch.obs[index, target], predicted)
+        log_likelihood = vae.state_log_likelihood(prev_obs, action, obs, latent)
         terms["state"] = (log_likelihood * has_transition).sum(dim=-1)
     if vae.context_decoder is not None and batch.contexts is not None:
-        log_likelihood = gaussian_log_likelihood(batch.contexts[index, target], vae.context_decoder(None, latent))
+        log_likelihood = vae.context_log_likelihood(batch.contexts[index, target], latent)
         terms["context"] = (log_likelihood * target_valid).sum(dim=-1)
 
     restart = torch.gather(segment_start, 1, prefix)

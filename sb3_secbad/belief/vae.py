@@ -194,10 +194,51 @@ class BeliefVAE(nn.Module):
         logvar = torch.where(encoded, soft_clamp(self.logvar_head(hidden), *LOGVAR_BOUNDS), 0.0)
         return mean, logvar
 
+    @staticmethod
+    def _broadcast(target: torch.Tensor, extra: int) -> torch.Tensor:
+        """``target (*batch, k)`` as ``(*batch, 1 x extra, k)``, against latents with ``extra`` more axes."""
+        return target.reshape(target.shape[:-1] + (1,) * extra + target.shape[-1:])
+
+    def _require(self, decoder: Optional[nn.Module], name: str) -> nn.Module:
+        if decoder is None:
+            raise ValueError(f"{name}: this model has no {name.split('_')[0]} decoder")
+        return decoder
+
+    def reward_mean(
+        self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
+    ) -> torch.Tensor:
+        """The reward decoder's mean of r_{t-1} given ``(s_{t-1}, a_{t-1}, s_t, c)``.
+
+        :param prev_obs: ``(*batch, obs_dim)``
+        :param action: ``(*batch, action_dim)``
+        :param obs: ``(*batch, obs_dim)``
+        :param latent: ``(*batch, *extra, latent_dim)``
+        :return: ``(*batch, *extra)``
+        """
+        decoder = self._require(self.reward_decoder, "reward_mean")
+        return decoder(torch.cat([prev_obs, action, obs], dim=-1), latent).squeeze(-1)
+
+    def reward_log_likelihood(
+        self, prev_obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
+    ) -> torch.Tensor:
+        """``log p(r_{t-1} | s_{t-1}, a_{t-1}, s_t, c)``; shapes as :meth:`transition_log_likelihood`."""
+        decoder = self._require(self.reward_decoder, "reward_log_likelihood")
+        predicted = decoder(torch.cat([prev_obs, action, obs], dim=-1), latent)
+        return gaussian_log_likelihood(self._broadcast(reward.unsqueeze(-1), latent.ndim - prev_obs.ndim), predicted)
+
+    def state_log_likelihood(
+        self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
+    ) -> torch.Tensor:
+        """``log p(s_t | s_{t-1}, a_{t-1}, c)``; shapes as :meth:`transition_log_likelihood`."""
+        decoder = self._require(self.state_decoder, "state_log_likelihood")
+        predicted = decoder(torch.cat([prev_obs, action], dim=-1), latent)
+        return gaussian_log_likelihood(self._broadcast(obs, latent.ndim - prev_obs.ndim), predicted)
+
     def transition_log_likelihood(
         self, prev_obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
     ) -> torch.Tensor:
-        """``log p(s_t, r_{t-1} | s_{t-1}, a_{t-1}, c)`` under the enabled decoders.
+        """``log p(s_t, r_{t-1} | s_{t-1}, a_{t-1}, c)`` under the enabled decoders (the sum of
+        :meth:`reward_log_likelihood` and :meth:`state_log_likelihood`).
 
         :param prev_obs: ``(*batch, obs_dim)``
         :param action: ``(*batch, action_dim)``
@@ -206,18 +247,11 @@ class BeliefVAE(nn.Module):
         :param latent: ``(*batch, *extra, latent_dim)``
         :return: ``(*batch, *extra)``
         """
-        extra = latent.ndim - prev_obs.ndim
-
-        def broadcast(target: torch.Tensor) -> torch.Tensor:
-            return target.reshape(target.shape[:-1] + (1,) * extra + target.shape[-1:])
-
         total = 0.0
         if self.reward_decoder is not None:
-            predicted = self.reward_decoder(torch.cat([prev_obs, action, obs], dim=-1), latent)
-            total = total + gaussian_log_likelihood(broadcast(reward.unsqueeze(-1)), predicted)
+            total = total + self.reward_log_likelihood(prev_obs, action, reward, obs, latent)
         if self.state_decoder is not None:
-            predicted = self.state_decoder(torch.cat([prev_obs, action], dim=-1), latent)
-            total = total + gaussian_log_likelihood(broadcast(obs), predicted)
+            total = total + self.state_log_likelihood(prev_obs, action, obs, latent)
         return total
 
     def context_log_likelihood(self, context: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
@@ -226,6 +260,5 @@ class BeliefVAE(nn.Module):
             raise ValueError(
                 "context_log_likelihood: this model has no context decoder (context_dim=0 or decode_context=False)"
             )
-        extra = latent.ndim - context.ndim
-        target = context.reshape(context.shape[:-1] + (1,) * extra + context.shape[-1:])
+        target = self._broadcast(context, latent.ndim - context.ndim)
         return gaussian_log_likelihood(target, self.context_decoder(None, latent))

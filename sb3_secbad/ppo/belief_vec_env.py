@@ -278,10 +278,9 @@ class BeliefVecEnv(VecEnvWrapper):
         :param rewards: ``(n_envs,)`` the env's r_{t-1}
         :param arrived: ``(n_envs, obs_dim)`` raw s_t (the terminal observation where an episode ended)
         """
-        decoder = self.policy.vae.reward_decoder
-        if decoder is None:
+        if self.policy.vae.reward_decoder is None:
             raise ValueError("exploration_weight: the reward-error bonus needs the reward decoder (decode_reward=True)")
-        predicted = decoder(torch.cat([previous_obs, actions, arrived], dim=-1), self._acted_mean).squeeze(-1)
+        predicted = self.policy.vae.reward_mean(previous_obs, actions, arrived, self._acted_mean)
         bonus = (self.exploration_weight * (rewards - predicted) ** 2).cpu().numpy()
         self.paid_bonus.add(float(bonus.sum()), self.num_envs)
         return bonus
