@@ -184,14 +184,17 @@ def case_study_plot(path: str, traces: Dict[str, Dict[str, np.ndarray]]) -> None
     figure, axes = plt.subplots(4 if with_delay else 3, 1, figsize=(10, 10.5 if with_delay else 8), sharex=True)
     axes[0].plot(first["latent"][:, 0], color="k", lw=2, label="true context")
     delay_column = [key for key, _, _ in QOE].index("delay")
-    for name, trace in traces.items():
-        axes[0].plot(trace["behaviour"], lw=1, label=f"{name}: behaviour")
+    for index, (name, trace) in enumerate(traces.items()):
+        color = f"C{index}"  # one colour per model in every row
+        axes[0].plot(trace["behaviour"], lw=1, color=color, label=f"{name}: behaviour")
         if trace["belief"].size:
+            # every latent dimension in the model's colour, one legend entry per model
             for dim in range(trace["belief"].shape[1]):
-                axes[1].plot(trace["belief"][:, dim], lw=1, label=f"{name}: belief mean {dim}")
-            axes[2].plot(trace["map_length"], "--", lw=1, label=f"{name}: $G^*_t$")
+                label = f"{name}: belief means ({trace['belief'].shape[1]} dims)" if dim == 0 else None
+                axes[1].plot(trace["belief"][:, dim], lw=1, color=color, alpha=0.7, label=label)
+            axes[2].plot(trace["map_length"], "--", lw=1, color=color, label=f"{name}: $G^*_t$")
         if with_delay:
-            axes[3].plot(trace["qoe"][:, delay_column] * 1e3, lw=1, label=name)
+            axes[3].plot(trace["qoe"][:, delay_column] * 1e3, lw=1, color=color, label=name)
     axes[2].plot(first["true_length"], color="k", lw=1, label="true $G_t$")
     axes[0].set_ylabel("context / behaviour")
     axes[1].set_ylabel("belief mean")
