@@ -83,25 +83,10 @@ def make_env(algo: str, env_id: str, render: bool = False) -> gym.Env:
 
 
 def behaviour(info: Dict[str, Any], env: gym.Env) -> float:
-    """What the agent does that the context is about: the forward velocity (cheetah direction and
-    velocity tasks), the x position (goal task), the heading of the velocity (ant direction), the
-    speed (ant velocity), the agent's cell (grid world), the x position (mazes; the context's first
-    entry is the goal's x), the target bitrate (RTC, normalised like the capacity)."""
-    task = type(env.unwrapped).__name__
-    if task == "RTCEnv":  # the target bitrate on the context's capacity scale
-        return float(env.unwrapped.context_from_conditions(info["target_rate"], info["rtt"])[0])
-    if task == "GridWorldEnv":
-        cell = env.unwrapped._cell
-        return float(cell[0] * env.unwrapped.shape[1] + cell[1])
-    if task in ("PointMazeSegmentEnv", "AntMazeSegmentEnv"):
-        return float(info["position"][0])
-    if task == "CheetahGoalEnv":
-        return float(info["x_position"])
-    if task == "AntDirEnv":
-        return float(np.arctan2(info["y_velocity"], info["x_velocity"]) % (2 * np.pi))
-    if task == "AntVelEnv":
-        return float(np.hypot(info["x_velocity"], info["y_velocity"]))
-    return float(info.get("x_velocity", np.nan))
+    """What the agent does that the context is about (the env's ``context_behaviour``; NaN for an
+    env without one)."""
+    report = getattr(env.unwrapped, "context_behaviour", None)
+    return float("nan") if report is None else report(info)
 
 
 def find_normalizer(path: pathlib.Path):

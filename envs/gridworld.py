@@ -180,6 +180,14 @@ class GridWorldEnv(gym.Env):
             lines.append(" ".join(cells))
         return "\n".join(lines)
 
+    def context_behaviour(self, info: Dict[str, Any]) -> float:
+        """What the agent does that the context is about, on the context's scale (for case-study
+        plots): the agent's cell, numbered like ``goal_index``.
+
+        :param info: the info of the step that led to the current state
+        """
+        return float(self._cell[0] * self.shape[1] + self._cell[1])
+
 
 def sweep_actions(shape: Tuple[int, int]) -> List[int]:
     """Actions of a path from (0, 0) that visits every cell row by row and returns to (0, 0)."""

@@ -114,6 +114,14 @@ class _MazeSegmentEnv(gym.Env):
     def close(self):
         self.maze_env.close()
 
+    def context_behaviour(self, info: Dict[str, Any]) -> float:
+        """What the agent does that the context is about, on the context's scale (for case-study
+        plots): the agent's x position (the goal's first coordinate).
+
+        :param info: the info of the step that led to the current state
+        """
+        return float(info["position"][0])
+
 
 class PointMazeSegmentEnv(_MazeSegmentEnv):
     """SeCBAD-PointMaze-v0: a point mass in PointMaze (U-maze by default) chasing a hidden goal that

@@ -57,6 +57,14 @@ class _PiecewiseContextMixin:
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         raise NotImplementedError
 
+    def context_behaviour(self, info: Dict[str, Any]) -> float:
+        """What the agent does that the context is about, on the context's scale (for case-study
+        plots): the forward velocity.
+
+        :param info: the info of the step that led to the current state
+        """
+        return float(info["x_velocity"])
+
     def _setup(
         self,
         base: type,
@@ -154,6 +162,14 @@ class AntDirEnv(_PiecewiseContextMixin, AntEnv):
         forward, sideways = _planar_terms(info, np.array([np.cos(context[0]), np.sin(context[0])]))
         return forward - 0.2 * sideways
 
+    def context_behaviour(self, info: Dict[str, Any]) -> float:
+        """What the agent does that the context is about, on the context's scale (for case-study
+        plots): the heading of the torso's planar velocity in [0, 2 pi).
+
+        :param info: the info of the step that led to the current state
+        """
+        return float(np.arctan2(info["y_velocity"], info["x_velocity"]) % (2 * np.pi))
+
 
 class AntVelEnv(_PiecewiseContextMixin, AntEnv):
     """SeCBAD-AntVel-v0: reach a planar target velocity ``v_t = (v_x, v_y)``, each ``U(-3, 3)``.
@@ -187,6 +203,14 @@ class AntVelEnv(_PiecewiseContextMixin, AntEnv):
         if forward < speed:
             return forward - 0.3 * sideways
         return -forward + 2.0 * speed - 0.3 * sideways
+
+    def context_behaviour(self, info: Dict[str, Any]) -> float:
+        """What the agent does that the context is about, on the context's scale (for case-study
+        plots): the torso's planar speed.
+
+        :param info: the info of the step that led to the current state
+        """
+        return float(np.hypot(info["x_velocity"], info["y_velocity"]))
 
 
 class _CheetahTask(_PiecewiseContextMixin, HalfCheetahEnv):
@@ -272,3 +296,11 @@ class CheetahGoalEnv(_CheetahTask):
 
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         return -abs(float(info["x_position"]) - float(context[0]))
+
+    def context_behaviour(self, info: Dict[str, Any]) -> float:
+        """What the agent does that the context is about, on the context's scale (for case-study
+        plots): the torso's x position.
+
+        :param info: the info of the step that led to the current state
+        """
+        return float(info["x_position"])

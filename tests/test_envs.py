@@ -263,3 +263,31 @@ def test_imports_stay_light():
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
+
+
+def test_every_env_reports_the_behaviour_its_context_is_about():
+    import gymnasium as gym
+
+    expected = {
+        "SeCBAD-AntDir-v0": lambda env, info: np.arctan2(info["y_velocity"], info["x_velocity"]) % (2 * np.pi),
+        "SeCBAD-AntVel-v0": lambda env, info: np.hypot(info["x_velocity"], info["y_velocity"]),
+        "SeCBAD-CheetahDir-v0": lambda env, info: info["x_velocity"],
+        "SeCBAD-CheetahVel-v0": lambda env, info: info["x_velocity"],
+        "SeCBAD-CheetahGoal-v0": lambda env, info: info["x_position"],
+        "SeCBAD-PointMaze-v0": lambda env, info: info["position"][0],
+        "SeCBAD-AntMaze-v0": lambda env, info: info["position"][0],
+    }
+    for env_id in sorted(envs.ENV_IDS):
+        env = gym.make(env_id)
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        _, _, _, _, info = env.step(env.action_space.sample())
+        value = env.unwrapped.context_behaviour(info)
+        assert isinstance(value, float) and np.isfinite(value), env_id
+        if env_id in expected:
+            assert value == pytest.approx(float(expected[env_id](env, info))), env_id
+        env.close()
+    grid = gym.make("SeCBAD-GridWorld-v0", shape=(3, 4), start_cell=(2, 1))
+    grid.reset(seed=0)
+    _, _, _, _, info = grid.step(4)  # stay
+    assert grid.unwrapped.context_behaviour(info) == 2 * 4 + 1

@@ -452,3 +452,11 @@ class RTCEnv(gym.Env):
             "loss_rate": loss_rate,
             "now": now,
         }
+
+    def context_behaviour(self, info: Dict[str, Any]) -> float:
+        """What the agent does that the context is about, on the context's scale (for case-study
+        plots): the target bitrate, on the capacity's normalised log scale.
+
+        :param info: the info of the step that led to the current state
+        """
+        return float(self.context_from_conditions(info["target_rate"], info["rtt"])[0])
