@@ -29,6 +29,7 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import gymnasium as gym
 import numpy as np
+from rl_zoo3.utils import StoreDict
 
 import envs
 from envs.rtc.gcc import GCCPolicy
@@ -72,9 +73,10 @@ def find_zoo_model(
     return path
 
 
-def make_env(algo: str, env_id: str, render: bool = False) -> gym.Env:
-    """The env with the wrapper the algorithm was trained with."""
-    env = gym.make(env_id, render_mode="rgb_array" if render else None)
+def make_env(algo: str, env_id: str, render: bool = False, env_kwargs: Optional[Dict[str, Any]] = None) -> gym.Env:
+    """The env (with ``env_kwargs``, e.g. shorter segments or more noise than in training) and the
+    wrapper the algorithm was trained with."""
+    env = gym.make(env_id, render_mode="rgb_array" if render else None, **(env_kwargs or {}))
     if algo in SECBAD_FAMILY:
         env = envs.PreviousRewardObservation(env)
     elif algo == "oracle_ppo":
@@ -134,8 +136,10 @@ def run_episode(
     return {k: np.asarray(v) for k, v in trace.items()}
 
 
-def evaluate_model(model, algo: str, env_id: str, n_episodes: int, seed: int, deterministic: bool, tolerance: int):
-    env = make_env(algo, env_id)
+def evaluate_model(
+    model, algo: str, env_id: str, n_episodes: int, seed: int, deterministic: bool, tolerance: int, env_kwargs=None
+):
+    env = make_env(algo, env_id, env_kwargs=env_kwargs)
     if algo == "gcc":
         model = GCCPolicy(env)
     episodes = [run_episode(model, algo, env, seed + i, deterministic) for i in range(n_episodes)]
@@ -195,11 +199,11 @@ def case_study_plot(path: str, traces: Dict[str, Dict[str, np.ndarray]]) -> None
     figure.savefig(path, dpi=120)
 
 
-def write_video(path: str, model, algo: str, env_id: str, seed: int, deterministic: bool) -> None:
+def write_video(path: str, model, algo: str, env_id: str, seed: int, deterministic: bool, env_kwargs=None) -> None:
     if env_id == RTC_ENV:
         raise SystemExit(f"--video: {RTC_ENV} has nothing to render; use --plot for its case-study figure")
     try:
-        env = make_env(algo, env_id, render=True)
+        env = make_env(algo, env_id, render=True, env_kwargs=env_kwargs)
         frames: list = []
         run_episode(model, algo, env, seed, deterministic, frames)
     except Exception as error:  # MuJoCo raises different errors per missing GL backend
@@ -212,7 +216,7 @@ def write_video(path: str, model, algo: str, env_id: str, seed: int, determinist
     imageio.mimsave(path, frames, fps=env.metadata.get("render_fps", 20))
 
 
-def load_model(algo: str, path: pathlib.Path, env_id: str):
+def load_model(algo: str, path: pathlib.Path, env_id: str, env_kwargs=None):
     """Load a saved model and check that it was trained on ``env_id``'s spaces (one-line errors)."""
     if not path.exists():
         raise SystemExit(f"model file not found: {path}")
@@ -221,7 +225,7 @@ def load_model(algo: str, path: pathlib.Path, env_id: str):
     except Exception as error:  # a corrupt zip raises zipfile, pickle or torch errors
         raise SystemExit(f"cannot load {path} as {algo}: {type(error).__name__}: {error}") from None
     model._evaluation_normalizer = find_normalizer(path)
-    env = make_env(algo, env_id)
+    env = make_env(algo, env_id, env_kwargs=env_kwargs)
     if model.observation_space != env.observation_space or model.action_space != env.action_space:
         raise SystemExit(
             f"{path} was trained on other spaces than {env_id} with the {algo} wrapper: "
@@ -284,6 +288,14 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--exp-id", type=int, default=0, help="zoo run id (0: the latest)")
     parser.add_argument("--load-best", action="store_true", help="the zoo run's best_model.zip")
     parser.add_argument("--load-checkpoint", type=int, help="the zoo run's checkpoint at this many steps")
+    parser.add_argument(
+        "--env-kwargs",
+        type=str,
+        nargs="+",
+        action=StoreDict,
+        default={},
+        help='keyword arguments of the env, as rl-zoo3\'s (e.g. segment_params:"dict(mean=40, std=10, min_length=10)")',
+    )
     parser.add_argument("--n-episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--deterministic", action="store_true", help="the mode of each action distribution")
@@ -303,13 +315,13 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     results, first_traces = {}, {}
     models = parse_models(args)
     for (algo, path), name in zip(models, model_names(models)):
-        model = None if path is None else load_model(algo, path, args.env)
+        model = None if path is None else load_model(algo, path, args.env, args.env_kwargs)
         results[name], episodes = evaluate_model(
-            model, algo, args.env, args.n_episodes, args.seed, args.deterministic, args.tolerance
+            model, algo, args.env, args.n_episodes, args.seed, args.deterministic, args.tolerance, args.env_kwargs
         )
         first_traces[name] = episodes[0]
         if args.video and len(results) == 1:
-            write_video(args.video, model, algo, args.env, args.seed, args.deterministic)
+            write_video(args.video, model, algo, args.env, args.seed, args.deterministic, args.env_kwargs)
 
     columns = [
         "return_mean",

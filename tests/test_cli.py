@@ -480,3 +480,15 @@ def test_errors_in_training_keep_their_traceback(monkeypatch, capsys):
     with pytest.raises(ValueError, match="expected finite values"):
         run_zoo(lambda: ExperimentManager.learn(manager, FailingModel()))
     assert ExperimentManager.learn.__name__ == "learn" and "run_zoo" not in ExperimentManager.learn.__qualname__
+
+
+def test_evaluate_on_a_shifted_env_with_env_kwargs(trained):
+    """--env-kwargs reaches the evaluation env (rl-zoo3's syntax): fixed 10-step segments give 19
+    changes per 200-step episode."""
+    from evaluate import main
+
+    model = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
+    arguments = ["--model", f"secbad_ppo:{model}", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "2", "--seed", "4"]
+    shifted = main(arguments + ["--env-kwargs", "segment_distribution:'fixed'", "segment_params:dict(length=10)"])
+    assert shifted["secbad_ppo"]["n_changes"] == 2 * 19
+    assert main(arguments)["secbad_ppo"]["n_changes"] < 2 * 19
