@@ -9,6 +9,11 @@ Usage:
   python benchmarks/learning_curves.py plot --out logs/curves
   python benchmarks/learning_curves.py plot --zoo logs --env SeCBAD-RTC-v0 --out docs/results/rtc_1M
 
+``detection --tb FOLDER --env E --out DIR`` draws, from the TensorBoard logs of rl-zoo3 runs
+(``train.py -tb FOLDER``), the detection F1 on effective changes during training: the trajectory
+posterior that ``predict`` uses (``eval_trajectory_posterior/``, held-out episodes) against the
+rollout source's (``rollout_<source>_posterior/``).
+
 ``plot --zoo FOLDER`` draws the evaluations of rl-zoo3 runs instead (``train.py --eval-freq N``
 writes ``FOLDER/<algo>/<env>_<id>/evaluations.npz``; the latest run of each algorithm is drawn).
 """
@@ -138,9 +143,48 @@ def plot(args) -> None:
     print(f"wrote {root / 'learning_curves.png'}")
 
 
+def detection(args) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    runs = sorted(pathlib.Path(args.tb, args.env).glob("*"))
+    if not runs:
+        raise SystemExit(f"--tb: no TensorBoard runs under {pathlib.Path(args.tb, args.env)}")
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    figure, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for index, run in enumerate(runs):
+        events = EventAccumulator(str(run))
+        events.Reload()
+        tags = events.Tags()["scalars"]
+        rollout = next((tag for tag in tags if tag.startswith("rollout_") and tag.endswith("/f1_effective")), None)
+        source = rollout.split("/")[0][len("rollout_") : -len("_posterior")] if rollout else "?"
+        # VariBAD is the one-segment-per-episode source; the SeCBAD runs are named by their source
+        label = "varibad_ppo" if source == "episode" else f"secbad_ppo ({source} source)"
+        label = f"{label}, {run.name}"
+        for axis, tag in zip(axes, ("eval_trajectory_posterior/f1_effective", rollout)):
+            if tag in tags:
+                scalars = events.Scalars(tag)
+                axis.plot([s.step for s in scalars], [s.value for s in scalars], color=f"C{index}", label=label)
+                print(f"{label:<32} {tag:<42} last {scalars[-1].value:.2f}")
+    axes[0].set_title("trajectory posterior (predict), held-out episodes")
+    axes[1].set_title("rollout source's posterior (training)")
+    for axis in axes:
+        axis.set_xlabel("environment steps")
+        axis.legend(fontsize=8)
+    axes[0].set_ylabel("F1 within 5 steps, effective changes")
+    figure.suptitle(args.env)
+    figure.tight_layout()
+    figure.savefig(out / "detection_during_training.png", dpi=120)
+    print(f"wrote {out / 'detection_during_training.png'}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("command", choices=["train", "plot"])
+    parser.add_argument("command", choices=["train", "plot", "detection"])
     parser.add_argument("--algo", default="secbad_ppo", choices=sorted(ALGOS))
     parser.add_argument("--env", default="SeCBAD-CheetahDir-v0")
     parser.add_argument("--steps", type=int, default=1_000_000)
@@ -151,8 +195,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", default="logs/curves")
     parser.add_argument("--zoo", help="plot: an rl-zoo3 log folder to read the runs of --env from")
+    parser.add_argument("--tb", help="detection: the TensorBoard folder of rl-zoo3 runs (train.py -tb)")
     args = parser.parse_args()
-    train(args) if args.command == "train" else plot(args)
+    {"train": train, "plot": plot, "detection": detection}[args.command](args)
 
 
 if __name__ == "__main__":

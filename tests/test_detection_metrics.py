@@ -126,13 +126,32 @@ def test_effective_segmentation_thresholds_and_angles():
         effective_segmentation(starts, latent[:5])
 
 
-def test_detection_summary_averages_episodes_and_leaves_undefined_values_out():
+def test_detection_summary_pools_the_counts_of_episodes():
     starts, lengths = truth()
     latent = np.concatenate([np.zeros((CHANGE, 1)), np.ones((T - CHANGE, 1))])
     hit = {"segment_start": starts, "map_length": growing_from(4), "true_length": lengths, "latent_context": latent}
     miss = {**hit, "map_length": growing_from()}
     summary = detection_summary([hit, miss])
-    assert summary["f1"] == summary["f1_effective"] == pytest.approx(0.5)
-    assert summary["mean_delay"] == 0.0  # the miss has no delay: it is left out of the mean
+    # 1 matched detection of 1, 1 of 2 changes found: precision 1, recall 1/2, F1 2/3
+    assert (summary["precision"], summary["recall"]) == (1.0, 0.5)
+    assert summary["f1"] == summary["f1_effective"] == pytest.approx(2 / 3)
+    assert summary["mean_delay"] == 0.0  # over the matched detections only
+    assert summary["map_accuracy"] == pytest.approx((10 + 4) / 20)
     assert detection_summary([miss])["mean_delay"] is None
     assert (summary["n_changes"], summary["n_detections"]) == (2.0, 1.0)
+
+
+def test_a_detector_that_never_fires_scores_zero_even_with_changeless_episodes():
+    """A per-episode mean would give each episode without a change recall 1 and precision 1 (F1 1)."""
+    starts, lengths = truth()
+    never = {
+        "segment_start": starts,
+        "map_length": growing_from(),
+        "true_length": lengths,
+        "latent_context": np.arange(T)[:, None] >= CHANGE,
+    }
+    quiet_starts, quiet_lengths = truth(change=None)
+    changeless = {"segment_start": quiet_starts, "map_length": growing_from(), "true_length": quiet_lengths}
+    summary = detection_summary([never, changeless, changeless])
+    assert (summary["f1"], summary["f1_effective"], summary["false_alarms_per_100"]) == (0.0, 0.0, 0.0)
+    assert summary["mean_delay"] is None and summary["n_changes_effective"] == 1.0

@@ -14,11 +14,11 @@ detected, and a detection at a merged change is a false alarm. Each environment 
 threshold in ``change_spec`` (``{"threshold": float, "period": float or None}``).
 """
 
-from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-#: the per-episode detection metrics that are averaged over episodes (the counts are summed)
+#: the detection metrics of :func:`detection_summary` (each also with the suffix ``_effective``)
 DETECTION_KEYS = ("f1", "precision", "recall", "mean_delay", "false_alarms_per_100", "map_accuracy")
 
 
@@ -33,7 +33,7 @@ def segment_detection_metrics(
     :param tolerance: largest delay (steps) that still counts as a detection
     :return: ``precision``, ``recall``, ``f1``, ``mean_delay`` (steps, NaN if nothing detected),
         ``false_alarms_per_100`` (per 100 steps), ``map_accuracy`` (fraction of steps with
-        G*_t = G_t), and the counts ``n_changes``, ``n_detections``
+        G*_t = G_t), and the counts ``n_changes``, ``n_detections``, ``n_matched`` and ``n_steps``
     """
     starts = np.atleast_2d(np.asarray(segment_start, dtype=bool))
     estimate = np.atleast_2d(np.asarray(map_length))
@@ -67,6 +67,8 @@ def segment_detection_metrics(
         "map_accuracy": float(np.mean(estimate == truth)),
         "n_changes": float(n_changes),
         "n_detections": float(n_detections),
+        "n_matched": float(matched),
+        "n_steps": float(truth.size),
     }
 
 
@@ -105,46 +107,58 @@ def effective_segmentation(
     return effective, steps - last_start + 1
 
 
+def _pooled(results: Sequence[Mapping[str, float]]) -> Dict[str, Optional[float]]:
+    """Detection metrics over episodes from their pooled counts (micro averages): an episode without
+    changes adds no recall of 1, and one without detections no precision of 1."""
+    changes = sum(r["n_changes"] for r in results)
+    detections = sum(r["n_detections"] for r in results)
+    matched = sum(r["n_matched"] for r in results)
+    steps = sum(r["n_steps"] for r in results)
+    precision = matched / detections if detections else 1.0
+    recall = matched / changes if changes else 1.0
+    total_delay = sum(r["mean_delay"] * r["n_matched"] for r in results if r["n_matched"])
+    return {
+        "precision": precision,
+        "recall": recall,
+        "f1": 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0,
+        "mean_delay": total_delay / matched if matched else None,
+        "false_alarms_per_100": 100.0 * (detections - matched) / steps,
+        "map_accuracy": sum(r["map_accuracy"] * r["n_steps"] for r in results) / steps,
+        "n_changes": changes,
+        "n_detections": detections,
+    }
+
+
 def detection_summary(
     episodes: Sequence[Mapping[str, np.ndarray]], tolerance: int = 5, change_spec: Optional[Mapping[str, float]] = None
 ) -> Dict[str, Optional[float]]:
-    """Detection metrics of G*_t averaged over episodes, on all changes and on effective ones.
+    """Detection metrics of G*_t over episodes, on all changes and on effective ones.
+
+    The metrics pool the episodes' counts (matched detections, detections, changes, steps), so a
+    detector that never fires gets F1 0 even where some episodes have no change to find.
 
     :param episodes: one mapping per episode with ``segment_start``, ``map_length``, ``true_length``
         and ``latent_context`` (``(T, d)``; without it the effective metrics equal the raw ones)
     :param tolerance: largest delay that still counts as a detection
     :param change_spec: the env's ``{"threshold", "period"}`` (default: any change of the context
         counts)
-    :return: the :data:`DETECTION_KEYS` averaged over episodes (``None`` where no episode defines
-        one, e.g. the delay when nothing was detected), the same with the suffix ``_effective``, and
-        the summed counts ``n_changes``, ``n_changes_effective``, ``n_detections``
+    :return: the :data:`DETECTION_KEYS` (``mean_delay`` ``None`` when nothing was detected), the
+        same with the suffix ``_effective``, and the counts ``n_changes``, ``n_changes_effective``,
+        ``n_detections``
     """
     spec = {"threshold": 0.0, "period": None, **(change_spec or {})}
-    per_episode: Dict[str, List[float]] = {}
+    raw, effective = [], []
     for episode in episodes:
         starts, map_length = episode["segment_start"], episode["map_length"]
-        raw = segment_detection_metrics(starts, map_length, episode["true_length"], tolerance)
+        raw.append(segment_detection_metrics(starts, map_length, episode["true_length"], tolerance))
         latent = episode.get("latent_context")
         if latent is None:
-            effective = raw
+            effective.append(raw[-1])
         else:
             effective_starts, effective_length = effective_segmentation(starts, latent, spec["threshold"], spec["period"])
-            effective = segment_detection_metrics(effective_starts, map_length, effective_length, tolerance)
-        for suffix, result in (("", raw), ("_effective", effective)):
-            for key in DETECTION_KEYS:
-                per_episode.setdefault(key + suffix, []).append(result[key])
-        for key, value in (
-            ("n_changes", raw["n_changes"]),
-            ("n_changes_effective", effective["n_changes"]),
-            ("n_detections", raw["n_detections"]),
-        ):
-            per_episode.setdefault(key, []).append(value)
-    summary: Dict[str, Optional[float]] = {}
-    for key, values in per_episode.items():
-        if key.startswith("n_"):
-            summary[key] = float(np.sum(values))
-            continue
-        finite = np.asarray(values, dtype=np.float64)
-        finite = finite[~np.isnan(finite)]
-        summary[key] = float(finite.mean()) if finite.size else None
+            effective.append(segment_detection_metrics(effective_starts, map_length, effective_length, tolerance))
+    summary = _pooled(raw)
+    pooled_effective = _pooled(effective)
+    summary.update({f"{key}_effective": pooled_effective[key] for key in DETECTION_KEYS})
+    summary["n_changes_effective"] = pooled_effective["n_changes"]
     return summary
