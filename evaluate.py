@@ -13,11 +13,11 @@ the model acts on (p(G_t | tau_1:t), G*_t its most probable length) against the 
 (tolerance ``--tolerance`` steps) on effective changes ("F1 eff": changes larger than the env's
 ``change_spec`` threshold, which the data can reveal; a redrawn equal context is not one) and on all
 changes ("F1 all"), then on effective changes the mean delay, false alarms per 100 steps and the
-accuracy of G*_t, each from the counts pooled over the episodes. The JSON has every metric both ways (``*_effective`` and raw). VecNormalize
-statistics that rl-zoo3 saved beside a model are applied to its observations. On SeCBAD-RTC-v0 the
-table adds the QoE (receive rate, one-way delay, loss, link utilisation: per-episode means of the
-steps, then means over episodes), and ``gcc`` (``--model gcc`` or ``--algo gcc``, no file) runs
-Google Congestion Control on the same seeds.
+accuracy of G*_t, each from the counts pooled over the episodes. The JSON has every metric both ways
+(``*_effective`` and raw). VecNormalize statistics that rl-zoo3 saved beside a model are applied to
+its observations. On SeCBAD-RTC-v0 the table adds the QoE (receive rate, one-way delay, loss, link
+utilisation: per-episode means of the steps, then means over episodes), and ``gcc`` (``--model gcc``
+or ``--algo gcc``, no file) runs Google Congestion Control on the same seeds.
 """
 
 import argparse
