@@ -1,6 +1,6 @@
 # Plain PPO with the same settings per env as every other algorithm (tests/test_zoo_fairness.py) and network ([128, 128] tanh); it never sees the context.
 # Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
-# SeCBAD-AntDir-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
+# SeCBAD-AntDir-v0: budget 1e+06 steps, about 11 min on a 2-core CPU (measured, two runs at a time); MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
 SeCBAD-AntDir-v0:
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_timesteps: !!float 1e6
@@ -139,7 +139,7 @@ SeCBAD-AntMaze-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 3 min measured on a 2-core CPU (two runs in parallel, one thread each), evaluation return 145.3 (GCC: -19); the paper trains in AlphaRTC, whose budget it does not state.
+# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 3 min measured on a 2-core CPU (two runs in parallel, one thread each); the paper trains in AlphaRTC, whose budget it does not state.
 SeCBAD-RTC-v0:
   n_timesteps: !!float 1e6
   policy: MlpPolicy

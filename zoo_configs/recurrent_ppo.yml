@@ -1,6 +1,6 @@
 # sb3-contrib RecurrentPPO (LSTM policy), the same PPO settings; about 5x slower than secbad_ppo.
 # Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
-# SeCBAD-AntDir-v0: budget 3e+05 steps, about 12 min on a 2-core CPU; MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
+# SeCBAD-AntDir-v0: budget 3e+05 steps, about 12 min on a 2-core CPU with 4 epochs (not yet measured with these 10); MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
 SeCBAD-AntDir-v0:
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_timesteps: !!float 3e5
@@ -139,7 +139,7 @@ SeCBAD-AntMaze-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-RTC-v0: budget 2e+05 steps (11 h of simulated calls), 13 min measured on a 2-core CPU (two runs in parallel, one thread each), evaluation return 85.8 (GCC: -19); the paper trains in AlphaRTC, whose budget it does not state.
+# SeCBAD-RTC-v0: budget 2e+05 steps (11 h of simulated calls), 13 min measured on a 2-core CPU (two runs in parallel, one thread each); the paper trains in AlphaRTC, whose budget it does not state.
 SeCBAD-RTC-v0:
   n_timesteps: !!float 2e5
   policy: MlpLstmPolicy

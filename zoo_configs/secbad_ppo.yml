@@ -65,8 +65,8 @@ SeCBAD-AntVel-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-CheetahDir-v0: budget 1e+06 steps, about 10 min on a 2-core CPU (evaluations included); seed 0 reached an
-# evaluation return of 525 (PPO: -2); the paper's curves run to 1e8 frames.
+# SeCBAD-CheetahDir-v0: budget 1e+06 steps, about 11 min on a 2-core CPU (measured beside a varibad_ppo run); results in
+# docs/results/cheetahdir_1M.
 SeCBAD-CheetahDir-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
@@ -218,7 +218,7 @@ SeCBAD-AntMaze-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 10 min measured on a 2-core CPU (two runs in parallel, one thread each), evaluation return 164.0 (GCC: -19); the paper trains in AlphaRTC, whose budget it does not state.
+# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 10 min measured on a 2-core CPU (two runs in parallel, one thread each); the paper trains in AlphaRTC, whose budget it does not state.
 SeCBAD-RTC-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy

@@ -1,6 +1,6 @@
 # VariBAD on the same machinery: one segment per episode (SeCBAD's code with that segmentation).
 # Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
-# SeCBAD-AntDir-v0: budget 1e+06 steps, about 14 min on a 2-core CPU; MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
+# SeCBAD-AntDir-v0: budget 1e+06 steps, 32 min measured on 2 cores shared with a second run and the tests; MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
 SeCBAD-AntDir-v0:
   normalize: "dict(norm_obs=False, norm_reward=True)"
   normalize_states: true
@@ -176,7 +176,7 @@ SeCBAD-AntMaze-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 8 min measured on a 2-core CPU (two runs in parallel, one thread each), evaluation return 153.0 (GCC: -19); the paper trains in AlphaRTC, whose budget it does not state.
+# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 8 min measured on a 2-core CPU (two runs in parallel, one thread each); the paper trains in AlphaRTC, whose budget it does not state.
 SeCBAD-RTC-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
