@@ -535,3 +535,15 @@ def test_guided_model_predicts_without_the_context(tmp_path):
         "previous_reward",
         "belief",
     }
+
+
+def test_uncapped_segment_lengths_record_whole_posteriors():
+    """Without a cap the recorded posterior grows with the longest episode in progress (it was cut
+    at a fixed 1000 columns), so every segmentation drawn for the VAE starts inside its episode."""
+    model = small_model(env=grid_env(max_episode_steps=150), max_segment_length=None, top_k=4, segment_source="trajectory")
+    model.learn(320)
+    assert model.env._posterior_width >= 150
+    posteriors = model.env._record["posterior"]
+    np.testing.assert_allclose(posteriors[:, : model.env._rows.min()].sum(axis=-1), 1.0, atol=1e-4)
+    episodes = list(model.vae_buffer.episodes)
+    assert episodes and all(episode.segmentation[:, 0].all() for episode in episodes)

@@ -258,3 +258,23 @@ class OnlineBeliefEstimator:
     def dense_posterior(self, max_length: int) -> np.ndarray:
         """``(n_envs, max_length)`` p(G_t = g | data) as float64 numpy."""
         return self.filter.as_numpy(max_length)
+
+    def posterior_table(self, width: Optional[int] = None) -> torch.Tensor:
+        """``(n_envs, width)`` tensor ``P[:, g - 1] = p(G_t = g | data)``; default width: the cap on
+        the segment length, else :attr:`longest_possible`."""
+        return self.filter.dense_posterior(width)
+
+    @property
+    def hazard(self):
+        """The segment-length prior of the posterior (a :class:`~sb3_secbad.inference.Hazard`)."""
+        return self.filter.hazard
+
+    @property
+    def max_segment_length(self) -> Optional[int]:
+        """The cap on candidate lengths (``None``: none)."""
+        return self.filter.max_segment_length
+
+    @property
+    def longest_possible(self) -> int:
+        """A bound on every candidate length now: the longest episode in progress (at most the cap)."""
+        return self.filter.longest_possible

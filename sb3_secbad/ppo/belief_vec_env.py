@@ -42,6 +42,8 @@ from sb3_secbad.validation import check_finite_array
 
 #: segmentations drawn per finished episode; the VAE update picks one at random
 _SEGMENTATION_DRAWS = 4
+#: initial number of recorded posterior columns when the segment length has no cap (doubled as needed)
+_UNCAPPED_WIDTH = 64
 
 
 class MeanSinceRead:
@@ -102,7 +104,8 @@ class BeliefVecEnv(VecEnvWrapper):
         self.estimator = policy.make_estimator(venv.num_envs, segment_source=segment_source, context_prior=context_prior)
         # both posterior sources draw the ELBO's segmentations from the rollout's own posteriors
         self._track_posterior = segment_source in ("context", "trajectory")
-        self._posterior_width = self.estimator.filter.max_segment_length or 1000
+        # columns of the recorded posteriors: the cap, else grown with the longest episode in progress
+        self._posterior_width = self.estimator.max_segment_length or _UNCAPPED_WIDTH
         self._previous_obs = torch.zeros(venv.num_envs, policy.vae.obs_dim, device=policy.device)
         self._actions = torch.zeros(venv.num_envs, policy.vae.action_dim, device=policy.device)
         self._rows = np.zeros(venv.num_envs, dtype=np.int64)
@@ -204,7 +207,12 @@ class BeliefVecEnv(VecEnvWrapper):
             np.asarray(infos[e].get("latent_context", 0.0), dtype=np.float32).reshape(-1) for e in envs
         ]
         if self._track_posterior:
-            record["posterior"][envs, rows] = self.estimator.filter.dense_posterior(self._posterior_width).cpu().numpy()[envs]
+            if self.estimator.longest_possible > self._posterior_width:  # only without a cap
+                self._posterior_width = 2 * self.estimator.longest_possible
+                grown = np.zeros(record["posterior"].shape[:2] + (self._posterior_width,), np.float32)
+                grown[..., : record["posterior"].shape[-1]] = record["posterior"]
+                record["posterior"] = grown
+            record["posterior"][envs, rows] = self.estimator.posterior_table(self._posterior_width).cpu().numpy()[envs]
         self._rows[envs] += 1
 
     def _finish_episode(self, env: int) -> None:
@@ -212,7 +220,7 @@ class BeliefVecEnv(VecEnvWrapper):
         segmentation = None
         if self._track_posterior and not self.guided[env]:  # a guided episode is not VAE data
             posteriors = torch.as_tensor(record["posterior"][env, :steps]).unsqueeze(1).expand(-1, _SEGMENTATION_DRAWS, -1)
-            segmentation = sample_segmentation(posteriors, self.estimator.filter.hazard, generator=self.generator).T.numpy()
+            segmentation = sample_segmentation(posteriors, self.estimator.hazard, generator=self.generator).T.numpy()
         actions = record["actions"][env, :steps].copy()
         rewards = record["rewards"][env, :steps].copy()
         actions[-1], rewards[-1] = 0.0, 0.0  # the last state has no action
