@@ -68,29 +68,29 @@ def test_paper_defaults():
     assert not vae_parameters & {id(p) for group in model.policy.optimizer.param_groups for p in group["params"]}
 
 
-def test_learn_logs_vae_and_detection_metrics():
+def test_learn_logs_vae_and_detection_metrics(tmp_path):
+    import csv
+
+    from stable_baselines3.common.logger import configure
+
     model = small_model(env=grid_env(max_episode_steps=20))
+    model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(192)
     assert isinstance(model.env, BeliefVecEnv)
-    logged = model.logger.name_to_value
+    rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
+    logged = {key for row in rows for key, value in row.items() if value != ""}
     # the rollout's numbers carry the name of the posterior that made them (here the context's)
     group = "rollout_context_posterior"
-    expected = {
-        "vae/loss",
-        "vae/kl",
-        "vae/reward",
-        "vae/context",
-        f"{group}/f1",
-        f"{group}/f1_effective",
-        f"{group}/mean_delay",
-        f"{group}/false_alarms_per_100",
-        f"{group}/map_accuracy",
-        f"{group}/map_accuracy_effective",
-        f"{group}/posterior_entropy",
-    }
-    assert expected <= set(logged), expected - set(logged)
+    expected = {"vae/loss", "vae/kl", "vae/reward", "vae/context", f"{group}/posterior_entropy"}
+    expected |= {f"{group}/{key}" for key in ("f1", "f1_effective", "mean_delay", "false_alarms_per_100")}
+    expected |= {f"{group}/{key}" for key in ("map_accuracy", "map_accuracy_effective")}
+    assert expected <= logged, expected - logged
     assert not any(key.startswith("belief/") for key in logged)
-    assert 0.0 <= logged[f"{group}/map_accuracy"] <= 1.0
+    accuracy = [float(row[f"{group}/map_accuracy"]) for row in rows if row[f"{group}/map_accuracy"]]
+    entropy = [float(row[f"{group}/posterior_entropy"]) for row in rows if row[f"{group}/posterior_entropy"]]
+    assert accuracy and all(0.0 <= value <= 1.0 for value in accuracy)
+    # the mean over the rollout's steps of the entropy (nats) of a posterior over top_k = 8 slots
+    assert entropy and all(0.0 <= value <= np.log(8) for value in entropy)
     # VAE gradients never reach PPO's clipping
     assert all(p.grad is None for p in model.policy.vae.parameters())
 
@@ -412,7 +412,8 @@ def test_exploration_bonus_is_the_reward_error_under_the_acted_belief():
     # the VAE and the Monitor keep the env's own rewards
     for plain_episode, shaped_episode in zip(plain.vae_buffer.episodes, shaped.vae_buffer.episodes):
         np.testing.assert_array_equal(plain_episode.rewards, shaped_episode.rewards)
-    np.testing.assert_allclose(shaped.env.pop_exploration_bonus(), expected.mean(), rtol=1e-4)
+    # the mean bonus per step reaches the SB3 logger (record_mean: until the next dump)
+    np.testing.assert_allclose(shaped.logger.name_to_value["belief/exploration_bonus"], expected.mean(), rtol=1e-4)
 
 
 def test_exploration_weight_falls_linearly_to_zero():
@@ -501,7 +502,7 @@ def test_context_guidance_shows_the_normalised_context_and_keeps_guided_episodes
         contexts = _logged_contexts(model, env_index)[: model.n_steps]
         np.testing.assert_allclose(hints[:, env_index, :-1], (contexts - prior["mean"]) / prior["std"], rtol=1e-5, atol=1e-6)
         assert np.all(hints[:, env_index, -1] == 1.0)
-    assert len(model.vae_buffer) == 0 and model.env.pop_guided_fraction() == 1.0
+    assert len(model.vae_buffer) == 0 and model.logger.name_to_value["belief/guided_episodes"] == 1.0
 
 
 def test_context_guidance_probability_mixes_whole_episodes():

@@ -11,7 +11,8 @@ time-outs) already holds the normalised belief ``b_t``. On each step the wrapper
 2. records the episode (states, executed actions, rewards, contexts, true segment starts, and for
    the ``trajectory`` source a segmentation drawn from the estimator's posteriors) and hands
    complete episodes to the VAE buffer;
-3. keeps segment-detection statistics of finished episodes for logging;
+3. keeps segment-detection statistics of finished episodes for logging (the per-step means, posterior
+   entropy, bonus and guided share, go straight to the SB3 logger's ``record_mean``);
 4. optionally adds an exploration bonus to the reward PPO sees (``exploration_weight`` > 0):
    ``w (r_{t-1} - r_hat)^2``, the squared error of the reward decoder's prediction of the
    transition's reward under the belief mean the policy acted on (HyperX's VAE-error bonus,
@@ -33,6 +34,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 import torch
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_secbad.inference import detection_summary, sample_segmentation
@@ -44,26 +46,6 @@ from sb3_secbad.validation import check_finite_array
 _SEGMENTATION_DRAWS = 4
 #: initial number of recorded posterior columns when the segment length has no cap (doubled as needed)
 _UNCAPPED_WIDTH = 64
-
-
-class MeanSinceRead:
-    """A mean of logged quantities that starts over each time it is read (once per rollout)."""
-
-    def __init__(self):
-        self.total, self.count = 0.0, 0
-
-    def add(self, total: float, count: int) -> None:
-        """Add ``count`` values whose sum is ``total``."""
-        self.total += total
-        self.count += count
-
-    def pop(self) -> Optional[float]:
-        """The mean since the last call (``None`` if nothing was added), then start over."""
-        if self.count == 0:
-            return None
-        mean = self.total / self.count
-        self.total, self.count = 0.0, 0
-        return mean
 
 
 class BeliefVecEnv(VecEnvWrapper):
@@ -111,10 +93,10 @@ class BeliefVecEnv(VecEnvWrapper):
         self._rows = np.zeros(venv.num_envs, dtype=np.int64)
         self._record: Dict[str, np.ndarray] = {}
         self.finished_metrics: List[Dict[str, np.ndarray]] = []
-        self.posterior_entropy = MeanSinceRead()
+        #: the SB3 logger the per-step means go to (``record_mean``; set by the algorithm, None: not logged)
+        self.logger: Optional[Logger] = None
         #: weight of the reward-error exploration bonus (set by the algorithm's schedule; 0: none)
         self.exploration_weight = 0.0
-        self.paid_bonus = MeanSinceRead()
         # the belief mean each env's policy acted on (the bonus scores the next transition under it)
         self._acted_mean = torch.zeros(venv.num_envs, policy.vae.latent_dim, device=policy.device)
         #: probability that a new episode is guided by the true context (set by the algorithm)
@@ -126,7 +108,6 @@ class BeliefVecEnv(VecEnvWrapper):
             None if context_scale is None else tuple(np.asarray(x, dtype=np.float32).reshape(-1) for x in context_scale)
         )
         self.guided = np.zeros(venv.num_envs, dtype=bool)
-        self.guided_share = MeanSinceRead()
         self._guidance_rng = np.random.default_rng(seed)
 
     def _reset_infos(self) -> List[dict]:
@@ -224,7 +205,8 @@ class BeliefVecEnv(VecEnvWrapper):
         actions = record["actions"][env, :steps].copy()
         rewards = record["rewards"][env, :steps].copy()
         actions[-1], rewards[-1] = 0.0, 0.0  # the last state has no action
-        self.guided_share.add(float(self.guided[env]), 1)
+        if self.with_hint:
+            self._record_mean("belief/guided_episodes", float(self.guided[env]))
         if not self.guided[env]:  # the guided agent's behaviour gives the context away: not VAE data
             self.episode_buffer.add(
                 EpisodeRecord(
@@ -257,22 +239,18 @@ class BeliefVecEnv(VecEnvWrapper):
             return None
         summary = detection_summary(self.finished_metrics, tolerance, self.change_spec)
         summary = {key: float("nan") if value is None else value for key, value in summary.items() if not key.startswith("n_")}
-        summary["posterior_entropy"] = self.posterior_entropy.pop() or 0.0
         self.finished_metrics = []
         return summary
 
-    def pop_guided_fraction(self) -> Optional[float]:
-        """Fraction of the episodes finished since the last call that were guided (``None`` if none)."""
-        return self.guided_share.pop()
+    def _record_mean(self, key: str, value: float) -> None:
+        """Add ``value`` to the mean the SB3 logger keeps for ``key`` until its next dump."""
+        if self.logger is not None:
+            self.logger.record_mean(key, value)
 
     def _draw_guidance(self, mask: np.ndarray) -> None:
         """Decide for the masked envs' new episodes whether they are guided."""
         if self.with_hint:
             self.guided[mask] = self._guidance_rng.random(int(mask.sum())) < self.guidance_probability
-
-    def pop_exploration_bonus(self) -> Optional[float]:
-        """Mean exploration bonus per step since the last call (``None`` if none was paid)."""
-        return self.paid_bonus.pop()
 
     @torch.no_grad()
     def exploration_bonus(
@@ -290,7 +268,7 @@ class BeliefVecEnv(VecEnvWrapper):
             raise ValueError("exploration_weight: the reward-error bonus needs the reward decoder (decode_reward=True)")
         predicted = self.policy.vae.reward_mean(previous_obs, actions, arrived, self._acted_mean)
         bonus = (self.exploration_weight * (rewards - predicted) ** 2).cpu().numpy()
-        self.paid_bonus.add(float(bonus.sum()), self.num_envs)
+        self._record_mean("belief/exploration_bonus", float(bonus.mean()))
         return bonus
 
     def reset(self) -> Dict[str, np.ndarray]:
@@ -348,7 +326,9 @@ class BeliefVecEnv(VecEnvWrapper):
             self.policy.belief_normalizer.update(torch.cat([mean, logvar], dim=-1))
             if self.policy.state_normalizer is not None:
                 self.policy.state_normalizer.update(arrived)
-        self.posterior_entropy.add(float(self.estimator.posterior_entropy().sum()), self.num_envs)
+        self._record_mean(
+            f"rollout_{self.segment_source}_posterior/posterior_entropy", float(self.estimator.posterior_entropy().mean())
+        )
         # the action and reward of the row of s_{t-1}, then the row of s_t
         everyone = np.arange(self.num_envs)
         self._record["actions"][everyone, self._rows - 1] = self._actions.cpu().numpy()

@@ -316,7 +316,9 @@ class SeCBADPPO(PPO):
             )
             self.env.guidance_probability = self.guidance_probability()  # before the first reset draws
             self._last_obs = None  # the wrapped env's first observation carries the belief
-        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        self.env.logger = self.logger  # the wrapper's per-step means (record_mean) go to this run's logger
+        return result
 
     def get_env(self):
         """The training env as it was given, without the rollout's :class:`BeliefVecEnv` layer, so
@@ -426,13 +428,8 @@ class SeCBADPPO(PPO):
                 # "oracle"), not the trajectory posterior predict uses: see TrajectoryDetectionCallback
                 for key, value in detection.items():
                     self.logger.record(f"rollout_{self.segment_source}_posterior/{key}", value)
-            bonus = self.env.pop_exploration_bonus()
-            if bonus is not None:
-                self.logger.record("belief/exploration_bonus", bonus)
+            if self.env.exploration_weight > 0:  # the mean bonus itself is recorded per step by the wrapper
                 self.logger.record("belief/exploration_weight", self.env.exploration_weight)
-            guided = self.env.pop_guided_fraction() if self.context_guidance > 0 else None
-            if guided is not None:
-                self.logger.record("belief/guided_episodes", guided)
         super().train()
 
 
