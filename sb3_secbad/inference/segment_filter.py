@@ -91,7 +91,6 @@ class SegmentLengthFilter:
         self._raw_lengths = self._slot_lengths.clone() if self.top_k is not None else self._slot_lengths
         self._keep_all = torch.arange(self.capacity, device=self.device).expand(shape)
         self._columns = torch.arange(self.capacity, device=self.device)
-        self._columns_with_new = torch.arange(self.capacity + 1, device=self.device)
         self.log_posterior = torch.full(shape, -torch.inf, dtype=dtype, device=self.device)
         self.log_evidence = torch.zeros(self.n_envs, dtype=dtype, device=self.device)
         self._pending_start = torch.ones(self.n_envs, dtype=torch.bool, device=self.device)
@@ -165,8 +164,7 @@ class SegmentLengthFilter:
         starts = self._check_mask("episode_start", episode_start, default=False) | self._pending_start
         self._pending_start = torch.zeros_like(self._pending_start)
         self._episode_steps += 1
-        if episode_start is not None:
-            self._episode_steps[np.asarray(torch.as_tensor(episode_start).cpu(), dtype=bool)] = 1
+        self._episode_steps[starts.cpu().numpy()] = 1
         if self.max_segment_length is None and self.longest_possible > self._table_size:
             self._build_tables(2 * self.longest_possible)
 
@@ -187,7 +185,8 @@ class SegmentLengthFilter:
         if bool(impossible.any()):
             # no candidate explains the observation (every score -inf): rather than a NaN posterior
             # for good, the new-segment candidate takes all the mass; the evidence becomes -inf
-            log_joint[impossible] = torch.where(self._columns_with_new == 0, 0.0, -torch.inf).to(self.dtype)
+            log_joint[impossible] = -torch.inf
+            log_joint[impossible, 0] = 0.0
 
         if self.top_k is None:
             # slot j holds length j + 1, so only the last column can exceed the cap
