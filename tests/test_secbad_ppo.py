@@ -210,6 +210,39 @@ def test_save_load_same_actions_and_evaluate_policy(tmp_path):
     loaded.learn(64)
 
 
+def test_settings_are_stored_once_and_survive_loading(tmp_path):
+    """The belief settings live on the algorithm (the policy's are derived from them); what was read
+    from the env at set-up (the hazard of ``hazard="env"``, the context size) is saved with the model,
+    so loading needs no env and an env with other segments does not change the trained prior."""
+    model = small_model()
+    assert model.policy_kwargs == {}  # the user's policy_kwargs, unchanged
+    assert model.segment_hazard == {"name": "clipped_normal", "mean": 20.0, "std": 4.0, "min_length": 8}
+    assert model.context_dim == 2 and model.policy.context_dim == 2  # the goal cell
+    assert model.belief_policy_kwargs()["estimator_kwargs"]["hazard"] == model.segment_hazard
+    model.save(tmp_path / "model")
+    shifted = grid_env(segment_params={"mean": 6, "std": 1, "min_length": 2})
+    for loaded in (SeCBADPPO.load(tmp_path / "model"), SeCBADPPO.load(tmp_path / "model", env=shifted)):
+        assert loaded.policy_kwargs == {} and loaded.segment_hazard == model.segment_hazard
+        assert loaded.policy.estimator_kwargs == model.policy.estimator_kwargs
+
+
+def test_models_saved_with_settings_in_policy_kwargs_still_load(tmp_path):
+    """Before the settings were stored once, the derived ones were saved in ``policy_kwargs`` and the
+    hazard and context size only there: such a file loads with the same actions."""
+    from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
+
+    model = small_model(hazard=0.05)
+    model.learn(64)
+    model.save(tmp_path / "new")
+    data, params, variables = load_from_zip_file(tmp_path / "new")
+    data["policy_kwargs"] = {**data["policy_kwargs"], **model.belief_policy_kwargs()}
+    del data["segment_hazard"], data["context_dim"]
+    save_to_zip_file(tmp_path / "old.zip", data=data, params=params, pytorch_variables=variables)
+    loaded = SeCBADPPO.load(tmp_path / "old")
+    assert loaded.policy_kwargs == {} and loaded.segment_hazard == 0.05 and loaded.context_dim == 2
+    np.testing.assert_array_equal(rollout_actions(loaded, seed=5)[0], rollout_actions(model, seed=5)[0])
+
+
 def test_save_is_atomic(tmp_path, monkeypatch):
     model = small_model()
     model.save(tmp_path / "model")
@@ -241,7 +274,7 @@ def test_save_load_continuous_actions(tmp_path):
     torch.testing.assert_close(loaded.policy.state_normalizer.mean, model.policy.state_normalizer.mean)
     stored = model.rollout_buffer.observations["observation"]
     assert abs(float(np.mean(stored))) < 1.0 and float(np.std(stored)) < 3.0
-    raw = model.vae_buffer.episodes[-1].obs if len(model.vae_buffer) else model.env._record["obs"][0, :10]
+    raw = model.vae_buffer.episodes[-1].obs if len(model.vae_buffer) else model.env.recorder.arrays["obs"][0, :10]
     assert not np.allclose(raw[1], model.policy.state_features(torch.as_tensor(raw[1:2])).numpy()[0])
     assert np.all(np.abs(before) <= 1.0)
 
@@ -419,8 +452,7 @@ def test_exploration_bonus_is_the_reward_error_under_the_acted_belief():
 def test_exploration_weight_falls_linearly_to_zero():
     model = small_model(exploration_bonus=2.0, exploration_fraction=0.4)
     for remaining, expected in ((1.0, 2.0), (0.9, 1.5), (0.7, 0.5), (0.6, 0.0), (0.1, 0.0)):
-        model._current_progress_remaining = remaining
-        assert model.exploration_weight() == pytest.approx(expected)
+        assert model.exploration_schedule(remaining) == pytest.approx(expected)
 
     class WeightSpy(BaseCallback):
         def _on_rollout_start(self) -> None:
@@ -432,7 +464,7 @@ def test_exploration_weight_falls_linearly_to_zero():
     paid = []
     model.learn(4 * 64, callback=WeightSpy())  # rollouts of 64 steps at 0, 25, 50 and 75 % of the run
     assert paid == pytest.approx([2.0, 2.0 * (1 - 0.25 / 0.4), 0.0, 0.0])
-    assert small_model().exploration_weight() == 0.0
+    assert small_model().exploration_schedule(1.0) == 0.0
 
 
 @pytest.mark.parametrize(
@@ -531,7 +563,7 @@ def test_guided_model_predicts_without_the_context(tmp_path):
     model.save(tmp_path / "guided")
     loaded = SeCBADPPO.load(tmp_path / "guided")
     np.testing.assert_array_equal(rollout_actions(loaded, seed=3, n_steps=10)[0], actions)
-    assert model.guidance_probability() < 1.0 and small_model().policy.observation_space.spaces.keys() == {
+    assert model.guidance_schedule(0.5) < 1.0 and small_model().policy.observation_space.spaces.keys() == {
         "observation",
         "previous_reward",
         "belief",
@@ -543,8 +575,9 @@ def test_uncapped_segment_lengths_record_whole_posteriors():
     at a fixed 1000 columns), so every segmentation drawn for the VAE starts inside its episode."""
     model = small_model(env=grid_env(max_episode_steps=150), max_segment_length=None, top_k=4, segment_source="trajectory")
     model.learn(320)
-    assert model.env._posterior_width >= 150
-    posteriors = model.env._record["posterior"]
-    np.testing.assert_allclose(posteriors[:, : model.env._rows.min()].sum(axis=-1), 1.0, atol=1e-4)
+    recorder = model.env.recorder
+    assert recorder.posterior_width >= 150
+    posteriors = recorder.arrays["posterior"]
+    np.testing.assert_allclose(posteriors[:, : recorder.steps.min()].sum(axis=-1), 1.0, atol=1e-4)
     episodes = list(model.vae_buffer.episodes)
     assert episodes and all(episode.segmentation[:, 0].all() for episode in episodes)

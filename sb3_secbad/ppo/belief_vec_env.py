@@ -13,18 +13,22 @@ time-outs) already holds the normalised belief ``b_t``. On each step the wrapper
    complete episodes to the VAE buffer;
 3. keeps segment-detection statistics of finished episodes for logging (the per-step means, posterior
    entropy, bonus and guided share, go straight to the SB3 logger's ``record_mean``);
-4. optionally adds an exploration bonus to the reward PPO sees (``exploration_weight`` > 0):
+4. optionally adds an exploration bonus to the reward PPO sees (``exploration_schedule``):
    ``w (r_{t-1} - r_hat)^2``, the squared error of the reward decoder's prediction of the
    transition's reward under the belief mean the policy acted on (HyperX's VAE-error bonus,
    Zintgraf et al. 2021). Where the belief cannot yet explain the reward (an agent that moves while
    the direction is unknown) the bonus pays for gathering the data the VAE learns from; the
    recorded episodes, the VAE and the Monitor keep the env's own rewards;
-5. optionally guides episodes with the true context (``guidance_probability`` > 0): each episode is
-   guided with that probability, and its policy observations carry ``context_hint`` = (the
+5. optionally guides episodes with the true context (``guidance_schedule``): each episode is
+   guided with the schedule's probability, and its policy observations carry ``context_hint`` = (the
    normalised ``info["context"]``, 1) instead of zeros. The policy can then learn to act on the
    context (to walk in the direction) before its belief knows it; guided episodes never reach the
    VAE, whose data must show how the unguided agent's own behaviour reveals the context (a guided
    agent's motion would itself give the context away). The algorithm anneals the probability to 0.
+
+The schedules are SB3 schedules (callables of the remaining progress, 1 at the start of training);
+the algorithm calls :meth:`BeliefVecEnv.start_rollout` with the progress at the start of each
+rollout, and the weight and probability hold for the whole rollout.
 
 The reward the VAE sees is ``previous_reward`` from the observation (the env's own reward, also under
 ``VecNormalize(norm_reward=True)``).
@@ -35,17 +39,24 @@ from typing import Dict, List, Optional
 import numpy as np
 import torch
 from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_secbad.inference import detection_summary, sample_segmentation
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
 from sb3_secbad.ppo.policies import CONTEXT_HINT_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
+from sb3_secbad.ppo.recorder import EpisodeRecorder
 from sb3_secbad.validation import check_finite_array
 
 #: segmentations drawn per finished episode; the VAE update picks one at random
 _SEGMENTATION_DRAWS = 4
 #: initial number of recorded posterior columns when the segment length has no cap (doubled as needed)
 _UNCAPPED_WIDTH = 64
+
+
+def _never(progress_remaining: float) -> float:
+    """The schedule of a disabled option: 0 throughout."""
+    return 0.0
 
 
 class BeliefVecEnv(VecEnvWrapper):
@@ -62,6 +73,13 @@ class BeliefVecEnv(VecEnvWrapper):
         the policy's observation space has that key)
     :param change_spec: the env's ``change_spec`` (which context changes count as effective in the
         detection statistics; default: any change)
+    :param exploration_schedule: weight of the reward-error exploration bonus against the remaining
+        progress (``None``: no bonus)
+    :param guidance_schedule: probability that a new episode is guided, against the remaining
+        progress (``None``: never; needs the ``context_hint`` key otherwise)
+    :param progress_remaining: the remaining progress until the first :meth:`start_rollout` (it sets
+        the guidance of the episodes that the first ``reset`` starts)
+    :param logger: the SB3 logger the per-step means go to (``record_mean``; ``None``: not logged)
     """
 
     def __init__(
@@ -75,6 +93,10 @@ class BeliefVecEnv(VecEnvWrapper):
         seed: Optional[int] = None,
         context_scale=None,
         change_spec=None,
+        exploration_schedule: Optional[Schedule] = None,
+        guidance_schedule: Optional[Schedule] = None,
+        progress_remaining: float = 1.0,
+        logger: Optional[Logger] = None,
     ):
         super().__init__(venv, observation_space=policy.observation_space)
         self.change_spec = change_spec
@@ -82,33 +104,41 @@ class BeliefVecEnv(VecEnvWrapper):
         self.segment_source = segment_source
         self.belief_mode = belief_mode
         self.episode_buffer = episode_buffer
+        self.logger = logger
         self.generator = torch.Generator(device=policy.device).manual_seed(0 if seed is None else seed)
         self.estimator = policy.make_estimator(venv.num_envs, segment_source=segment_source, context_prior=context_prior)
-        # both posterior sources draw the ELBO's segmentations from the rollout's own posteriors
-        self._track_posterior = segment_source in ("context", "trajectory")
-        # columns of the recorded posteriors: the cap, else grown with the longest episode in progress
-        self._posterior_width = self.estimator.max_segment_length or _UNCAPPED_WIDTH
+        # both posterior sources draw the ELBO's segmentations from the rollout's own posteriors;
+        # the recorded columns: the cap, else grown with the longest episode in progress
+        width = (self.estimator.max_segment_length or _UNCAPPED_WIDTH) if segment_source in ("context", "trajectory") else None
+        self.recorder = EpisodeRecorder(venv.num_envs, policy.vae.obs_dim, policy.vae.action_dim, posterior_width=width)
         self._previous_obs = torch.zeros(venv.num_envs, policy.vae.obs_dim, device=policy.device)
         self._actions = torch.zeros(venv.num_envs, policy.vae.action_dim, device=policy.device)
-        self._rows = np.zeros(venv.num_envs, dtype=np.int64)
-        self._record: Dict[str, np.ndarray] = {}
         self.finished_metrics: List[Dict[str, np.ndarray]] = []
-        #: the SB3 logger the per-step means go to (``record_mean``; set by the algorithm, None: not logged)
-        self.logger: Optional[Logger] = None
-        #: weight of the reward-error exploration bonus (set by the algorithm's schedule; 0: none)
-        self.exploration_weight = 0.0
         # the belief mean each env's policy acted on (the bonus scores the next transition under it)
         self._acted_mean = torch.zeros(venv.num_envs, policy.vae.latent_dim, device=policy.device)
-        #: probability that a new episode is guided by the true context (set by the algorithm)
-        self.guidance_probability = 0.0
         self.with_hint = CONTEXT_HINT_KEY in policy.observation_space.spaces
         if self.with_hint and context_scale is None:
             raise ValueError("context_scale: the policy's observations have 'context_hint'; pass the context's (mean, std)")
+        if guidance_schedule is not None and not self.with_hint:
+            raise ValueError("guidance_schedule: guided episodes need the 'context_hint' key in the policy's observations")
         self.context_scale = (
             None if context_scale is None else tuple(np.asarray(x, dtype=np.float32).reshape(-1) for x in context_scale)
         )
+        self.exploration_schedule = exploration_schedule or _never
+        self.guidance_schedule = guidance_schedule or _never
         self.guided = np.zeros(venv.num_envs, dtype=bool)
         self._guidance_rng = np.random.default_rng(seed)
+        self.start_rollout(progress_remaining)
+
+    def start_rollout(self, progress_remaining: float) -> None:
+        """Fix the bonus weight and the guidance probability of the rollout that starts now.
+
+        :param progress_remaining: 1 at the start of training, 0 at its end (SB3's convention)
+        """
+        #: weight of the reward-error exploration bonus in this rollout (0: none)
+        self.exploration_weight = float(self.exploration_schedule(progress_remaining))
+        #: probability that an episode starting in this rollout is guided by the true context
+        self.guidance_probability = float(self.guidance_schedule(progress_remaining))
 
     def _reset_infos(self) -> List[dict]:
         """The reset info of every env's current episode (kept by the base VecEnv)."""
@@ -120,13 +150,13 @@ class BeliefVecEnv(VecEnvWrapper):
             return None
         return torch.as_tensor(np.stack([np.asarray(info["context"], dtype=np.float32).reshape(-1) for info in infos]))
 
-    def _augment(
+    def _policy_observation(
         self,
         obs: Dict[str, np.ndarray],
         mean: torch.Tensor,
         logvar: torch.Tensor,
-        contexts: Optional[torch.Tensor] = None,
-        guided: Optional[np.ndarray] = None,
+        contexts: Optional[torch.Tensor],
+        guided: np.ndarray,
     ) -> Dict[str, np.ndarray]:
         """The policy's observation (:meth:`SeCBADPolicy.policy_observation`) as numpy, with the
         context hint: the normalised contexts where ``guided``, zeros elsewhere."""
@@ -136,7 +166,6 @@ class BeliefVecEnv(VecEnvWrapper):
                 raise ValueError(
                     "context_hint: guiding episodes needs info['context'] from the env (the SeCBAD info contract)"
                 )
-            guided = self.guided if guided is None else guided
             center, scale = self.context_scale
             hint = np.concatenate([(contexts.numpy() - center) / scale, np.ones((len(guided), 1), np.float32)], axis=1)
             hint = torch.as_tensor((hint * guided[:, None]).astype(np.float32), device=self.policy.device)
@@ -147,94 +176,61 @@ class BeliefVecEnv(VecEnvWrapper):
         return {key: value.cpu().numpy() for key, value in observation.items()}
 
     # ------------------------------------------------------------------ episode recording
-    def _allocate(self, capacity: int, context_dim: int, latent_dim: int) -> None:
-        """Per-env arrays of the episodes in progress (grown by doubling)."""
-        n, vae = self.num_envs, self.policy.vae
-        shapes = {
-            "obs": ((vae.obs_dim,), np.float32),
-            "actions": ((vae.action_dim,), np.float32),
-            "rewards": ((), np.float32),
-            "contexts": ((context_dim,), np.float32),
-            "segment_start": ((), bool),
-            "true_length": ((), np.int64),
-            "map_length": ((), np.int64),
-            "latent": ((latent_dim,), np.float32),
-        }
-        if self._track_posterior:
-            shapes["posterior"] = ((self._posterior_width,), np.float32)
-        old, self._record = self._record, {}
-        for key, (shape, dtype) in shapes.items():
-            self._record[key] = np.zeros((n, capacity) + shape, dtype)
-            if key in old:
-                self._record[key][:, : old[key].shape[1]] = old[key]
-
-    def _write_rows(self, mask: np.ndarray, states: torch.Tensor, infos: List[dict], contexts: Optional[torch.Tensor]) -> None:
-        """Append the step's row (state, context, true segment, estimate) for the masked envs."""
+    def _record_rows(self, mask: np.ndarray, states: torch.Tensor, infos: List[dict], contexts: Optional[torch.Tensor]):
+        """Append the step's row (state, context, true segment, estimate) to the masked envs' episodes."""
         envs = np.flatnonzero(mask)
-        context_dim = 0 if contexts is None else contexts.shape[1]
-        if not self._record:
-            self._allocate(256, context_dim, np.size(infos[0].get("latent_context", 0.0)))
-        rows = self._rows[envs]
-        if rows.size and rows.max() >= self._record["obs"].shape[1]:
-            self._allocate(2 * self._record["obs"].shape[1], context_dim, self._record["latent"].shape[-1])
-        record = self._record
-        record["obs"][envs, rows] = states.cpu().numpy()[envs]
-        if contexts is not None:
-            record["contexts"][envs, rows] = contexts.numpy()[envs]
-        record["segment_start"][envs, rows] = [bool(infos[e].get("segment_start", rows[i] == 0)) for i, e in enumerate(envs)]
-        record["true_length"][envs, rows] = [int(infos[e].get("segment_length", 0)) for e in envs]
-        record["map_length"][envs, rows] = self.estimator.map_length().cpu().numpy()[envs]
-        record["latent"][envs, rows] = [
-            np.asarray(infos[e].get("latent_context", 0.0), dtype=np.float32).reshape(-1) for e in envs
-        ]
-        if self._track_posterior:
-            if self.estimator.longest_possible > self._posterior_width:  # only without a cap
-                self._posterior_width = 2 * self.estimator.longest_possible
-                grown = np.zeros(record["posterior"].shape[:2] + (self._posterior_width,), np.float32)
-                grown[..., : record["posterior"].shape[-1]] = record["posterior"]
-                record["posterior"] = grown
-            record["posterior"][envs, rows] = self.estimator.posterior_table(self._posterior_width).cpu().numpy()[envs]
-        self._rows[envs] += 1
+        first = self.recorder.steps == 0
+        posterior = None
+        if self.recorder.records_posterior:
+            width = self.recorder.fit_posterior_width(self.estimator.longest_possible)
+            posterior = self.estimator.posterior_table(width).cpu().numpy()
+        self.recorder.append(
+            envs,
+            obs=states.cpu().numpy(),
+            contexts=None if contexts is None else contexts.numpy(),
+            segment_start=np.array([bool(info.get("segment_start", first[e])) for e, info in enumerate(infos)]),
+            true_length=np.array([int(info.get("segment_length", 0)) for info in infos], dtype=np.int64),
+            map_length=self.estimator.map_length().cpu().numpy(),
+            latent=np.stack([np.asarray(info.get("latent_context", 0.0), dtype=np.float32).reshape(-1) for info in infos]),
+            posterior=posterior,
+        )
 
     def _finish_episode(self, env: int) -> None:
-        steps, record = int(self._rows[env]), self._record
-        segmentation = None
-        if self._track_posterior and not self.guided[env]:  # a guided episode is not VAE data
-            posteriors = torch.as_tensor(record["posterior"][env, :steps]).unsqueeze(1).expand(-1, _SEGMENTATION_DRAWS, -1)
-            segmentation = sample_segmentation(posteriors, self.estimator.hazard, generator=self.generator).T.numpy()
-        actions = record["actions"][env, :steps].copy()
-        rewards = record["rewards"][env, :steps].copy()
-        actions[-1], rewards[-1] = 0.0, 0.0  # the last state has no action
+        """Hand the finished episode of ``env`` to the VAE buffer (unless guided) and keep its
+        detection statistics."""
+        episode = self.recorder.finish(env)
         if self.with_hint:
             self._record_mean("belief/guided_episodes", float(self.guided[env]))
         if not self.guided[env]:  # the guided agent's behaviour gives the context away: not VAE data
+            segmentation = None
+            if self.recorder.records_posterior:
+                posteriors = torch.as_tensor(episode["posterior"]).unsqueeze(1).expand(-1, _SEGMENTATION_DRAWS, -1)
+                segmentation = sample_segmentation(posteriors, self.estimator.hazard, generator=self.generator).T.numpy()
             self.episode_buffer.add(
                 EpisodeRecord(
-                    obs=record["obs"][env, :steps].copy(),
-                    actions=actions,
-                    rewards=rewards,
-                    contexts=record["contexts"][env, :steps].copy(),
-                    segment_start=record["segment_start"][env, :steps].copy(),
+                    obs=episode["obs"],
+                    actions=episode["actions"],
+                    rewards=episode["rewards"],
+                    contexts=episode["contexts"],
+                    segment_start=episode["segment_start"],
                     segmentation=segmentation,
                 )
             )
-        true_length = record["true_length"][env, :steps]
-        if (true_length > 0).all():
+        if (episode["true_length"] > 0).all():
             self.finished_metrics.append(
                 {
-                    "segment_start": record["segment_start"][env, :steps].copy(),
-                    "map_length": record["map_length"][env, :steps].copy(),
-                    "true_length": true_length.copy(),
-                    "latent_context": record["latent"][env, :steps].copy(),
+                    "segment_start": episode["segment_start"],
+                    "map_length": episode["map_length"],
+                    "true_length": episode["true_length"],
+                    "latent_context": episode["latent"],
                 }
             )
-        self._rows[env] = 0
 
     def pop_detection_metrics(self, tolerance: int = 5) -> Optional[Dict[str, float]]:
         """Detection metrics of the *rollout* posterior (the one ``segment_source`` drives) over the
         episodes finished since the last call (``None`` if none), on all and on effective changes
-        (:func:`~sb3_secbad.inference.detection_summary`; NaN where undefined), with the mean
-        posterior entropy over the steps since then."""
+        (:func:`~sb3_secbad.inference.detection_summary`, counts pooled over the episodes, so not
+        a per-step mean for ``record_mean``; NaN where undefined)."""
         if not self.finished_metrics:
             return None
         summary = detection_summary(self.finished_metrics, tolerance, self.change_spec)
@@ -278,13 +274,13 @@ class BeliefVecEnv(VecEnvWrapper):
         everyone = np.ones(self.num_envs, dtype=bool)
         contexts = self._context(infos)
         self.estimator.restart(torch.as_tensor(everyone, device=self.estimator.device), context=contexts)
-        self._rows[:] = 0
-        self._write_rows(everyone, states, infos, contexts)
+        self.recorder.restart()
+        self._record_rows(everyone, states, infos, contexts)
         self._previous_obs = states
         self._draw_guidance(everyone)
         mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
         self._acted_mean = mean  # the bonus of the next transition scores it under this belief
-        return self._augment(obs, mean, logvar, contexts)
+        return self._policy_observation(obs, mean, logvar, contexts, self.guided)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = self.policy.action_features(actions)
@@ -330,17 +326,15 @@ class BeliefVecEnv(VecEnvWrapper):
             f"rollout_{self.segment_source}_posterior/posterior_entropy", float(self.estimator.posterior_entropy().mean())
         )
         # the action and reward of the row of s_{t-1}, then the row of s_t
-        everyone = np.arange(self.num_envs)
-        self._record["actions"][everyone, self._rows - 1] = self._actions.cpu().numpy()
-        self._record["rewards"][everyone, self._rows - 1] = previous_reward
-        self._write_rows(np.ones(self.num_envs, dtype=bool), arrived, infos, contexts)
+        self.recorder.complete_last_rows(self._actions.cpu().numpy(), previous_reward)
+        self._record_rows(np.ones(self.num_envs, dtype=bool), arrived, infos, contexts)
         done_mask = np.asarray(dones, dtype=bool)
         if done_mask.any():
             for env in np.flatnonzero(done_mask):
                 terminal = infos[env].get("terminal_observation")
                 if terminal is not None:
                     single = {key: np.asarray(value)[None] for key, value in terminal.items()}
-                    augmented = self._augment(
+                    augmented = self._policy_observation(
                         single,
                         mean[env : env + 1],
                         logvar[env : env + 1],
@@ -352,11 +346,11 @@ class BeliefVecEnv(VecEnvWrapper):
             reset_infos = self._reset_infos()
             reset_contexts = self._context(reset_infos)
             self.estimator.restart(torch.as_tensor(done_mask, device=self.estimator.device), context=reset_contexts)
-            self._write_rows(done_mask, states, reset_infos, reset_contexts)
+            self._record_rows(done_mask, states, reset_infos, reset_contexts)
             mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
             self._draw_guidance(done_mask)
             if contexts is not None and reset_contexts is not None:
                 contexts = torch.where(torch.as_tensor(done_mask).unsqueeze(1), reset_contexts, contexts)
         self._previous_obs = states
         self._acted_mean = mean  # the bonus of the next transition scores it under this belief
-        return self._augment(obs, mean, logvar, contexts), rewards, dones, infos
+        return self._policy_observation(obs, mean, logvar, contexts, self.guided), rewards, dones, infos

@@ -24,9 +24,10 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import DictRolloutBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
-from stable_baselines3.common.utils import LinearSchedule
+from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_secbad.belief import episode_segmentation, segment_elbo
@@ -38,6 +39,9 @@ from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, SeCBADPolicy, 
 from sb3_secbad.validation import check_non_negative, check_probability
 
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
+#: ``policy_kwargs`` keys that models saved before the settings were stored once (on the algorithm)
+#: carry; read back on load and dropped
+_LEGACY_POLICY_KEYS = ("vae_kwargs", "context_dim", "estimator_kwargs", "predict_belief", "predict_source", "normalize_states")
 
 
 class SeCBADPPO(PPO):
@@ -150,6 +154,9 @@ class SeCBADPPO(PPO):
         self.segment_source = self.forced_segment_source or segment_source
         self.rollout_belief, self.predict_belief = rollout_belief, predict_belief
         self.hazard = hazard
+        #: the hazard and the size of ``info["context"]`` as resolved from the env at set-up
+        self.segment_hazard: Any = None
+        self.context_dim: Optional[int] = None
         self.max_segment_length, self.top_k, self.n_samples = max_segment_length, top_k, n_samples
         self.latent_dim = latent_dim
         self.decode_state, self.decode_reward, self.decode_context = decode_state, decode_reward, decode_context
@@ -198,19 +205,22 @@ class SeCBADPPO(PPO):
             return None
 
     def _resolve_hazard(self):
+        """The hazard the estimators use: ``hazard`` itself, or for ``"env"`` the env's
+        ``segment_spec`` (the paper's "prior 1", a constant 1/80, when the env describes none)."""
         if isinstance(self.hazard, str):
             if self.hazard != "env":
                 raise ValueError(f"hazard: expected 'env', a float, a spec dict or a Hazard, got {self.hazard!r}")
             spec = self._env_attribute("segment_spec")
-            if spec is None:
-                # no env (loading) or an env without a description: the paper's "prior 1"
-                return self.policy_kwargs.get("estimator_kwargs", {}).get("hazard", ConstantHazard(1 / 80))
-            return dict(spec)
+            return ConstantHazard(1 / 80) if spec is None else dict(spec)
         return self.hazard
 
-    def _context_dim(self) -> int:
+    def _resolve_context_dim(self) -> int:
+        """Size of ``info["context"]``, read from the reset info of the first env (the env is reset
+        if it has not been yet); 0 when the env gives no context."""
         if self.env is None:
-            return self.policy_kwargs.get("context_dim", 0)
+            return 0
+        if not getattr(self.env.unwrapped, "reset_infos", [{}])[0]:
+            self.env.reset()  # fills reset_infos
         contexts = [info.get("context") for info in getattr(self.env.unwrapped, "reset_infos", [])]
         if not contexts or contexts[0] is None:
             if self.segment_source == "context":
@@ -218,54 +228,97 @@ class SeCBADPPO(PPO):
             return 0
         return int(np.asarray(contexts[0]).size)
 
+    def _read_legacy_policy_kwargs(self) -> None:
+        """Models saved before the settings were stored once kept the derived settings in
+        ``policy_kwargs``: take the two read from the env from there, drop the rest."""
+        legacy = {key: self.policy_kwargs.pop(key) for key in _LEGACY_POLICY_KEYS if key in self.policy_kwargs}
+        if "estimator_kwargs" in legacy and getattr(self, "segment_hazard", None) is None:
+            self.segment_hazard = legacy["estimator_kwargs"].get("hazard")
+        if "context_dim" in legacy and getattr(self, "context_dim", None) is None:
+            self.context_dim = legacy["context_dim"]
+
+    def belief_policy_kwargs(self) -> Dict[str, Any]:
+        """The policy's belief settings, derived from this algorithm's options (which alone are
+        stored) and the two read from the env when the model was first set up."""
+        return {
+            "vae_kwargs": dict(
+                latent_dim=self.latent_dim,
+                decode_state=self.decode_state,
+                decode_reward=self.decode_reward,
+                decode_context=self.decode_context,
+                **self.vae_kwargs,
+            ),
+            "context_dim": self.context_dim,
+            "estimator_kwargs": dict(
+                hazard=self.segment_hazard,
+                max_segment_length=self.max_segment_length,
+                top_k=self.top_k,
+                n_samples=self.n_samples,
+            ),
+            "predict_belief": self.predict_belief,
+            "predict_source": "episode" if self.segment_source == "episode" else "trajectory",
+            "normalize_states": self.normalize_states,
+        }
+
+    def belief_observation_space(self, env_space: spaces.Dict) -> spaces.Dict:
+        """The policy's observation space: the env's plus ``"belief"`` (normalised mean and
+        log-variance) and, with context guidance, ``"context_hint"``."""
+        belief_space = spaces.Box(-np.inf, np.inf, (2 * self.latent_dim,), np.float32)
+        space = {**env_space.spaces, BELIEF_KEY: belief_space}
+        if self.context_guidance > 0:
+            if self.context_dim < 1:
+                raise ValueError(
+                    "context_guidance: guiding episodes needs info['context'] from the env (the SeCBAD info contract)"
+                )
+            space[CONTEXT_HINT_KEY] = spaces.Box(-np.inf, np.inf, (self.context_dim + 1,), np.float32)
+        return spaces.Dict(space)
+
     def _setup_model(self) -> None:
-        env_space = self.observation_space
-        check_observation_space(env_space)
+        """SB3's on-policy set-up (``OnPolicyAlgorithm`` and ``PPO._setup_model``, whose steps are
+        repeated here) with the rollout buffer and the policy on the belief-augmented space, while
+        ``observation_space`` stays the env's (``set_env`` and ``load`` check envs against it); then
+        the VAE's optimizer and buffer."""
+        check_observation_space(self.observation_space)
         if isinstance(self.env, VecNormalize) and self.env.norm_obs:
             raise ValueError(
                 "env: VecNormalize(norm_obs=True) would hide the raw states from the belief model; use "
                 "norm_obs=False (reward normalisation is fine) and normalize_states=True"
             )
-        if self.env is not None and not getattr(self.env.unwrapped, "reset_infos", [{}])[0]:
-            self.env.reset()  # fills reset_infos, from which the context size is read
-        belief_space = spaces.Box(-np.inf, np.inf, (2 * self.latent_dim,), np.float32)
-        self.policy_observation_space = spaces.Dict({**env_space.spaces, BELIEF_KEY: belief_space})
-        if self.context_guidance > 0:
-            context_dim = self._context_dim()
-            if context_dim < 1:
-                raise ValueError(
-                    "context_guidance: guiding episodes needs info['context'] from the env (the SeCBAD info contract)"
-                )
-            hint_space = spaces.Box(-np.inf, np.inf, (context_dim + 1,), np.float32)
-            self.policy_observation_space = spaces.Dict({**self.policy_observation_space.spaces, CONTEXT_HINT_KEY: hint_space})
-        estimator_kwargs = dict(
-            hazard=self._resolve_hazard(),
-            max_segment_length=self.max_segment_length,
-            top_k=self.top_k,
-            n_samples=self.n_samples,
+        self._read_legacy_policy_kwargs()
+        # read from the env once, then stored with the model (loading needs no env)
+        if getattr(self, "segment_hazard", None) is None:
+            self.segment_hazard = self._resolve_hazard()
+        if getattr(self, "context_dim", None) is None:
+            self.context_dim = self._resolve_context_dim()
+        self.policy_observation_space = self.belief_observation_space(self.observation_space)
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        if self.rollout_buffer_class is None:
+            self.rollout_buffer_class = DictRolloutBuffer
+        self.rollout_buffer = self.rollout_buffer_class(
+            self.n_steps,
+            self.policy_observation_space,
+            self.action_space,
+            device=self.device,
+            gamma=self.gamma,
+            gae_lambda=self.gae_lambda,
+            n_envs=self.n_envs,
+            **self.rollout_buffer_kwargs,
         )
-        vae_kwargs = dict(
-            latent_dim=self.latent_dim,
-            decode_state=self.decode_state,
-            decode_reward=self.decode_reward,
-            decode_context=self.decode_context,
-            **self.vae_kwargs,
-        )
-        self.policy_kwargs = {
-            **self.policy_kwargs,
-            "vae_kwargs": vae_kwargs,
-            "context_dim": self._context_dim(),
-            "estimator_kwargs": estimator_kwargs,
-            "predict_belief": self.predict_belief,
-            "predict_source": "episode" if self.segment_source == "episode" else "trajectory",
-            "normalize_states": self.normalize_states,
-        }
-        # PPO builds its policy and rollout buffer on the belief-augmented space
-        self.observation_space = self.policy_observation_space
-        try:
-            super()._setup_model()
-        finally:
-            self.observation_space = env_space
+        self.policy = self.policy_class(
+            self.policy_observation_space,
+            self.action_space,
+            self.lr_schedule,
+            use_sde=self.use_sde,
+            **{**self.policy_kwargs, **self.belief_policy_kwargs()},
+        ).to(self.device)
+        self.clip_range = FloatSchedule(self.clip_range)
+        if self.clip_range_vf is not None:
+            if isinstance(self.clip_range_vf, (float, int)) and self.clip_range_vf <= 0:
+                raise ValueError(f"clip_range_vf: expected a positive number or None, got {self.clip_range_vf}")
+            self.clip_range_vf = FloatSchedule(self.clip_range_vf)
+        self.exploration_schedule = LinearSchedule(self.exploration_bonus, 0.0, self.exploration_fraction)
+        self.guidance_schedule = LinearSchedule(self.context_guidance, 0.0, self.context_guidance_fraction)
         self.vae_optimizer = torch.optim.Adam(self.policy.vae.parameters(), lr=self.vae_learning_rate)
         self.vae_buffer = EpisodeBuffer(self.vae_buffer_size)
         self._vae_rng = np.random.default_rng(self.seed)
@@ -313,8 +366,10 @@ class SeCBADPPO(PPO):
                 seed=self.seed,
                 context_scale=self._context_scale(),
                 change_spec=self._env_attribute("change_spec"),
+                exploration_schedule=self.exploration_schedule if self.exploration_bonus > 0 else None,
+                guidance_schedule=self.guidance_schedule if self.context_guidance > 0 else None,
+                progress_remaining=self._current_progress_remaining,  # the guidance of the first reset's episodes
             )
-            self.env.guidance_probability = self.guidance_probability()  # before the first reset draws
             self._last_obs = None  # the wrapped env's first observation carries the belief
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         self.env.logger = self.logger  # the wrapper's per-step means (record_mean) go to this run's logger
@@ -398,22 +453,10 @@ class SeCBADPPO(PPO):
         self.vae_optimizer.zero_grad(set_to_none=True)
         return totals
 
-    def exploration_weight(self) -> float:
-        """The bonus weight at the current progress: ``exploration_bonus`` falling linearly to 0 at
-        ``exploration_fraction`` of the run."""
-        return LinearSchedule(self.exploration_bonus, 0.0, self.exploration_fraction)(self._current_progress_remaining)
-
-    def guidance_probability(self) -> float:
-        """The probability that a new episode is guided: ``context_guidance`` falling linearly to 0
-        at ``context_guidance_fraction`` of the run."""
-        return LinearSchedule(self.context_guidance, 0.0, self.context_guidance_fraction)(self._current_progress_remaining)
-
     def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps: int) -> bool:
         if isinstance(env, BeliefVecEnv):
-            # the progress of this rollout's start (SB3 updates it only after each rollout)
-            self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-            env.exploration_weight = self.exploration_weight()
-            env.guidance_probability = self.guidance_probability()
+            # the schedules at this rollout's start (SB3 updates its own progress after each rollout)
+            env.start_rollout(1.0 - float(self.num_timesteps) / float(self._total_timesteps))
         return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
 
     def train(self) -> None:

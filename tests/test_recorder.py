@@ -1,0 +1,73 @@
+"""EpisodeRecorder: rows per env, growth by doubling, finished episodes."""
+
+import numpy as np
+import pytest
+
+from sb3_secbad.ppo.recorder import EpisodeRecorder
+
+
+def append_step(recorder, envs, step, posterior=None):
+    n = recorder.n_envs
+    recorder.append(
+        np.asarray(envs, dtype=np.int64),
+        obs=np.full((n, 2), step, np.float32) + np.arange(n)[:, None] * 1000,
+        contexts=np.full((n, 1), -step, np.float32),
+        segment_start=np.full(n, step == 0),
+        true_length=np.full(n, step + 1),
+        map_length=np.full(n, step + 2),
+        latent=np.zeros((n, 1), np.float32),
+        posterior=posterior,
+    )
+
+
+def test_rows_follow_each_env_and_survive_growth():
+    recorder = EpisodeRecorder(n_envs=2, obs_dim=2, action_dim=1)
+    for step in range(300):  # past the initial 256 rows
+        append_step(recorder, [0, 1] if step < 100 else [0], step)
+        if step < 299:
+            recorder.complete_last_rows(np.full((2, 1), step, np.float32), np.full(2, 0.5 * step, np.float32))
+    assert recorder.arrays["obs"].shape[1] == 512 and list(recorder.steps) == [300, 100]
+    episode = recorder.finish(0)
+    np.testing.assert_array_equal(episode["obs"][:, 0], np.arange(300))
+    np.testing.assert_array_equal(episode["contexts"][:, 0], -np.arange(300))
+    np.testing.assert_array_equal(episode["actions"][:-1, 0], np.arange(299))
+    assert episode["actions"][-1, 0] == 0.0 and episode["rewards"][-1] == 0.0  # the last state has no action
+    np.testing.assert_array_equal(episode["true_length"], np.arange(300) + 1)
+    assert episode["segment_start"][0] and not episode["segment_start"][1:].any()
+    assert list(recorder.steps) == [0, 100]
+    # the other env's rows are untouched, its last action included
+    assert recorder.arrays["obs"][1, 99, 0] == 1099.0
+
+
+def test_finished_episode_is_a_copy():
+    recorder = EpisodeRecorder(n_envs=1, obs_dim=2, action_dim=1)
+    append_step(recorder, [0], 0)
+    append_step(recorder, [0], 1)
+    episode = recorder.finish(0)
+    append_step(recorder, [0], 7)
+    assert episode["obs"][0, 0] == 0.0 and len(episode["obs"]) == 2
+
+
+def test_posterior_columns_widen_and_keep_their_values():
+    recorder = EpisodeRecorder(n_envs=1, obs_dim=2, action_dim=1, posterior_width=4)
+    append_step(recorder, [0], 0, posterior=np.array([[1.0, 0.0, 0.0, 0.0]], np.float32))
+    assert recorder.fit_posterior_width(3) == 4
+    width = recorder.fit_posterior_width(5)
+    assert width == 10 and recorder.arrays["posterior"].shape == (1, 256, 10)
+    append_step(recorder, [0], 1, posterior=np.full((1, 10), 0.1, np.float32))
+    episode = recorder.finish(0)
+    np.testing.assert_array_equal(episode["posterior"][0], [1.0] + [0.0] * 9)
+    np.testing.assert_allclose(episode["posterior"][1].sum(), 1.0)
+
+
+def test_without_posterior_width_no_posterior_is_recorded():
+    recorder = EpisodeRecorder(n_envs=1, obs_dim=2, action_dim=1)
+    append_step(recorder, [0], 0)
+    assert not recorder.records_posterior and "posterior" not in recorder.finish(0)
+
+
+@pytest.mark.parametrize("envs", [[], [0]])
+def test_append_to_no_env_or_one(envs):
+    recorder = EpisodeRecorder(n_envs=2, obs_dim=2, action_dim=1)
+    append_step(recorder, envs, 0)
+    assert list(recorder.steps) == [len(envs), 0]
