@@ -5,14 +5,17 @@
 For tables of returns and segment-detection metrics use ``evaluate.py``.
 """
 
+from typing import List, Optional
+
 from train import register, run_zoo
 
 
-def main() -> None:
+def main(argv: Optional[List[str]] = None) -> None:
+    """:param argv: the command's arguments (default: ``sys.argv[1:]``)"""
     register()
     from rl_zoo3.enjoy import enjoy
 
-    run_zoo(enjoy, with_config=False)
+    run_zoo(enjoy, argv, with_config=False)
 
 
 if __name__ == "__main__":

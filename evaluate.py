@@ -14,22 +14,24 @@ the model acts on (p(G_t | tau_1:t), G*_t its most probable length) against the 
 ``change_spec`` threshold, which the data can reveal; a redrawn equal context is not one) and on all
 changes ("F1 all"), then on effective changes the mean delay, false alarms per 100 steps and the
 accuracy of G*_t, each from the counts pooled over the episodes. The JSON has every metric both ways
-(``*_effective`` and raw). VecNormalize statistics that rl-zoo3 saved beside a model are applied to
-its observations. On SeCBAD-RTC-v0 the table adds the QoE (receive rate, one-way delay, loss, link
-utilisation: per-episode means of the steps, then means over episodes), and ``gcc`` (``--model gcc``
-or ``--algo gcc``, no file) runs Google Congestion Control on the same seeds.
+(``*_effective`` and raw). Each model's env is built as rl-zoo3's enjoy builds it
+(``create_test_env``): with the wrappers and frozen VecNormalize statistics its run saved beside it
+(a file outside rl-zoo3's layout gets the env wrapper of its ``zoo_configs/`` entry). On
+SeCBAD-RTC-v0 the table adds the QoE (receive rate, one-way delay, loss, link utilisation:
+per-episode means of the steps, then means over episodes), and ``gcc`` (``--model gcc`` or
+``--algo gcc``, no file) runs Google Congestion Control on the same seeds.
 """
 
 import argparse
 import json
 import pathlib
-import pickle
 import sys
 from typing import Any, Dict, List, Optional, Tuple
 
-import gymnasium as gym
 import numpy as np
-from rl_zoo3.utils import StoreDict
+import yaml
+from rl_zoo3.utils import StoreDict, create_test_env, get_model_path, get_saved_hyperparams
+from stable_baselines3.common.vec_env import VecEnv
 
 import envs
 from envs.rtc.gcc import GCCPolicy
@@ -37,7 +39,7 @@ from sb3_secbad import ALGOS
 from sb3_secbad.inference import detection_summary
 from sb3_secbad.ppo import SeCBADPolicy
 
-SECBAD_FAMILY = ("secbad_ppo", "varibad_ppo")
+CONFIGS = pathlib.Path(__file__).resolve().parent / "zoo_configs"
 #: heuristics that evaluate without a model file
 HEURISTICS = ("gcc",)
 RTC_ENV = "SeCBAD-RTC-v0"
@@ -53,69 +55,66 @@ QOE = (
 def find_zoo_model(
     folder: str, algo: str, env_id: str, exp_id: int, load_best: bool, load_checkpoint: Optional[int]
 ) -> pathlib.Path:
-    """The model file of an rl-zoo3 log folder ``folder/algo/env_id_exp_id`` (``exp_id`` 0: the latest)."""
-    root = pathlib.Path(folder) / algo
-    if exp_id == 0:
-        runs = sorted(root.glob(f"{env_id}_*"), key=lambda p: int(p.name.rsplit("_", 1)[1]))
-        if not runs:
-            raise SystemExit(f"-f/--algo/--env: no run of {algo} on {env_id} under {root}")
-        run = runs[-1]
-    else:
-        run = root / f"{env_id}_{exp_id}"
-    if load_checkpoint is not None:
-        path = run / f"rl_model_{load_checkpoint}_steps.zip"
-    elif load_best:
-        path = run / "best_model.zip"
-    else:
-        path = run / f"{env_id}.zip"
-    if not path.exists():
-        raise SystemExit(f"model file not found: {path}")
-    return path
+    """The model file of an rl-zoo3 log folder ``folder/algo/env_id_exp_id`` (``exp_id`` 0: the
+    latest), found by rl-zoo3's ``get_model_path`` (one-line errors)."""
+    from rl_zoo3.utils import EnvironmentName
+
+    try:
+        _, path, _ = get_model_path(exp_id, folder, algo, EnvironmentName(env_id), load_best, load_checkpoint)
+    except (AssertionError, ValueError) as error:
+        raise SystemExit(f"-f/--algo/--env: {error}") from None
+    return pathlib.Path(path)
 
 
-def make_env(algo: str, env_id: str, render: bool = False, env_kwargs: Optional[Dict[str, Any]] = None) -> gym.Env:
-    """The env (with ``env_kwargs``, e.g. shorter segments or more noise than in training) and the
-    wrapper the algorithm was trained with."""
-    env = gym.make(env_id, render_mode="rgb_array" if render else None, **(env_kwargs or {}))
-    if algo in SECBAD_FAMILY:
-        env = envs.PreviousRewardObservation(env)
-    elif algo == "oracle_ppo":
-        env = envs.OracleContextObservation(env)
-    return env
+def saved_hyperparams(algo: str, env_id: str, path: Optional[pathlib.Path]) -> Tuple[Dict[str, Any], Optional[str]]:
+    """The wrappers and normalisation a model was trained with, and the folder of its statistics.
+
+    A model in rl-zoo3's layout has them beside it (``<run>/<env_id>/config.yml`` and
+    ``vecnormalize.pkl``, read by rl-zoo3's ``get_saved_hyperparams``); for any other file the env
+    wrapper comes from the algorithm's entry in ``zoo_configs/`` and no statistics are applied.
+    """
+    if path is not None:
+        hyperparams, stats_path = get_saved_hyperparams(str(path.parent / env_id), test_mode=True)
+        if stats_path is not None and hyperparams:
+            return hyperparams, stats_path
+    config = CONFIGS / f"{algo}.yml"
+    entry = yaml.load(config.read_text(), Loader=yaml.UnsafeLoader).get(env_id, {}) if config.exists() else {}
+    hyperparams = {key: entry[key] for key in ("env_wrapper", "vec_env_wrapper", "frame_stack") if key in entry}
+    if entry.get("normalize") and path is not None:
+        print(f"note: no VecNormalize statistics beside {path}; its observations are not normalised", file=sys.stderr)
+    return {**hyperparams, "normalize": False}, None
 
 
-def behaviour(info: Dict[str, Any], env: gym.Env) -> float:
-    """What the agent does that the context is about (the env's ``context_behaviour``; NaN for an
-    env without one)."""
-    report = getattr(env.unwrapped, "context_behaviour", None)
-    return float("nan") if report is None else report(info)
+def make_eval_env(
+    env_id: str,
+    hyperparams: Dict[str, Any],
+    stats_path: Optional[str],
+    env_kwargs: Optional[Dict[str, Any]] = None,
+    render: bool = False,
+) -> VecEnv:
+    """One env as the model was trained on it, by rl-zoo3's ``create_test_env``: its wrappers, its
+    saved VecNormalize statistics (frozen, rewards not normalised), ``env_kwargs`` on top (e.g.
+    shorter segments or more noise than in training)."""
+    env_kwargs = {**(env_kwargs or {}), **({"render_mode": "rgb_array"} if render else {})}
+    return create_test_env(
+        env_id, n_envs=1, stats_path=stats_path, should_render=False, hyperparams=dict(hyperparams), env_kwargs=env_kwargs
+    )
 
 
-def find_normalizer(path: pathlib.Path):
-    """The VecNormalize statistics rl-zoo3 saved beside a model (``None`` if there are none)."""
-    for candidate in (path.parent / path.stem / "vecnormalize.pkl", path.parent / "vecnormalize.pkl"):
-        if candidate.exists():
-            with open(candidate, "rb") as file:
-                normalizer = pickle.load(file)
-            normalizer.training = False
-            return normalizer
-    return None
-
-
-def run_episode(
-    model, algo: str, env: gym.Env, seed: int, deterministic: bool, frames: Optional[list] = None
-) -> Dict[str, np.ndarray]:
-    """One seeded episode; per-step arrays of the rewards, the truth and the model's estimates."""
-    normalizer = getattr(model, "_evaluation_normalizer", None)
-    obs, info = env.reset(seed=seed)
+def run_episode(model, env: VecEnv, seed: int, deterministic: bool, frames: Optional[list] = None) -> Dict[str, np.ndarray]:
+    """One seeded episode of a one-env VecEnv; per-step arrays of the rewards (the env's own), the
+    truth and the model's estimates."""
+    base = env.unwrapped.envs[0].unwrapped
+    env.seed(seed)
+    obs = env.reset()
+    info = env.unwrapped.reset_infos[0]
     state, start = None, True
     trace: Dict[str, list] = {
         k: [] for k in ("reward", "segment_start", "true_length", "latent", "behaviour", "map_length", "belief", "qoe")
     }
     done = False
     while not done:
-        model_obs = obs if normalizer is None else normalizer.normalize_obs(obs)
-        action, state = model.predict(model_obs, state=state, episode_start=np.array([start]), deterministic=deterministic)
+        action, state = model.predict(obs, state=state, episode_start=np.array([start]), deterministic=deterministic)
         if isinstance(getattr(model, "policy", None), SeCBADPolicy):
             trace["map_length"].append(int(state.estimator.map_length()[0]))
             trace["belief"].append(state.estimator.belief("map")[0][0].cpu().numpy())
@@ -126,23 +125,30 @@ def run_episode(
         else:
             trace["latent"].append(np.asarray(info.get("latent_context", [np.nan]), dtype=np.float64))
         if frames is not None:
-            frames.append(env.render())
-        obs, reward, terminated, truncated, info = env.step(action)
-        trace["reward"].append(float(reward))
-        trace["behaviour"].append(behaviour(info, env))
+            frames.append(env.get_images()[0])
+        obs, rewards, dones, infos = env.step(action)
+        info = infos[0]
+        trace["reward"].append(float(rewards[0]))  # create_test_env never normalises rewards
+        report = getattr(base, "context_behaviour", None)  # what the agent does that the context is about
+        trace["behaviour"].append(float("nan") if report is None else report(info))
         if "receive_rate" in info:
             trace["qoe"].append([info[key] for key, _, _ in QOE])
-        start, done = False, terminated or truncated
+        start, done = False, bool(dones[0])
     return {k: np.asarray(v) for k, v in trace.items()}
 
 
 def evaluate_model(
-    model, algo: str, env_id: str, n_episodes: int, seed: int, deterministic: bool, tolerance: int, env_kwargs=None
+    model, algo: str, env_id: str, n_episodes: int, seed: int, deterministic: bool, tolerance: int, env_kwargs=None, run=None
 ):
-    env = make_env(algo, env_id, env_kwargs=env_kwargs)
+    """Returns (and QoE, detection) of ``n_episodes`` seeded episodes (episode ``i``: seed ``seed + i``).
+
+    :param run: ``(hyperparams, stats_path)`` of :func:`saved_hyperparams` (default: those of no file)
+    """
+    hyperparams, stats_path = run if run is not None else saved_hyperparams(algo, env_id, None)
+    env = make_eval_env(env_id, hyperparams, stats_path, env_kwargs)
     if algo == "gcc":
         model = GCCPolicy(env)
-    episodes = [run_episode(model, algo, env, seed + i, deterministic) for i in range(n_episodes)]
+    episodes = [run_episode(model, env, seed + i, deterministic) for i in range(n_episodes)]
     returns = np.array([e["reward"].sum() for e in episodes])
     result: Dict[str, Any] = {
         "return_mean": float(returns.mean()),
@@ -156,7 +162,8 @@ def evaluate_model(
     if isinstance(getattr(model, "policy", None), SeCBADPolicy):
         # no episode had a detection: the mean delay is undefined (None, JSON null)
         traces = [{**episode, "latent_context": episode["latent"]} for episode in episodes]
-        result.update(detection_summary(traces, tolerance, getattr(env.unwrapped, "change_spec", None)))
+        result.update(detection_summary(traces, tolerance, getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None)))
+    env.close()
     return result, episodes
 
 
@@ -199,13 +206,13 @@ def case_study_plot(path: str, traces: Dict[str, Dict[str, np.ndarray]]) -> None
     figure.savefig(path, dpi=120)
 
 
-def write_video(path: str, model, algo: str, env_id: str, seed: int, deterministic: bool, env_kwargs=None) -> None:
+def write_video(path: str, model, env_id: str, run, seed: int, deterministic: bool, env_kwargs=None) -> None:
     if env_id == RTC_ENV:
         raise SystemExit(f"--video: {RTC_ENV} has nothing to render; use --plot for its case-study figure")
     try:
-        env = make_env(algo, env_id, render=True, env_kwargs=env_kwargs)
+        env = make_eval_env(env_id, *run, env_kwargs=env_kwargs, render=True)
         frames: list = []
-        run_episode(model, algo, env, seed, deterministic, frames)
+        run_episode(model, env, seed, deterministic, frames)
     except Exception as error:  # MuJoCo raises different errors per missing GL backend
         raise SystemExit(
             f"--video: rendering failed ({type(error).__name__}: {error}). MuJoCo needs an offscreen GL "
@@ -216,7 +223,7 @@ def write_video(path: str, model, algo: str, env_id: str, seed: int, determinist
     imageio.mimsave(path, frames, fps=env.metadata.get("render_fps", 20))
 
 
-def load_model(algo: str, path: pathlib.Path, env_id: str, env_kwargs=None):
+def load_model(algo: str, path: pathlib.Path, env_id: str, run, env_kwargs=None):
     """Load a saved model and check that it was trained on ``env_id``'s spaces (one-line errors)."""
     if not path.exists():
         raise SystemExit(f"model file not found: {path}")
@@ -224,13 +231,13 @@ def load_model(algo: str, path: pathlib.Path, env_id: str, env_kwargs=None):
         model = ALGOS[algo].load(path, device="cpu")
     except Exception as error:  # a corrupt zip raises zipfile, pickle or torch errors
         raise SystemExit(f"cannot load {path} as {algo}: {type(error).__name__}: {error}") from None
-    model._evaluation_normalizer = find_normalizer(path)
-    env = make_env(algo, env_id, env_kwargs=env_kwargs)
+    env = make_eval_env(env_id, *run, env_kwargs=env_kwargs)
     if model.observation_space != env.observation_space or model.action_space != env.action_space:
         raise SystemExit(
             f"{path} was trained on other spaces than {env_id} with the {algo} wrapper: "
             f"model {model.observation_space} / {model.action_space}, env {env.observation_space} / {env.action_space}"
         )
+    env.close()
     return model
 
 
@@ -315,13 +322,14 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     results, first_traces = {}, {}
     models = parse_models(args)
     for (algo, path), name in zip(models, model_names(models)):
-        model = None if path is None else load_model(algo, path, args.env, args.env_kwargs)
+        run = saved_hyperparams(algo, args.env, path)
+        model = None if path is None else load_model(algo, path, args.env, run, args.env_kwargs)
         results[name], episodes = evaluate_model(
-            model, algo, args.env, args.n_episodes, args.seed, args.deterministic, args.tolerance, args.env_kwargs
+            model, algo, args.env, args.n_episodes, args.seed, args.deterministic, args.tolerance, args.env_kwargs, run
         )
         first_traces[name] = episodes[0]
         if args.video and len(results) == 1:
-            write_video(args.video, model, algo, args.env, args.seed, args.deterministic, args.env_kwargs)
+            write_video(args.video, model, args.env, run, args.seed, args.deterministic, args.env_kwargs)
 
     columns = [
         "return_mean",

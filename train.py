@@ -12,7 +12,7 @@ any of our code is imported.
 
 import pathlib
 import sys
-from typing import List
+from typing import List, Optional
 
 CONFIGS = pathlib.Path(__file__).resolve().parent / "zoo_configs"
 
@@ -45,13 +45,15 @@ def register() -> None:
     hyperparams_opt.HYPERPARAMS_SAMPLER.update(SAMPLERS)
 
 
-def run_zoo(entry_point, with_config: bool = True) -> None:
-    """Run an rl-zoo3 entry point with our defaults. Bad input (an error raised while the run is set
-    up: arguments, hyperparameters, env) ends in one line on stderr and exit status 2 instead of a
-    traceback; an error raised once training has started keeps its traceback."""
+def run_zoo(entry_point, argv: Optional[List[str]] = None, with_config: bool = True) -> None:
+    """Run an rl-zoo3 entry point (which parses ``sys.argv``) on ``argv`` (default: this command's
+    arguments) with our defaults. Bad input (an error raised while the run is set up: arguments,
+    hyperparameters, env) ends in one line on stderr and exit status 2 instead of a traceback; an
+    error raised once training has started keeps its traceback."""
     from rl_zoo3.exp_manager import ExperimentManager
 
-    sys.argv = [sys.argv[0]] + zoo_arguments(sys.argv[1:], with_config)
+    program, given = sys.argv[0], sys.argv
+    sys.argv = [program] + zoo_arguments(sys.argv[1:] if argv is None else argv, with_config)
     original_learn = ExperimentManager.learn
     training = []
 
@@ -66,17 +68,19 @@ def run_zoo(entry_point, with_config: bool = True) -> None:
         if training:
             raise
         message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        print(f"{pathlib.Path(sys.argv[0]).name}: error: {message}", file=sys.stderr)
+        print(f"{pathlib.Path(program).name}: error: {message}", file=sys.stderr)
         raise SystemExit(2) from None
     finally:
         ExperimentManager.learn = original_learn
+        sys.argv = given
 
 
-def main() -> None:
+def main(argv: Optional[List[str]] = None) -> None:
+    """:param argv: the command's arguments (default: ``sys.argv[1:]``)"""
     register()
     from rl_zoo3.train import train
 
-    run_zoo(train)
+    run_zoo(train, argv)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""train.py and evaluate.py end to end on small budgets."""
+"""train.py, evaluate.py and enjoy.py end to end on small budgets: in-process through the ``cli``
+fixture (``main(argv)``), plus one real subprocess per script."""
 
 import inspect
 import json
@@ -6,25 +7,27 @@ import pathlib
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import yaml
+from conftest import ROOT
 from stable_baselines3 import PPO
 
 import envs
 from sb3_secbad import ALGOS as SECBAD_ALGOS
+from train import zoo_arguments
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
-from train import zoo_arguments  # noqa: E402
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
 ALGOS = ["secbad_ppo", "varibad_ppo", "oracle_ppo", "ppo", "recurrent_ppo"]
 SMALL = ["-params", "n_envs:2", "n_steps:64", "batch_size:64"]
 
 
-def run(*arguments, cwd):
-    result = subprocess.run([sys.executable, *map(str, arguments)], cwd=cwd, capture_output=True, text=True, timeout=600)
+def run_script(*arguments, cwd, **kwargs):
+    """A real subprocess (the smoke test of a script as a command)."""
+    result = subprocess.run(
+        [sys.executable, *map(str, arguments)], cwd=cwd, capture_output=True, text=True, timeout=600, **kwargs
+    )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    return result.stdout
+    return result
 
 
 def test_every_config_has_every_env():
@@ -57,11 +60,11 @@ def test_default_arguments():
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
+def trained(tmp_path_factory, cli):
     logs = tmp_path_factory.mktemp("logs")
     for algo in ALGOS:
-        run(
-            ROOT / "train.py",
+        cli.run(
+            "train.py",
             "--algo",
             algo,
             "--env",
@@ -90,13 +93,13 @@ def test_train_writes_zoo_layout(trained):
         assert list(run_dir.glob("rl_model_*_steps.zip")), algo
 
 
-def test_evaluate_compares_models_on_the_same_seeds(trained, tmp_path):
+def test_evaluate_compares_models_on_the_same_seeds(trained, tmp_path, cli):
     models = [
         f"--model={algo}:{trained / algo / 'SeCBAD-GridWorld-v0_1' / 'SeCBAD-GridWorld-v0.zip'}"
         for algo in ("secbad_ppo", "varibad_ppo", "ppo")
     ]
-    output = run(
-        ROOT / "evaluate.py",
+    output = cli.run(
+        "evaluate.py",
         *models,
         "--env",
         "SeCBAD-GridWorld-v0",
@@ -147,9 +150,9 @@ def test_evaluate_names_every_model_apart():
     assert model_names([("ppo", a), ("ppo", a)]) == [f"ppo:{a} #1", f"ppo:{a} #2"]
 
 
-def test_evaluate_zoo_layout_best_and_checkpoint(trained, tmp_path):
-    run(
-        ROOT / "evaluate.py",
+def test_evaluate_zoo_layout_best_and_checkpoint(trained, tmp_path, cli):
+    cli.run(
+        "evaluate.py",
         "-f",
         trained,
         "--algo",
@@ -162,8 +165,8 @@ def test_evaluate_zoo_layout_best_and_checkpoint(trained, tmp_path):
     )
     checkpoint = sorted((trained / "oracle_ppo" / "SeCBAD-GridWorld-v0_1").glob("rl_model_*_steps.zip"))[0]
     steps = checkpoint.stem.split("_")[2]
-    run(
-        ROOT / "evaluate.py",
+    cli.run(
+        "evaluate.py",
         "-f",
         trained,
         "--algo",
@@ -180,10 +183,10 @@ def test_evaluate_zoo_layout_best_and_checkpoint(trained, tmp_path):
     )
 
 
-def test_continue_training_from_a_trained_agent(trained):
+def test_continue_training_from_a_trained_agent(trained, cli):
     agent = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
-    run(
-        ROOT / "train.py",
+    cli.run(
+        "train.py",
         "--algo",
         "secbad_ppo",
         "--env",
@@ -202,11 +205,11 @@ def test_continue_training_from_a_trained_agent(trained):
     assert (trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_2" / "SeCBAD-GridWorld-v0.zip").exists()
 
 
-def test_optuna_study_in_shared_storage(tmp_path):
+def test_optuna_study_in_shared_storage(tmp_path, cli):
     storage = f"sqlite:///{tmp_path / 'study.db'}"
     for _ in range(2):  # two "machines" add trials to one study
-        run(
-            ROOT / "train.py",
+        cli.run(
+            "train.py",
             "--algo",
             "secbad_ppo",
             "--env",
@@ -240,20 +243,14 @@ def test_optuna_study_in_shared_storage(tmp_path):
     assert len(optuna.load_study(study_name="shared", storage=storage).trials) == 2
 
 
-def test_clear_errors(tmp_path):
-    result = subprocess.run(
-        [sys.executable, str(ROOT / "evaluate.py"), "--env", "SeCBAD-GridWorld-v0"], capture_output=True, text=True
-    )
-    assert result.returncode != 0 and "give --model ALGO:PATH" in result.stderr
-    result = subprocess.run(
-        [sys.executable, str(ROOT / "evaluate.py"), "--env", "Nope-v0", "--model", "ppo:x"], capture_output=True, text=True
-    )
-    assert "--env: expected one of" in result.stderr
+def test_clear_errors(tmp_path, cli):
+    assert "give --model ALGO:PATH" in cli.fail("evaluate.py", "--env", "SeCBAD-GridWorld-v0", cwd=tmp_path)
+    assert "--env: expected one of" in cli.fail("evaluate.py", "--env", "Nope-v0", "--model", "ppo:x", cwd=tmp_path)
 
 
-def test_rl_zoo_enjoy_runs_our_model(trained):
-    run(
-        ROOT / "enjoy.py",
+def test_rl_zoo_enjoy_runs_our_model(trained, cli):
+    cli.run(
+        "enjoy.py",
         "--algo",
         "secbad_ppo",
         "--env",
@@ -269,44 +266,35 @@ def test_rl_zoo_enjoy_runs_our_model(trained):
     )
 
 
-def one_line_failure(*arguments, cwd):
-    result = subprocess.run([sys.executable, *map(str, arguments)], cwd=cwd, capture_output=True, text=True, timeout=600)
-    assert result.returncode != 0
-    assert "Traceback" not in result.stderr, result.stderr[-2000:]
-    return result.stderr.strip().splitlines()[-1]
-
-
-def test_bad_input_gives_one_line_errors(trained, tmp_path):
+def test_bad_input_gives_one_line_errors(trained, tmp_path, cli):
     grid = ["--env", "SeCBAD-GridWorld-v0"]
-    assert "invalid choice: 'nope'" in one_line_failure(ROOT / "train.py", "--algo", "nope", *grid, cwd=tmp_path)
-    assert "not found in gym registry" in one_line_failure(
-        ROOT / "train.py", "--algo", "ppo", "--env", "SeCBAD-Nope-v0", cwd=tmp_path
-    )
-    assert "unexpected keyword argument 'foo'" in one_line_failure(
-        ROOT / "train.py", "--algo", "secbad_ppo", *grid, "-n", "64", "-f", tmp_path, "-params", "foo:1", cwd=tmp_path
+    assert "invalid choice: 'nope'" in cli.fail("train.py", "--algo", "nope", *grid, cwd=tmp_path)
+    assert "not found in gym registry" in cli.fail("train.py", "--algo", "ppo", "--env", "SeCBAD-Nope-v0", cwd=tmp_path)
+    assert "unexpected keyword argument 'foo'" in cli.fail(
+        "train.py", "--algo", "secbad_ppo", *grid, "-n", "64", "-f", tmp_path, "-params", "foo:1", cwd=tmp_path
     )
     bad_yaml = tmp_path / "bad.yml"
     bad_yaml.write_text("SeCBAD-GridWorld-v0:\n  policy: MlpPolicy\n  n_timesteps: 64\n  bogus_setting: 3\n")
-    assert "unexpected keyword argument 'bogus_setting'" in one_line_failure(
-        ROOT / "train.py", "--algo", "ppo", *grid, "-f", tmp_path, "--conf-file", bad_yaml, cwd=tmp_path
+    assert "unexpected keyword argument 'bogus_setting'" in cli.fail(
+        "train.py", "--algo", "ppo", *grid, "-f", tmp_path, "--conf-file", bad_yaml, cwd=tmp_path
     )
-    assert "model file not found" in one_line_failure(ROOT / "evaluate.py", "--model", "ppo:missing.zip", *grid, cwd=tmp_path)
+    assert "model file not found" in cli.fail("evaluate.py", "--model", "ppo:missing.zip", *grid, cwd=tmp_path)
     corrupt = tmp_path / "corrupt.zip"
     corrupt.write_bytes(b"not a zip")
-    assert "cannot load" in one_line_failure(ROOT / "evaluate.py", "--model", f"ppo:{corrupt}", *grid, cwd=tmp_path)
+    assert "cannot load" in cli.fail("evaluate.py", "--model", f"ppo:{corrupt}", *grid, cwd=tmp_path)
     grid_model = trained / "ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
     existing = tmp_path / "keep.json"
     existing.write_text("keep")
-    message = one_line_failure(
-        ROOT / "evaluate.py", "--model", f"ppo:{grid_model}", "--env", "SeCBAD-CheetahVel-v0", "--json", existing, cwd=tmp_path
+    message = cli.fail(
+        "evaluate.py", "--model", f"ppo:{grid_model}", "--env", "SeCBAD-CheetahVel-v0", "--json", existing, cwd=tmp_path
     )
     assert "trained on other spaces" in message
     assert existing.read_text() == "keep"
 
 
-def test_evaluate_applies_saved_vec_normalize_statistics(tmp_path):
-    run(
-        ROOT / "train.py",
+def test_evaluate_applies_saved_vec_normalize_statistics(tmp_path, cli):
+    cli.run(
+        "train.py",
         "--algo",
         "ppo",
         "--env",
@@ -323,12 +311,20 @@ def test_evaluate_applies_saved_vec_normalize_statistics(tmp_path):
     )
     run_dir = tmp_path / "ppo" / "SeCBAD-GridWorld-v0_1"
     assert (run_dir / "SeCBAD-GridWorld-v0" / "vecnormalize.pkl").exists()
+    import pickle
+
+    from stable_baselines3.common.vec_env import VecNormalize
+
     import evaluate
 
-    normalizer = evaluate.find_normalizer(run_dir / "SeCBAD-GridWorld-v0.zip")
-    assert normalizer is not None and not normalizer.training
-    run(
-        ROOT / "evaluate.py",
+    run = evaluate.saved_hyperparams("ppo", "SeCBAD-GridWorld-v0", run_dir / "SeCBAD-GridWorld-v0.zip")
+    env = evaluate.make_eval_env("SeCBAD-GridWorld-v0", *run)
+    saved = pickle.loads((run_dir / "SeCBAD-GridWorld-v0" / "vecnormalize.pkl").read_bytes())
+    assert isinstance(env, VecNormalize) and not env.training and not env.norm_reward
+    np.testing.assert_array_equal(env.obs_rms.mean, saved.obs_rms.mean)
+    assert saved.obs_rms.count > 100  # real statistics, not a fresh normaliser
+    cli.run(
+        "evaluate.py",
         "-f",
         tmp_path,
         "--algo",
@@ -341,9 +337,9 @@ def test_evaluate_applies_saved_vec_normalize_statistics(tmp_path):
     )
 
 
-def test_rtc_model_against_gcc_with_qoe(tmp_path):
-    run(
-        ROOT / "train.py",
+def test_rtc_model_against_gcc_with_qoe(tmp_path, cli):
+    cli.run(
+        "train.py",
         "--algo",
         "secbad_ppo",
         "--env",
@@ -360,8 +356,8 @@ def test_rtc_model_against_gcc_with_qoe(tmp_path):
         cwd=tmp_path,
     )
     model = tmp_path / "secbad_ppo" / "SeCBAD-RTC-v0_1" / "SeCBAD-RTC-v0.zip"
-    output = run(
-        ROOT / "evaluate.py",
+    output = cli.run(
+        "evaluate.py",
         "--model",
         "gcc",
         "--model",
@@ -384,12 +380,12 @@ def test_rtc_model_against_gcc_with_qoe(tmp_path):
     assert "f1" in results["secbad_ppo"] and "f1" not in results["gcc"]
     assert "recv kbps" in output and (tmp_path / "case.png").stat().st_size > 10_000
     # the same through --algo, and the errors of a heuristic used where it does not apply
-    run(ROOT / "evaluate.py", "--algo", "gcc", "--env", "SeCBAD-RTC-v0", "--n-episodes", "1", cwd=tmp_path)
-    assert "GCC controls the bitrate of SeCBAD-RTC-v0" in one_line_failure(
-        ROOT / "evaluate.py", "--algo", "gcc", "--env", "SeCBAD-GridWorld-v0", cwd=tmp_path
+    cli.run("evaluate.py", "--algo", "gcc", "--env", "SeCBAD-RTC-v0", "--n-episodes", "1", cwd=tmp_path)
+    assert "GCC controls the bitrate of SeCBAD-RTC-v0" in cli.fail(
+        "evaluate.py", "--algo", "gcc", "--env", "SeCBAD-GridWorld-v0", cwd=tmp_path
     )
-    assert "has nothing to render" in one_line_failure(
-        ROOT / "evaluate.py",
+    assert "has nothing to render" in cli.fail(
+        "evaluate.py",
         "--model",
         "gcc",
         "--env",
@@ -402,15 +398,34 @@ def test_rtc_model_against_gcc_with_qoe(tmp_path):
     )
 
 
-def test_video_of_a_mujoco_episode(tmp_path):
+def test_scripts_run_as_commands(tmp_path):
+    """One real process per script (the others run in-process): train.py, its one-line error on
+    stderr with exit status 2, and enjoy.py; evaluate.py's is the video test."""
+    grid = ["--env", "SeCBAD-GridWorld-v0", "-f", tmp_path]
+    run_script(ROOT / "train.py", "--algo", "ppo", *grid, "-n", "128", "--eval-freq", "-1", *SMALL, cwd=tmp_path)
+    assert (tmp_path / "ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip").exists()
+    run_script(ROOT / "enjoy.py", "--algo", "ppo", *grid, "--exp-id", "1", "-n", "20", "--no-render", cwd=tmp_path)
+    failed = subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), "--algo", "secbad_ppo", *map(str, grid), "-n", "64", "-params", "foo:1"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert failed.returncode == 2 and "Traceback" not in failed.stderr, failed.stderr[-2000:]
+    assert failed.stderr.strip().splitlines()[-1].startswith("train.py: error: ")
+    assert "unexpected keyword argument 'foo'" in failed.stderr
+
+
+def test_video_of_a_mujoco_episode(tmp_path, cli):
     """With Mesa's EGL (software rendering, no GPU) the video is written; where no GL backend exists
     the command says so in one line."""
     import os
 
     import imageio
 
-    run(
-        ROOT / "train.py",
+    cli.run(
+        "train.py",
         "--algo",
         "ppo",
         "--env",

@@ -143,9 +143,9 @@ def evaluate_on(model, env_kwargs, seed):
     import evaluate
     from sb3_secbad.inference import detection_summary
 
-    env = envs.PreviousRewardObservation(gym.make("SeCBAD-GridWorld-v0", **env_kwargs))
-    episode = evaluate.run_episode(model, "secbad_ppo", env, seed, deterministic=True)
-    result = detection_summary([{**episode, "latent_context": episode["latent"]}], 5, env.unwrapped.change_spec)
+    env = make_vec_env("SeCBAD-GridWorld-v0", n_envs=1, wrapper_class=envs.PreviousRewardObservation, env_kwargs=env_kwargs)
+    episode = evaluate.run_episode(model, env, seed, deterministic=True)
+    result = detection_summary([{**episode, "latent_context": episode["latent"]}], 5, env.get_attr("change_spec")[0])
     result["return_mean"] = float(episode["reward"].sum())
     return result, episode
 
