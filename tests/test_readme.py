@@ -1,4 +1,5 @@
-"""The README's Python example runs as written and shows what it says."""
+"""The README's and the reference pages' Python examples run as written and show what they say;
+their commands name files and ids that exist."""
 
 import pathlib
 import re
@@ -6,6 +7,7 @@ import re
 import numpy as np
 
 README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
+DOCS = sorted((README.parent / "docs").glob("*.md"))
 
 
 def test_readme_python_example_runs(capsys):
@@ -30,8 +32,22 @@ def test_readme_every_python_example_runs(tmp_path, monkeypatch):
     assert (tmp_path / "secbad_grid.zip").exists()
 
 
+def test_docs_python_examples_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    blocks = [block for page in DOCS for block in re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)]
+    assert blocks, "the reference pages have no Python example"
+    for block in blocks:
+        exec(compile(block, "docs", "exec"), {})
+
+
+def test_readme_links_reach_existing_files():
+    for page in [README, *DOCS, *sorted((README.parent / "docs" / "results").glob("*/README.md"))]:
+        for target in re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", page.read_text()):
+            assert (page.parent / target).exists(), (page, target)
+
+
 def test_readme_commands_name_existing_files_and_ids():
-    text = README.read_text()
+    text = "\n".join(page.read_text() for page in [README, *DOCS])
     root = README.parent
     for script in set(re.findall(r"python ((?:examples|benchmarks)/\w+\.py|train\.py|evaluate\.py|enjoy\.py)", text)):
         assert (root / script).exists(), script

@@ -1,5 +1,6 @@
 # Oracle PPO: PPO whose observation includes the latent context (an upper bound).
 # Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
+
 # SeCBAD-AntDir-v0: budget 1e+06 steps, about 11 min on a 2-core CPU (measured, two runs at a time); MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
 SeCBAD-AntDir-v0:
   normalize: "{'norm_obs': True, 'norm_reward': True}"

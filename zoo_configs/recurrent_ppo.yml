@@ -1,5 +1,6 @@
 # sb3-contrib RecurrentPPO (LSTM policy), the same PPO settings; about 5x slower than secbad_ppo.
 # Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
+
 # SeCBAD-AntDir-v0: budget 3e+05 steps, about 12 min on a 2-core CPU with 4 epochs (not yet measured with these 10); MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
 SeCBAD-AntDir-v0:
   normalize: "{'norm_obs': True, 'norm_reward': True}"

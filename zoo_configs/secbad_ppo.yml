@@ -1,15 +1,7 @@
-# SeCBAD-PPO (paper §3): PPO settings of the paper (lr 7e-4, clip 0.1, entropy 0.01, value 0.5,
-# grad norm 0.5, gamma 0.97, GAE 0.9; 4 epochs instead of 2 to learn faster on small budgets),
-# belief from the exact context posterior p(G_t | x_1:t) during training (segment_source: context),
-# the trajectory posterior at evaluation. The state decoder is off (decode_state: false): the
-# authors' config turns it off and the identity-covariance transition term of a 27-d Ant state
-# swamps the reward term. On Ant the actor-critic sees running-normalised states (normalize_states;
-# the baselines use VecNormalize(norm_obs=True)), the VAE the raw ones, and the action std starts
-# at e^-1 (log_std_init -1): with std 1 the Ant's control cost (about 2.4 per step) exceeds its
-# survive bonus (1) and PPO first learns to fall. top_k 32 keeps the per-step cost flat (dense 200
-# candidates is 3x slower).
-# SeCBAD-AntDir-v0: 1e6 steps, about 18 min on 2 cores. MuJoCo PPO settings and 8 VAE updates per rollout, shared with
-# every algorithm's AntDir entry (tests/test_zoo_fairness.py); results in docs/results/antdir.
+# SeCBAD-PPO (paper §3): the paper's PPO settings with 4 epochs, the exact context posterior as the training
+# segment source, the trajectory posterior at evaluation; why each setting: zoo_configs/README.md.
+
+# SeCBAD-AntDir-v0: 1e6 steps, about 18 min on 2 cores; MuJoCo PPO settings shared by every algorithm; docs/results/antdir.
 SeCBAD-AntDir-v0:
   normalize: "dict(norm_obs=False, norm_reward=True)"
   normalize_states: true
@@ -65,8 +57,7 @@ SeCBAD-AntVel-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-CheetahDir-v0: budget 1e+06 steps, about 11 min on a 2-core CPU (measured beside a varibad_ppo run); results in
-# docs/results/cheetahdir_1M.
+# SeCBAD-CheetahDir-v0: budget 1e+06 steps, about 11 min on a 2-core CPU (beside a varibad_ppo run); docs/results/cheetahdir_1M.
 SeCBAD-CheetahDir-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy

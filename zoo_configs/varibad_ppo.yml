@@ -1,5 +1,6 @@
 # VariBAD on the same machinery: one segment per episode (SeCBAD's code with that segmentation).
 # Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
+
 # SeCBAD-AntDir-v0: budget 1e+06 steps, 32 min measured on 2 cores shared with a second run and the tests; MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
 SeCBAD-AntDir-v0:
   normalize: "dict(norm_obs=False, norm_reward=True)"
