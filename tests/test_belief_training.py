@@ -15,30 +15,41 @@ from sb3_secbad.belief import (
     episode_segmentation,
     segment_elbo,
 )
-from sb3_secbad.inference import ClippedNormalHazard, gaussian_filter_series, sample_segmentation, segment_detection_metrics
+from sb3_secbad.inference import (
+    ClippedNormalHazard,
+    ConstantHazard,
+    gaussian_filter_series,
+    sample_segmentation,
+    segment_detection_metrics,
+)
 
 
-def synthetic_episodes(n_episodes, n_steps, seed, mean_length=25.0):
-    """1-d task: the reward level (the latent context) jumps between segments of ~25 steps."""
+def synthetic_episodes(n_episodes, n_steps, seed, mean_length=25.0, jump=None, reward_noise=0.1):
+    """1-d task: the reward level (the latent context) jumps between segments of ~25 steps: to a
+    level U(-3, 3) at least 1.5 away, or with ``jump`` by exactly that much (up or down, within
+    [-1.5, 1.5]); rewards carry N(0, reward_noise^2) noise."""
     rng = np.random.default_rng(seed)
     obs = rng.normal(size=(n_episodes, n_steps, 2))
     actions = rng.normal(size=(n_episodes, n_steps, 1))
     level = np.zeros((n_episodes, n_steps))
     starts = np.zeros((n_episodes, n_steps), dtype=bool)
     for episode in range(n_episodes):
-        row, value = 0, rng.uniform(-3, 3)
+        row, value = 0, rng.uniform(-3, 3) if jump is None else rng.uniform(-1.5, 1.5)
         while row < n_steps:
             starts[episode, row] = True
             length = max(int(rng.normal(mean_length, 5)), 10)
             level[episode, row : row + length] = value
             row += length
+            if jump is not None:
+                value = value + jump if value + jump <= 1.5 and (value - jump < -1.5 or rng.random() < 0.5) else value - jump
+                continue
             new = rng.uniform(-3, 3)
             while abs(new - value) < 1.5:
                 new = rng.uniform(-3, 3)
             value = new
     # the transition arriving at row k (reward of row k - 1) belongs to row k's segment
     rewards = np.zeros((n_episodes, n_steps))
-    rewards[:, :-1] = level[:, 1:] + rng.normal(0, 0.1, (n_episodes, n_steps - 1))
+    rewards[:, :-1] = level[:, 1:] + rng.normal(0, reward_noise, (n_episodes, n_steps - 1))
     contexts = level[..., None] + rng.normal(0, 0.1, (n_episodes, n_steps, 1))
     true_length = np.zeros((n_episodes, n_steps), dtype=int)
     for k in range(n_steps):
@@ -223,28 +234,74 @@ def test_elbo_decreases_over_training(trained_vae):
     assert np.mean(losses[-15:]) < 0.5 * np.mean(losses[:15])
 
 
+def detect(vae, batch, hazard, seed=12):
+    """The trajectory posterior's G*_t over a batch of synthetic episodes, stepped online."""
+    n_episodes, n_steps = batch.rewards.shape
+    estimator = OnlineBeliefEstimator(vae, n_episodes, hazard, max_segment_length=n_steps, n_samples=8)
+    generator = torch.Generator().manual_seed(seed)
+    map_length = np.zeros((n_episodes, n_steps), dtype=int)
+    with torch.no_grad():
+        for k in range(n_steps):
+            previous = max(k - 1, 0)
+            estimator.step(
+                batch.obs[:, previous],
+                batch.actions[:, previous],
+                batch.rewards[:, previous],
+                batch.obs[:, k],
+                torch.full((n_episodes,), k == 0),
+                generator=generator,
+            )
+            map_length[:, k] = estimator.map_length().numpy()
+    return map_length
+
+
 def test_trained_model_detects_segment_changes(trained_vae):
     vae, _ = trained_vae
     batch, starts, true_length = synthetic_episodes(20, 80, seed=11)
-    estimator = OnlineBeliefEstimator(vae, 20, ClippedNormalHazard(25, 5, 10), max_segment_length=80, n_samples=8)
-    generator = torch.Generator().manual_seed(12)
-    map_length = np.zeros((20, 80), dtype=int)
-    for k in range(80):
-        first = torch.full((20,), k == 0)
-        previous = max(k - 1, 0)
-        estimator.step(
-            batch.obs[:, previous],
-            batch.actions[:, previous],
-            batch.rewards[:, previous],
-            batch.obs[:, k],
-            first,
-            generator=generator,
-        )
-        map_length[:, k] = estimator.map_length().numpy()
+    map_length = detect(vae, batch, ClippedNormalHazard(25, 5, 10))
     metrics = segment_detection_metrics(starts.numpy(), map_length, true_length, tolerance=5)
     assert metrics["n_changes"] >= 40
     assert metrics["f1"] >= 0.9, metrics
     assert metrics["mean_delay"] <= 3.0, metrics
+
+
+@pytest.fixture(scope="module")
+def low_snr_vaes():
+    """VAEs trained on rewards whose level jumps by only 0.5 under noise 0.1, with the paper's unit
+    noise and with a learned one."""
+    batch, starts, _ = synthetic_episodes(64, 80, seed=9, jump=0.5)
+    vaes = {}
+    for noise in ("unit", "learned"):
+        torch.manual_seed(8)
+        vaes[noise] = BeliefVAE(2, 1, context_dim=1, latent_dim=2, hidden_size=32, decoder_sizes=(32, 16), decoder_noise=noise)
+        train(vaes[noise], batch, starts, n_updates=600, seed=10)
+    return vaes
+
+
+def test_learned_noise_detects_a_low_snr_change_the_unit_noise_misses(low_snr_vaes):
+    """A jump of 0.5 is 5 noise stds but half a unit std: under unit noise each step's evidence is
+    25 times too weak for the change to beat a hazard of 1/25; the learned std (close to the true
+    0.1) makes the same residuals decisive."""
+    batch, starts, true_length = synthetic_episodes(20, 80, seed=11, jump=0.5)
+    results = {}
+    for noise, vae in low_snr_vaes.items():
+        map_length = detect(vae, batch, ConstantHazard(1 / 25))
+        results[noise] = segment_detection_metrics(starts.numpy(), map_length, true_length, tolerance=5)
+    learned_std = float(torch.exp(low_snr_vaes["learned"].reward_log_std.detach()))
+    assert 0.05 < learned_std < 0.3, learned_std  # the true 0.1 plus the encoder's error
+    assert results["learned"]["n_changes"] >= 40
+    assert results["learned"]["f1"] >= 0.65, results  # measured 0.75; the unit noise 0.33
+    assert results["unit"]["f1"] <= 0.45, results
+
+
+def test_learned_noise_raises_no_more_false_alarms_than_the_hazard_implies(low_snr_vaes):
+    """On streams without a change (one level per episode), the learned noise's detections are
+    fewer than the hazard's own rate of changes (1 per 25 steps), the data speaking against them."""
+    batch, _, _ = synthetic_episodes(20, 80, seed=13, jump=0.5, mean_length=1000)
+    map_length = detect(low_snr_vaes["learned"], batch, ConstantHazard(1 / 25))
+    resets = int(((map_length[:, 1:] == 1) | (map_length[:, 1:] < map_length[:, :-1])).sum())
+    steps = map_length[:, 1:].size
+    assert resets <= steps / 25, (resets, steps)
 
 
 def test_encode_segments_equals_reencoding_each_prefix():

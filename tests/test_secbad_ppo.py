@@ -243,6 +243,21 @@ def test_models_saved_with_settings_in_policy_kwargs_still_load(tmp_path):
     np.testing.assert_array_equal(rollout_actions(loaded, seed=5)[0], rollout_actions(model, seed=5)[0])
 
 
+@pytest.mark.parametrize("noise", ["learned", "heteroscedastic"])
+def test_learned_decoder_noise_trains_saves_and_loads(tmp_path, noise):
+    model = small_model(env=grid_env(max_episode_steps=20), decoder_noise=noise, segment_source="trajectory")
+    assert model.policy.vae.decoder_noise == noise
+    before = [p.detach().clone() for name, p in model.policy.vae.named_parameters() if "reward" in name]
+    model.learn(128)
+    after = [p.detach() for name, p in model.policy.vae.named_parameters() if "reward" in name]
+    assert any(not torch.equal(a, b) for a, b in zip(before, after))  # the noise parameters train with the VAE
+    actions = rollout_actions(model, seed=5)[0]
+    model.save(tmp_path / "noise")
+    loaded = SeCBADPPO.load(tmp_path / "noise")
+    assert loaded.decoder_noise == noise and loaded.policy.vae.decoder_noise == noise
+    np.testing.assert_array_equal(rollout_actions(loaded, seed=5)[0], actions)
+
+
 def test_save_is_atomic(tmp_path, monkeypatch):
     model = small_model()
     model.save(tmp_path / "model")
@@ -342,6 +357,8 @@ def test_unsupported_observation_spaces():
         small_model(segment_source="x")
     with pytest.raises(ValueError, match="rollout_belief: expected one of"):
         small_model(rollout_belief="best")
+    with pytest.raises(ValueError, match="decoder_noise: expected one of \\['unit', 'learned', 'heteroscedastic'\\], got 'x'"):
+        small_model(decoder_noise="x")
     model = small_model()
     with pytest.raises(ValueError, match="observation: expected a dict with keys 'observation' and 'previous_reward'"):
         model.predict(np.zeros(2, np.float32))

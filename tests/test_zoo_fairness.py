@@ -42,6 +42,7 @@ PPO_KEYS = (
 NETWORK_KEYS = ("net_arch", "activation_fn", "log_std_init")
 BELIEF_KEYS = (
     "latent_dim",
+    "decoder_noise",
     "decode_state",
     "decode_reward",
     "decode_context",

@@ -6,15 +6,23 @@ with ReLU, a GRU cell (128) and linear heads for the mean and log-variance of a 
 latent. A segment with no transition yet has the prior N(0, I) as its belief (not the heads at the
 initial hidden state), so a new segment's belief is the prior exactly.
 
-Decoders (MLPs [64, 32] with ReLU, Gaussian means with identity covariance, paper §3.3):
+Decoders (MLPs [64, 32] with ReLU, diagonal Gaussians):
 
 - transition  ``p(s_t | s_{t-1}, a_{t-1}, c)``
 - reward      ``p(r_{t-1} | s_{t-1}, a_{t-1}, s_t, c)``
 - context     ``p(x_t | c)`` (training only)
 
-Each can be switched off. The first layer of a decoder is split into a part for the observed
-inputs and a part for the latent, so that scoring many latent samples of many candidates against
-one transition evaluates the observed part once (:class:`ConditionalMLP`).
+Each can be switched off. Their noise (``decoder_noise``): ``"unit"``, identity covariance (paper
+§3.3; VariBAD's MSE loss is this up to a constant); ``"learned"``, one learned log-std per output
+dimension; ``"heteroscedastic"``, a log-std head beside the mean, a function of the same inputs.
+The ELBO's terms and the predictive of Eq. 6 that weighs the segment-length candidates are the same
+log-likelihoods: with a learned noise a surprise of 3 noise stds weighs as such whatever the
+reward's scale (``benchmarks/bench_calibration.py`` measures how well calibrated the result is).
+Log-stds are soft-clamped to :data:`LOG_STD_BOUNDS`.
+
+The first layer of a decoder is split into a part for the observed inputs and a part for the
+latent, so that scoring many latent samples of many candidates against one transition evaluates the
+observed part once (:class:`ConditionalMLP`).
 """
 
 import math
@@ -28,6 +36,11 @@ _LOG_2PI = math.log(2.0 * math.pi)
 #: range of the encoder's log-variance: the KL divides by ``exp(prior_logvar)`` and the Monte-Carlo
 #: predictive multiplies by ``exp(0.5 * logvar)``, so an unbounded head could reach inf/NaN
 LOGVAR_BOUNDS = (-20.0, 5.0)
+#: range of a decoder's learned log-std (std 1e-3 .. e^2): a deterministic target would otherwise
+#: drive the std to 0 and every later residual to an infinite surprise
+LOG_STD_BOUNDS = (-6.9, 2.0)
+#: the decoders' noise models
+DECODER_NOISE = ("unit", "learned", "heteroscedastic")
 
 
 def soft_clamp(values: torch.Tensor, low: float, high: float) -> torch.Tensor:
@@ -38,9 +51,13 @@ def soft_clamp(values: torch.Tensor, low: float, high: float) -> torch.Tensor:
     return low + nn.functional.softplus(capped - low)
 
 
-def gaussian_log_likelihood(target: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
-    """log N(target; mean, I), summed over the last dimension."""
-    return -0.5 * (((target - mean) ** 2).sum(dim=-1) + target.shape[-1] * _LOG_2PI)
+def gaussian_log_likelihood(target: torch.Tensor, mean: torch.Tensor, log_std: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """log N(target; mean, diag(exp(2 log_std))) summed over the last dimension; the identity
+    covariance when ``log_std`` is ``None``."""
+    if log_std is None:
+        return -0.5 * (((target - mean) ** 2).sum(dim=-1) + target.shape[-1] * _LOG_2PI)
+    standardized = (target - mean) * torch.exp(-log_std)
+    return -0.5 * (standardized**2 + 2.0 * log_std + _LOG_2PI).sum(dim=-1)
 
 
 class ConditionalMLP(nn.Module):
@@ -95,6 +112,9 @@ class BeliefVAE(nn.Module):
     :param decode_state: use the transition decoder
     :param decode_reward: use the reward decoder
     :param decode_context: use the context decoder (training only)
+    :param decoder_noise: the decoders' Gaussian noise, one of :data:`DECODER_NOISE`: ``"unit"``
+        (identity covariance, the paper), ``"learned"`` (a learned log-std per output dimension) or
+        ``"heteroscedastic"`` (a log-std head, a function of the decoder's inputs and c)
     """
 
     def __init__(
@@ -111,6 +131,7 @@ class BeliefVAE(nn.Module):
         decode_state: bool = False,
         decode_reward: bool = True,
         decode_context: bool = True,
+        decoder_noise: str = "unit",
     ):
         super().__init__()
         for name, value in (
@@ -123,6 +144,9 @@ class BeliefVAE(nn.Module):
                 raise ValueError(f"{name}: expected an integer >= 1, got {value!r}")
         if not (decode_state or decode_reward):
             raise ValueError("decode_state, decode_reward: expected at least one transition decoder, got both False")
+        if decoder_noise not in DECODER_NOISE:
+            raise ValueError(f"decoder_noise: expected one of {list(DECODER_NOISE)}, got {decoder_noise!r}")
+        self.decoder_noise = decoder_noise
         self.obs_dim, self.action_dim, self.context_dim = obs_dim, action_dim, context_dim
         self.latent_dim, self.hidden_size = latent_dim, hidden_size
         self.state_embed = nn.Sequential(nn.Linear(obs_dim, state_embedding), nn.ReLU())
@@ -132,10 +156,19 @@ class BeliefVAE(nn.Module):
         self.gru = nn.GRU(state_embedding + action_embedding + reward_embedding, hidden_size, batch_first=True)
         self.mean_head = nn.Linear(hidden_size, latent_dim)
         self.logvar_head = nn.Linear(hidden_size, latent_dim)
-        self.state_decoder = ConditionalMLP(obs_dim + action_dim, latent_dim, obs_dim, decoder_sizes) if decode_state else None
-        self.reward_decoder = ConditionalMLP(2 * obs_dim + action_dim, latent_dim, 1, decoder_sizes) if decode_reward else None
+        heads = 2 if decoder_noise == "heteroscedastic" else 1  # the mean, then the log-std
+        self.state_decoder = (
+            ConditionalMLP(obs_dim + action_dim, latent_dim, heads * obs_dim, decoder_sizes) if decode_state else None
+        )
+        self.reward_decoder = (
+            ConditionalMLP(2 * obs_dim + action_dim, latent_dim, heads * 1, decoder_sizes) if decode_reward else None
+        )
         use_context = decode_context and context_dim > 0
-        self.context_decoder = ConditionalMLP(0, latent_dim, context_dim, decoder_sizes) if use_context else None
+        self.context_decoder = ConditionalMLP(0, latent_dim, heads * context_dim, decoder_sizes) if use_context else None
+        if decoder_noise == "learned":  # std about 1 at the start (0.88 after the soft clamp)
+            self.state_log_std = nn.Parameter(torch.zeros(obs_dim)) if decode_state else None
+            self.reward_log_std = nn.Parameter(torch.zeros(1)) if decode_reward else None
+            self.context_log_std = nn.Parameter(torch.zeros(context_dim)) if use_context else None
 
     def initial_hidden(self, *batch: int) -> torch.Tensor:
         """Hidden state of a segment with no transition (zeros)."""
@@ -204,6 +237,36 @@ class BeliefVAE(nn.Module):
             raise ValueError(f"{name}: this model has no {name.split('_')[0]} decoder")
         return decoder
 
+    def _mean_and_log_std(self, name: str, output: torch.Tensor) -> Tuple[torch.Tensor, Optional[torch.Tensor]]:
+        """A decoder's output as the Gaussian's mean and log-std (``None``: unit noise).
+
+        :param name: ``"state"``, ``"reward"`` or ``"context"``
+        :param output: the decoder's output (mean, then the log-std head when heteroscedastic)
+        """
+        if self.decoder_noise == "unit":
+            return output, None
+        if self.decoder_noise == "learned":
+            return output, soft_clamp(getattr(self, f"{name}_log_std"), *LOG_STD_BOUNDS)
+        mean, raw_log_std = output.chunk(2, dim=-1)
+        return mean, soft_clamp(raw_log_std, *LOG_STD_BOUNDS)
+
+    def reward_distribution(
+        self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
+    ) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The reward decoder's Gaussian over r_{t-1} given ``(s_{t-1}, a_{t-1}, s_t, c)``: mean and
+        std (1 under unit noise).
+
+        :param prev_obs: ``(*batch, obs_dim)``
+        :param action: ``(*batch, action_dim)``
+        :param obs: ``(*batch, obs_dim)``
+        :param latent: ``(*batch, *extra, latent_dim)``
+        :return: mean and std, ``(*batch, *extra)`` each
+        """
+        decoder = self._require(self.reward_decoder, "reward_distribution")
+        mean, log_std = self._mean_and_log_std("reward", decoder(torch.cat([prev_obs, action, obs], dim=-1), latent))
+        std = torch.ones_like(mean) if log_std is None else torch.exp(log_std).expand_as(mean)
+        return mean.squeeze(-1), std.squeeze(-1)
+
     def reward_mean(
         self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
     ) -> torch.Tensor:
@@ -216,23 +279,24 @@ class BeliefVAE(nn.Module):
         :return: ``(*batch, *extra)``
         """
         decoder = self._require(self.reward_decoder, "reward_mean")
-        return decoder(torch.cat([prev_obs, action, obs], dim=-1), latent).squeeze(-1)
+        mean, _ = self._mean_and_log_std("reward", decoder(torch.cat([prev_obs, action, obs], dim=-1), latent))
+        return mean.squeeze(-1)
 
     def reward_log_likelihood(
         self, prev_obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
     ) -> torch.Tensor:
         """``log p(r_{t-1} | s_{t-1}, a_{t-1}, s_t, c)``; shapes as :meth:`transition_log_likelihood`."""
         decoder = self._require(self.reward_decoder, "reward_log_likelihood")
-        predicted = decoder(torch.cat([prev_obs, action, obs], dim=-1), latent)
-        return gaussian_log_likelihood(self._broadcast(reward.unsqueeze(-1), latent.ndim - prev_obs.ndim), predicted)
+        mean, log_std = self._mean_and_log_std("reward", decoder(torch.cat([prev_obs, action, obs], dim=-1), latent))
+        return gaussian_log_likelihood(self._broadcast(reward.unsqueeze(-1), latent.ndim - prev_obs.ndim), mean, log_std)
 
     def state_log_likelihood(
         self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
     ) -> torch.Tensor:
         """``log p(s_t | s_{t-1}, a_{t-1}, c)``; shapes as :meth:`transition_log_likelihood`."""
         decoder = self._require(self.state_decoder, "state_log_likelihood")
-        predicted = decoder(torch.cat([prev_obs, action], dim=-1), latent)
-        return gaussian_log_likelihood(self._broadcast(obs, latent.ndim - prev_obs.ndim), predicted)
+        mean, log_std = self._mean_and_log_std("state", decoder(torch.cat([prev_obs, action], dim=-1), latent))
+        return gaussian_log_likelihood(self._broadcast(obs, latent.ndim - prev_obs.ndim), mean, log_std)
 
     def transition_log_likelihood(
         self, prev_obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
@@ -261,4 +325,5 @@ class BeliefVAE(nn.Module):
                 "context_log_likelihood: this model has no context decoder (context_dim=0 or decode_context=False)"
             )
         target = self._broadcast(context, latent.ndim - context.ndim)
-        return gaussian_log_likelihood(target, self.context_decoder(None, latent))
+        mean, log_std = self._mean_and_log_std("context", self.context_decoder(None, latent))
+        return gaussian_log_likelihood(target, mean, log_std)

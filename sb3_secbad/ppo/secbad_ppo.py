@@ -32,6 +32,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_secbad.belief import episode_segmentation, segment_elbo
 from sb3_secbad.belief.estimator import BELIEF_MODES
+from sb3_secbad.belief.vae import DECODER_NOISE
 from sb3_secbad.inference import ConstantHazard
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
@@ -67,6 +68,9 @@ class SeCBADPPO(PPO):
     :param decode_state: use the transition decoder
     :param decode_reward: use the reward decoder
     :param decode_context: use the context decoder
+    :param decoder_noise: the decoders' noise, in the ELBO and in the candidates' predictive (Eq. 6):
+        ``"unit"`` (identity covariance, the paper), ``"learned"`` (a learned std per dimension) or
+        ``"heteroscedastic"`` (a std head beside each decoder's mean)
     :param vae_kwargs: further ``BeliefVAE`` arguments (embedding, GRU and decoder sizes)
     :param vae_learning_rate: Adam learning rate of the VAE
     :param vae_buffer_size: episodes kept for the VAE
@@ -124,6 +128,7 @@ class SeCBADPPO(PPO):
         decode_state: bool = False,
         decode_reward: bool = True,
         decode_context: bool = True,
+        decoder_noise: str = "unit",
         vae_kwargs: Optional[Dict[str, Any]] = None,
         vae_learning_rate: float = 1e-3,
         vae_buffer_size: int = 10_000,
@@ -160,6 +165,9 @@ class SeCBADPPO(PPO):
         self.max_segment_length, self.top_k, self.n_samples = max_segment_length, top_k, n_samples
         self.latent_dim = latent_dim
         self.decode_state, self.decode_reward, self.decode_context = decode_state, decode_reward, decode_context
+        if decoder_noise not in DECODER_NOISE:
+            raise ValueError(f"decoder_noise: expected one of {list(DECODER_NOISE)}, got {decoder_noise!r}")
+        self.decoder_noise = decoder_noise
         self.vae_kwargs = dict(vae_kwargs or {})
         self.vae_learning_rate, self.vae_buffer_size = vae_learning_rate, vae_buffer_size
         self.vae_batch_size, self.vae_updates = vae_batch_size, vae_updates
@@ -246,6 +254,7 @@ class SeCBADPPO(PPO):
                 decode_state=self.decode_state,
                 decode_reward=self.decode_reward,
                 decode_context=self.decode_context,
+                decoder_noise=self.decoder_noise,
                 **self.vae_kwargs,
             ),
             "context_dim": self.context_dim,

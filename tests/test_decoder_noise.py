@@ -1,0 +1,94 @@
+"""The decoders' noise models against torch.distributions.Normal."""
+
+import pytest
+import torch
+from torch.distributions import Normal
+
+from sb3_secbad.belief import BeliefVAE, gaussian_log_likelihood
+from sb3_secbad.belief.vae import LOG_STD_BOUNDS
+
+OBS, ACT, CONTEXT = 3, 2, 2
+
+
+def bounded(log_std):
+    """The smooth clamp of a log-std to LOG_STD_BOUNDS, written out: high - softplus(high - x),
+    then the same from below."""
+    low, high = LOG_STD_BOUNDS
+    softplus = torch.nn.functional.softplus
+    return low + softplus(high - softplus(high - log_std) - low)
+
+
+def batch(n=4, extra=(5,), seed=0):
+    generator = torch.Generator().manual_seed(seed)
+    prev_obs, obs = torch.randn(n, OBS, generator=generator), torch.randn(n, OBS, generator=generator)
+    action, reward = torch.randn(n, ACT, generator=generator), torch.randn(n, generator=generator)
+    latent = torch.randn(n, *extra, 2, generator=generator)
+    context = torch.randn(n, CONTEXT, generator=generator)
+    return prev_obs, action, reward, obs, latent, context
+
+
+def test_gaussian_log_likelihood_is_the_normal_log_density():
+    target, mean, log_std = torch.randn(6, 3), torch.randn(6, 3), torch.randn(6, 3)
+    expected = Normal(mean, log_std.exp()).log_prob(target).sum(-1)
+    torch.testing.assert_close(gaussian_log_likelihood(target, mean, log_std), expected)
+    torch.testing.assert_close(gaussian_log_likelihood(target, mean), Normal(mean, 1.0).log_prob(target).sum(-1))
+
+
+@pytest.mark.parametrize("noise", ["unit", "learned", "heteroscedastic"])
+def test_every_log_likelihood_is_a_normal_density_with_the_decoders_std(noise):
+    torch.manual_seed(1)
+    vae = BeliefVAE(OBS, ACT, context_dim=CONTEXT, latent_dim=2, hidden_size=8, decode_state=True, decoder_noise=noise)
+    if noise == "learned":  # away from the initial std 1
+        with torch.no_grad():
+            vae.reward_log_std.fill_(-1.5)
+            vae.state_log_std.copy_(torch.tensor([-1.0, 0.0, 0.5]))
+            vae.context_log_std.fill_(0.3)
+    prev_obs, action, reward, obs, latent, context = batch()
+    mean, std = vae.reward_distribution(prev_obs, action, obs, latent)
+    assert mean.shape == std.shape == (4, 5)
+    expected = Normal(mean, std).log_prob(reward.unsqueeze(-1))
+    torch.testing.assert_close(vae.reward_log_likelihood(prev_obs, action, reward, obs, latent), expected)
+    torch.testing.assert_close(vae.reward_mean(prev_obs, action, obs, latent), mean)
+
+    raw = vae.state_decoder(torch.cat([prev_obs, action], dim=-1), latent)
+    if noise == "unit":
+        state_mean, state_std = raw, torch.ones_like(raw)
+    elif noise == "learned":
+        state_mean, state_std = raw, bounded(torch.tensor([-1.0, 0.0, 0.5])).exp().expand_as(raw)
+    else:
+        state_mean, state_std = raw[..., :OBS], bounded(raw[..., OBS:]).exp()
+    expected = Normal(state_mean, state_std).log_prob(obs.unsqueeze(1)).sum(-1)
+    torch.testing.assert_close(vae.state_log_likelihood(prev_obs, action, obs, latent), expected, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(
+        vae.transition_log_likelihood(prev_obs, action, reward, obs, latent),
+        vae.reward_log_likelihood(prev_obs, action, reward, obs, latent)
+        + vae.state_log_likelihood(prev_obs, action, obs, latent),
+    )
+    context_ll = vae.context_log_likelihood(context, latent)
+    assert context_ll.shape == (4, 5) and torch.isfinite(context_ll).all()
+    if noise == "unit":
+        assert torch.all(std == 1.0)
+    elif noise == "learned":
+        torch.testing.assert_close(std, bounded(torch.tensor(-1.5)).exp().expand_as(std))
+    else:  # a function of the inputs
+        assert std.std() > 0
+
+
+def test_learned_std_is_a_parameter_only_when_learned_and_is_bounded():
+    unit = BeliefVAE(OBS, ACT, context_dim=CONTEXT, latent_dim=2, hidden_size=8)
+    assert not any("log_std" in name for name, _ in unit.named_parameters())
+    learned = BeliefVAE(OBS, ACT, context_dim=CONTEXT, latent_dim=2, hidden_size=8, decoder_noise="learned")
+    assert {name for name, _ in learned.named_parameters() if "log_std" in name} == {"reward_log_std", "context_log_std"}
+    with torch.no_grad():
+        learned.reward_log_std.fill_(-100.0)  # a deterministic reward would push it there
+    prev_obs, action, reward, obs, latent, _ = batch()
+    _, std = learned.reward_distribution(prev_obs, action, obs, latent)
+    assert torch.all(std >= torch.tensor(LOG_STD_BOUNDS[0]).exp() * 0.99)
+    assert torch.isfinite(learned.reward_log_likelihood(prev_obs, action, reward, obs, latent)).all()
+
+
+def test_decoder_noise_must_be_known():
+    with pytest.raises(
+        ValueError, match=r"decoder_noise: expected one of \['unit', 'learned', 'heteroscedastic'\], got 'fixed'"
+    ):
+        BeliefVAE(OBS, ACT, decoder_noise="fixed")
