@@ -141,11 +141,17 @@ class AntDirEnv(_PiecewiseContextMixin, AntEnv):
     :param direction_range: range of ``theta``
     :param segment_distribution: see :mod:`envs.segments`
     :param segment_params: see :mod:`envs.segments`
+    :param context_features: what ``info["context"]`` holds: ``"angle"`` (x_t in radians, the
+        paper) or ``"unit_vector"`` (``(cos x_t, sin x_t)``, which does not wrap: as an angle 0.1
+        and 6.2 are far apart for a regression or a Gaussian, as vectors they are close).
+        ``latent_context`` stays the angle theta either way
     """
 
     #: directions are angles: 0.1 and 6.2 rad are 0.18 apart; a turn of 0.2 rad (11 degrees, twice
     #: the per-step noise) or less does not count as a change
     change_spec = {"threshold": 0.2, "period": 2.0 * np.pi}
+    #: the choices of ``context_features``
+    CONTEXT_FEATURES = ("angle", "unit_vector")
 
     def __init__(
         self,
@@ -153,10 +159,40 @@ class AntDirEnv(_PiecewiseContextMixin, AntEnv):
         direction_range: Tuple[float, float] = (0.0, 2.0 * np.pi),
         segment_distribution: str = "clipped_normal",
         segment_params: Optional[Dict[str, Any]] = None,
+        context_features: str = "angle",
         **kwargs,
     ):
+        if context_features not in self.CONTEXT_FEATURES:
+            raise ValueError(f"context_features: expected one of {list(self.CONTEXT_FEATURES)}, got {context_features!r}")
+        self.context_features = context_features
         self._setup(AntEnv, noise_std, segment_distribution, segment_params, kwargs, 1, "direction_range", direction_range)
-        utils.EzPickle.__init__(self, noise_std, direction_range, segment_distribution, segment_params, **kwargs)
+        if context_features == "unit_vector":
+            low, high = check_range("direction_range", direction_range)
+            # moments of (cos, sin) of theta ~ U(low, high); the angle noise moves each component by
+            # at most noise_std to first order (the std given to the conjugate model)
+            width = high - low
+            mean = np.array([np.sin(high) - np.sin(low), np.cos(low) - np.cos(high)]) / width
+            second = 0.5 + np.array([1.0, -1.0]) * (np.sin(2 * high) - np.sin(2 * low)) / (4 * width)
+            std = np.sqrt(np.maximum(second - mean**2, 0.0))
+            self.context_prior = {"mean": mean, "std": std, "noise_std": np.full(2, self.process.noise_std)}
+        utils.EzPickle.__init__(
+            self, noise_std, direction_range, segment_distribution, segment_params, context_features, **kwargs
+        )
+
+    def _observable(self, info: Dict[str, Any]) -> Dict[str, Any]:
+        """``info["context"]`` in the chosen features."""
+        if self.context_features == "unit_vector":
+            angle = float(info["context"][0])
+            info["context"] = np.array([np.cos(angle), np.sin(angle)], dtype=np.float32)
+        return info
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        observation, info = super().reset(seed=seed, options=options)
+        return observation, self._observable(info)
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = super().step(action)
+        return observation, reward, terminated, truncated, self._observable(info)
 
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         forward, sideways = _planar_terms(info, np.array([np.cos(context[0]), np.sin(context[0])]))

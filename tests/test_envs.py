@@ -291,3 +291,31 @@ def test_every_env_reports_the_behaviour_its_context_is_about():
     grid.reset(seed=0)
     _, _, _, _, info = grid.step(4)  # stay
     assert grid.unwrapped.context_behaviour(info) == 2 * 4 + 1
+
+
+def test_antdir_unit_vector_context_is_the_angles_cos_and_sin():
+    """context_features="unit_vector" changes what info["context"] holds, nothing else: same
+    rewards and latent angles for the same seed and actions, (cos, sin) of the angle-mode context."""
+    angle = gym.make("SeCBAD-AntDir-v0")
+    vector = gym.make("SeCBAD-AntDir-v0", context_features="unit_vector")
+    _, info_a = angle.reset(seed=3)
+    _, info_v = vector.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        action = rng.uniform(-1, 1, angle.action_space.shape).astype(np.float32)
+        _, reward_a, _, _, info_a = angle.step(action)
+        _, reward_v, _, _, info_v = vector.step(action)
+        assert reward_a == reward_v and info_a["latent_context"] == info_v["latent_context"]
+        x = float(info_a["context"][0])
+        np.testing.assert_allclose(info_v["context"], [np.cos(x), np.sin(x)], rtol=1e-6, atol=1e-6)
+        assert info_v["context"].dtype == np.float32
+
+
+def test_antdir_unit_vector_prior_moments_match_monte_carlo():
+    env = gym.make("SeCBAD-AntDir-v0", context_features="unit_vector", direction_range=(0.5, 2.0)).unwrapped
+    theta = np.random.default_rng(1).uniform(0.5, 2.0, 400_000)
+    samples = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    np.testing.assert_allclose(env.context_prior["mean"], samples.mean(axis=0), atol=3e-3)
+    np.testing.assert_allclose(env.context_prior["std"], samples.std(axis=0), atol=3e-3)
+    with pytest.raises(ValueError, match=r"context_features: expected one of \['angle', 'unit_vector'\], got 'degrees'"):
+        gym.make("SeCBAD-AntDir-v0", context_features="degrees")
