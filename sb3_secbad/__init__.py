@@ -1,6 +1,6 @@
 """sb3-secbad: SeCBAD (NeurIPS 2022) for Stable-Baselines3.
 
-The SB3 layer (``SeCBADPPO``, ``VariBADPPO``, ``SeCBADPolicy``, ``ALGOS``) loads on first access, so
+The SB3 layer (``SeCBADPPO``, ``VariBADPPO``, ``FANSPPO``, ``SeCBADPolicy``, ``ALGOS``) loads on first access, so
 ``import sb3_secbad.inference`` (numpy/torch only) does not import Stable-Baselines3 or sb3-contrib.
 """
 
@@ -9,7 +9,7 @@ from typing import Any
 
 from sb3_secbad.version import __version__
 
-_SB3_LAYER = ("SeCBADPPO", "SeCBADPolicy", "VariBADPPO")
+_SB3_LAYER = ("FANSPPO", "SeCBADPPO", "SeCBADPolicy", "VariBADPPO")
 
 
 def _algorithms() -> dict:
@@ -18,9 +18,16 @@ def _algorithms() -> dict:
     from sb3_contrib import RecurrentPPO
     from stable_baselines3 import PPO
 
-    from sb3_secbad.ppo import SeCBADPPO, VariBADPPO
+    from sb3_secbad.ppo import FANSPPO, SeCBADPPO, VariBADPPO
 
-    return {"secbad_ppo": SeCBADPPO, "varibad_ppo": VariBADPPO, "oracle_ppo": PPO, "ppo": PPO, "recurrent_ppo": RecurrentPPO}
+    return {
+        "secbad_ppo": SeCBADPPO,
+        "varibad_ppo": VariBADPPO,
+        "fans_ppo": FANSPPO,
+        "oracle_ppo": PPO,
+        "ppo": PPO,
+        "recurrent_ppo": RecurrentPPO,
+    }
 
 
 def __getattr__(name: str) -> Any:
@@ -34,4 +41,4 @@ def __getattr__(name: str) -> Any:
     return value
 
 
-__all__ = ["ALGOS", "SeCBADPPO", "SeCBADPolicy", "VariBADPPO", "__version__"]
+__all__ = ["ALGOS", "FANSPPO", "SeCBADPPO", "SeCBADPolicy", "VariBADPPO", "__version__"]

@@ -64,11 +64,11 @@ def synthetic_episodes(n_episodes, n_steps, seed, mean_length=25.0, jump=None, r
     return batch, torch.as_tensor(starts), true_length
 
 
-def naive_elbo(vae, batch, starts, kl_weight, seed, n_draws):
+def naive_elbo(vae, batch, starts, kl_weight, seed, n_draws, decode_current=False):
     """segment_elbo recomputed in plain loops: replay its draws (prefix keys, target keys, one latent
     draw per prefix), encode each prefix by running the GRU over its own segment's transitions from
-    scratch, decode every step of the prefix's segment and take the KL to the previous posterior
-    (N(0, I) at a segment start)."""
+    scratch, decode every step of the prefix's segment (only the prefix's own step with
+    ``decode_current``) and take the KL to the previous posterior (N(0, I) at a segment start)."""
     starts = starts.clone()
     starts[:, 0] = True
     n_episodes, n_steps = starts.shape
@@ -102,7 +102,7 @@ def naive_elbo(vae, batch, starts, kl_weight, seed, n_draws):
             begin = max(i for i in range(k + 1) if starts[b, i])
             end = min([i for i in range(k + 1, length) if starts[b, i]] + [length]) - 1
             log_lik = 0.0
-            for i in range(begin, end + 1):
+            for i in [k] if decode_current else range(begin, end + 1):
                 if i > 0:
                     r_hat = vae.reward_decoder(
                         torch.cat([batch.obs[b, i - 1], batch.actions[b, i - 1], batch.obs[b, i]]), latent
@@ -155,6 +155,25 @@ def test_varibad_and_secbad_segmentations_give_their_own_elbo():
         assert result["loss"].item() == pytest.approx(expected.item(), rel=1e-4)
         values[name] = result["loss"].item()
     assert values["varibad"] != pytest.approx(values["secbad"], rel=1e-3)
+
+
+def test_one_step_varibad_decodes_only_the_current_step():
+    """FANSPPO's ELBO (one segment per episode, decode_current): each prefix's posterior over the
+    whole trajectory so far decodes only its own step, as the naive loop does; VariBAD's decodes the
+    whole episode and differs."""
+    torch.manual_seed(3)
+    vae = BeliefVAE(2, 1, context_dim=1, latent_dim=2, hidden_size=8, decode_state=True)
+    batch, _, _ = synthetic_episodes(3, 20, seed=4, mean_length=8)
+    segmentation = episode_segmentation(batch)
+    options = dict(n_elbo=100, n_decode=100, kl_weight=0.2)
+    one_step = segment_elbo(
+        vae, batch, segmentation, decode_current=True, generator=torch.Generator().manual_seed(6), **options
+    )
+    expected, n_prefixes = naive_elbo(vae, batch, segmentation, kl_weight=0.2, seed=6, n_draws=100, decode_current=True)
+    assert n_prefixes == 3 * 19
+    assert one_step["loss"].item() == pytest.approx(expected.item(), rel=1e-4)
+    whole = segment_elbo(vae, batch, segmentation, generator=torch.Generator().manual_seed(6), **options)
+    assert whole["loss"].item() != pytest.approx(one_step["loss"].item(), rel=1e-2)
 
 
 def test_backward_sampling_matches_exact_segmentation_posterior():

@@ -17,7 +17,8 @@ import envs
 from sb3_secbad import ALGOS as SECBAD_ALGOS
 from train import zoo_arguments
 
-ALGOS = ["secbad_ppo", "varibad_ppo", "oracle_ppo", "ppo", "recurrent_ppo"]
+ALGOS = ["secbad_ppo", "varibad_ppo", "fans_ppo", "oracle_ppo", "ppo", "recurrent_ppo"]
+BELIEF_FAMILY = ("secbad_ppo", "varibad_ppo", "fans_ppo")
 SMALL = ["-params", "n_envs:2", "n_steps:64", "batch_size:64"]
 
 
@@ -36,7 +37,7 @@ def test_every_config_has_every_env():
         assert set(envs.ENV_IDS) <= set(config), (algo, set(envs.ENV_IDS) - set(config))
         for env_id in envs.ENV_IDS:
             assert config[env_id]["n_timesteps"] > 0
-            if algo in ("secbad_ppo", "varibad_ppo"):
+            if algo in BELIEF_FAMILY:
                 assert config[env_id]["env_wrapper"] == "envs.PreviousRewardObservation"
             if algo == "oracle_ppo":
                 assert config[env_id]["env_wrapper"] == "envs.OracleContextObservation"
@@ -44,7 +45,7 @@ def test_every_config_has_every_env():
 
 def test_config_keys_are_zoo_keys_or_constructor_arguments():
     zoo_keys = {"n_timesteps", "policy", "normalize", "env_wrapper", "n_envs", "frame_stack", "callback", "vec_env_wrapper"}
-    for algo in ("secbad_ppo", "varibad_ppo"):
+    for algo in BELIEF_FAMILY:
         accepted = set(inspect.signature(SECBAD_ALGOS[algo].__init__).parameters) | set(
             inspect.signature(PPO.__init__).parameters
         )
@@ -96,7 +97,7 @@ def test_train_writes_zoo_layout(trained):
 def test_evaluate_compares_models_on_the_same_seeds(trained, tmp_path, cli):
     models = [
         f"--model={algo}:{trained / algo / 'SeCBAD-GridWorld-v0_1' / 'SeCBAD-GridWorld-v0.zip'}"
-        for algo in ("secbad_ppo", "varibad_ppo", "ppo")
+        for algo in ("secbad_ppo", "varibad_ppo", "fans_ppo", "ppo")
     ]
     output = cli.run(
         "evaluate.py",
@@ -116,7 +117,7 @@ def test_evaluate_compares_models_on_the_same_seeds(trained, tmp_path, cli):
         cwd=tmp_path,
     )
     results = json.loads((tmp_path / "r.json").read_text())["results"]
-    assert set(results) == {"secbad_ppo", "varibad_ppo", "ppo"}
+    assert set(results) == {"secbad_ppo", "varibad_ppo", "fans_ppo", "ppo"}
     detection = {"f1", "mean_delay", "false_alarms_per_100", "map_accuracy"}
     assert detection | {f"{key}_effective" for key in detection} <= set(results["secbad_ppo"])
     assert "f1" not in results["ppo"] and len(results["ppo"]["returns"]) == 2
@@ -126,8 +127,8 @@ def test_evaluate_compares_models_on_the_same_seeds(trained, tmp_path, cli):
     assert table[2] == "| model | return | std | F1 eff | F1 all | delay | FA/100 | G* acc |"
     assert (
         table[4].startswith("| `secbad_ppo` | ")
-        and table[6].startswith("| `ppo` | ")
-        and table[6].endswith("| - | - | - | - | - |")
+        and table[7].startswith("| `ppo` | ")
+        and table[7].endswith("| - | - | - | - | - |")
     )
     assert table[4].split(" | ")[1] == f"{results['secbad_ppo']['return_mean']:.2f}"
 

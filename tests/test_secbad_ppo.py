@@ -9,8 +9,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import envs
-from sb3_secbad import ALGOS, SeCBADPPO, VariBADPPO
-from sb3_secbad.belief import segment_elbo
+from sb3_secbad import ALGOS, FANSPPO, SeCBADPPO, VariBADPPO
+from sb3_secbad.belief import episode_segmentation, segment_elbo
 from sb3_secbad.ppo import BeliefVecEnv
 
 GRID = dict(shape=(2, 3), segment_params={"mean": 20, "std": 4, "min_length": 8})
@@ -47,7 +47,7 @@ def rollout_actions(model, seed, n_steps=60, env_id="SeCBAD-GridWorld-v0", env_k
 
 
 def test_registered_algorithm_names():
-    assert set(ALGOS) == {"secbad_ppo", "varibad_ppo", "oracle_ppo", "ppo", "recurrent_ppo"}
+    assert set(ALGOS) == {"secbad_ppo", "varibad_ppo", "fans_ppo", "oracle_ppo", "ppo", "recurrent_ppo"}
     assert ALGOS["secbad_ppo"] is SeCBADPPO and ALGOS["varibad_ppo"] is VariBADPPO
 
 
@@ -330,6 +330,46 @@ def test_varibad_trains_on_whole_episodes_and_oracle_secbad_on_true_segments():
     # VariBAD also acts with one segment per episode
     _, state = varibad.predict({"observation": np.zeros((1, 2), np.float32), "previous_reward": np.zeros((1, 1), np.float32)})
     assert state.estimator.segment_source == "episode"
+
+
+def test_fans_ppo_is_a_one_step_varibad(tmp_path):
+    """FANSPPO: its VAE loss is the one-step ELBO (one segment per episode, each prefix decoding only
+    its own step); the belief it acts on is the GRU re-run over the whole episode so far; it saves,
+    loads and evaluates as any SB3 model."""
+    model = small_model(FANSPPO, env=grid_env(max_episode_steps=30), vae_updates=1)
+    model.learn(128)
+    assert model.segment_source == "episode" and len(model.vae_buffer) > 0
+    vae = model.policy.vae
+    batch, _, _ = model.vae_buffer.sample(model.vae_batch_size, np.random.default_rng(1), model.device)
+    options = dict(n_elbo=model.n_elbo, n_decode=model.n_decode, kl_weight=model.kl_weight)
+    expected = segment_elbo(
+        vae, batch, episode_segmentation(batch), decode_current=True, generator=torch.Generator().manual_seed(2), **options
+    )["loss"].item()
+    model._vae_rng, _ = np.random.default_rng(1), model._vae_generator.manual_seed(2)
+    assert model.train_vae()["loss"] == pytest.approx(expected, rel=1e-6)
+
+    env = envs.PreviousRewardObservation(gym.make("SeCBAD-GridWorld-v0", **GRID, max_episode_steps=30))
+    obs, _ = env.reset(seed=3)
+    state, states, actions, rewards = None, [], [], []
+    with torch.no_grad():
+        for t in range(25):
+            action, state = model.predict(obs, state=state, episode_start=np.array([t == 0]), deterministic=True)
+            states.append(torch.as_tensor(obs["observation"], dtype=torch.float32))
+            if t > 0:
+                inputs = vae.embed(torch.stack(states[1:]), torch.cat(actions), torch.as_tensor(rewards, dtype=torch.float32))
+                expected_mean = vae.mean_head(vae.encode_sequences(inputs.unsqueeze(0))[0, -1])
+            else:
+                expected_mean = torch.zeros(vae.latent_dim)
+            torch.testing.assert_close(state.estimator.belief("map")[0][0], expected_mean, atol=1e-5, rtol=1e-5)
+            actions.append(model.policy.action_features(action))
+            obs, _, _, _, _ = env.step(action)
+            rewards.append(float(obs["previous_reward"][0]))
+    model.save(tmp_path / "fans")
+    loaded = FANSPPO.load(tmp_path / "fans")
+    assert loaded.decode_current_step and loaded.segment_source == "episode"
+    np.testing.assert_array_equal(rollout_actions(loaded, seed=5)[0], rollout_actions(model, seed=5)[0])
+    mean, std = evaluate_policy(loaded, grid_env(seed=9), n_eval_episodes=2)
+    assert np.isfinite(mean) and std >= 0
 
 
 def test_unsupported_observation_spaces():

@@ -18,12 +18,19 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 
-from sb3_secbad import SeCBADPPO, VariBADPPO
+from sb3_secbad import FANSPPO, SeCBADPPO, VariBADPPO
 from sb3_secbad.ppo import SeCBADPolicy
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "zoo_configs"
-CLASSES = {"secbad_ppo": SeCBADPPO, "varibad_ppo": VariBADPPO, "ppo": PPO, "oracle_ppo": PPO, "recurrent_ppo": RecurrentPPO}
-BELIEF_FAMILY = ("secbad_ppo", "varibad_ppo")
+CLASSES = {
+    "secbad_ppo": SeCBADPPO,
+    "varibad_ppo": VariBADPPO,
+    "fans_ppo": FANSPPO,
+    "ppo": PPO,
+    "oracle_ppo": PPO,
+    "recurrent_ppo": RecurrentPPO,
+}
+BELIEF_FAMILY = ("secbad_ppo", "varibad_ppo", "fans_ppo")
 
 PPO_KEYS = (
     "n_timesteps",
@@ -157,7 +164,7 @@ def test_every_algorithm_has_the_same_ppo_settings(env_id):
 
 
 @pytest.mark.parametrize("env_id", env_ids())
-def test_secbad_and_varibad_have_the_same_belief_model(env_id):
+def test_the_belief_family_has_the_same_belief_model(env_id):
     configs = load_configs()
     settings = {algo: resolved(algo, configs[algo][env_id], BELIEF_KEYS) for algo in BELIEF_FAMILY}
     assert differences(settings, BELIEF_KEYS) == []

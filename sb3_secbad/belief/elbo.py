@@ -13,7 +13,9 @@ up to ``t``, Eq. 3 as written), and ``prior_t`` is the previous step's posterior
 N(0, I) at a segment start. The loss is the mean of ``-J_t`` over the drawn prefixes.
 
 VariBAD is the segmentation with one segment per episode: the same lines decode the whole episode
-from every prefix with the KL to the previous posterior.
+from every prefix with the KL to the previous posterior. With ``decode_current=True`` each prefix
+decodes only its own step ``t`` (``N_t = n_t = 1``): with one segment per episode, the paper's
+"one-step VariBAD" stand-in for the Markovian-context family (FANS-RL).
 """
 
 from dataclasses import dataclass
@@ -135,6 +137,7 @@ def segment_elbo(
     kl_weight: float = 0.1,
     decode_future: bool = True,
     generator: Optional[torch.Generator] = None,
+    decode_current: bool = False,
 ) -> Dict[str, torch.Tensor]:
     """Negative ELBO of SeCBAD (Eq. 2-4) over a batch of episodes and their segmentations.
 
@@ -145,6 +148,7 @@ def segment_elbo(
     :param n_decode: decoded steps per prefix (drawn without replacement from its segment)
     :param kl_weight: weight of the KL term
     :param decode_future: decode the whole segment (True) or only its steps up to the prefix
+    :param decode_current: decode only the prefix's own step (overrides ``decode_future``)
     :param generator: torch generator for the draws
     :return: ``loss`` (to minimise) and its parts ``reconstruction`` (mean log likelihood of a
         prefix's segment, rescaled) with ``reward``, ``state``, ``context`` terms, and ``kl``
@@ -163,6 +167,8 @@ def segment_elbo(
     prefix_begin = torch.gather(begin, 1, prefix)
     prefix_end = torch.gather(end, 1, prefix) if decode_future else prefix
     in_segment = (rows >= prefix_begin.unsqueeze(-1)) & (rows <= prefix_end.unsqueeze(-1))  # (B, P, T)
+    if decode_current:
+        in_segment = rows == prefix.unsqueeze(-1)
     target, target_valid = _draw_without_replacement(in_segment, n_decode, generator)  # (B, P, D)
     target_valid = target_valid & prefix_valid.unsqueeze(-1)
     scale = in_segment.sum(dim=-1) / target_valid.sum(dim=-1).clamp(min=1)  # N_t / n_t

@@ -1,15 +1,16 @@
-"""The SB3 layer: SeCBADPPO, its policy, the rollout wrapper, the VAE episode buffer and callbacks."""
+"""The SB3 layer: SeCBADPPO, VariBADPPO and FANSPPO, their policy, the rollout wrapper, the VAE buffer, callbacks."""
 
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
 from sb3_secbad.ppo.callbacks import TrajectoryDetectionCallback
 from sb3_secbad.ppo.policies import BeliefFeaturesExtractor, BeliefState, SeCBADPolicy
-from sb3_secbad.ppo.secbad_ppo import SeCBADPPO, VariBADPPO
+from sb3_secbad.ppo.secbad_ppo import FANSPPO, SeCBADPPO, VariBADPPO
 
 __all__ = [
     "BeliefFeaturesExtractor",
     "BeliefState",
     "BeliefVecEnv",
+    "FANSPPO",
     "EpisodeBuffer",
     "EpisodeRecord",
     "SeCBADPPO",

@@ -102,6 +102,8 @@ class SeCBADPPO(PPO):
     policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {"SeCBADPolicy": SeCBADPolicy}
     #: the segmentation used by the ELBO and the rollouts is fixed by the class in VariBAD mode
     forced_segment_source: ClassVar[Optional[str]] = None
+    #: the ELBO decodes only each prefix's own step (the one-step VariBAD of ``FANSPPO``)
+    decode_current_step: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -453,6 +455,7 @@ class SeCBADPPO(PPO):
                 kl_weight=self.kl_weight,
                 decode_future=self.decode_future,
                 generator=self._vae_generator,
+                decode_current=self.decode_current_step,
             )
             self.vae_optimizer.zero_grad(set_to_none=True)
             terms["loss"].backward()
@@ -491,3 +494,15 @@ class VariBADPPO(SeCBADPPO):
     prefix with the KL to the previous posterior). Every line but the segmentation is shared."""
 
     forced_segment_source = "episode"
+
+
+class FANSPPO(VariBADPPO):
+    """The paper's stand-in for the Markovian-context family (FANS-RL, Feng et al. 2022): a
+    *one-step VariBAD*. As in VariBAD the encoder reads the whole trajectory so far at every step,
+    but the decoder reconstructs only the current step instead of the whole episode, so the latent
+    is pushed to explain what holds now, as a context that may change at every step would be
+    (the paper's appendix, on related work). FANS-RL proper also factors the context into change
+    factors with a learned transition between steps; that is not modelled here. Every line but the
+    decoded window is VariBADPPO's."""
+
+    decode_current_step = True

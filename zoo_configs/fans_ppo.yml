@@ -1,0 +1,199 @@
+# FANS-RL as the paper stands in for it: a one-step VariBAD (VariBAD's code, decoding only the current step).
+# Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
+
+# SeCBAD-AntDir-v0: budget 1e+06 steps, 32 min measured on 2 cores shared with a second run and the tests; MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
+SeCBAD-AntDir-v0:
+  normalize: "dict(norm_obs=False, norm_reward=True)"
+  normalize_states: true
+  n_timesteps: !!float 1e6
+  policy: SeCBADPolicy
+  policy_kwargs: "dict(log_std_init=-1)"
+  env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
+  latent_dim: 10
+  vae_updates: 8
+  n_envs: 8
+  learning_rate: !!float 3e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-AntVel-v0: budget 1e+06 steps, about 14 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
+SeCBAD-AntVel-v0:
+  normalize_states: true
+  n_timesteps: !!float 1e6
+  policy: SeCBADPolicy
+  policy_kwargs: "dict(log_std_init=-1)"
+  env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
+  latent_dim: 10
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-CheetahDir-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+SeCBAD-CheetahDir-v0:
+  n_timesteps: !!float 1e6
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
+  latent_dim: 5
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-CheetahVel-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+SeCBAD-CheetahVel-v0:
+  n_timesteps: !!float 1e6
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
+  latent_dim: 5
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-CheetahGoal-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+SeCBAD-CheetahGoal-v0:
+  n_timesteps: !!float 1e6
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
+  latent_dim: 5
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-GridWorld-v0: budget 5e+05 steps, about 4 min on a 2-core CPU; the paper's grid world uses exact beliefs, not a learned VAE.
+SeCBAD-GridWorld-v0:
+  n_timesteps: !!float 5e5
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
+  latent_dim: 5
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-PointMaze-v0: budget 5e+05 steps, about 3 min on a 2-core CPU (estimated from measured steps/s); goal cells of the U-maze move between segments.
+SeCBAD-PointMaze-v0:
+  n_timesteps: !!float 5e5
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
+  latent_dim: 5
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-AntMaze-v0: budget 1e+06 steps, about 14 min on a 2-core CPU (estimated from measured steps/s); goal cells of the U-maze move between segments.
+SeCBAD-AntMaze-v0:
+  normalize_states: true
+  n_timesteps: !!float 1e6
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
+  policy_kwargs: "dict(log_std_init=-1)"
+  latent_dim: 10
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+
+# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 8 min measured on a 2-core CPU (two runs in parallel, one thread each); the paper trains in AlphaRTC, whose budget it does not state.
+SeCBAD-RTC-v0:
+  n_timesteps: !!float 1e6
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
+  latent_dim: 5
+  n_envs: 8
+  learning_rate: !!float 7e-4
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.9
+  clip_range: 0.1
+  ent_coef: 0.01
+  vf_coef: 0.5
+  max_grad_norm: 0.5
