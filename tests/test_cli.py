@@ -453,13 +453,15 @@ def test_video_of_a_mujoco_episode(tmp_path, cli):
         "1",
         "--video",
         str(tmp_path / "episode.mp4"),
+        "--env-kwargs",
+        "max_episode_steps:40",  # 40 rendered frames: software rendering is the slow part
     ]
     result = subprocess.run(
         arguments, cwd=tmp_path, capture_output=True, text=True, timeout=600, env={**os.environ, "MUJOCO_GL": "egl"}
     )
     if result.returncode == 0:
         frames = imageio.mimread(tmp_path / "episode.mp4", memtest=False)
-        assert len(frames) == 200 and frames[0].ndim == 3 and frames[0].std() > 1  # a real picture, not a blank
+        assert len(frames) == 40 and frames[0].ndim == 3 and frames[0].std() > 1  # a real picture, not a blank
     else:
         assert "Traceback" not in result.stderr
         assert "MuJoCo needs an offscreen GL backend" in result.stderr.strip().splitlines()[-1]
