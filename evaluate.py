@@ -241,9 +241,22 @@ def load_model(algo: str, path: pathlib.Path, env_id: str, run, env_kwargs=None)
     return model
 
 
+def split_label(item: str) -> Tuple[Optional[str], str]:
+    """``LABEL=ALGO:PATH`` as ``(LABEL, "ALGO:PATH")``; ``(None, item)`` without a label (a label
+    holds no ``/`` or ``:``, so a path with ``=`` in it is not taken for one)."""
+    label, separator, rest = item.partition("=")
+    if separator and label and not set(label) & set("/:"):
+        return label, rest
+    return None, item
+
+
 def parse_models(args) -> List[Tuple[str, pathlib.Path]]:
-    models = []
-    for item in args.model or []:
+    """The ``(algo, path)`` of every model to evaluate (path ``None`` for a heuristic); labels of
+    ``--model LABEL=ALGO:PATH`` are collected in ``args.labels``, one per model (``None``: none)."""
+    models, args.labels = [], []
+    for labelled in args.model or []:
+        label, item = split_label(labelled)
+        args.labels.append(label)
         if item in HEURISTICS:
             models.append((item, None))
             continue
@@ -253,12 +266,14 @@ def parse_models(args) -> List[Tuple[str, pathlib.Path]]:
         models.append((algo, pathlib.Path(path)))
     if args.algo in HEURISTICS and not args.folder:
         models.append((args.algo, None))
+        args.labels.append(None)
     elif args.folder:
         if not args.algo:
             raise SystemExit("-f/--folder needs --algo")
         models.append(
             (args.algo, find_zoo_model(args.folder, args.algo, args.env, args.exp_id, args.load_best, args.load_checkpoint))
         )
+        args.labels.append(None)
     if not models:
         raise SystemExit("give --model ALGO:PATH (repeatable) or -f FOLDER --algo ALGO --env ENV")
     for algo, path in models:
@@ -288,7 +303,9 @@ def model_names(models: List[Tuple[str, Optional[pathlib.Path]]]) -> List[str]:
 
 def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", action="append", help="ALGO:PATH of a saved model (repeat to compare)")
+    parser.add_argument(
+        "--model", action="append", help="[LABEL=]ALGO:PATH of a saved model (repeat to compare; LABEL names its table row)"
+    )
     parser.add_argument("-f", "--folder", help="rl-zoo3 log folder")
     parser.add_argument("--algo", help="algorithm of the zoo run")
     parser.add_argument("--env", required=True, help="environment id")
@@ -321,7 +338,10 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
 
     results, first_traces = {}, {}
     models = parse_models(args)
-    for (algo, path), name in zip(models, model_names(models)):
+    names = [label or name for label, name in zip(args.labels, model_names(models))]
+    if len(set(names)) < len(names):
+        raise SystemExit(f"--model: two models share a table name ({names}); give each LABEL=ALGO:PATH")
+    for (algo, path), name in zip(models, names):
         run = saved_hyperparams(algo, args.env, path)
         model = None if path is None else load_model(algo, path, args.env, run, args.env_kwargs)
         results[name], episodes = evaluate_model(

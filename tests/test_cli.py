@@ -151,6 +151,23 @@ def test_evaluate_names_every_model_apart():
     assert model_names([("ppo", a), ("ppo", a)]) == [f"ppo:{a} #1", f"ppo:{a} #2"]
 
 
+def test_evaluate_labels_name_table_rows(trained, tmp_path, cli):
+    from evaluate import split_label
+
+    assert split_label("unit=secbad_ppo:a/b.zip") == ("unit", "secbad_ppo:a/b.zip")
+    assert split_label("secbad_ppo:runs/x=1/b.zip") == (None, "secbad_ppo:runs/x=1/b.zip")
+    model = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
+    grid = ["--env", "SeCBAD-GridWorld-v0", "--n-episodes", "1"]
+    output = cli.run(
+        "evaluate.py", "--model", f"first=secbad_ppo:{model}", "--model", f"second=secbad_ppo:{model}", *grid, cwd=tmp_path
+    )
+    assert "\nfirst " in output and "\nsecond " in output
+    message = cli.fail(
+        "evaluate.py", "--model", f"same=secbad_ppo:{model}", "--model", f"same=ppo:{model}", *grid, cwd=tmp_path
+    )
+    assert "two models share a table name" in message
+
+
 def test_evaluate_zoo_layout_best_and_checkpoint(trained, tmp_path, cli):
     cli.run(
         "evaluate.py",
