@@ -638,3 +638,20 @@ def test_uncapped_segment_lengths_record_whole_posteriors():
     np.testing.assert_allclose(posteriors[:, : recorder.steps.min()].sum(axis=-1), 1.0, atol=1e-4)
     episodes = list(model.vae_buffer.episodes)
     assert episodes and all(episode.segmentation[:, 0].all() for episode in episodes)
+
+
+def test_optuna_samplers_give_constructor_arguments():
+    """Every belief-family algorithm has an rl-zoo3 sampler, and what it samples the algorithm takes."""
+    import inspect
+
+    import optuna
+    from stable_baselines3 import PPO
+
+    from sb3_secbad.tuning import SAMPLERS
+
+    assert set(SAMPLERS) == {"secbad_ppo", "varibad_ppo", "fans_ppo"}
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for algo, sampler in SAMPLERS.items():
+        params = sampler(study.ask(), n_actions=2, n_envs=8, additional_args={})
+        accepted = set(inspect.signature(ALGOS[algo].__init__).parameters) | set(inspect.signature(PPO.__init__).parameters)
+        assert "decoder_noise" in params and set(params) <= accepted, (algo, set(params) - accepted)
