@@ -250,6 +250,16 @@ class BeliefVAE(nn.Module):
         mean, raw_log_std = output.chunk(2, dim=-1)
         return mean, soft_clamp(raw_log_std, *LOG_STD_BOUNDS)
 
+    def _reward_gaussian(
+        self, caller: str, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
+    ) -> Tuple[torch.Tensor, Optional[torch.Tensor]]:
+        """The reward decoder's mean and log-std (``None``: unit noise), ``(*batch, *extra, 1)`` each.
+
+        :param caller: the public method's name, for the error without a reward decoder
+        """
+        decoder = self._require(self.reward_decoder, caller)
+        return self._mean_and_log_std("reward", decoder(torch.cat([prev_obs, action, obs], dim=-1), latent))
+
     def reward_distribution(
         self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
     ) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -262,32 +272,22 @@ class BeliefVAE(nn.Module):
         :param latent: ``(*batch, *extra, latent_dim)``
         :return: mean and std, ``(*batch, *extra)`` each
         """
-        decoder = self._require(self.reward_decoder, "reward_distribution")
-        mean, log_std = self._mean_and_log_std("reward", decoder(torch.cat([prev_obs, action, obs], dim=-1), latent))
+        mean, log_std = self._reward_gaussian("reward_distribution", prev_obs, action, obs, latent)
         std = torch.ones_like(mean) if log_std is None else torch.exp(log_std).expand_as(mean)
         return mean.squeeze(-1), std.squeeze(-1)
 
     def reward_mean(
         self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
     ) -> torch.Tensor:
-        """The reward decoder's mean of r_{t-1} given ``(s_{t-1}, a_{t-1}, s_t, c)``.
-
-        :param prev_obs: ``(*batch, obs_dim)``
-        :param action: ``(*batch, action_dim)``
-        :param obs: ``(*batch, obs_dim)``
-        :param latent: ``(*batch, *extra, latent_dim)``
-        :return: ``(*batch, *extra)``
-        """
-        decoder = self._require(self.reward_decoder, "reward_mean")
-        mean, _ = self._mean_and_log_std("reward", decoder(torch.cat([prev_obs, action, obs], dim=-1), latent))
-        return mean.squeeze(-1)
+        """The reward decoder's mean of r_{t-1} given ``(s_{t-1}, a_{t-1}, s_t, c)``; shapes as
+        :meth:`reward_distribution`."""
+        return self._reward_gaussian("reward_mean", prev_obs, action, obs, latent)[0].squeeze(-1)
 
     def reward_log_likelihood(
         self, prev_obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
     ) -> torch.Tensor:
         """``log p(r_{t-1} | s_{t-1}, a_{t-1}, s_t, c)``; shapes as :meth:`transition_log_likelihood`."""
-        decoder = self._require(self.reward_decoder, "reward_log_likelihood")
-        mean, log_std = self._mean_and_log_std("reward", decoder(torch.cat([prev_obs, action, obs], dim=-1), latent))
+        mean, log_std = self._reward_gaussian("reward_log_likelihood", prev_obs, action, obs, latent)
         return gaussian_log_likelihood(self._broadcast(reward.unsqueeze(-1), latent.ndim - prev_obs.ndim), mean, log_std)
 
     def state_log_likelihood(
