@@ -242,9 +242,9 @@ class SeCBADPPO(PPO):
         """Models saved before the settings were stored once kept the derived settings in
         ``policy_kwargs``: take the two read from the env from there, drop the rest."""
         legacy = {key: self.policy_kwargs.pop(key) for key in _LEGACY_POLICY_KEYS if key in self.policy_kwargs}
-        if "estimator_kwargs" in legacy and getattr(self, "segment_hazard", None) is None:
+        if "estimator_kwargs" in legacy and self.segment_hazard is None:
             self.segment_hazard = legacy["estimator_kwargs"].get("hazard")
-        if "context_dim" in legacy and getattr(self, "context_dim", None) is None:
+        if "context_dim" in legacy and self.context_dim is None:
             self.context_dim = legacy["context_dim"]
 
     def belief_policy_kwargs(self) -> Dict[str, Any]:
@@ -297,9 +297,9 @@ class SeCBADPPO(PPO):
             )
         self._read_legacy_policy_kwargs()
         # read from the env once, then stored with the model (loading needs no env)
-        if getattr(self, "segment_hazard", None) is None:
+        if self.segment_hazard is None:
             self.segment_hazard = self._resolve_hazard()
-        if getattr(self, "context_dim", None) is None:
+        if self.context_dim is None:
             self.context_dim = self._resolve_context_dim()
         self.policy_observation_space = self.belief_observation_space(self.observation_space)
         self._setup_lr_schedule()
