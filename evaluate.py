@@ -30,7 +30,7 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 import yaml
-from rl_zoo3.utils import StoreDict, create_test_env, get_model_path, get_saved_hyperparams
+from rl_zoo3.utils import EnvironmentName, StoreDict, create_test_env, get_model_path, get_saved_hyperparams
 from stable_baselines3.common.vec_env import VecEnv
 
 import envs
@@ -57,8 +57,6 @@ def find_zoo_model(
 ) -> pathlib.Path:
     """The model file of an rl-zoo3 log folder ``folder/algo/env_id_exp_id`` (``exp_id`` 0: the
     latest), found by rl-zoo3's ``get_model_path`` (one-line errors)."""
-    from rl_zoo3.utils import EnvironmentName
-
     try:
         _, path, _ = get_model_path(exp_id, folder, algo, EnvironmentName(env_id), load_best, load_checkpoint)
     except (AssertionError, ValueError) as error:
@@ -92,7 +90,7 @@ def make_eval_env(
     env_kwargs: Optional[Dict[str, Any]] = None,
     render: bool = False,
 ) -> VecEnv:
-    """One env as the model was trained on it, by rl-zoo3's ``create_test_env``: its wrappers, its
+    """One env (a one-env VecEnv) as the model was trained on it, by rl-zoo3's ``create_test_env``: its wrappers, its
     saved VecNormalize statistics (frozen, rewards not normalised), ``env_kwargs`` on top (e.g.
     shorter segments or more noise than in training)."""
     env_kwargs = {**(env_kwargs or {}), **({"render_mode": "rgb_array"} if render else {})}
@@ -137,15 +135,11 @@ def run_episode(model, env: VecEnv, seed: int, deterministic: bool, frames: Opti
     return {k: np.asarray(v) for k, v in trace.items()}
 
 
-def evaluate_model(
-    model, algo: str, env_id: str, n_episodes: int, seed: int, deterministic: bool, tolerance: int, env_kwargs=None, run=None
-):
+def evaluate_model(model, algo: str, env: VecEnv, n_episodes: int, seed: int, deterministic: bool, tolerance: int):
     """Returns (and QoE, detection) of ``n_episodes`` seeded episodes (episode ``i``: seed ``seed + i``).
 
-    :param run: ``(hyperparams, stats_path)`` of :func:`saved_hyperparams` (default: those of no file)
+    :param env: the one-env VecEnv of :func:`make_eval_env`
     """
-    hyperparams, stats_path = run if run is not None else saved_hyperparams(algo, env_id, None)
-    env = make_eval_env(env_id, hyperparams, stats_path, env_kwargs)
     if algo == "gcc":
         model = GCCPolicy(env)
     episodes = [run_episode(model, env, seed + i, deterministic) for i in range(n_episodes)]
@@ -163,7 +157,6 @@ def evaluate_model(
         # no episode had a detection: the mean delay is undefined (None, JSON null)
         traces = [{**episode, "latent_context": episode["latent"]} for episode in episodes]
         result.update(detection_summary(traces, tolerance, getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None)))
-    env.close()
     return result, episodes
 
 
@@ -223,21 +216,21 @@ def write_video(path: str, model, env_id: str, run, seed: int, deterministic: bo
     imageio.mimsave(path, frames, fps=env.metadata.get("render_fps", 20))
 
 
-def load_model(algo: str, path: pathlib.Path, env_id: str, run, env_kwargs=None):
-    """Load a saved model and check that it was trained on ``env_id``'s spaces (one-line errors)."""
+def load_model(algo: str, path: pathlib.Path, env: VecEnv):
+    """Load a saved model and check that it was trained on the spaces of ``env`` (the env of
+    :func:`make_eval_env`; one-line errors)."""
     if not path.exists():
         raise SystemExit(f"model file not found: {path}")
     try:
         model = ALGOS[algo].load(path, device="cpu")
     except Exception as error:  # a corrupt zip raises zipfile, pickle or torch errors
         raise SystemExit(f"cannot load {path} as {algo}: {type(error).__name__}: {error}") from None
-    env = make_eval_env(env_id, *run, env_kwargs=env_kwargs)
     if model.observation_space != env.observation_space or model.action_space != env.action_space:
+        env_id = env.unwrapped.envs[0].spec.id
         raise SystemExit(
             f"{path} was trained on other spaces than {env_id} with the {algo} wrapper: "
             f"model {model.observation_space} / {model.action_space}, env {env.observation_space} / {env.action_space}"
         )
-    env.close()
     return model
 
 
@@ -343,10 +336,12 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         raise SystemExit(f"--model: two models share a table name ({names}); give each LABEL=ALGO:PATH")
     for (algo, path), name in zip(models, names):
         run = saved_hyperparams(algo, args.env, path)
-        model = None if path is None else load_model(algo, path, args.env, run, args.env_kwargs)
+        env = make_eval_env(args.env, *run, env_kwargs=args.env_kwargs)
+        model = None if path is None else load_model(algo, path, env)
         results[name], episodes = evaluate_model(
-            model, algo, args.env, args.n_episodes, args.seed, args.deterministic, args.tolerance, args.env_kwargs, run
+            model, algo, env, args.n_episodes, args.seed, args.deterministic, args.tolerance
         )
+        env.close()
         first_traces[name] = episodes[0]
         if args.video and len(results) == 1:
             write_video(args.video, model, args.env, run, args.seed, args.deterministic, args.env_kwargs)

@@ -85,11 +85,12 @@ def main() -> None:
     for item in args.model:
         algo, path = item.split(":", 1)
         run = evaluate.saved_hyperparams(algo, args.env, pathlib.Path(path))
-        model = evaluate.load_model(algo, pathlib.Path(path), args.env, run)
+        env = evaluate.make_eval_env(args.env, *run)
+        model = evaluate.load_model(algo, pathlib.Path(path), env)
         if not isinstance(model.policy, SeCBADPolicy):
             raise SystemExit(f"--model {item}: not a SeCBAD-family model (no reward decoder)")
-        env = evaluate.make_eval_env(args.env, *run)
         results[item] = calibration(held_out_predictions(model, env, args.n_episodes, args.seed))
+        env.close()
         results[item]["decoder_noise"] = model.policy.vae.decoder_noise
     header = f"{'model':<60}{'noise':>16}{'RMS':>8}{'r std':>8}{'pred std':>9}{'NLL':>8}{'cov50':>7}{'cov90':>7}"
     print(header)
