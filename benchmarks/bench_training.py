@@ -1,7 +1,8 @@
 """Training throughput (env-steps/s) of secbad_ppo, varibad_ppo, ppo and recurrent_ppo on
-SeCBAD-CheetahDir-v0 with 8 envs, in one run, as ratios to ppo (prints; asserts nothing).
+SeCBAD-CheetahDir-v0 with 8 envs, in one run, as ratios to ppo (prints; asserts nothing). Every
+algorithm gets the same PPO settings (:data:`PPO_SETTINGS`: n_steps 256, batch 256, 4 epochs).
 
-Goal: secbad_ppo >= 0.35 x ppo and >= 4 x recurrent_ppo.
+Goal: secbad_ppo >= 0.5 x ppo, varibad_ppo >= 0.6 x ppo, secbad_ppo >= 4 x recurrent_ppo.
 
 Usage: ``python benchmarks/bench_training.py [--steps 16384] [--env SeCBAD-CheetahDir-v0] [--threads 1]``
 """
@@ -16,13 +17,17 @@ import envs
 from sb3_secbad import ALGOS
 
 
+#: the PPO settings every algorithm gets (the belief models keep their own defaults)
+PPO_SETTINGS = dict(n_steps=256, batch_size=256, n_epochs=4, seed=0)
+
+
 def make_model(algo: str, env_id: str, n_envs: int):
     if algo in ("secbad_ppo", "varibad_ppo"):
         env = make_vec_env(env_id, n_envs=n_envs, seed=0, wrapper_class=envs.PreviousRewardObservation)
-        return ALGOS[algo]("SeCBADPolicy", env, n_steps=256, batch_size=512, seed=0)
+        return ALGOS[algo]("SeCBADPolicy", env, **PPO_SETTINGS)
     env = make_vec_env(env_id, n_envs=n_envs, seed=0)
     policy = "MlpLstmPolicy" if algo == "recurrent_ppo" else "MlpPolicy"
-    return ALGOS[algo](policy, env, n_steps=256, batch_size=512, n_epochs=2, seed=0)
+    return ALGOS[algo](policy, env, **PPO_SETTINGS)
 
 
 def main() -> None:
@@ -51,9 +56,9 @@ def main() -> None:
     print()
     for algo in algos:
         print(f"{algo:<15}{rates[algo]:>10.0f} env-steps/s (best of {args.rounds})")
-    print(f"\nsecbad_ppo / ppo           = {rates['secbad_ppo'] / rates['ppo']:.2f}  (goal >= 0.35)")
+    print(f"\nsecbad_ppo / ppo           = {rates['secbad_ppo'] / rates['ppo']:.2f}  (goal >= 0.5)")
     print(f"secbad_ppo / recurrent_ppo = {rates['secbad_ppo'] / rates['recurrent_ppo']:.1f}  (goal >= 4)")
-    print(f"varibad_ppo / ppo          = {rates['varibad_ppo'] / rates['ppo']:.2f}")
+    print(f"varibad_ppo / ppo          = {rates['varibad_ppo'] / rates['ppo']:.2f}  (goal >= 0.6)")
 
 
 if __name__ == "__main__":

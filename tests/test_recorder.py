@@ -48,16 +48,22 @@ def test_finished_episode_is_a_copy():
     assert episode["obs"][0, 0] == 0.0 and len(episode["obs"]) == 2
 
 
-def test_posterior_columns_widen_and_keep_their_values():
-    recorder = EpisodeRecorder(n_envs=1, obs_dim=2, action_dim=1, posterior_width=4)
-    append_step(recorder, [0], 0, posterior=np.array([[1.0, 0.0, 0.0, 0.0]], np.float32))
+def test_posterior_slots_become_a_table_that_widens():
+    recorder = EpisodeRecorder(n_envs=2, obs_dim=2, action_dim=1, posterior_width=4)
+    # slots as the filter keeps them: (lengths, probabilities), 0 marks an empty slot
+    first = (np.array([[1, 0, 0], [1, 0, 0]]), np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]], np.float32))
+    append_step(recorder, [0, 1], 0, posterior=first)
     assert recorder.fit_posterior_width(3) == 4
-    width = recorder.fit_posterior_width(5)
-    assert width == 10 and recorder.arrays["posterior"].shape == (1, 256, 10)
-    append_step(recorder, [0], 1, posterior=np.full((1, 10), 0.1, np.float32))
+    assert recorder.fit_posterior_width(5) == 10
+    second = (np.array([[1, 2, 6], [2, 0, 0]]), np.array([[0.25, 0.5, 0.25], [1.0, 0.0, 0.0]], np.float32))
+    append_step(recorder, [0, 1], 1, posterior=second)
     episode = recorder.finish(0)
-    np.testing.assert_array_equal(episode["posterior"][0], [1.0] + [0.0] * 9)
-    np.testing.assert_allclose(episode["posterior"][1].sum(), 1.0)
+    expected = np.zeros((2, 10), np.float32)
+    expected[0, 0] = 1.0
+    expected[1, [0, 1, 5]] = [0.25, 0.5, 0.25]
+    np.testing.assert_array_equal(episode["posterior"], expected)
+    assert "posterior_lengths" not in episode and "posterior_probs" not in episode
+    np.testing.assert_array_equal(recorder.finish(1)["posterior"][:, :3], [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
 def test_without_posterior_width_no_posterior_is_recorded():

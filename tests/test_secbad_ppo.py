@@ -634,8 +634,12 @@ def test_uncapped_segment_lengths_record_whole_posteriors():
     model.learn(320)
     recorder = model.env.recorder
     assert recorder.posterior_width >= 150
-    posteriors = recorder.arrays["posterior"]
-    np.testing.assert_allclose(posteriors[:, : recorder.steps.min()].sum(axis=-1), 1.0, atol=1e-4)
+    # the slots of every row recorded so far (the episodes in progress) hold the whole mass, and
+    # no length beyond the width of the table the episode will be handed back as
+    lengths = recorder.arrays["posterior_lengths"][:, : recorder.steps.min()]
+    probabilities = recorder.arrays["posterior_probs"][:, : recorder.steps.min()]
+    np.testing.assert_allclose(probabilities.sum(axis=-1), 1.0, atol=1e-4)
+    assert lengths.max() <= recorder.posterior_width
     episodes = list(model.vae_buffer.episodes)
     assert episodes and all(episode.segmentation[:, 0].all() for episode in episodes)
 

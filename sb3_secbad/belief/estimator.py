@@ -94,6 +94,8 @@ class OnlineBeliefEstimator:
         capacity = self.filter.capacity
         self.hidden = vae.initial_hidden(n_envs, capacity)
         self.count = torch.zeros(n_envs, capacity, device=device)
+        #: first row of each env in the flattened candidate states
+        self._row_offsets = torch.arange(n_envs, device=device).unsqueeze(1) * (capacity + 1)
         self._slot_params: Optional[Tuple[torch.Tensor, torch.Tensor]] = None
 
     @property
@@ -188,8 +190,10 @@ class OnlineBeliefEstimator:
             rows = episode_start
             hidden[rows, 0] = 0.0
             count[rows, 0] = 0.0
-        index = keep_index.unsqueeze(-1).expand(-1, -1, self.vae.hidden_size)
-        self.hidden = torch.gather(hidden, 1, index)
+        # the kept rows of the flattened (n_envs * (C + 1), H) states: index_select copies whole
+        # rows, ten times cheaper on CPU than a gather with an expanded (n, C, H) index
+        rows = (keep_index + self._row_offsets).reshape(-1)
+        self.hidden = hidden.reshape(-1, self.vae.hidden_size).index_select(0, rows).view(self.n_envs, -1, self.vae.hidden_size)
         self.count = torch.gather(count, 1, keep_index)
         self._slot_params = None
 
@@ -258,6 +262,11 @@ class OnlineBeliefEstimator:
     def dense_posterior(self, max_length: int) -> np.ndarray:
         """``(n_envs, max_length)`` p(G_t = g | data) as float64 numpy."""
         return self.filter.as_numpy(max_length)
+
+    def posterior_slots(self) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The posterior as the filter keeps it: ``(n_envs, C)`` slot lengths (0: empty slot) and
+        their probabilities p(G_t = length | data)."""
+        return self.filter.lengths, self.filter.posterior
 
     def posterior_table(self, width: Optional[int] = None) -> torch.Tensor:
         """``(n_envs, width)`` tensor ``P[:, g - 1] = p(G_t = g | data)``; default width: the cap on

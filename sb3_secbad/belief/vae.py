@@ -181,7 +181,13 @@ class BeliefVAE(nn.Module):
         :param action: ``(*batch, action_dim)`` a_{t-1}
         :param reward: ``(*batch,)`` r_{t-1}
         """
-        return torch.cat([self.state_embed(obs), self.action_embed(action), self.reward_embed(reward.unsqueeze(-1))], dim=-1)
+        # the Sequential modules' Linear and ReLU called directly: the online step embeds one
+        # transition per env per step, where module-call overhead is a third of the cost
+        parts = [
+            torch.relu(nn.functional.linear(x, embedding[0].weight, embedding[0].bias))
+            for x, embedding in ((obs, self.state_embed), (action, self.action_embed), (reward.unsqueeze(-1), self.reward_embed))
+        ]
+        return torch.cat(parts, dim=-1)
 
     def advance(self, hidden: torch.Tensor, gru_input: torch.Tensor) -> torch.Tensor:
         """One step of :attr:`gru` for any batch shape, with ``gru_input`` broadcast over ``hidden``.

@@ -259,8 +259,11 @@ def _logsumexp(values: torch.Tensor, dim: int, keepdim: bool = False) -> torch.T
     CPU exp() is 20-200x slower on -inf and on arguments that underflow (measured here), and a
     posterior is mostly such values. Terms more than ``_EXP_FLOOR`` below the row maximum are raised
     to it: a relative error below ``C * exp(-80)`` (1e-32 for C = 1000), far under float64 rounding.
-    Rows that are all -inf stay -inf.
+    Rows that are all -inf stay -inf. Up to :data:`_NATIVE_WIDTH` terms the native
+    ``torch.logsumexp`` is used: on so few terms its one call is cheaper than the guard's ten.
     """
+    if values.shape[dim] <= _NATIVE_WIDTH:
+        return torch.logsumexp(values, dim=dim, keepdim=keepdim)
     peak = values.amax(dim=dim, keepdim=True)
     safe_peak = torch.where(torch.isfinite(peak), peak, torch.zeros_like(peak))
     total = (values - safe_peak).clamp_(min=-_EXP_FLOOR).exp_().sum(dim=dim, keepdim=True)
@@ -269,3 +272,6 @@ def _logsumexp(values: torch.Tensor, dim: int, keepdim: bool = False) -> torch.T
 
 
 _EXP_FLOOR = 80.0
+#: the widest rows summed by ``torch.logsumexp`` itself (2x faster on (8, 33), 2x slower on
+#: (8, 201) rows spread over 100 nats, measured on one CPU thread)
+_NATIVE_WIDTH = 64

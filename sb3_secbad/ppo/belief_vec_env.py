@@ -34,7 +34,7 @@ The reward the VAE sees is ``previous_reward`` from the observation (the env's o
 ``VecNormalize(norm_reward=True)``).
 """
 
-from typing import Dict, List, Optional
+from typing import Dict, List, NamedTuple, Optional
 
 import numpy as np
 import torch
@@ -52,6 +52,19 @@ from sb3_secbad.validation import check_finite_array
 _SEGMENTATION_DRAWS = 4
 #: initial number of recorded posterior columns when the segment length has no cap (doubled as needed)
 _UNCAPPED_WIDTH = 64
+
+
+class StepInfo(NamedTuple):
+    """What the wrapper reads from one step's infos (the SeCBAD info contract), one row per env."""
+
+    #: ``(n_envs, context_dim)`` ``info["context"]``, ``None`` where an env reports none
+    contexts: Optional[torch.Tensor]
+    #: ``(n_envs,)`` ``info["segment_start"]``
+    segment_start: np.ndarray
+    #: ``(n_envs,)`` ``info["segment_length"]`` (0: unknown)
+    true_length: np.ndarray
+    #: ``(n_envs, latent_dim)`` ``info["latent_context"]`` (0 where absent)
+    latent: np.ndarray
 
 
 def _never(progress_remaining: float) -> float:
@@ -145,10 +158,29 @@ class BeliefVecEnv(VecEnvWrapper):
         return list(getattr(self.venv.unwrapped, "reset_infos", [{} for _ in range(self.num_envs)]))
 
     @staticmethod
-    def _context(infos: List[dict]) -> Optional[torch.Tensor]:
-        if any("context" not in info for info in infos):
-            return None
-        return torch.as_tensor(np.stack([np.asarray(info["context"], dtype=np.float32).reshape(-1) for info in infos]))
+    def _read_infos(infos: List[dict], default_start: np.ndarray) -> StepInfo:
+        """The per-env fields of the step's infos, read in one pass.
+
+        :param infos: one info dict per env
+        :param default_start: ``(n_envs,)`` bool, the segment start of an env whose info has none
+        """
+        n_envs = len(infos)
+        segment_start, true_length = np.empty(n_envs, dtype=bool), np.empty(n_envs, dtype=np.int64)
+        contexts, latents = [], []
+        for env, info in enumerate(infos):
+            segment_start[env] = bool(info.get("segment_start", default_start[env]))
+            true_length[env] = int(info.get("segment_length", 0))
+            latents.append(np.asarray(info.get("latent_context", 0.0), dtype=np.float32).reshape(-1))
+            if "context" not in info:
+                contexts = None  # the context source needs every env's
+            elif contexts is not None:
+                contexts.append(np.asarray(info["context"], dtype=np.float32).reshape(-1))
+        return StepInfo(
+            contexts=None if contexts is None else torch.as_tensor(np.stack(contexts)),
+            segment_start=segment_start,
+            true_length=true_length,
+            latent=np.stack(latents),
+        )
 
     def _policy_observation(
         self,
@@ -176,22 +208,21 @@ class BeliefVecEnv(VecEnvWrapper):
         return {key: value.cpu().numpy() for key, value in observation.items()}
 
     # ------------------------------------------------------------------ episode recording
-    def _record_rows(self, mask: np.ndarray, states: torch.Tensor, infos: List[dict], contexts: Optional[torch.Tensor]):
+    def _record_rows(self, mask: np.ndarray, states: torch.Tensor, info: StepInfo):
         """Append the step's row (state, context, true segment, estimate) to the masked envs' episodes."""
         envs = np.flatnonzero(mask)
-        first = self.recorder.steps == 0
         posterior = None
         if self.recorder.records_posterior:
-            width = self.recorder.fit_posterior_width(self.estimator.longest_possible)
-            posterior = self.estimator.posterior_table(width).cpu().numpy()
+            self.recorder.fit_posterior_width(self.estimator.longest_possible)
+            posterior = tuple(values.cpu().numpy() for values in self.estimator.posterior_slots())
         self.recorder.append(
             envs,
             obs=states.cpu().numpy(),
-            contexts=None if contexts is None else contexts.numpy(),
-            segment_start=np.array([bool(info.get("segment_start", first[e])) for e, info in enumerate(infos)]),
-            true_length=np.array([int(info.get("segment_length", 0)) for info in infos], dtype=np.int64),
+            contexts=None if info.contexts is None else info.contexts.numpy(),
+            segment_start=info.segment_start,
+            true_length=info.true_length,
             map_length=self.estimator.map_length().cpu().numpy(),
-            latent=np.stack([np.asarray(info.get("latent_context", 0.0), dtype=np.float32).reshape(-1) for info in infos]),
+            latent=info.latent,
             posterior=posterior,
         )
 
@@ -270,12 +301,12 @@ class BeliefVecEnv(VecEnvWrapper):
     def reset(self) -> Dict[str, np.ndarray]:
         obs = self.venv.reset()
         states = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32, device=self.policy.device)
-        infos = self._reset_infos()
         everyone = np.ones(self.num_envs, dtype=bool)
-        contexts = self._context(infos)
+        info = self._read_infos(self._reset_infos(), default_start=everyone)
+        contexts = info.contexts
         self.estimator.restart(torch.as_tensor(everyone, device=self.estimator.device), context=contexts)
         self.recorder.restart()
-        self._record_rows(everyone, states, infos, contexts)
+        self._record_rows(everyone, states, info)
         self._previous_obs = states
         self._draw_guidance(everyone)
         mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
@@ -301,8 +332,8 @@ class BeliefVecEnv(VecEnvWrapper):
         check_finite_array(f"rollout observation['{PREVIOUS_REWARD_KEY}'] (incl. terminal observations)", previous_reward)
         if dones.any():
             check_finite_array("rollout terminal_observation", arrived.cpu())
-        contexts = self._context(infos)
-        segment_start = torch.as_tensor([bool(info.get("segment_start", False)) for info in infos])
+        step_info = self._read_infos(infos, default_start=self.recorder.steps == 0)
+        contexts = step_info.contexts
         if self.exploration_weight > 0:
             bonus = self.exploration_bonus(
                 self._previous_obs, self._actions, torch.as_tensor(previous_reward, device=self.policy.device), arrived
@@ -315,7 +346,7 @@ class BeliefVecEnv(VecEnvWrapper):
                 torch.as_tensor(previous_reward, device=self.policy.device),
                 arrived,
                 context=contexts,
-                segment_start=segment_start,
+                segment_start=torch.from_numpy(step_info.segment_start),
                 generator=self.generator,
             )
             mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
@@ -327,7 +358,7 @@ class BeliefVecEnv(VecEnvWrapper):
         )
         # the action and reward of the row of s_{t-1}, then the row of s_t
         self.recorder.complete_last_rows(self._actions.cpu().numpy(), previous_reward)
-        self._record_rows(np.ones(self.num_envs, dtype=bool), arrived, infos, contexts)
+        self._record_rows(np.ones(self.num_envs, dtype=bool), arrived, step_info)
         done_mask = np.asarray(dones, dtype=bool)
         if done_mask.any():
             for env in np.flatnonzero(done_mask):
@@ -343,10 +374,10 @@ class BeliefVecEnv(VecEnvWrapper):
                     )
                     infos[env]["terminal_observation"] = {key: value[0] for key, value in augmented.items()}
                 self._finish_episode(env)
-            reset_infos = self._reset_infos()
-            reset_contexts = self._context(reset_infos)
+            reset_info = self._read_infos(self._reset_infos(), default_start=self.recorder.steps == 0)
+            reset_contexts = reset_info.contexts
             self.estimator.restart(torch.as_tensor(done_mask, device=self.estimator.device), context=reset_contexts)
-            self._record_rows(done_mask, states, reset_infos, reset_contexts)
+            self._record_rows(done_mask, states, reset_info)
             mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
             self._draw_guidance(done_mask)
             if contexts is not None and reset_contexts is not None:

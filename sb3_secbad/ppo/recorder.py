@@ -1,6 +1,6 @@
 """The episodes in progress of a batch of envs, recorded row by row for the VAE and the statistics."""
 
-from typing import Dict, Optional
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 
@@ -20,7 +20,9 @@ class EpisodeRecorder:
     Fields: ``obs``, ``actions``, ``rewards``, ``contexts`` (``info["context"]``), ``segment_start``,
     ``true_length`` (``info["segment_length"]``, 0 if absent), ``map_length`` (the estimator's G*),
     ``latent`` (``info["latent_context"]``) and, when ``posterior_width`` is given, ``posterior``
-    (the estimator's p(G_t | .) as a table over lengths 1..width).
+    (the estimator's p(G_t | .) as a table over lengths 1..width). The posterior is recorded as the
+    estimator keeps it, ``C`` slots of (length, probability) per row, and made a dense table only
+    when the episode is handed back: writing ``C`` slots per step instead of ``width`` columns.
 
     :param n_envs: number of envs
     :param obs_dim: size of the state
@@ -35,6 +37,7 @@ class EpisodeRecorder:
         #: rows recorded so far of each env's episode in progress
         self.steps = np.zeros(n_envs, dtype=np.int64)
         self.arrays: Dict[str, np.ndarray] = {}
+        self._posterior_slots = 0
 
     @property
     def records_posterior(self) -> bool:
@@ -52,7 +55,8 @@ class EpisodeRecorder:
             "latent": ((latent_dim,), np.float32),
         }
         if self.records_posterior:
-            shapes["posterior"] = ((self.posterior_width,), np.float32)
+            shapes["posterior_lengths"] = ((self._posterior_slots,), np.int64)
+            shapes["posterior_probs"] = ((self._posterior_slots,), np.float32)
         old, self.arrays = self.arrays, {}
         for key, (shape, dtype) in shapes.items():
             self.arrays[key] = np.zeros((self.n_envs, capacity) + shape, dtype)
@@ -60,18 +64,13 @@ class EpisodeRecorder:
                 self.arrays[key][:, : old[key].shape[1]] = old[key]
 
     def fit_posterior_width(self, longest_possible: int) -> int:
-        """Widen the posterior columns (to twice ``longest_possible``) when a segment may now be
-        longer than they are; return the width.
+        """Widen the posterior table (to twice ``longest_possible``) when a segment may now be
+        longer than it is; return the width.
 
         :param longest_possible: the longest segment length any env's posterior can give now
         """
         if longest_possible > self.posterior_width:
             self.posterior_width = 2 * longest_possible
-            if "posterior" in self.arrays:
-                old = self.arrays["posterior"]
-                grown = np.zeros(old.shape[:2] + (self.posterior_width,), np.float32)
-                grown[..., : old.shape[-1]] = old
-                self.arrays["posterior"] = grown
         return self.posterior_width
 
     def append(
@@ -83,7 +82,7 @@ class EpisodeRecorder:
         true_length: np.ndarray,
         map_length: np.ndarray,
         latent: np.ndarray,
-        posterior: Optional[np.ndarray] = None,
+        posterior: Optional[Tuple[np.ndarray, np.ndarray]] = None,
     ) -> None:
         """Append one row to the episodes of the envs ``envs``; every other argument has one row per
         env of the batch (``n_envs`` rows), of which those of ``envs`` are written.
@@ -95,9 +94,13 @@ class EpisodeRecorder:
         :param true_length: ``(n_envs,)`` the true segment lengths (0: unknown)
         :param map_length: ``(n_envs,)`` the estimator's most probable segment length
         :param latent: ``(n_envs, latent_dim)`` the env's latent context
-        :param posterior: ``(n_envs, posterior_width)`` the estimator's posterior (when recorded)
+        :param posterior: the estimator's posterior (when recorded): its slots' lengths (0: empty
+            slot) and probabilities, ``(n_envs, C)`` each; no length above the width
+            :meth:`fit_posterior_width` returned
         """
         if not self.arrays:
+            if self.records_posterior:
+                self._posterior_slots = posterior[0].shape[1]
             self._allocate(_INITIAL_CAPACITY, 0 if contexts is None else contexts.shape[1], latent.shape[1])
         rows = self.steps[envs]
         if rows.size and rows.max() >= self.arrays["obs"].shape[1]:
@@ -111,7 +114,8 @@ class EpisodeRecorder:
         arrays["map_length"][envs, rows] = map_length[envs]
         arrays["latent"][envs, rows] = latent[envs]
         if self.records_posterior:
-            arrays["posterior"][envs, rows] = posterior[envs]
+            arrays["posterior_lengths"][envs, rows] = posterior[0][envs]
+            arrays["posterior_probs"][envs, rows] = posterior[1][envs]
         self.steps[envs] += 1
 
     def complete_last_rows(self, actions: np.ndarray, rewards: np.ndarray) -> None:
@@ -128,8 +132,14 @@ class EpisodeRecorder:
         """The recorded episode of ``env`` (copies, one row per step; the last row's action and reward
         are 0: the last state has none), and the start of its next episode."""
         steps = int(self.steps[env])
-        episode = {key: values[env, :steps].copy() for key, values in self.arrays.items()}
+        episode = {key: values[env, :steps].copy() for key, values in self.arrays.items() if not key.startswith("posterior_")}
         episode["actions"][-1], episode["rewards"][-1] = 0.0, 0.0
+        if self.records_posterior:
+            # column g holds p(G = g); empty slots (length 0) land in column 0, which is dropped
+            dense = np.zeros((steps, self.posterior_width + 1), np.float32)
+            lengths = self.arrays["posterior_lengths"][env, :steps]
+            np.put_along_axis(dense, lengths, self.arrays["posterior_probs"][env, :steps], axis=1)
+            episode["posterior"] = dense[:, 1:]
         self.steps[env] = 0
         return episode
 
