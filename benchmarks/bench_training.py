@@ -16,7 +16,6 @@ from stable_baselines3.common.env_util import make_vec_env
 import envs
 from sb3_secbad import ALGOS
 
-
 #: the PPO settings every algorithm gets (the belief models keep their own defaults)
 PPO_SETTINGS = dict(n_steps=256, batch_size=256, n_epochs=4, seed=0)
 

@@ -193,7 +193,9 @@ class OnlineBeliefEstimator:
         # the kept rows of the flattened (n_envs * (C + 1), H) states: index_select copies whole
         # rows, ten times cheaper on CPU than a gather with an expanded (n, C, H) index
         rows = (keep_index + self._row_offsets).reshape(-1)
-        self.hidden = hidden.reshape(-1, self.vae.hidden_size).index_select(0, rows).view(self.n_envs, -1, self.vae.hidden_size)
+        self.hidden = (
+            hidden.reshape(-1, self.vae.hidden_size).index_select(0, rows).view(self.n_envs, -1, self.vae.hidden_size)
+        )
         self.count = torch.gather(count, 1, keep_index)
         self._slot_params = None
 

@@ -185,7 +185,11 @@ class BeliefVAE(nn.Module):
         # transition per env per step, where module-call overhead is a third of the cost
         parts = [
             torch.relu(nn.functional.linear(x, embedding[0].weight, embedding[0].bias))
-            for x, embedding in ((obs, self.state_embed), (action, self.action_embed), (reward.unsqueeze(-1), self.reward_embed))
+            for x, embedding in (
+                (obs, self.state_embed),
+                (action, self.action_embed),
+                (reward.unsqueeze(-1), self.reward_embed),
+            )
         ]
         return torch.cat(parts, dim=-1)
 

@@ -1,0 +1,17 @@
+# Segments per episode (paper Fig. 5): trained and evaluated with segment means 200 (one segment
+# per 200-step episode), 80 (the default), 40 and 20, 3 seeds; ppo and oracle_ppo fix each
+# variant's normalised score.
+name: segments
+algos: [secbad_ppo, varibad_ppo, ppo, oracle_ppo]
+envs: [SeCBAD-CheetahDir-v0]
+seeds: [0, 1, 2]
+results: docs/results/segments/runs
+logs: logs/grid/segments
+variants:
+  mean200:
+    env_kwargs: {segment_distribution: "'fixed'", segment_params: "dict(length=200)"}
+  mean80: {}
+  mean40:
+    env_kwargs: {segment_params: "dict(mean=40, std=10, min_length=5)"}
+  mean20:
+    env_kwargs: {segment_params: "dict(mean=20, std=5, min_length=3)"}

@@ -1,0 +1,65 @@
+"""Run an experiment grid on Ray, or aggregate its results with rliable.
+
+    python -m sb3_secbad.experiments run docs/results/grids/main.yml            # local Ray, all cores
+    python -m sb3_secbad.experiments run GRID.yml --address auto                # a running Ray cluster
+    python -m sb3_secbad.experiments run GRID.yml --dry-run                     # list the runs
+    python -m sb3_secbad.experiments aggregate docs/results/main/runs --out docs/results/main
+
+Run from the checkout (the folder with ``train.py``); finished runs (their summary exists) are
+skipped, so a grid resumes where it stopped, on this machine or another one.
+"""
+
+import argparse
+import pathlib
+import sys
+from typing import List, Optional
+
+from sb3_secbad.experiments.grid import load_grid, read_summaries
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_secbad.experiments", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+    run = commands.add_parser("run", help="train and evaluate every unfinished run of a grid")
+    run.add_argument("grid", type=pathlib.Path, help="the grid's YAML file")
+    run.add_argument("--address", help="join this running Ray cluster (e.g. auto, or HEAD:6379) instead of a local one")
+    run.add_argument("--num-cpus", type=int, help="CPUs of the local Ray instance (default: all); one run per CPU")
+    run.add_argument("--dry-run", action="store_true", help="list the runs and whether each is finished, run nothing")
+    summary = commands.add_parser("aggregate", help="rliable statistics of a results folder")
+    summary.add_argument("results", type=pathlib.Path, help="the folder of run summaries")
+    summary.add_argument("--out", type=pathlib.Path, required=True, help="where aggregate.md/.json and the figures go")
+    summary.add_argument("--variant", help="the variant to aggregate (default: the only one, else 'default')")
+    summary.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
+    args = parser.parse_args(argv)
+
+    from sb3_secbad.experiments.runner import find_checkout, run_grid
+
+    try:
+        if args.command == "aggregate":
+            from sb3_secbad.experiments.aggregate import aggregate
+
+            aggregate(read_summaries(args.results), args.out, variant=args.variant, reps=args.reps)
+            print(f"wrote {args.out}")
+            return 0
+        root = find_checkout()
+        runs = load_grid(args.grid)
+        if args.dry_run:
+            for spec in runs:
+                print(f"{'finished' if spec.summary_path(root).exists() else 'to run':<10}{spec.key}")
+            return 0
+        report = run_grid(runs, root, address=args.address, num_cpus=args.num_cpus)
+    except ValueError as error:
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        return 2
+    print(
+        f"{len(report['finished'])} finished, {len(report['skipped'])} skipped (already done), {len(report['failed'])} failed"
+    )
+    for key in report["failed"]:
+        print(f"failed: {key}")
+    return 1 if report["failed"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,262 @@
+"""Aggregate statistics over seeds with rliable: normalised scores, intervals, improvement, profiles.
+
+A run's score is the mean return of its held-out evaluation episodes. On each env (and variant)
+the scores are normalised between ``ppo`` (0) and ``oracle_ppo`` (1), the means over their seeds on
+that env: 1 is the return of an agent that sees the true context, 0 that of one that ignores it.
+Over seeds and envs, rliable gives the IQM and the mean with 95 % stratified bootstrap intervals,
+the probability that ``secbad_ppo`` beats each other algorithm on a random env (with its
+interval), performance profiles, and learning curves with intervals (IQM over seeds of the raw
+periodic evaluation return). Without both reference algorithms on an env the raw returns are
+reported and nothing is normalised.
+"""
+
+import json
+import pathlib
+import warnings
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+#: the algorithms that fix 0 and 1 of the normalised score
+LOW_REFERENCE, HIGH_REFERENCE = "ppo", "oracle_ppo"
+#: the algorithm whose probability of improvement over the others is reported
+FOCUS = "secbad_ppo"
+
+
+def score_table(summaries: List[Dict[str, Any]], variant: str) -> Dict[str, Dict[str, Dict[int, float]]]:
+    """``table[env][algo][seed]`` = the run's mean evaluation return, for one variant."""
+    table: Dict[str, Dict[str, Dict[int, float]]] = {}
+    for summary in summaries:
+        if summary["variant"] == variant:
+            table.setdefault(summary["env_id"], {}).setdefault(summary["algo"], {})[summary["seed"]] = float(
+                summary["evaluation"]["return_mean"]
+            )
+    return table
+
+
+def normalise(table: Dict[str, Dict[str, Dict[int, float]]]) -> Dict[str, Dict[str, Dict[int, float]]]:
+    """The scores normalised per env between the mean of ``ppo`` (0) and of ``oracle_ppo`` (1)
+    over their seeds; envs without both, or where the two means are equal, are left out."""
+    normalised = {}
+    for env_id, algos in table.items():
+        if LOW_REFERENCE not in algos or HIGH_REFERENCE not in algos:
+            continue
+        low = float(np.mean(list(algos[LOW_REFERENCE].values())))
+        high = float(np.mean(list(algos[HIGH_REFERENCE].values())))
+        if high == low:
+            continue
+        normalised[env_id] = {
+            algo: {seed: (score - low) / (high - low) for seed, score in seeds.items()} for algo, seeds in algos.items()
+        }
+    return normalised
+
+
+def score_matrices(table: Dict[str, Dict[str, Dict[int, float]]], envs: Sequence[str]) -> Dict[str, np.ndarray]:
+    """rliable's layout: per algorithm, a ``(n_seeds, n_envs)`` matrix over ``envs``, with the seeds
+    every one of those envs has for it (algorithms missing on an env are left out)."""
+    algos = set.intersection(*(set(table[env_id]) for env_id in envs)) if envs else set()
+    matrices = {}
+    for algo in sorted(algos):
+        seeds = sorted(set.intersection(*(set(table[env_id][algo]) for env_id in envs)))
+        if seeds:
+            matrices[algo] = np.array([[table[env_id][algo][seed] for env_id in envs] for seed in seeds])
+    return matrices
+
+
+def interval_estimates(
+    matrices: Dict[str, np.ndarray], reps: int, seed: int
+) -> Dict[str, Dict[str, Tuple[float, float, float]]]:
+    """IQM and mean of every algorithm with 95 % stratified bootstrap intervals:
+    ``{algo: {"iqm": (point, low, high), "mean": (...)}}``."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    def aggregates(scores: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
+
+    points, intervals = rly.get_interval_estimates(matrices, aggregates, reps=reps, random_state=np.random.RandomState(seed))
+    return {
+        algo: {
+            name: (float(points[algo][i]), float(intervals[algo][0, i]), float(intervals[algo][1, i]))
+            for i, name in enumerate(("iqm", "mean"))
+        }
+        for algo in matrices
+    }
+
+
+def improvement_probabilities(
+    matrices: Dict[str, np.ndarray], reps: int, seed: int, focus: str = FOCUS
+) -> Dict[str, Tuple[float, float, float]]:
+    """P(``focus`` > other) on a random env with its 95 % interval, for every other algorithm:
+    ``{other: (point, low, high)}`` (empty without ``focus``)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    if focus not in matrices:
+        return {}
+    pairs = {other: (matrices[focus], matrices[other]) for other in matrices if other != focus}
+    if not pairs:
+        return {}
+    points, intervals = rly.get_interval_estimates(
+        pairs, metrics.probability_of_improvement, reps=reps, random_state=np.random.RandomState(seed)
+    )
+    return {
+        other: (float(np.squeeze(points[other])), *(float(np.squeeze(bound)) for bound in intervals[other])) for other in pairs
+    }
+
+
+def _format(estimate: Tuple[float, float, float]) -> str:
+    point, low, high = estimate
+    return f"{point:.2f} [{low:.2f}, {high:.2f}]"
+
+
+def _plot_profiles(matrices: Dict[str, np.ndarray], path: pathlib.Path, reps: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from rliable import library as rly
+    from rliable import plot_utils
+
+    taus = np.linspace(min(m.min() for m in matrices.values()) - 0.1, max(m.max() for m in matrices.values()) + 0.1, 81)
+    profiles, cis = rly.create_performance_profile(matrices, taus, reps=reps)
+    colors = dict(zip(matrices, plt.get_cmap("tab10").colors))
+    figure, axis = plt.subplots(figsize=(7, 4))
+    plot_utils.plot_performance_profiles(
+        profiles, taus, performance_profile_cis=cis, colors=colors, ax=axis, xlabel="normalised score (tau)"
+    )
+    axis.legend(handles=[Line2D([0], [0], color=color, label=algo) for algo, color in colors.items()], loc="upper right")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def _plot_curves(summaries: List[Dict[str, Any]], variant: str, path: pathlib.Path, reps: int, seed: int) -> None:
+    """Per env, the IQM over seeds of the periodic evaluation return against steps, with 95 %
+    bootstrap intervals (runs share their evaluation steps; a run's curve is cut to the shortest)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import library as rly
+    from rliable import metrics
+
+    curves: Dict[str, Dict[str, List[Dict[str, List[float]]]]] = {}
+    for summary in summaries:
+        if summary["variant"] == variant and summary["learning_curve"]["timesteps"]:
+            curves.setdefault(summary["env_id"], {}).setdefault(summary["algo"], []).append(summary["learning_curve"])
+    if not curves:
+        return
+    figure, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.6), squeeze=False)
+    for axis, (env_id, algos) in zip(axes[0], sorted(curves.items())):
+        for algo, runs in sorted(algos.items()):
+            length = min(len(run["returns"]) for run in runs)
+            steps = np.array(runs[0]["timesteps"][:length])
+            returns = np.array([run["returns"][:length] for run in runs])  # (n_seeds, n_points)
+            point_dict, interval_dict = rly.get_interval_estimates(
+                {algo: returns[:, None, :]},
+                lambda scores: np.array([metrics.aggregate_iqm(scores[..., i]) for i in range(scores.shape[-1])]),
+                reps=reps,
+                random_state=np.random.RandomState(seed),
+            )
+            axis.plot(steps, point_dict[algo], label=f"{algo} ({len(runs)} seeds)")
+            axis.fill_between(steps, interval_dict[algo][0], interval_dict[algo][1], alpha=0.2)
+        axis.set(title=env_id, xlabel="env steps", ylabel="return (IQM over seeds)")
+        axis.legend(fontsize=7)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def aggregate(
+    summaries: List[Dict[str, Any]],
+    out: pathlib.Path,
+    variant: Optional[str] = None,
+    reps: int = 2000,
+    seed: int = 0,
+    plots: bool = True,
+) -> Dict[str, Any]:
+    """Write ``aggregate.md``, ``aggregate.json`` and the figures of one variant's runs to ``out``.
+
+    :param summaries: run summaries (:func:`~sb3_secbad.experiments.grid.read_summaries`)
+    :param out: the folder to write to
+    :param variant: the variant (default: the only one, else ``"default"``)
+    :param reps: bootstrap replications
+    :param seed: seed of the bootstrap
+    :param plots: write the PNG figures
+    :return: what ``aggregate.json`` holds
+    """
+    with warnings.catch_warnings():
+        # rliable hands arch a RandomState, which arch deprecates with a FutureWarning per call
+        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
+        return _aggregate(summaries, pathlib.Path(out), variant, reps, seed, plots)
+
+
+def _aggregate(
+    summaries: List[Dict[str, Any]], out: pathlib.Path, variant: Optional[str], reps: int, seed: int, plots: bool
+) -> Dict[str, Any]:
+    if not summaries:
+        raise ValueError("summaries: expected at least one run summary, got none")
+    variants = sorted({summary["variant"] for summary in summaries})
+    if variant is None:
+        variant = variants[0] if len(variants) == 1 else "default"
+    if variant not in variants:
+        raise ValueError(f"variant: expected one of {variants}, got {variant!r}")
+    out.mkdir(parents=True, exist_ok=True)
+    stem = "aggregate" if len(variants) == 1 else f"aggregate_{variant}"
+    raw = score_table(summaries, variant)
+    normalised = normalise(raw)
+    result: Dict[str, Any] = {"variant": variant, "per_env": {}, "normalised_envs": sorted(normalised)}
+    lines = [f"# Aggregate over seeds: variant `{variant}`", ""]
+    lines += [
+        "Score of a run: the mean return of its held-out evaluation episodes. Per env, the mean over seeds with a",
+        f"95 % bootstrap interval, the IQM over seeds, and the number of seeds (n); bootstrap with {reps} replications.",
+        "",
+    ]
+    for env_id, algos in sorted(raw.items()):
+        matrices = {algo: np.array(list(seeds.values()))[:, None] for algo, seeds in algos.items()}
+        estimates = interval_estimates(matrices, reps, seed)
+        result["per_env"][env_id] = {algo: {**estimates[algo], "n_seeds": len(algos[algo])} for algo in algos}
+        lines += [f"## {env_id}", "", "| algorithm | n | mean return [95 % CI] | IQM [95 % CI] |", "|---|---|---|---|"]
+        for algo in sorted(algos, key=lambda name: -estimates[name]["mean"][0]):
+            lines.append(
+                f"| `{algo}` | {len(algos[algo])} | {_format(estimates[algo]['mean'])} | {_format(estimates[algo]['iqm'])} |"
+            )
+        lines.append("")
+    if normalised:
+        envs = sorted(normalised)
+        matrices = score_matrices(normalised, envs)
+        overall = interval_estimates(matrices, reps, seed)
+        improvement = improvement_probabilities(matrices, reps, seed)
+        result["overall"] = {algo: {**overall[algo], "n_seeds": int(matrices[algo].shape[0])} for algo in matrices}
+        result["probability_of_improvement"] = {other: list(value) for other, value in improvement.items()}
+        lines += [
+            f"## Over envs ({', '.join(envs)})",
+            "",
+            f"Returns normalised per env between `{LOW_REFERENCE}` (0) and `{HIGH_REFERENCE}` (1),",
+            "the means over their seeds on that env;",
+            "IQM and mean over seeds x envs with 95 % stratified bootstrap intervals (rliable).",
+            "",
+            "| algorithm | seeds | IQM [95 % CI] | mean [95 % CI] |",
+            "|---|---|---|---|",
+        ]
+        for algo in sorted(matrices, key=lambda name: -overall[name]["iqm"][0]):
+            lines.append(
+                f"| `{algo}` | {matrices[algo].shape[0]} | {_format(overall[algo]['iqm'])} "
+                f"| {_format(overall[algo]['mean'])} |"
+            )
+        if improvement:
+            lines += ["", f"Probability that `{FOCUS}` scores above the other algorithm on a random env [95 % CI]:", ""]
+            lines += ["| other | P(improvement) |", "|---|---|"]
+            lines += [f"| `{other}` | {_format(value)} |" for other, value in sorted(improvement.items())]
+        if plots:
+            _plot_profiles(matrices, out / f"{stem}_profiles.png", reps)
+            lines += ["", f"![performance profiles]({stem}_profiles.png)"]
+    if plots:
+        _plot_curves(summaries, variant, out / f"{stem}_curves.png", reps, seed)
+        if (out / f"{stem}_curves.png").exists():
+            lines += ["", f"![learning curves]({stem}_curves.png)"]
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    (out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
+    return result

@@ -1,0 +1,184 @@
+"""Experiment grids: a YAML declaration expanded into runs, and the summary each run leaves.
+
+A grid file declares algorithms x envs x seeds x named variants; budgets and every other setting
+come from ``zoo_configs/`` (what ``train.py`` uses), a variant overrides env kwargs or
+hyperparameters by name::
+
+    name: segments                       # the grid's name (folder names)
+    algos: [secbad_ppo, varibad_ppo]
+    envs: [SeCBAD-CheetahDir-v0]
+    seeds: [0, 1, 2]
+    n_timesteps: 1000000                 # optional: else the zoo entry's budget
+    eval_episodes: 20                    # held-out seeded episodes, deterministic actions
+    eval_seed: 100                       # episode i has seed eval_seed + i
+    eval_freq: 50000                     # rl-zoo3's periodic evaluation (the learning curve)
+    results: docs/results/segments/runs  # summaries (committed)
+    logs: logs/grid/segments             # models and logs (not committed)
+    variants:                            # optional: else one variant named "default"
+      mean40:
+        env_kwargs: {segment_params: "dict(mean=40, std=10, min_length=10)"}
+        hyperparams: {decoder_noise: "'learned'"}   # rl-zoo3 -params syntax
+        eval_env_kwargs: {}              # optional: evaluate under other env kwargs (mismatch)
+        algos: [secbad_ppo]              # optional: only these algorithms
+
+Paths are relative to the checkout (the folder with ``train.py``). A run's summary is
+``<results>/<env>/<variant>/<algo>/seed<seed>.json``; a run whose summary exists is finished.
+"""
+
+import dataclasses
+import json
+import pathlib
+from typing import Any, Dict, List, Optional
+
+import yaml
+
+#: keys a grid file may have
+GRID_KEYS = {
+    "name",
+    "algos",
+    "envs",
+    "seeds",
+    "n_timesteps",
+    "eval_episodes",
+    "eval_seed",
+    "eval_freq",
+    "results",
+    "logs",
+    "variants",
+}
+#: keys a variant may have
+VARIANT_KEYS = {"env_kwargs", "hyperparams", "eval_env_kwargs", "algos"}
+#: the variant of a grid that names none
+DEFAULT_VARIANT = "default"
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One training run of a grid and its evaluation.
+
+    :param grid: the grid's name
+    :param algo: algorithm (a ``train.py --algo`` name)
+    :param env_id: environment id
+    :param seed: training seed
+    :param variant: the variant's name
+    :param env_kwargs: ``train.py --env-kwargs`` (rl-zoo3 syntax: values are Python expressions)
+    :param hyperparams: ``train.py -params`` overrides (rl-zoo3 syntax)
+    :param eval_env_kwargs: the env kwargs of the evaluation (default: ``env_kwargs``)
+    :param n_timesteps: budget (``None``: the zoo entry's)
+    :param eval_episodes: held-out evaluation episodes
+    :param eval_seed: seed of the first evaluation episode
+    :param eval_freq: steps between rl-zoo3's periodic evaluations (the learning curve)
+    :param results: folder of the summaries
+    :param logs: folder of the models and logs
+    """
+
+    grid: str
+    algo: str
+    env_id: str
+    seed: int
+    variant: str
+    env_kwargs: Dict[str, Any]
+    hyperparams: Dict[str, Any]
+    eval_env_kwargs: Dict[str, Any]
+    n_timesteps: Optional[int]
+    eval_episodes: int
+    eval_seed: int
+    eval_freq: int
+    results: str
+    logs: str
+
+    @property
+    def key(self) -> str:
+        """``<env>/<variant>/<algo>/seed<seed>``: the run's place in the results and logs folders."""
+        return f"{self.env_id}/{self.variant}/{self.algo}/seed{self.seed}"
+
+    def summary_path(self, root: pathlib.Path) -> pathlib.Path:
+        return root / self.results / f"{self.key}.json"
+
+    def log_folder(self, root: pathlib.Path) -> pathlib.Path:
+        """The run's own ``train.py -f`` folder (one per run: parallel runs never share a run id)."""
+        return root / self.logs / self.key
+
+
+def _expect(condition: bool, where: str, expected: str, given: Any) -> None:
+    if not condition:
+        raise ValueError(f"{where}: expected {expected}, got {given!r}")
+
+
+def _kwargs(where: str, value: Any) -> Dict[str, Any]:
+    value = {} if value is None else value
+    _expect(isinstance(value, dict), where, "a mapping", value)
+    return dict(value)
+
+
+def load_grid(path: pathlib.Path) -> List[RunSpec]:
+    """The runs of a grid file (see the module docstring): seed by seed, then env, variant and
+    algorithm in declaration order.
+
+    :param path: the YAML file
+    """
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ValueError(f"grid: expected a YAML file, got {str(path)!r} (no such file)")
+    spec = yaml.safe_load(path.read_text())
+    _expect(isinstance(spec, dict), f"{path}", "a mapping of grid keys", spec)
+    unknown = set(spec) - GRID_KEYS
+    _expect(not unknown, f"{path}", f"keys among {sorted(GRID_KEYS)}", sorted(unknown))
+    for key in ("algos", "envs", "seeds"):
+        value = spec.get(key)
+        _expect(isinstance(value, list) and len(value) > 0, f"{path}: {key}", "a non-empty list", value)
+    _expect(all(isinstance(seed, int) for seed in spec["seeds"]), f"{path}: seeds", "integers", spec["seeds"])
+    name = spec.get("name", path.stem)
+    n_timesteps = spec.get("n_timesteps")
+    if n_timesteps is not None:
+        _expect(float(n_timesteps) >= 1, f"{path}: n_timesteps", "a budget >= 1 step", n_timesteps)
+        n_timesteps = int(float(n_timesteps))
+    variants = spec.get("variants") or {DEFAULT_VARIANT: {}}
+    _expect(isinstance(variants, dict), f"{path}: variants", "a mapping of names to overrides", variants)
+    prepared = []
+    for variant, overrides in variants.items():
+        overrides = _kwargs(f"{path}: variants.{variant}", overrides)
+        unknown = set(overrides) - VARIANT_KEYS
+        _expect(not unknown, f"{path}: variants.{variant}", f"keys among {sorted(VARIANT_KEYS)}", sorted(unknown))
+        env_kwargs = _kwargs(f"{path}: variants.{variant}.env_kwargs", overrides.get("env_kwargs"))
+        eval_env_kwargs = overrides.get("eval_env_kwargs")
+        prepared.append(
+            (
+                str(variant),
+                overrides.get("algos", spec["algos"]),
+                dict(
+                    env_kwargs=env_kwargs,
+                    hyperparams=_kwargs(f"{path}: variants.{variant}.hyperparams", overrides.get("hyperparams")),
+                    eval_env_kwargs=env_kwargs
+                    if eval_env_kwargs is None
+                    else _kwargs(f"{path}: variants.{variant}.eval_env_kwargs", eval_env_kwargs),
+                ),
+            )
+        )
+    shared = dict(
+        grid=name,
+        n_timesteps=n_timesteps,
+        eval_episodes=int(spec.get("eval_episodes", 20)),
+        eval_seed=int(spec.get("eval_seed", 100)),
+        eval_freq=int(spec.get("eval_freq", 50_000)),
+        results=str(spec.get("results", f"docs/results/{name}/runs")),
+        logs=str(spec.get("logs", f"logs/grid/{name}")),
+    )
+    # seeds outermost: a grid stopped part-way leaves whole comparisons (every env, variant and
+    # algorithm) for its first seeds rather than every seed of its first cells
+    runs = []
+    for seed in spec["seeds"]:
+        for env_id in spec["envs"]:
+            for variant, algos, overrides in prepared:
+                for algo in algos:
+                    runs.append(RunSpec(algo=algo, env_id=env_id, seed=seed, variant=variant, **overrides, **shared))
+    return runs
+
+
+def read_summaries(folder: pathlib.Path) -> List[Dict[str, Any]]:
+    """Every run summary under ``folder`` (the JSON files the runner wrote), sorted by run key."""
+    folder = pathlib.Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"results: expected a folder of run summaries, got {str(folder)!r} (no such folder)")
+    summaries = [json.loads(path.read_text()) for path in sorted(folder.rglob("seed*.json"))]
+    return sorted(summaries, key=lambda summary: summary["key"])

@@ -1,0 +1,197 @@
+"""Experiment grids: the YAML, a tiny grid on a local Ray instance, resumption, failures, rliable aggregates."""
+
+import dataclasses
+import json
+import pathlib
+
+import numpy as np
+import pytest
+import yaml
+
+from sb3_secbad.experiments import load_grid, read_summaries
+from sb3_secbad.experiments.__main__ import main
+from sb3_secbad.experiments.aggregate import aggregate
+from sb3_secbad.experiments.runner import evaluate_arguments, find_checkout, run_grid, train_arguments
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def write_grid(path: pathlib.Path, **spec) -> pathlib.Path:
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+def test_grid_expands_variants_and_limits_their_algorithms(tmp_path):
+    grid = write_grid(
+        tmp_path / "g.yml",
+        algos=["secbad_ppo", "ppo"],
+        envs=["SeCBAD-CheetahDir-v0"],
+        seeds=[0, 1],
+        n_timesteps=1e5,
+        variants={
+            "default": {},
+            "mean40": {
+                "env_kwargs": {"segment_params": "dict(mean=40, std=10, min_length=10)"},
+                "hyperparams": {"decoder_noise": "'learned'", "vae_updates": 4},
+                "eval_env_kwargs": {},
+                "algos": ["secbad_ppo"],
+            },
+        },
+    )
+    runs = load_grid(grid)
+    assert [run.key for run in runs] == [
+        "SeCBAD-CheetahDir-v0/default/secbad_ppo/seed0",
+        "SeCBAD-CheetahDir-v0/default/ppo/seed0",
+        "SeCBAD-CheetahDir-v0/mean40/secbad_ppo/seed0",
+        "SeCBAD-CheetahDir-v0/default/secbad_ppo/seed1",
+        "SeCBAD-CheetahDir-v0/default/ppo/seed1",
+        "SeCBAD-CheetahDir-v0/mean40/secbad_ppo/seed1",
+    ]
+    run = runs[-1]
+    assert run.n_timesteps == 100_000 and run.grid == "g" and run.results == "docs/results/g/runs"
+    arguments = train_arguments(run, pathlib.Path("logs/x"))
+    assert arguments[:8] == ["--algo", "secbad_ppo", "--env", "SeCBAD-CheetahDir-v0", "--seed", "1", "-f", "logs/x"]
+    assert arguments[arguments.index("-n") + 1] == "100000" and arguments[arguments.index("--num-threads") + 1] == "1"
+    assert arguments[arguments.index("--env-kwargs") + 1] == "segment_params:dict(mean=40, std=10, min_length=10)"
+    assert arguments[arguments.index("-params") + 1 :] == ["decoder_noise:'learned'", "vae_updates:4"]
+    # an empty eval_env_kwargs evaluates on the default env: the mismatch experiment's form
+    assert "--env-kwargs" not in evaluate_arguments(run, pathlib.Path("logs/x"), pathlib.Path("e.json"))
+    mismatch = dataclasses.replace(run, eval_env_kwargs={"segment_params": "dict(mean=80)"})
+    arguments = evaluate_arguments(mismatch, pathlib.Path("logs/x"), pathlib.Path("e.json"))
+    assert arguments[arguments.index("--env-kwargs") + 1 :] == ["segment_params:dict(mean=80)"]
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        (dict(algos=[], envs=["E"], seeds=[0]), "algos: expected a non-empty list, got []"),
+        (dict(algos=["ppo"], envs=["E"], seeds=[0], budget=3), "expected keys among"),
+        (dict(algos=["ppo"], envs=["E"], seeds=["a"]), "seeds: expected integers"),
+        (dict(algos=["ppo"], envs=["E"], seeds=[0], variants={"v": {"kwargs": {}}}), "variants.v: expected keys among"),
+        (dict(algos=["ppo"], envs=["E"], seeds=[0], variants={"v": {"env_kwargs": [1]}}), "env_kwargs: expected a mapping"),
+    ],
+)
+def test_bad_grid_files_are_rejected_with_the_key(tmp_path, spec, message):
+    with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        load_grid(write_grid(tmp_path / "bad.yml", **spec))
+
+
+def test_cli_lists_runs_and_rejects_a_missing_grid(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    grid = write_grid(tmp_path / "g.yml", algos=["ppo"], envs=["SeCBAD-GridWorld-v0"], seeds=[3], results=str(tmp_path / "r"))
+    assert main(["run", str(grid), "--dry-run"]) == 0
+    assert capsys.readouterr().out.split() == ["to", "run", "SeCBAD-GridWorld-v0/default/ppo/seed3"]
+    assert main(["run", str(tmp_path / "none.yml")]) == 2
+    assert "grid: expected a YAML file" in capsys.readouterr().err
+    assert find_checkout(ROOT / "tests") == ROOT
+
+
+def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
+    """2 algorithms x 1 env x 2 seeds x 2,048 steps on a local Ray instance, plus a variant whose
+    runs fail (a negative n_steps): the others finish, the failures come back with their
+    traceback, and a second start skips what is finished."""
+    grid = write_grid(
+        tmp_path / "tiny.yml",
+        name="tiny",
+        algos=["ppo", "secbad_ppo"],
+        envs=["SeCBAD-GridWorld-v0"],
+        seeds=[0, 1],
+        n_timesteps=2048,
+        eval_episodes=2,
+        eval_freq=1024,
+        results=str(tmp_path / "results"),
+        logs=str(tmp_path / "logs"),
+        variants={"default": {}, "broken": {"hyperparams": {"n_steps": -1}, "algos": ["ppo"]}},
+    )
+    runs = load_grid(grid)
+    report = run_grid(runs, ROOT, num_cpus=2, progress=False)
+    good = [run.key for run in runs if run.variant == "default"]
+    assert sorted(report["finished"]) == sorted(good) and report["skipped"] == []
+    assert sorted(report["failed"]) == ["SeCBAD-GridWorld-v0/broken/ppo/seed0", "SeCBAD-GridWorld-v0/broken/ppo/seed1"]
+    assert all("train.py exited with status" in text for text in report["failed"].values())
+
+    summaries = read_summaries(tmp_path / "results")
+    assert [summary["key"] for summary in summaries] == sorted(good)
+    for summary in summaries:
+        assert len(summary["evaluation"]["returns"]) == 2 and summary["settings"]["n_timesteps"] == "2048"
+        assert summary["learning_curve"]["timesteps"] == [1024, 2048] and summary["wall_time_s"]["train"] > 0
+        # the model stays in the logs folder, in rl-zoo3's layout; the summary names where
+        assert (
+            tmp_path / "logs" / summary["key"] / summary["algo"] / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
+        ).is_file()
+    secbad = next(summary for summary in summaries if summary["algo"] == "secbad_ppo")
+    assert "f1_effective" in secbad["evaluation"]
+
+    written = {path: path.stat().st_mtime_ns for path in (tmp_path / "results").rglob("*.json")}
+    finished_only = [run for run in runs if run.variant == "default"]
+    again = run_grid(finished_only, ROOT, num_cpus=2, progress=False)
+    assert again == {"finished": [], "skipped": good, "failed": {}}
+    assert {path: path.stat().st_mtime_ns for path in written} == written
+
+
+def synthetic_summaries(scores):
+    """Summaries holding only what the aggregate reads: ``scores[env][algo]`` = returns per seed."""
+    return [
+        {
+            "key": f"{env}/default/{algo}/seed{seed}",
+            "env_id": env,
+            "algo": algo,
+            "seed": seed,
+            "variant": "default",
+            "evaluation": {"return_mean": value},
+            "learning_curve": {"timesteps": [10, 20], "returns": [value / 2, value]},
+        }
+        for env, algos in scores.items()
+        for algo, values in algos.items()
+        for seed, value in enumerate(values)
+    ]
+
+
+def test_aggregate_matches_a_direct_numpy_computation(tmp_path):
+    rng = np.random.default_rng(0)
+    scores = {
+        env: {
+            "ppo": rng.normal(0, 10, 5),
+            "oracle_ppo": rng.normal(100 * scale, 10, 5),
+            "secbad_ppo": rng.normal(70 * scale, 20, 5),
+            "varibad_ppo": rng.normal(50 * scale, 20, 5),
+        }
+        for env, scale in (("A", 1.0), ("B", 3.0))
+    }
+    result = aggregate(synthetic_summaries(scores), tmp_path, reps=200)
+
+    normalised = {}
+    for env, algos in scores.items():
+        low, high = algos["ppo"].mean(), algos["oracle_ppo"].mean()
+        normalised[env] = {algo: (values - low) / (high - low) for algo, values in algos.items()}
+    for algo in ("secbad_ppo", "varibad_ppo", "ppo"):
+        values = np.sort(np.concatenate([normalised[env][algo] for env in scores]))
+        iqm = values[2:-2].mean()  # 10 scores: the middle half after cutting int(0.25 * 10) = 2 at each end
+        iqm_point, low, high = result["overall"][algo]["iqm"]
+        assert iqm_point == pytest.approx(iqm) and low <= iqm_point <= high
+        assert result["overall"][algo]["mean"][0] == pytest.approx(values.mean())
+    assert result["overall"]["ppo"]["mean"][0] == pytest.approx(0.0, abs=1e-12)
+    assert result["overall"]["oracle_ppo"]["mean"][0] == pytest.approx(1.0)
+    # P(secbad > varibad): per env, the share of seed pairs where secbad is higher, averaged over envs
+    direct = np.mean(
+        [(normalised[env]["secbad_ppo"][:, None] > normalised[env]["varibad_ppo"][None, :]).mean() for env in scores]
+    )
+    assert result["probability_of_improvement"]["varibad_ppo"][0] == pytest.approx(direct)
+    # per env: the mean over seeds of the raw returns
+    assert result["per_env"]["B"]["secbad_ppo"]["mean"][0] == pytest.approx(scores["B"]["secbad_ppo"].mean())
+    assert {p.name for p in tmp_path.iterdir()} == {
+        "aggregate.md",
+        "aggregate.json",
+        "aggregate_profiles.png",
+        "aggregate_curves.png",
+    }
+    table = (tmp_path / "aggregate.md").read_text()
+    assert "| `secbad_ppo` | 5 |" in table and "P(improvement)" in table
+    assert json.loads((tmp_path / "aggregate.json").read_text())["normalised_envs"] == ["A", "B"]
+
+
+def test_aggregate_without_reference_algorithms_reports_raw_returns_only(tmp_path):
+    result = aggregate(synthetic_summaries({"A": {"secbad_ppo": [1.0, 2.0, 3.0]}}), tmp_path, reps=100, plots=False)
+    assert "overall" not in result and result["per_env"]["A"]["secbad_ppo"]["n_seeds"] == 3
+    with pytest.raises(ValueError, match="variant: expected one of \\['default'\\], got 'x'"):
+        aggregate(synthetic_summaries({"A": {"ppo": [1.0]}}), tmp_path, variant="x")
