@@ -17,7 +17,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def write_grid(path: pathlib.Path, **spec) -> pathlib.Path:
-    path.write_text(yaml.safe_dump(spec))
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
     return path
 
 
@@ -121,6 +121,14 @@ def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
         ).is_file()
     secbad = next(summary for summary in summaries if summary["algo"] == "secbad_ppo")
     assert "f1_effective" in secbad["evaluation"]
+
+    # a run whose model exists is evaluated, not retrained
+    reused = next(run for run in runs if run.variant == "default")
+    reused.summary_path(ROOT).unlink()
+    (tmp_path / "logs" / reused.key / "evaluation.json").unlink()
+    assert run_grid([reused], ROOT, num_cpus=1, progress=False)["finished"] == [reused.key]
+    summary = json.loads(reused.summary_path(ROOT).read_text())
+    assert summary["wall_time_s"]["train"] is None and len(summary["evaluation"]["returns"]) == 2
 
     written = {path: path.stat().st_mtime_ns for path in (tmp_path / "results").rglob("*.json")}
     finished_only = [run for run in runs if run.variant == "default"]

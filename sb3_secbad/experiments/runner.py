@@ -126,6 +126,15 @@ def latest_run_folder(folder: pathlib.Path, algo: str, env_id: str) -> pathlib.P
     return runs[-1]
 
 
+def _trained_model(folder: pathlib.Path, run: RunSpec) -> Optional[pathlib.Path]:
+    """The final model of the run's newest rl-zoo3 run folder, if training finished there."""
+    try:
+        model = latest_run_folder(folder, run.algo, run.env_id) / f"{run.env_id}.zip"
+    except RuntimeError:
+        return None
+    return model if model.is_file() else None
+
+
 def run_one(spec: Dict[str, Any], root: str) -> Dict[str, Any]:
     """Train and evaluate one run; its summary (what :func:`run_grid` writes).
 
@@ -136,7 +145,10 @@ def run_one(spec: Dict[str, Any], root: str) -> Dict[str, Any]:
     root_path = pathlib.Path(root)
     folder = run.log_folder(root_path)
     folder.mkdir(parents=True, exist_ok=True)
-    train_seconds = _run_script(root_path, "train.py", train_arguments(run, folder), folder / "train.log")
+    trained = _trained_model(folder, run)
+    train_seconds = None
+    if trained is None:  # a run whose model exists (its evaluation failed, or it was placed there) is not retrained
+        train_seconds = round(_run_script(root_path, "train.py", train_arguments(run, folder), folder / "train.log"), 1)
     run_folder = latest_run_folder(folder, run.algo, run.env_id)
     output = folder / "evaluation.json"
     evaluate_seconds = _run_script(root_path, "evaluate.py", evaluate_arguments(run, folder, output), folder / "evaluate.log")
@@ -152,7 +164,8 @@ def run_one(spec: Dict[str, Any], root: str) -> Dict[str, Any]:
         "settings": settings,
         "evaluation": evaluation,
         "learning_curve": _learning_curve(run_folder),
-        "wall_time_s": {"train": round(train_seconds, 1), "evaluate": round(evaluate_seconds, 1)},
+        # train: None where the model was there already (trained before this grid ran)
+        "wall_time_s": {"train": train_seconds, "evaluate": round(evaluate_seconds, 1)},
     }
 
 
