@@ -8,6 +8,7 @@ import sys
 from typing import Union
 
 import pytest
+import torch
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # the scripts live at the repository root, beside the package
@@ -48,3 +49,7 @@ class CommandLine:
 @pytest.fixture(scope="session")
 def cli() -> CommandLine:
     return CommandLine()
+
+
+#: the torch devices the device tests run on: the CPU, and CUDA where a GPU is present
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])

@@ -235,8 +235,11 @@ class BeliefVecEnv(VecEnvWrapper):
         if not self.guided[env]:  # the guided agent's behaviour gives the context away: not VAE data
             segmentation = None
             if self.recorder.records_posterior:
-                posteriors = torch.as_tensor(episode["posterior"]).unsqueeze(1).expand(-1, _SEGMENTATION_DRAWS, -1)
-                segmentation = sample_segmentation(posteriors, self.estimator.hazard, generator=self.generator).T.numpy()
+                # on the generator's device (the policy's): a CUDA generator cannot draw from CPU tensors
+                posteriors = torch.as_tensor(episode["posterior"], device=self.policy.device)
+                posteriors = posteriors.unsqueeze(1).expand(-1, _SEGMENTATION_DRAWS, -1)
+                segmentation = sample_segmentation(posteriors, self.estimator.hazard, generator=self.generator)
+                segmentation = segmentation.T.cpu().numpy()
             self.episode_buffer.add(
                 EpisodeRecord(
                     obs=episode["obs"],
