@@ -145,6 +145,7 @@ def run_one(spec: Dict[str, Any], root: str) -> Dict[str, Any]:
     root_path = pathlib.Path(root)
     folder = run.log_folder(root_path)
     folder.mkdir(parents=True, exist_ok=True)
+    commit = _commit(root_path)  # the code the run starts with
     trained = _trained_model(folder, run)
     train_seconds = None
     if trained is None:  # a run whose model exists (its evaluation failed, or it was placed there) is not retrained
@@ -159,7 +160,7 @@ def run_one(spec: Dict[str, Any], root: str) -> Dict[str, Any]:
     return {
         "key": run.key,
         **dataclasses.asdict(run),
-        "commit": _commit(root_path),
+        "commit": commit,
         "host": platform.node(),
         "settings": settings,
         "evaluation": evaluation,
