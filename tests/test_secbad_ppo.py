@@ -226,6 +226,24 @@ def test_settings_are_stored_once_and_survive_loading(tmp_path):
         assert loaded.policy.estimator_kwargs == model.policy.estimator_kwargs
 
 
+def test_empirical_hazard_is_the_env_processs_monte_carlo_hazard(tmp_path):
+    """``hazard="empirical"`` (the paper's "prior 2"): the hazard of lengths drawn from the env's
+    segment process, close to the exact hazard of its spec (clipped normal, mean 20, std 4, at
+    least 8) within Monte-Carlo error, and saved with the model."""
+    from sb3_secbad.inference import ClippedNormalHazard, LengthDistributionHazard
+
+    model = small_model(hazard="empirical")
+    assert isinstance(model.segment_hazard, LengthDistributionHazard)
+    lengths = np.arange(8, 27)  # where the pmf has mass (below 8: none; past 26: the tail, < 1 %)
+    np.testing.assert_allclose(model.segment_hazard(lengths), ClippedNormalHazard(20, 4, 8)(lengths), atol=0.02)
+    assert model.segment_hazard(np.arange(1, 8)).max() == 0.0  # no segment is shorter than 8
+    model.save(tmp_path / "model")
+    loaded = SeCBADPPO.load(tmp_path / "model")
+    np.testing.assert_array_equal(loaded.segment_hazard(lengths), model.segment_hazard(lengths))
+    with pytest.raises(ValueError, match="hazard: expected 'env', 'empirical', a float"):
+        small_model(hazard="exact")
+
+
 def test_models_saved_with_settings_in_policy_kwargs_still_load(tmp_path):
     """Before the settings were stored once, the derived ones were saved in ``policy_kwargs`` and the
     hazard and context size only there: such a file loads with the same actions."""

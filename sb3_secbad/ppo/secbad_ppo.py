@@ -33,7 +33,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_secbad.belief import episode_segmentation, segment_elbo
 from sb3_secbad.belief.estimator import BELIEF_MODES
 from sb3_secbad.belief.vae import DECODER_NOISE
-from sb3_secbad.inference import ConstantHazard
+from sb3_secbad.inference import ConstantHazard, hazard_from_sampler
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, SeCBADPolicy, check_observation_space
@@ -59,7 +59,8 @@ class SeCBADPPO(PPO):
         (G*, the belief the paper's text describes)
     :param predict_belief: belief mode in ``predict`` (``"map"``, ``"mixture"``)
     :param hazard: segment-length prior: ``"env"`` (the exact hazard of the env's ``segment_spec``;
-        constant 1/80 when the env describes none),
+        constant 1/80 when the env describes none), ``"empirical"`` (the paper's "prior 2": the
+        hazard of 100,000 segment lengths drawn from the env's own segment process, Monte Carlo),
         a float (constant hazard, the paper's "prior 1" is 1/80), a spec dict or a Hazard
     :param max_segment_length: cap on candidate lengths
     :param top_k: keep the ``top_k`` most probable candidates (``None``: all up to the cap)
@@ -218,8 +219,16 @@ class SeCBADPPO(PPO):
         """The hazard the estimators use: ``hazard`` itself, or for ``"env"`` the env's
         ``segment_spec`` (the paper's "prior 1", a constant 1/80, when the env describes none)."""
         if isinstance(self.hazard, str):
-            if self.hazard != "env":
-                raise ValueError(f"hazard: expected 'env', a float, a spec dict or a Hazard, got {self.hazard!r}")
+            if self.hazard not in ("env", "empirical"):
+                raise ValueError(f"hazard: expected 'env', 'empirical', a float, a spec dict or a Hazard, got {self.hazard!r}")
+            if self.hazard == "empirical":
+                process = self._env_attribute("process")
+                if not hasattr(process, "sample_duration"):
+                    raise ValueError(
+                        "hazard: 'empirical' draws segment lengths from the env's segment process "
+                        "(env.process.sample_duration), and this env has none"
+                    )
+                return hazard_from_sampler(lambda rng, size: [process.sample_duration(rng) for _ in range(size)])
             spec = self._env_attribute("segment_spec")
             return ConstantHazard(1 / 80) if spec is None else dict(spec)
         return self.hazard

@@ -1,5 +1,6 @@
-# Segment-length prior (paper Fig. 6): the exact env hazard, the constant 1/80 ("prior 1"), and a
-# mismatch (trained at mean 80, evaluated at mean 40), secbad_ppo, 3 seeds.
+# Segment-length prior (paper Fig. 6): the exact env hazard, the constant 1/80 ("prior 1"), the
+# empirical hazard of the env's segment process ("prior 2"), and a mismatch (trained at mean 80,
+# evaluated at mean 40), secbad_ppo, 3 seeds.
 name: prior
 algos: [secbad_ppo]
 envs: [SeCBAD-CheetahDir-v0]
@@ -10,5 +11,7 @@ variants:
   exact: {}
   constant_1_80:
     hyperparams: {hazard: 0.0125}
+  empirical:
+    hyperparams: {hazard: "'empirical'"}
   mismatch_eval_mean40:
     eval_env_kwargs: {segment_params: "dict(mean=40, std=10, min_length=5)"}
