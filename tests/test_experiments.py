@@ -28,6 +28,7 @@ def test_grid_expands_variants_and_limits_their_algorithms(tmp_path):
         envs=["SeCBAD-CheetahDir-v0"],
         seeds=[0, 1],
         n_timesteps=1e5,
+        budgets={"ppo": 5e4},
         variants={
             "default": {},
             "mean40": {
@@ -47,6 +48,7 @@ def test_grid_expands_variants_and_limits_their_algorithms(tmp_path):
         "SeCBAD-CheetahDir-v0/default/ppo/seed1",
         "SeCBAD-CheetahDir-v0/mean40/secbad_ppo/seed1",
     ]
+    assert [run.n_timesteps for run in runs[:3]] == [100_000, 50_000, 100_000]  # ppo's own budget
     run = runs[-1]
     assert run.n_timesteps == 100_000 and run.grid == "g" and run.results == "docs/results/g/runs"
     arguments = train_arguments(run, pathlib.Path("logs/x"))
@@ -67,6 +69,7 @@ def test_grid_expands_variants_and_limits_their_algorithms(tmp_path):
         (dict(algos=[], envs=["E"], seeds=[0]), "algos: expected a non-empty list, got []"),
         (dict(algos=["ppo"], envs=["E"], seeds=[0], budget=3), "expected keys among"),
         (dict(algos=["ppo"], envs=["E"], seeds=["a"]), "seeds: expected integers"),
+        (dict(algos=["ppo"], envs=["E"], seeds=[0], budgets={"ppo": 0}), "budgets.ppo: expected a budget >= 1 step"),
         (dict(algos=["ppo"], envs=["E"], seeds=[0], variants={"v": {"kwargs": {}}}), "variants.v: expected keys among"),
         (dict(algos=["ppo"], envs=["E"], seeds=[0], variants={"v": {"env_kwargs": [1]}}), "env_kwargs: expected a mapping"),
     ],
@@ -146,6 +149,7 @@ def synthetic_summaries(scores):
             "algo": algo,
             "seed": seed,
             "variant": "default",
+            "n_timesteps": 1_000_000,
             "evaluation": {"return_mean": value},
             "learning_curve": {"timesteps": [10, 20], "returns": [value / 2, value]},
         }
@@ -194,7 +198,7 @@ def test_aggregate_matches_a_direct_numpy_computation(tmp_path):
         "aggregate_curves.png",
     }
     table = (tmp_path / "aggregate.md").read_text()
-    assert "| `secbad_ppo` | 5 |" in table and "P(improvement)" in table
+    assert "| `secbad_ppo` | 5 | 1e+06 |" in table and "P(improvement)" in table
     assert json.loads((tmp_path / "aggregate.json").read_text())["normalised_envs"] == ["A", "B"]
 
 

@@ -34,6 +34,18 @@ def score_table(summaries: List[Dict[str, Any]], variant: str) -> Dict[str, Dict
     return table
 
 
+def budget_table(summaries: List[Dict[str, Any]], variant: str) -> Dict[str, Dict[str, str]]:
+    """``table[env][algo]``: the runs' training budgets as text (``zoo`` where the zoo entry's)."""
+    budgets: Dict[str, Dict[str, set]] = {}
+    for summary in summaries:
+        if summary["variant"] == variant:
+            budget = summary.get("n_timesteps")
+            budgets.setdefault(summary["env_id"], {}).setdefault(summary["algo"], set()).add(
+                "zoo" if budget is None else f"{budget:.3g}"
+            )
+    return {env_id: {algo: ", ".join(sorted(values)) for algo, values in algos.items()} for env_id, algos in budgets.items()}
+
+
 def normalise(table: Dict[str, Dict[str, Dict[int, float]]]) -> Dict[str, Dict[str, Dict[int, float]]]:
     """The scores normalised per env between the mean of ``ppo`` (0) and of ``oracle_ppo`` (1)
     over their seeds; envs without both, or where the two means are equal, are left out."""
@@ -206,22 +218,28 @@ def _aggregate(
     out.mkdir(parents=True, exist_ok=True)
     stem = "aggregate" if len(variants) == 1 else f"aggregate_{variant}"
     raw = score_table(summaries, variant)
+    budgets = budget_table(summaries, variant)
     normalised = normalise(raw)
     result: Dict[str, Any] = {"variant": variant, "per_env": {}, "normalised_envs": sorted(normalised)}
     lines = [f"# Aggregate over seeds: variant `{variant}`", ""]
     lines += [
         "Score of a run: the mean return of its held-out evaluation episodes. Per env, the mean over seeds with a",
-        f"95 % bootstrap interval, the IQM over seeds, and the number of seeds (n); bootstrap with {reps} replications.",
+        "95 % bootstrap interval, the IQM over seeds, the number of seeds (n) and the training budget (steps;",
+        f"`zoo`: the zoo entry's); bootstrap with {reps} replications.",
         "",
     ]
     for env_id, algos in sorted(raw.items()):
         matrices = {algo: np.array(list(seeds.values()))[:, None] for algo, seeds in algos.items()}
         estimates = interval_estimates(matrices, reps, seed)
-        result["per_env"][env_id] = {algo: {**estimates[algo], "n_seeds": len(algos[algo])} for algo in algos}
-        lines += [f"## {env_id}", "", "| algorithm | n | mean return [95 % CI] | IQM [95 % CI] |", "|---|---|---|---|"]
+        result["per_env"][env_id] = {
+            algo: {**estimates[algo], "n_seeds": len(algos[algo]), "budget": budgets[env_id][algo]} for algo in algos
+        }
+        lines += [f"## {env_id}", "", "| algorithm | n | budget | mean return [95 % CI] | IQM [95 % CI] |"]
+        lines.append("|---|---|---|---|---|")
         for algo in sorted(algos, key=lambda name: -estimates[name]["mean"][0]):
             lines.append(
-                f"| `{algo}` | {len(algos[algo])} | {_format(estimates[algo]['mean'])} | {_format(estimates[algo]['iqm'])} |"
+                f"| `{algo}` | {len(algos[algo])} | {budgets[env_id][algo]} | {_format(estimates[algo]['mean'])} "
+                f"| {_format(estimates[algo]['iqm'])} |"
             )
         lines.append("")
     if normalised:

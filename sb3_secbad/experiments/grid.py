@@ -9,6 +9,7 @@ hyperparameters by name::
     envs: [SeCBAD-CheetahDir-v0]
     seeds: [0, 1, 2]
     n_timesteps: 1000000                 # optional: else the zoo entry's budget
+    budgets: {recurrent_ppo: 200000}     # optional: per-algorithm budgets (a stated shorter one)
     eval_episodes: 20                    # held-out seeded episodes, deterministic actions
     eval_seed: 100                       # episode i has seed eval_seed + i
     eval_freq: 50000                     # rl-zoo3's periodic evaluation (the learning curve)
@@ -39,6 +40,7 @@ GRID_KEYS = {
     "envs",
     "seeds",
     "n_timesteps",
+    "budgets",
     "eval_episodes",
     "eval_seed",
     "eval_freq",
@@ -133,6 +135,9 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
     if n_timesteps is not None:
         _expect(float(n_timesteps) >= 1, f"{path}: n_timesteps", "a budget >= 1 step", n_timesteps)
         n_timesteps = int(float(n_timesteps))
+    budgets = _kwargs(f"{path}: budgets", spec.get("budgets"))
+    for algo, budget in budgets.items():
+        _expect(isinstance(budget, (int, float)) and budget >= 1, f"{path}: budgets.{algo}", "a budget >= 1 step", budget)
     variants = spec.get("variants") or {DEFAULT_VARIANT: {}}
     _expect(isinstance(variants, dict), f"{path}: variants", "a mapping of names to overrides", variants)
     prepared = []
@@ -157,7 +162,6 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
         )
     shared = dict(
         grid=name,
-        n_timesteps=n_timesteps,
         eval_episodes=int(spec.get("eval_episodes", 20)),
         eval_seed=int(spec.get("eval_seed", 100)),
         eval_freq=int(spec.get("eval_freq", 50_000)),
@@ -171,7 +175,12 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
         for env_id in spec["envs"]:
             for variant, algos, overrides in prepared:
                 for algo in algos:
-                    runs.append(RunSpec(algo=algo, env_id=env_id, seed=seed, variant=variant, **overrides, **shared))
+                    budget = int(float(budgets[algo])) if algo in budgets else n_timesteps
+                    runs.append(
+                        RunSpec(
+                            algo=algo, env_id=env_id, seed=seed, variant=variant, n_timesteps=budget, **overrides, **shared
+                        )
+                    )
     return runs
 
 
