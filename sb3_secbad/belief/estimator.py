@@ -94,8 +94,9 @@ class OnlineBeliefEstimator:
         capacity = self.filter.capacity
         self.hidden = vae.initial_hidden(n_envs, capacity)
         self.count = torch.zeros(n_envs, capacity, device=device)
-        #: first row of each env in the flattened candidate states
+        #: first row of each env in the flattened candidate states, and in the flattened slots
         self._row_offsets = torch.arange(n_envs, device=device).unsqueeze(1) * (capacity + 1)
+        self._slot_offsets = torch.arange(n_envs, device=device) * capacity
         self._slot_params: Optional[Tuple[torch.Tensor, torch.Tensor]] = None
 
     @property
@@ -248,10 +249,11 @@ class OnlineBeliefEstimator:
             slot = torch.multinomial(self.filter.posterior, 1, generator=generator).squeeze(1)
         else:
             raise ValueError(f"mode: expected one of {list(BELIEF_MODES)}, got {mode!r}")
-        rows = torch.arange(self.n_envs, device=self.device)
-        # the heads run on the chosen slot only
+        # the heads run on the chosen slot only, picked as whole rows of the flattened states
+        flat = slot + self._slot_offsets
+        hidden = self.hidden.reshape(-1, self.vae.hidden_size).index_select(0, flat)
         with torch.no_grad():
-            return self.vae.latent_params(self.hidden[rows, slot], self.count[rows, slot])
+            return self.vae.latent_params(hidden, self.count.reshape(-1).index_select(0, flat))
 
     def map_length(self) -> torch.Tensor:
         """``(n_envs,)`` G*_t."""
