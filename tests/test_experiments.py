@@ -84,6 +84,13 @@ def test_cli_lists_runs_and_rejects_a_missing_grid(tmp_path, capsys, monkeypatch
     grid = write_grid(tmp_path / "g.yml", algos=["ppo"], envs=["SeCBAD-GridWorld-v0"], seeds=[3], results=str(tmp_path / "r"))
     assert main(["run", str(grid), "--dry-run"]) == 0
     assert capsys.readouterr().out.split() == ["to", "run", "SeCBAD-GridWorld-v0/default/ppo/seed3"]
+    grid = write_grid(
+        tmp_path / "h.yml", algos=["ppo", "secbad_ppo"], envs=["SeCBAD-GridWorld-v0"], seeds=[3], results=str(tmp_path / "r")
+    )
+    assert main(["run", str(grid), "--dry-run", "--algos", "secbad_ppo"]) == 0
+    assert capsys.readouterr().out.split() == ["to", "run", "SeCBAD-GridWorld-v0/default/secbad_ppo/seed3"]
+    assert main(["run", str(grid), "--dry-run", "--algos", "sac"]) == 2
+    assert "--algos: expected some of ['ppo', 'secbad_ppo'], got ['sac']" in capsys.readouterr().err
     assert main(["run", str(tmp_path / "none.yml")]) == 2
     assert "grid: expected a YAML file" in capsys.readouterr().err
     assert find_checkout(ROOT / "tests") == ROOT
