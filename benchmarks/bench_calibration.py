@@ -10,7 +10,8 @@ s_t)`` reaches the belief, the reward decoder predicts ``r_{t-1}`` under the bel
 prediction, the quantity whose likelihood weighs the candidates in Eq. 6. Printed per model: the
 residual's RMS beside the reward's own std, the std the decoder assumes (1 under unit noise), the
 mean negative log-likelihood (nats) and the share of rewards inside the central 50 % and 90 %
-intervals of the predicted Gaussian (0.50 and 0.90 when calibrated).
+intervals of the predictive (a Gaussian, or a Student-t with ``decoder_noise="student_t"``; 0.50
+and 0.90 when calibrated).
 """
 
 import argparse
@@ -27,15 +28,27 @@ import evaluate  # noqa: E402
 from sb3_secbad.ppo import SeCBADPolicy  # noqa: E402
 from sb3_secbad.ppo.policies import OBSERVATION_KEY, PREVIOUS_REWARD_KEY  # noqa: E402
 
-#: half-widths of the central 50 % and 90 % intervals of a standard normal
-Z50, Z90 = 0.6744897501960817, 1.6448536269514722
+#: the central intervals whose coverage is reported
+LEVELS = (0.5, 0.9)
+
+
+def half_width(predictive: torch.distributions.Distribution, level: float) -> float:
+    """Half-width of the central ``level`` interval of a one-element Normal or StudentT, in its
+    own units (scipy's Student-t quantile: torch's StudentT has no inverse cdf)."""
+    from scipy import stats
+
+    quantile = 0.5 + level / 2
+    if isinstance(predictive, torch.distributions.StudentT):
+        return float(stats.t.ppf(quantile, float(predictive.df[0])) * predictive.scale[0])
+    return float(stats.norm.ppf(quantile) * predictive.stddev[0])
 
 
 @torch.no_grad()
 def held_out_predictions(model, env, n_episodes: int, seed: int) -> Dict[str, np.ndarray]:
-    """Rewards, predicted means and stds of every transition of ``n_episodes`` seeded episodes."""
+    """Rewards, predicted means and stds, log-likelihoods and interval half-widths of every
+    transition of ``n_episodes`` seeded episodes."""
     policy: SeCBADPolicy = model.policy
-    rewards, means, stds = [], [], []
+    rewards, means, stds, log_likelihoods, widths = [], [], [], [], []
     for episode in range(n_episodes):
         env.seed(seed + episode)
         obs = env.reset()
@@ -49,27 +62,34 @@ def held_out_predictions(model, env, n_episodes: int, seed: int) -> Dict[str, np
             if done:  # the next observation is already the next episode's
                 break
             arrived = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32)
-            mean, std = policy.vae.reward_distribution(previous_state, state.previous_action, arrived, belief_mean)
-            rewards.append(float(np.asarray(obs[PREVIOUS_REWARD_KEY]).reshape(-1)[0]))
-            means.append(float(mean[0]))
-            stds.append(float(std[0]))
-    return {"reward": np.array(rewards), "mean": np.array(means), "std": np.array(stds)}
+            predictive = policy.vae.reward_distribution(previous_state, state.previous_action, arrived, belief_mean)
+            reward = float(np.asarray(obs[PREVIOUS_REWARD_KEY]).reshape(-1)[0])
+            rewards.append(reward)
+            means.append(float(predictive.mean[0]))
+            stds.append(float(predictive.stddev[0]))
+            log_likelihoods.append(float(predictive.log_prob(torch.tensor([reward]))[0]))
+            widths.append([half_width(predictive, level) for level in LEVELS])
+    return {
+        "reward": np.array(rewards),
+        "mean": np.array(means),
+        "std": np.array(stds),
+        "log_likelihood": np.array(log_likelihoods),
+        "half_width": np.array(widths),
+    }
 
 
 def calibration(predictions: Dict[str, np.ndarray]) -> Dict[str, float]:
     """RMS residual, reward std, mean predicted std, NLL and interval coverage."""
     residual = predictions["reward"] - predictions["mean"]
-    std = predictions["std"]
-    standardized = np.abs(residual) / std
-    nll = 0.5 * (standardized**2 + np.log(2 * np.pi)) + np.log(std)
+    inside = np.abs(residual)[:, None] <= predictions["half_width"]
     return {
         "n_transitions": int(residual.size),
         "residual_rms": float(np.sqrt(np.mean(residual**2))),
         "reward_std": float(np.std(predictions["reward"])),
-        "predicted_std": float(np.mean(std)),
-        "nll": float(np.mean(nll)),
-        "coverage_50": float(np.mean(standardized <= Z50)),
-        "coverage_90": float(np.mean(standardized <= Z90)),
+        "predicted_std": float(np.mean(predictions["std"])),
+        "nll": float(-np.mean(predictions["log_likelihood"])),
+        "coverage_50": float(np.mean(inside[:, 0])),
+        "coverage_90": float(np.mean(inside[:, 1])),
     }
 
 

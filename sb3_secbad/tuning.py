@@ -26,7 +26,7 @@ def sample_secbad_ppo_params(trial: optuna.Trial, n_actions: int, n_envs: int, a
         "kl_weight": trial.suggest_float("kl_weight", 1e-2, 1.0, log=True),
         "vae_learning_rate": trial.suggest_float("vae_learning_rate", 1e-4, 3e-3, log=True),
         "latent_dim": trial.suggest_categorical("latent_dim", [5, 10]),
-        "decoder_noise": trial.suggest_categorical("decoder_noise", ["unit", "learned", "heteroscedastic"]),
+        "decoder_noise": trial.suggest_categorical("decoder_noise", ["unit", "learned", "heteroscedastic", "student_t"]),
     }
     return params
 

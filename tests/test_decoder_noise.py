@@ -1,11 +1,11 @@
-"""The decoders' noise models against torch.distributions.Normal."""
+"""The decoders' noise models against torch.distributions.Normal and StudentT."""
 
 import pytest
 import torch
-from torch.distributions import Normal
+from torch.distributions import Normal, StudentT
 
 from sb3_secbad.belief import BeliefVAE, gaussian_log_likelihood
-from sb3_secbad.belief.vae import LOG_STD_BOUNDS
+from sb3_secbad.belief.vae import LOG_DOF_BOUNDS, LOG_STD_BOUNDS
 
 OBS, ACT, CONTEXT = 3, 2, 2
 
@@ -16,6 +16,13 @@ def bounded(log_std):
     low, high = LOG_STD_BOUNDS
     softplus = torch.nn.functional.softplus
     return low + softplus(high - softplus(high - log_std) - low)
+
+
+def bounded_dof(log_dof_minus_two):
+    """The same smooth clamp to LOG_DOF_BOUNDS (of log(dof - 2))."""
+    low, high = LOG_DOF_BOUNDS
+    softplus = torch.nn.functional.softplus
+    return low + softplus(high - softplus(high - log_dof_minus_two) - low)
 
 
 def batch(n=4, extra=(5,), seed=0):
@@ -44,8 +51,9 @@ def test_every_log_likelihood_is_a_normal_density_with_the_decoders_std(noise):
             vae.state_log_std.copy_(torch.tensor([-1.0, 0.0, 0.5]))
             vae.context_log_std.fill_(0.3)
     prev_obs, action, reward, obs, latent, context = batch()
-    mean, std = vae.reward_distribution(prev_obs, action, obs, latent)
-    assert mean.shape == std.shape == (4, 5)
+    predictive = vae.reward_distribution(prev_obs, action, obs, latent)
+    mean, std = predictive.mean, predictive.stddev
+    assert isinstance(predictive, Normal) and mean.shape == std.shape == (4, 5)
     expected = Normal(mean, std).log_prob(reward.unsqueeze(-1))
     torch.testing.assert_close(vae.reward_log_likelihood(prev_obs, action, reward, obs, latent), expected)
     torch.testing.assert_close(vae.reward_mean(prev_obs, action, obs, latent), mean)
@@ -74,6 +82,31 @@ def test_every_log_likelihood_is_a_normal_density_with_the_decoders_std(noise):
         assert std.std() > 0
 
 
+def test_student_t_log_likelihoods_are_student_t_densities_with_the_learned_scale_and_dof():
+    torch.manual_seed(2)
+    vae = BeliefVAE(OBS, ACT, context_dim=CONTEXT, latent_dim=2, hidden_size=8, decode_state=True, decoder_noise="student_t")
+    with torch.no_grad():  # away from the initial scale 1 and dof 5
+        vae.reward_log_std.fill_(-1.0)
+        vae.reward_log_dof.fill_(0.5)
+        vae.state_log_std.copy_(torch.tensor([-1.0, 0.0, 0.5]))
+        vae.state_log_dof.copy_(torch.tensor([-1.0, 1.0, 3.0]))
+    prev_obs, action, reward, obs, latent, context = batch()
+    predictive = vae.reward_distribution(prev_obs, action, obs, latent)
+    assert isinstance(predictive, StudentT)
+    torch.testing.assert_close(predictive.df, (2.0 + bounded_dof(torch.tensor(0.5)).exp()).expand(4, 5))
+    torch.testing.assert_close(predictive.scale, bounded(torch.tensor(-1.0)).exp().expand(4, 5))
+    expected = StudentT(predictive.df, predictive.loc, predictive.scale).log_prob(reward.unsqueeze(-1))
+    torch.testing.assert_close(vae.reward_log_likelihood(prev_obs, action, reward, obs, latent), expected)
+    raw = vae.state_decoder(torch.cat([prev_obs, action], dim=-1), latent)
+    dof = 2.0 + bounded_dof(torch.tensor([-1.0, 1.0, 3.0])).exp()
+    expected = StudentT(dof, raw, bounded(torch.tensor([-1.0, 0.0, 0.5])).exp()).log_prob(obs.unsqueeze(1)).sum(-1)
+    torch.testing.assert_close(vae.state_log_likelihood(prev_obs, action, obs, latent), expected, atol=1e-5, rtol=1e-5)
+    assert torch.isfinite(vae.context_log_likelihood(context, latent)).all()
+    # heavy tails: a residual of 6 scales costs far less than under the Gaussian of the same scale
+    far = predictive.loc + 6.0 * predictive.scale
+    assert (predictive.log_prob(far) > Normal(predictive.loc, predictive.scale).log_prob(far) + 5.0).all()
+
+
 def test_learned_std_is_a_parameter_only_when_learned_and_is_bounded():
     unit = BeliefVAE(OBS, ACT, context_dim=CONTEXT, latent_dim=2, hidden_size=8)
     assert not any("log_std" in name for name, _ in unit.named_parameters())
@@ -82,13 +115,13 @@ def test_learned_std_is_a_parameter_only_when_learned_and_is_bounded():
     with torch.no_grad():
         learned.reward_log_std.fill_(-100.0)  # a deterministic reward would push it there
     prev_obs, action, reward, obs, latent, _ = batch()
-    _, std = learned.reward_distribution(prev_obs, action, obs, latent)
+    std = learned.reward_distribution(prev_obs, action, obs, latent).stddev
     assert torch.all(std >= torch.tensor(LOG_STD_BOUNDS[0]).exp() * 0.99)
     assert torch.isfinite(learned.reward_log_likelihood(prev_obs, action, reward, obs, latent)).all()
 
 
 def test_decoder_noise_must_be_known():
     with pytest.raises(
-        ValueError, match=r"decoder_noise: expected one of \['unit', 'learned', 'heteroscedastic'\], got 'fixed'"
+        ValueError, match=r"decoder_noise: expected one of \['unit', 'learned', 'heteroscedastic', 'student_t'\], got 'fixed'"
     ):
         BeliefVAE(OBS, ACT, decoder_noise="fixed")

@@ -261,7 +261,7 @@ def test_models_saved_with_settings_in_policy_kwargs_still_load(tmp_path):
     np.testing.assert_array_equal(rollout_actions(loaded, seed=5)[0], rollout_actions(model, seed=5)[0])
 
 
-@pytest.mark.parametrize("noise", ["learned", "heteroscedastic"])
+@pytest.mark.parametrize("noise", ["learned", "heteroscedastic", "student_t"])
 def test_learned_decoder_noise_trains_saves_and_loads(tmp_path, noise):
     model = small_model(env=grid_env(max_episode_steps=20), decoder_noise=noise, segment_source="trajectory")
     assert model.policy.vae.decoder_noise == noise

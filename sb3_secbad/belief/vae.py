@@ -14,7 +14,10 @@ Decoders (MLPs [64, 32] with ReLU, diagonal Gaussians):
 
 Each can be switched off. Their noise (``decoder_noise``): ``"unit"``, identity covariance (paper
 §3.3; VariBAD's MSE loss is this up to a constant); ``"learned"``, one learned log-std per output
-dimension; ``"heteroscedastic"``, a log-std head beside the mean, a function of the same inputs.
+dimension; ``"heteroscedastic"``, a log-std head beside the mean, a function of the same inputs;
+``"student_t"``, a Student-t with a learned log-scale and learned degrees of freedom per output
+dimension (heavy tails: a burst of large residuals weighs less than under a Gaussian of the same
+scale, while small ones weigh as much).
 The ELBO's terms and the predictive of Eq. 6 that weighs the segment-length candidates are the same
 log-likelihoods: with a learned noise a surprise of 3 noise stds weighs as such whatever the
 reward's scale (``benchmarks/bench_calibration.py`` measures how well calibrated the result is).
@@ -30,6 +33,7 @@ from typing import Optional, Sequence, Tuple
 
 import torch
 from torch import nn
+from torch.distributions import Distribution, Normal, StudentT
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -39,8 +43,13 @@ LOGVAR_BOUNDS = (-20.0, 5.0)
 #: range of a decoder's learned log-std (std 1e-3 .. e^2): a deterministic target would otherwise
 #: drive the std to 0 and every later residual to an infinite surprise
 LOG_STD_BOUNDS = (-6.9, 2.0)
+#: range of the Student-t noise's ``log(dof - 2)`` (dof 2.1 .. 102: the variance stays finite, and
+#: past 100 it is a Gaussian in all but name)
+LOG_DOF_BOUNDS = (-2.3, 4.6)
+#: degrees of freedom of the Student-t noise at the start of training
+INITIAL_DOF = 5.0
 #: the decoders' noise models
-DECODER_NOISE = ("unit", "learned", "heteroscedastic")
+DECODER_NOISE = ("unit", "learned", "heteroscedastic", "student_t")
 
 
 def soft_clamp(values: torch.Tensor, low: float, high: float) -> torch.Tensor:
@@ -58,6 +67,17 @@ def gaussian_log_likelihood(target: torch.Tensor, mean: torch.Tensor, log_std: O
         return -0.5 * (((target - mean) ** 2).sum(dim=-1) + target.shape[-1] * _LOG_2PI)
     standardized = (target - mean) * torch.exp(-log_std)
     return -0.5 * (standardized**2 + 2.0 * log_std + _LOG_2PI).sum(dim=-1)
+
+
+def student_t_log_likelihood(
+    target: torch.Tensor, mean: torch.Tensor, log_scale: torch.Tensor, dof: torch.Tensor
+) -> torch.Tensor:
+    """log of the Student-t density (location ``mean``, scale ``exp(log_scale)``, ``dof`` degrees of
+    freedom, independent dimensions), summed over the last dimension."""
+    standardized = (target - mean) * torch.exp(-log_scale)
+    log_normaliser = torch.lgamma(0.5 * (dof + 1.0)) - torch.lgamma(0.5 * dof) - 0.5 * torch.log(dof * math.pi)
+    log_density = log_normaliser - log_scale - 0.5 * (dof + 1.0) * torch.log1p(standardized**2 / dof)
+    return log_density.sum(dim=-1)
 
 
 class ConditionalMLP(nn.Module):
@@ -114,7 +134,8 @@ class BeliefVAE(nn.Module):
     :param decode_context: use the context decoder (training only)
     :param decoder_noise: the decoders' Gaussian noise, one of :data:`DECODER_NOISE`: ``"unit"``
         (identity covariance, the paper), ``"learned"`` (a learned log-std per output dimension) or
-        ``"heteroscedastic"`` (a log-std head, a function of the decoder's inputs and c)
+        ``"heteroscedastic"`` (a log-std head, a function of the decoder's inputs and c) or
+        ``"student_t"`` (a learned log-scale and degrees of freedom per output dimension)
     """
 
     def __init__(
@@ -165,10 +186,15 @@ class BeliefVAE(nn.Module):
         )
         use_context = decode_context and context_dim > 0
         self.context_decoder = ConditionalMLP(0, latent_dim, heads * context_dim, decoder_sizes) if use_context else None
-        if decoder_noise == "learned":  # std about 1 at the start (0.88 after the soft clamp)
+        if decoder_noise in ("learned", "student_t"):  # std (scale) about 1 at the start (0.88 after the soft clamp)
             self.state_log_std = nn.Parameter(torch.zeros(obs_dim)) if decode_state else None
             self.reward_log_std = nn.Parameter(torch.zeros(1)) if decode_reward else None
             self.context_log_std = nn.Parameter(torch.zeros(context_dim)) if use_context else None
+        if decoder_noise == "student_t":  # log(dof - 2)
+            initial = math.log(INITIAL_DOF - 2.0)
+            self.state_log_dof = nn.Parameter(torch.full((obs_dim,), initial)) if decode_state else None
+            self.reward_log_dof = nn.Parameter(torch.full((1,), initial)) if decode_reward else None
+            self.context_log_dof = nn.Parameter(torch.full((context_dim,), initial)) if use_context else None
 
     def initial_hidden(self, *batch: int) -> torch.Tensor:
         """Hidden state of a segment with no transition (zeros)."""
@@ -247,66 +273,81 @@ class BeliefVAE(nn.Module):
             raise ValueError(f"{name}: this model has no {name.split('_')[0]} decoder")
         return decoder
 
-    def _mean_and_log_std(self, name: str, output: torch.Tensor) -> Tuple[torch.Tensor, Optional[torch.Tensor]]:
-        """A decoder's output as the Gaussian's mean and log-std (``None``: unit noise).
+    def _noise(self, name: str, output: torch.Tensor) -> Tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
+        """A decoder's output as its noise model's location, log-std (log-scale for Student-t;
+        ``None``: unit noise) and degrees of freedom (``None``: Gaussian).
 
         :param name: ``"state"``, ``"reward"`` or ``"context"``
         :param output: the decoder's output (mean, then the log-std head when heteroscedastic)
         """
         if self.decoder_noise == "unit":
-            return output, None
-        if self.decoder_noise == "learned":
-            return output, soft_clamp(getattr(self, f"{name}_log_std"), *LOG_STD_BOUNDS)
+            return output, None, None
+        if self.decoder_noise in ("learned", "student_t"):
+            log_std = soft_clamp(getattr(self, f"{name}_log_std"), *LOG_STD_BOUNDS)
+            if self.decoder_noise == "learned":
+                return output, log_std, None
+            return output, log_std, 2.0 + torch.exp(soft_clamp(getattr(self, f"{name}_log_dof"), *LOG_DOF_BOUNDS))
         mean, raw_log_std = output.chunk(2, dim=-1)
-        return mean, soft_clamp(raw_log_std, *LOG_STD_BOUNDS)
+        return mean, soft_clamp(raw_log_std, *LOG_STD_BOUNDS), None
 
-    def _reward_gaussian(
+    @staticmethod
+    def _log_likelihood(
+        target: torch.Tensor, mean: torch.Tensor, log_std: Optional[torch.Tensor], dof: Optional[torch.Tensor]
+    ) -> torch.Tensor:
+        """The noise model's log-likelihood of ``target``, summed over the last dimension."""
+        if dof is None:
+            return gaussian_log_likelihood(target, mean, log_std)
+        return student_t_log_likelihood(target, mean, log_std, dof)
+
+    def _reward_noise(
         self, caller: str, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
-    ) -> Tuple[torch.Tensor, Optional[torch.Tensor]]:
-        """The reward decoder's mean and log-std (``None``: unit noise), ``(*batch, *extra, 1)`` each.
+    ) -> Tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
+        """The reward decoder's :meth:`_noise` (location, log-std or log-scale, dof), ``(*batch, *extra, 1)`` each.
 
         :param caller: the public method's name, for the error without a reward decoder
         """
         decoder = self._require(self.reward_decoder, caller)
-        return self._mean_and_log_std("reward", decoder(torch.cat([prev_obs, action, obs], dim=-1), latent))
+        return self._noise("reward", decoder(torch.cat([prev_obs, action, obs], dim=-1), latent))
 
     def reward_distribution(
         self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
-    ) -> Tuple[torch.Tensor, torch.Tensor]:
-        """The reward decoder's Gaussian over r_{t-1} given ``(s_{t-1}, a_{t-1}, s_t, c)``: mean and
-        std (1 under unit noise).
+    ) -> Distribution:
+        """The reward decoder's predictive over r_{t-1} given ``(s_{t-1}, a_{t-1}, s_t, c)``: a
+        ``Normal`` (std 1 under unit noise) or, with ``"student_t"`` noise, a ``StudentT``.
 
         :param prev_obs: ``(*batch, obs_dim)``
         :param action: ``(*batch, action_dim)``
         :param obs: ``(*batch, obs_dim)``
         :param latent: ``(*batch, *extra, latent_dim)``
-        :return: mean and std, ``(*batch, *extra)`` each
+        :return: a distribution of batch shape ``(*batch, *extra)``
         """
-        mean, log_std = self._reward_gaussian("reward_distribution", prev_obs, action, obs, latent)
-        std = torch.ones_like(mean) if log_std is None else torch.exp(log_std).expand_as(mean)
-        return mean.squeeze(-1), std.squeeze(-1)
+        mean, log_std, dof = self._reward_noise("reward_distribution", prev_obs, action, obs, latent)
+        scale = torch.ones_like(mean) if log_std is None else torch.exp(log_std).expand_as(mean)
+        if dof is None:
+            return Normal(mean.squeeze(-1), scale.squeeze(-1))
+        return StudentT(dof.expand_as(mean).squeeze(-1), mean.squeeze(-1), scale.squeeze(-1))
 
     def reward_mean(
         self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
     ) -> torch.Tensor:
         """The reward decoder's mean of r_{t-1} given ``(s_{t-1}, a_{t-1}, s_t, c)``; shapes as
         :meth:`reward_distribution`."""
-        return self._reward_gaussian("reward_mean", prev_obs, action, obs, latent)[0].squeeze(-1)
+        return self._reward_noise("reward_mean", prev_obs, action, obs, latent)[0].squeeze(-1)
 
     def reward_log_likelihood(
         self, prev_obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
     ) -> torch.Tensor:
         """``log p(r_{t-1} | s_{t-1}, a_{t-1}, s_t, c)``; shapes as :meth:`transition_log_likelihood`."""
-        mean, log_std = self._reward_gaussian("reward_log_likelihood", prev_obs, action, obs, latent)
-        return gaussian_log_likelihood(self._broadcast(reward.unsqueeze(-1), latent.ndim - prev_obs.ndim), mean, log_std)
+        mean, log_std, dof = self._reward_noise("reward_log_likelihood", prev_obs, action, obs, latent)
+        return self._log_likelihood(self._broadcast(reward.unsqueeze(-1), latent.ndim - prev_obs.ndim), mean, log_std, dof)
 
     def state_log_likelihood(
         self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
     ) -> torch.Tensor:
         """``log p(s_t | s_{t-1}, a_{t-1}, c)``; shapes as :meth:`transition_log_likelihood`."""
         decoder = self._require(self.state_decoder, "state_log_likelihood")
-        mean, log_std = self._mean_and_log_std("state", decoder(torch.cat([prev_obs, action], dim=-1), latent))
-        return gaussian_log_likelihood(self._broadcast(obs, latent.ndim - prev_obs.ndim), mean, log_std)
+        mean, log_std, dof = self._noise("state", decoder(torch.cat([prev_obs, action], dim=-1), latent))
+        return self._log_likelihood(self._broadcast(obs, latent.ndim - prev_obs.ndim), mean, log_std, dof)
 
     def transition_log_likelihood(
         self, prev_obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
@@ -335,5 +376,5 @@ class BeliefVAE(nn.Module):
                 "context_log_likelihood: this model has no context decoder (context_dim=0 or decode_context=False)"
             )
         target = self._broadcast(context, latent.ndim - context.ndim)
-        mean, log_std = self._mean_and_log_std("context", self.context_decoder(None, latent))
-        return gaussian_log_likelihood(target, mean, log_std)
+        mean, log_std, dof = self._noise("context", self.context_decoder(None, latent))
+        return self._log_likelihood(target, mean, log_std, dof)

@@ -70,8 +70,9 @@ class SeCBADPPO(PPO):
     :param decode_reward: use the reward decoder
     :param decode_context: use the context decoder
     :param decoder_noise: the decoders' noise, in the ELBO and in the candidates' predictive (Eq. 6):
-        ``"unit"`` (identity covariance, the paper), ``"learned"`` (a learned std per dimension) or
-        ``"heteroscedastic"`` (a std head beside each decoder's mean)
+        ``"unit"`` (identity covariance, the paper), ``"learned"`` (a learned std per dimension),
+        ``"heteroscedastic"`` (a std head beside each decoder's mean) or ``"student_t"`` (a Student-t
+        with a learned scale and degrees of freedom per dimension: heavy tails)
     :param vae_kwargs: further ``BeliefVAE`` arguments (embedding, GRU and decoder sizes)
     :param vae_learning_rate: Adam learning rate of the VAE
     :param vae_buffer_size: episodes kept for the VAE
