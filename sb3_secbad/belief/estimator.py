@@ -272,11 +272,6 @@ class OnlineBeliefEstimator:
         their probabilities p(G_t = length | data)."""
         return self.filter.lengths, self.filter.posterior
 
-    def posterior_table(self, width: Optional[int] = None) -> torch.Tensor:
-        """``(n_envs, width)`` tensor ``P[:, g - 1] = p(G_t = g | data)``; default width: the cap on
-        the segment length, else :attr:`longest_possible`."""
-        return self.filter.dense_posterior(width)
-
     @property
     def hazard(self):
         """The segment-length prior of the posterior (a :class:`~sb3_secbad.inference.Hazard`)."""
