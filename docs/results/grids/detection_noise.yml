@@ -1,5 +1,6 @@
 # Detection issue, confirmation: the unit decoder noise (the paper's, today's default) against the
-# learned one, secbad_ppo on four tasks at the 1M zoo budget, 3 seeds; everything else the zoo's.
+# learned one, and the learned one with the constant 1/80 hazard (the best detection of the
+# CheetahDir screen), secbad_ppo on four tasks at the 1M zoo budget, 3 seeds; else the zoo's.
 # python -m sb3_secbad.experiments run docs/results/grids/detection_noise.yml --num-cpus 2
 name: detection_noise
 algos: [secbad_ppo]
@@ -14,3 +15,5 @@ variants:
     hyperparams: {decoder_noise: "'unit'"}
   learned:
     hyperparams: {decoder_noise: "'learned'"}
+  learned_constant_hazard:
+    hyperparams: {decoder_noise: "'learned'", hazard: 0.0125}
