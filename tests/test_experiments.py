@@ -10,7 +10,7 @@ import yaml
 
 from sb3_secbad.experiments import load_grid, read_summaries
 from sb3_secbad.experiments.__main__ import main
-from sb3_secbad.experiments.aggregate import aggregate
+from sb3_secbad.experiments.aggregate import aggregate, comparison
 from sb3_secbad.experiments.runner import evaluate_arguments, find_checkout, run_grid, train_arguments
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -214,3 +214,19 @@ def test_aggregate_without_reference_algorithms_reports_raw_returns_only(tmp_pat
     assert "overall" not in result and result["per_env"]["A"]["secbad_ppo"]["n_seeds"] == 3
     with pytest.raises(ValueError, match="variant: expected one of \\['default'\\], got 'x'"):
         aggregate(synthetic_summaries({"A": {"ppo": [1.0]}}), tmp_path, variant="x")
+
+
+def test_comparison_gives_mean_and_std_over_seeds_per_variant(tmp_path):
+    summaries = synthetic_summaries({"A": {"secbad_ppo": [1.0, 3.0]}})
+    for summary, f1, delay in zip(summaries, (0.5, 0.7), (2.0, None)):
+        summary["evaluation"].update(f1_effective=f1, mean_delay_effective=delay)
+    other = synthetic_summaries({"A": {"secbad_ppo": [10.0]}})[0]
+    other["variant"], other["key"] = "learned", "A/learned/secbad_ppo/seed0"
+    rows = comparison(summaries + [other], tmp_path)
+    assert rows["A/default/secbad_ppo"]["return_mean"] == {"mean": 2.0, "std": 1.0}
+    assert rows["A/default/secbad_ppo"]["f1_effective"] == pytest.approx({"mean": 0.6, "std": 0.1})
+    # a run with no detection has no delay: the mean is over the runs that have one
+    assert rows["A/default/secbad_ppo"]["mean_delay_effective"] == {"mean": 2.0, "std": 0.0}
+    assert rows["A/learned/secbad_ppo"]["n_seeds"] == 1 and rows["A/learned/secbad_ppo"]["f1_effective"] is None
+    table = (tmp_path / "comparison.md").read_text()
+    assert "| A | `default` | `secbad_ppo` | 2 | 2.00 ± 1.00 | 0.60 ± 0.10 | 2.00 ± 0.00 | - | - |" in table

@@ -33,7 +33,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     summary = commands.add_parser("aggregate", help="rliable statistics of a results folder")
     summary.add_argument("results", type=pathlib.Path, help="the folder of run summaries")
     summary.add_argument("--out", type=pathlib.Path, required=True, help="where aggregate.md/.json and the figures go")
-    summary.add_argument("--variant", help="the variant to aggregate (default: the only one, else 'default')")
+    summary.add_argument("--variant", help="the variant to aggregate (default: each, and a comparison table of all)")
     summary.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
     args = parser.parse_args(argv)
 
@@ -41,9 +41,13 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     try:
         if args.command == "aggregate":
-            from sb3_secbad.experiments.aggregate import aggregate
+            from sb3_secbad.experiments.aggregate import aggregate, comparison
 
-            aggregate(read_summaries(args.results), args.out, variant=args.variant, reps=args.reps)
+            summaries = read_summaries(args.results)
+            variants = [args.variant] if args.variant else sorted({summary["variant"] for summary in summaries})
+            for variant in variants:
+                aggregate(summaries, args.out, variant=variant, reps=args.reps)
+            comparison(summaries, args.out)
             print(f"wrote {args.out}")
             return 0
         root = find_checkout()

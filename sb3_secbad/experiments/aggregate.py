@@ -181,6 +181,53 @@ def _plot_curves(summaries: List[Dict[str, Any]], variant: str, path: pathlib.Pa
     plt.close(figure)
 
 
+#: the evaluation's detection metrics the comparison table reports (effective changes, 5 steps)
+DETECTION_COLUMNS = (
+    ("f1_effective", "F1 eff"),
+    ("mean_delay_effective", "delay"),
+    ("false_alarms_per_100_effective", "FA/100"),
+    ("map_accuracy_effective", "G* acc"),
+)
+
+
+def comparison(summaries: List[Dict[str, Any]], out: pathlib.Path) -> Dict[str, Any]:
+    """Write ``comparison.md`` and ``comparison.json``: per env, variant and algorithm, the mean and
+    std over seeds of each run's mean return and, for the SeCBAD family, of its detection metrics
+    (the trajectory posterior ``predict`` acts on, effective changes, within 5 steps; a run with no
+    detection has no delay and is left out of that column's mean).
+
+    :param summaries: run summaries
+    :param out: the folder to write to
+    """
+    groups: Dict[Tuple[str, str, str], List[Dict[str, Any]]] = {}
+    for summary in summaries:
+        groups.setdefault((summary["env_id"], summary["variant"], summary["algo"]), []).append(summary["evaluation"])
+    rows = {}
+    lines = [
+        "# Comparison over seeds",
+        "",
+        "Per env, variant and algorithm: the mean and std over seeds of each run's mean return on its held-out",
+        "episodes, and of its detection by the trajectory posterior that `predict` acts on (effective changes,",
+        "within 5 steps: F1, mean delay in steps, false alarms per 100 steps, share of steps with the true G).",
+        "",
+        "| env | variant | algorithm | seeds | return | " + " | ".join(header for _, header in DETECTION_COLUMNS) + " |",
+        "|---" * (4 + len(DETECTION_COLUMNS)) + "|---|",
+    ]
+    for (env_id, variant, algo), evaluations in sorted(groups.items()):
+        row: Dict[str, Any] = {"n_seeds": len(evaluations)}
+        cells = []
+        for key in ("return_mean",) + tuple(key for key, _ in DETECTION_COLUMNS):
+            values = np.array([e[key] for e in evaluations if e.get(key) is not None], dtype=float)
+            row[key] = None if values.size == 0 else {"mean": float(values.mean()), "std": float(values.std())}
+            cells.append("-" if values.size == 0 else f"{values.mean():.2f} ± {values.std():.2f}")
+        rows[f"{env_id}/{variant}/{algo}"] = row
+        lines.append(f"| {env_id} | `{variant}` | `{algo}` | {len(evaluations)} | " + " | ".join(cells) + " |")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "comparison.md").write_text("\n".join(lines) + "\n")
+    (out / "comparison.json").write_text(json.dumps(rows, indent=1) + "\n")
+    return rows
+
+
 def aggregate(
     summaries: List[Dict[str, Any]],
     out: pathlib.Path,
