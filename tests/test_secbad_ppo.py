@@ -415,7 +415,9 @@ def test_unsupported_observation_spaces():
         small_model(segment_source="x")
     with pytest.raises(ValueError, match="rollout_belief: expected one of"):
         small_model(rollout_belief="best")
-    with pytest.raises(ValueError, match="decoder_noise: expected one of \\['unit', 'learned', 'heteroscedastic'\\], got 'x'"):
+    with pytest.raises(
+        ValueError, match="decoder_noise: expected one of \\['unit', 'learned', 'heteroscedastic', 'student_t'\\], got 'x'"
+    ):
         small_model(decoder_noise="x")
     model = small_model()
     with pytest.raises(ValueError, match="observation: expected a dict with keys 'observation' and 'previous_reward'"):
