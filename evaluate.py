@@ -216,13 +216,17 @@ def write_video(path: str, model, env_id: str, run, seed: int, deterministic: bo
     imageio.mimsave(path, frames, fps=env.metadata.get("render_fps", 20))
 
 
-def load_model(algo: str, path: pathlib.Path, env: VecEnv):
+def load_model(algo: str, path: pathlib.Path, env: VecEnv, load_kwargs: Optional[Dict[str, Any]] = None):
     """Load a saved model and check that it was trained on the spaces of ``env`` (the env of
-    :func:`make_eval_env`; one-line errors)."""
+    :func:`make_eval_env`; one-line errors).
+
+    :param load_kwargs: attributes of the algorithm replaced at load (SB3's ``load(**kwargs)``), e.g.
+        ``likelihood_temperature`` of a SeCBAD-family model
+    """
     if not path.exists():
         raise SystemExit(f"model file not found: {path}")
     try:
-        model = ALGOS[algo].load(path, device="cpu")
+        model = ALGOS[algo].load(path, device="cpu", **(load_kwargs or {}))
     except Exception as error:  # a corrupt zip raises zipfile, pickle or torch errors
         raise SystemExit(f"cannot load {path} as {algo}: {type(error).__name__}: {error}") from None
     if model.observation_space != env.observation_space or model.action_space != env.action_space:
@@ -313,6 +317,14 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         default={},
         help='keyword arguments of the env, as rl-zoo3\'s (e.g. segment_params:"dict(mean=40, std=10, min_length=10)")',
     )
+    parser.add_argument(
+        "--load-kwargs",
+        type=str,
+        nargs="+",
+        action=StoreDict,
+        default={},
+        help="algorithm attributes replaced when each model is loaded, e.g. likelihood_temperature:0.5",
+    )
     parser.add_argument("--n-episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--deterministic", action="store_true", help="the mode of each action distribution")
@@ -337,7 +349,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     for (algo, path), name in zip(models, names):
         run = saved_hyperparams(algo, args.env, path)
         env = make_eval_env(args.env, *run, env_kwargs=args.env_kwargs)
-        model = None if path is None else load_model(algo, path, env)
+        model = None if path is None else load_model(algo, path, env, args.load_kwargs)
         results[name], episodes = evaluate_model(
             model, algo, env, args.n_episodes, args.seed, args.deterministic, args.tolerance
         )

@@ -175,6 +175,31 @@ def test_top_k_at_least_horizon_equals_dense():
                 torch.testing.assert_close(a, b, atol=1e-5, rtol=0)
 
 
+def test_likelihood_temperature_powers_the_predictive_of_every_step():
+    """``likelihood_temperature=tau``: the posterior is the filter run on tau times each step's
+    log predictive (Eq. 6), the same predictive the untempered estimator scores (same draws)."""
+    torch.manual_seed(6)
+    vae = BeliefVAE(OBS, ACT, latent_dim=2, hidden_size=8)
+    steps = random_steps(25, 2, seed=7, reset_at=[(11, 1)])
+    plain = OnlineBeliefEstimator(vae, 2, 0.1, max_segment_length=25, n_samples=3)
+    tempered = OnlineBeliefEstimator(vae, 2, 0.1, max_segment_length=25, n_samples=3, likelihood_temperature=0.4)
+    reference = SegmentLengthFilter(2, 0.1, max_segment_length=25)
+    scored = []
+    original_step = plain.filter.step
+    plain.filter.step = lambda log_likelihood, start: (
+        scored.append(log_likelihood.clone()) or original_step(log_likelihood, start)
+    )
+    plain_generator, tempered_generator = torch.Generator().manual_seed(8), torch.Generator().manual_seed(8)
+    for prev_obs, action, reward, obs, start in steps:
+        plain.step(prev_obs, action, reward, obs, start, generator=plain_generator)
+        tempered.step(prev_obs, action, reward, obs, start, generator=tempered_generator)
+        reference.step(0.4 * scored[-1], start)
+        np.testing.assert_allclose(tempered.dense_posterior(25), reference.as_numpy(25), atol=1e-6)
+    assert not np.allclose(tempered.dense_posterior(25), plain.dense_posterior(25), atol=1e-3)
+    with pytest.raises(ValueError, match=r"likelihood_temperature: expected a number in \(0, 1\], got 0"):
+        OnlineBeliefEstimator(vae, 2, 0.1, max_segment_length=25, likelihood_temperature=0)
+
+
 def test_mid_batch_reset_only_affects_its_env():
     torch.manual_seed(9)
     vae = BeliefVAE(OBS, ACT, context_dim=1, latent_dim=2, hidden_size=8)

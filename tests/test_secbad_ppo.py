@@ -244,6 +244,18 @@ def test_empirical_hazard_is_the_env_processs_monte_carlo_hazard(tmp_path):
         small_model(hazard="exact")
 
 
+def test_likelihood_temperature_reaches_predict_and_can_be_replaced_at_load(tmp_path):
+    model = small_model(likelihood_temperature=0.5)
+    assert model.policy.make_estimator(1).likelihood_temperature == 0.5
+    model.save(tmp_path / "model")
+    assert SeCBADPPO.load(tmp_path / "model").policy.make_estimator(1).likelihood_temperature == 0.5
+    replaced = SeCBADPPO.load(tmp_path / "model", likelihood_temperature=0.25)
+    _, state = rollout_actions(replaced, seed=5, n_steps=3)
+    assert state.estimator.likelihood_temperature == 0.25
+    with pytest.raises(ValueError, match="likelihood_temperature: expected a number in"):
+        small_model(likelihood_temperature=2.0)
+
+
 def test_models_saved_with_settings_in_policy_kwargs_still_load(tmp_path):
     """Before the settings were stored once, the derived ones were saved in ``policy_kwargs`` and the
     hazard and context size only there: such a file loads with the same actions."""

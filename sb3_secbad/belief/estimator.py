@@ -41,7 +41,7 @@ import torch
 from sb3_secbad.belief.vae import BeliefVAE
 from sb3_secbad.inference import GaussianSegmentModel, SegmentLengthFilter
 from sb3_secbad.inference.hazards import HazardLike
-from sb3_secbad.validation import check_positive_int
+from sb3_secbad.validation import check_positive_int, check_probability
 
 SEGMENT_SOURCES = ("trajectory", "context", "oracle", "episode")
 BELIEF_MODES = ("map", "sample", "mixture")
@@ -59,6 +59,10 @@ class OnlineBeliefEstimator:
     :param segment_source: ``"trajectory"``, ``"context"``, ``"oracle"`` or ``"episode"``
     :param context_prior: ``(prior_mean, prior_std, noise_std)`` of the ``"context"`` source's
         conjugate model (floats or per-dimension arrays)
+    :param likelihood_temperature: power ``tau`` of the ``"trajectory"`` source's likelihood,
+        ``p(G_t | tau_1:t) ~ prior x predictive^tau``: 1 is Eq. 6 itself; below 1 each step counts
+        as less evidence (for residuals that are correlated across steps, which Eq. 6 takes as
+        independent)
     """
 
     def __init__(
@@ -71,6 +75,7 @@ class OnlineBeliefEstimator:
         n_samples: int = 4,
         segment_source: str = "trajectory",
         context_prior: Optional[Tuple] = None,
+        likelihood_temperature: float = 1.0,
     ):
         if segment_source not in SEGMENT_SOURCES:
             raise ValueError(f"segment_source: expected one of {list(SEGMENT_SOURCES)}, got {segment_source!r}")
@@ -78,6 +83,7 @@ class OnlineBeliefEstimator:
         self.n_envs = check_positive_int("n_envs", n_envs)
         self.n_samples = check_positive_int("n_samples", n_samples)
         self.segment_source = segment_source
+        self.likelihood_temperature = check_probability("likelihood_temperature", likelihood_temperature)
         device = vae.mean_head.weight.device
         if segment_source in ("oracle", "episode"):
             # the segmentation is given: one candidate is all there is, and the prior must not veto it
@@ -162,6 +168,8 @@ class OnlineBeliefEstimator:
         episode_start = torch.as_tensor(episode_start, device=self.device).bool()
         if self.segment_source == "trajectory":
             log_likelihood = self.transition_log_predictive(prev_obs, action, reward, obs, generator, candidates)
+            if self.likelihood_temperature != 1.0:
+                log_likelihood = log_likelihood * self.likelihood_temperature
             # an episode's first step carries no transition: nothing to score
             log_likelihood = torch.where(episode_start.unsqueeze(1), 0.0, log_likelihood)
         elif self.segment_source == "context":

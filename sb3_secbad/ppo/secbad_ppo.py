@@ -65,6 +65,8 @@ class SeCBADPPO(PPO):
     :param max_segment_length: cap on candidate lengths
     :param top_k: keep the ``top_k`` most probable candidates (``None``: all up to the cap)
     :param n_samples: latent draws per candidate when scoring a transition
+    :param likelihood_temperature: power of Eq. 6's predictive in the trajectory posterior (in
+        ``predict`` and with the ``"trajectory"`` source), in (0, 1]; 1: Eq. 6 as written
     :param latent_dim: size of the latent context
     :param decode_state: use the transition decoder
     :param decode_reward: use the reward decoder
@@ -128,6 +130,7 @@ class SeCBADPPO(PPO):
         max_segment_length: Optional[int] = 200,
         top_k: Optional[int] = 32,
         n_samples: int = 4,
+        likelihood_temperature: float = 1.0,
         latent_dim: int = 5,
         decode_state: bool = False,
         decode_reward: bool = True,
@@ -167,6 +170,7 @@ class SeCBADPPO(PPO):
         self.segment_hazard: Any = None
         self.context_dim: Optional[int] = None
         self.max_segment_length, self.top_k, self.n_samples = max_segment_length, top_k, n_samples
+        self.likelihood_temperature = check_probability("likelihood_temperature", likelihood_temperature)
         self.latent_dim = latent_dim
         self.decode_state, self.decode_reward, self.decode_context = decode_state, decode_reward, decode_context
         if decoder_noise not in DECODER_NOISE:
@@ -275,6 +279,7 @@ class SeCBADPPO(PPO):
                 max_segment_length=self.max_segment_length,
                 top_k=self.top_k,
                 n_samples=self.n_samples,
+                likelihood_temperature=self.likelihood_temperature,
             ),
             "predict_belief": self.predict_belief,
             "predict_source": "episode" if self.segment_source == "episode" else "trajectory",
