@@ -73,7 +73,10 @@ def student_t_log_likelihood(
     target: torch.Tensor, mean: torch.Tensor, log_scale: torch.Tensor, dof: torch.Tensor
 ) -> torch.Tensor:
     """log of the Student-t density (location ``mean``, scale ``exp(log_scale)``, ``dof`` degrees of
-    freedom, independent dimensions), summed over the last dimension."""
+    freedom, independent dimensions), summed over the last dimension. Written out rather than
+    ``torch.distributions.StudentT(...).log_prob`` (which the tests check it against): the online
+    estimator scores every candidate with it each step, and a distribution object per call (its
+    argument checks and broadcasting) costs more than the formula."""
     standardized = (target - mean) * torch.exp(-log_scale)
     log_normaliser = torch.lgamma(0.5 * (dof + 1.0)) - torch.lgamma(0.5 * dof) - 0.5 * torch.log(dof * math.pi)
     log_density = log_normaliser - log_scale - 0.5 * (dof + 1.0) * torch.log1p(standardized**2 / dof)
