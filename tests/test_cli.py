@@ -527,3 +527,27 @@ def test_evaluate_on_a_shifted_env_with_env_kwargs(trained):
     shifted = main(arguments + ["--env-kwargs", "segment_distribution:'fixed'", "segment_params:dict(length=10)"])
     assert shifted["secbad_ppo"]["n_changes"] == 2 * 19
     assert main(arguments)["secbad_ppo"]["n_changes"] < 2 * 19
+
+
+def test_evaluate_load_kwargs_replace_the_models_likelihood_temperature(trained, tmp_path, monkeypatch):
+    """--load-kwargs replaces attributes at load: the tempered trajectory posterior acts on
+    other beliefs (other detections on the same seeded episodes), and a bad value is an error."""
+    import evaluate
+
+    model = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
+    arguments = ["--model", f"secbad_ppo:{model}", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "2", "--seed", "4"]
+    temperatures = []
+    original_load = evaluate.load_model
+
+    def load_model(algo, path, env, load_kwargs=None):
+        loaded = original_load(algo, path, env, load_kwargs)
+        temperatures.append(loaded.policy.make_estimator(1).likelihood_temperature)
+        return loaded
+
+    monkeypatch.setattr(evaluate, "load_model", load_model)
+    plain = evaluate.main(arguments)["secbad_ppo"]
+    tempered = evaluate.main(arguments + ["--load-kwargs", "likelihood_temperature:0.05"])["secbad_ppo"]
+    assert temperatures == [1.0, 0.05]
+    assert (plain["n_detections"], plain["map_accuracy"]) != (tempered["n_detections"], tempered["map_accuracy"])
+    with pytest.raises(SystemExit, match="likelihood_temperature: expected a number in"):
+        evaluate.main(arguments + ["--load-kwargs", "likelihood_temperature:2.0"])

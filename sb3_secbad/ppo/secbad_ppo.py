@@ -279,7 +279,8 @@ class SeCBADPPO(PPO):
                 max_segment_length=self.max_segment_length,
                 top_k=self.top_k,
                 n_samples=self.n_samples,
-                likelihood_temperature=self.likelihood_temperature,
+                # checked here too: SB3's load(**kwargs) replaces attributes without __init__
+                likelihood_temperature=check_probability("likelihood_temperature", self.likelihood_temperature),
             ),
             "predict_belief": self.predict_belief,
             "predict_source": "episode" if self.segment_source == "episode" else "trajectory",
