@@ -35,11 +35,13 @@ def score_table(summaries: List[Dict[str, Any]], variant: str) -> Dict[str, Dict
 
 
 def budget_table(summaries: List[Dict[str, Any]], variant: str) -> Dict[str, Dict[str, str]]:
-    """``table[env][algo]``: the runs' training budgets as text (``zoo`` where the zoo entry's)."""
+    """``table[env][algo]``: the runs' training budgets as text (the grid's, else the zoo entry's
+    as rl-zoo3 saved it; ``zoo`` where neither is known)."""
     budgets: Dict[str, Dict[str, set]] = {}
     for summary in summaries:
         if summary["variant"] == variant:
-            budget = summary.get("n_timesteps")
+            budget = summary.get("n_timesteps") or summary.get("settings", {}).get("n_timesteps")
+            budget = None if budget is None else float(budget)
             budgets.setdefault(summary["env_id"], {}).setdefault(summary["algo"], set()).add(
                 "zoo" if budget is None else f"{budget:.3g}"
             )
@@ -271,8 +273,8 @@ def _aggregate(
     lines = [f"# Aggregate over seeds: variant `{variant}`", ""]
     lines += [
         "Score of a run: the mean return of its held-out evaluation episodes. Per env, the mean over seeds with a",
-        "95 % bootstrap interval, the IQM over seeds, the number of seeds (n) and the training budget (steps;",
-        f"`zoo`: the zoo entry's); bootstrap with {reps} replications.",
+        "95 % bootstrap interval, the IQM over seeds, the number of seeds (n) and the training budget",
+        f"(env steps); bootstrap with {reps} replications.",
         "",
     ]
     for env_id, algos in sorted(raw.items()):
