@@ -2,17 +2,27 @@
 
     python train.py --algo secbad_ppo --env SeCBAD-AntDir-v0
     python train.py --algo ppo --env SeCBAD-CheetahDir-v0 -n 200000 --seed 1 -P
+    python train.py --algo secbad_ppo --env SeCBAD-AntDir-v0 --checkpoint-freq 50000   # resumable
+    python train.py --algo secbad_ppo --env SeCBAD-AntDir-v0 -i logs/secbad_ppo/SeCBAD-AntDir-v0_1/checkpoint/model.zip
 
 Registers ``secbad_ppo``, ``varibad_ppo``, ``oracle_ppo`` (and rl-zoo3's own ``ppo``,
 ``recurrent_ppo``...) and the ``envs`` environments, adds our Optuna sampler, then runs
 ``rl_zoo3.train.train()``. Defaults added unless given: ``--conf-file zoo_configs/<algo>.yml`` and
 ``--gym-packages envs``. ``python -m rl_zoo3.train`` cannot do this: it parses its arguments before
 any of our code is imported.
+
+One option of ours: ``--checkpoint-freq STEPS`` keeps a resumable checkpoint in the run folder
+(:mod:`sb3_secbad.checkpoints`: model, normaliser and step count, replaced atomically). ``-i`` on
+such a checkpoint, with the run's budget ``-n`` (or the zoo's), trains only the steps that remain,
+with the step count and the schedules going on from where the checkpoint was written; ``-i`` on any
+other model keeps rl-zoo3's meaning (a new budget on top of it).
 """
 
+import argparse
+import json
 import pathlib
 import sys
-from typing import List, Optional
+from typing import List, Optional, Tuple
 
 CONFIGS = pathlib.Path(__file__).resolve().parent / "zoo_configs"
 
@@ -45,12 +55,52 @@ def register() -> None:
     hyperparams_opt.HYPERPARAMS_SAMPLER.update(SAMPLERS)
 
 
-def run_zoo(entry_point, argv: Optional[List[str]] = None, with_config: bool = True) -> None:
+def split_checkpoint_argument(argv: List[str]) -> Tuple[int, List[str]]:
+    """``--checkpoint-freq STEPS`` (ours, 0 when absent) and the arguments left for rl-zoo3."""
+    parser = argparse.ArgumentParser(prog="train.py", add_help=False, allow_abbrev=False)
+    parser.add_argument("--checkpoint-freq", type=int, default=0)
+    known, rest = parser.parse_known_args(argv)
+    if known.checkpoint_freq < 0:
+        parser.error(f"--checkpoint-freq: expected env steps >= 0 (0: no checkpoint), got {known.checkpoint_freq}")
+    return known.checkpoint_freq, rest
+
+
+def _learn_from_checkpoint(manager, model, original_learn, done: int) -> None:
+    """rl-zoo3's ``learn`` for the steps that remain after the checkpoint ``manager.trained_agent``
+    (``done`` steps), without resetting the step count (so the schedules go on from there)."""
+    from sb3_secbad.checkpoints import RESUMED_FROM_FILE
+
+    remaining = manager.n_timesteps - done
+    resumed = {"checkpoint": str(pathlib.Path(manager.trained_agent).resolve()), "num_timesteps": done, "n_timesteps": manager.n_timesteps}
+    pathlib.Path(manager.save_path, RESUMED_FROM_FILE).write_text(json.dumps(resumed))
+    manager.n_timesteps = remaining
+    algorithm = type(model)
+    learn_from_start, own_learn = algorithm.learn, "learn" in vars(algorithm)
+
+    def learn_on(self, total_timesteps, **kwargs):
+        return learn_from_start(self, total_timesteps, **{**kwargs, "reset_num_timesteps": False})
+
+    algorithm.learn = learn_on  # rl-zoo3 calls model.learn(n_timesteps, **its kwargs): no way to pass ours
+    try:
+        original_learn(manager, model)
+    finally:
+        if own_learn:
+            algorithm.learn = learn_from_start
+        else:
+            del algorithm.learn
+
+
+def run_zoo(entry_point, argv: Optional[List[str]] = None, with_config: bool = True, checkpoint_freq: int = 0) -> None:
     """Run an rl-zoo3 entry point (which parses ``sys.argv``) on ``argv`` (default: this command's
     arguments) with our defaults. Bad input (an error raised while the run is set up: arguments,
     hyperparameters, env) ends in one line on stderr and exit status 2 instead of a traceback; an
-    error raised once training has started keeps its traceback."""
+    error raised once training has started keeps its traceback.
+
+    :param checkpoint_freq: env steps between resumable checkpoints of a training run (0: none)
+    """
     from rl_zoo3.exp_manager import ExperimentManager
+
+    from sb3_secbad.checkpoints import ResumableCheckpointCallback, checkpoint_progress
 
     program, given = sys.argv[0], sys.argv
     sys.argv = [program] + zoo_arguments(sys.argv[1:] if argv is None else argv, with_config)
@@ -58,7 +108,14 @@ def run_zoo(entry_point, argv: Optional[List[str]] = None, with_config: bool = T
     training = []
 
     def learn(self, model):
+        done = checkpoint_progress(self.trained_agent) if self.continue_training else None
+        if done is not None and done >= self.n_timesteps:
+            raise ValueError(f"-i {self.trained_agent}: the checkpoint has {done} steps, the budget -n only {self.n_timesteps}")
         training.append(True)
+        if checkpoint_freq > 0:
+            self.callbacks.append(ResumableCheckpointCallback(checkpoint_freq, self.save_path, str(self.env_name)))
+        if done is not None:
+            return _learn_from_checkpoint(self, model, original_learn, done)
         return original_learn(self, model)
 
     ExperimentManager.learn = learn
@@ -80,7 +137,8 @@ def main(argv: Optional[List[str]] = None) -> None:
     register()
     from rl_zoo3.train import train
 
-    run_zoo(train, argv)
+    checkpoint_freq, rest = split_checkpoint_argument(sys.argv[1:] if argv is None else list(map(str, argv)))
+    run_zoo(train, rest, checkpoint_freq=checkpoint_freq)
 
 
 if __name__ == "__main__":

@@ -510,7 +510,7 @@ def test_errors_in_training_keep_their_traceback(monkeypatch, capsys):
     manager = ExperimentManager.__new__(ExperimentManager)
     manager.n_timesteps, manager.callbacks, manager.verbose, manager.trained_agent = 10, [], 0, ""
     manager.device, manager.log_interval, manager.tensorboard_log, manager.algo = "cpu", -1, None, "ppo"
-    manager.log_folder, manager.env_name, manager.progress = "logs", None, False
+    manager.log_folder, manager.env_name, manager.progress, manager.continue_training = "logs", None, False, False
 
     with pytest.raises(ValueError, match="expected finite values"):
         run_zoo(lambda: ExperimentManager.learn(manager, FailingModel()))

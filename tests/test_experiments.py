@@ -91,6 +91,18 @@ def test_cli_lists_runs_and_rejects_a_missing_grid(tmp_path, capsys, monkeypatch
     assert capsys.readouterr().out.split() == ["to", "run", "SeCBAD-GridWorld-v0/default/secbad_ppo/seed3"]
     assert main(["run", str(grid), "--dry-run", "--algos", "sac"]) == 2
     assert "--algos: expected some of ['ppo', 'secbad_ppo'], got ['sac']" in capsys.readouterr().err
+    grid = write_grid(
+        tmp_path / "v.yml",
+        algos=["ppo"],
+        envs=["SeCBAD-GridWorld-v0"],
+        seeds=[3],
+        results=str(tmp_path / "r"),
+        variants={"a": {}, "b": {"hyperparams": {"n_epochs": 2}}},
+    )
+    assert main(["run", str(grid), "--dry-run", "--variants", "b"]) == 0
+    assert capsys.readouterr().out.split() == ["to", "run", "SeCBAD-GridWorld-v0/b/ppo/seed3"]
+    assert main(["run", str(grid), "--dry-run", "--variants", "c"]) == 2
+    assert "--variants: expected some of ['a', 'b'], got ['c']" in capsys.readouterr().err
     assert main(["run", str(tmp_path / "none.yml")]) == 2
     assert "grid: expected a YAML file" in capsys.readouterr().err
     assert find_checkout(ROOT / "tests") == ROOT

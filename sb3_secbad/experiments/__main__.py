@@ -4,6 +4,7 @@
     python -m sb3_secbad.experiments run GRID.yml --address auto                # a running Ray cluster
     python -m sb3_secbad.experiments run GRID.yml --dry-run                     # list the runs
     python -m sb3_secbad.experiments run GRID.yml --algos ppo oracle_ppo        # part of a grid
+    python -m sb3_secbad.experiments run GRID.yml --variants unit --envs SeCBAD-RTC-v0
     python -m sb3_secbad.experiments aggregate docs/results/main/runs --out docs/results/main
 
 Run from the checkout (the folder with ``train.py``); finished runs (their summary exists) are
@@ -30,6 +31,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     run.add_argument("--dry-run", action="store_true", help="list the runs and whether each is finished, run nothing")
     run.add_argument("--algos", nargs="+", help="only the runs of these algorithms (the others stay to run)")
     run.add_argument("--envs", nargs="+", help="only the runs on these envs")
+    run.add_argument("--variants", nargs="+", help="only the runs of these variants")
     summary = commands.add_parser("aggregate", help="rliable statistics of a results folder")
     summary.add_argument("results", type=pathlib.Path, help="the folder of run summaries")
     summary.add_argument("--out", type=pathlib.Path, required=True, help="where aggregate.md/.json and the figures go")
@@ -52,13 +54,16 @@ def main(argv: Optional[List[str]] = None) -> int:
             return 0
         root = find_checkout()
         runs = load_grid(args.grid)
-        for option in ("algos", "envs"):
+        fields = {"algos": "algo", "envs": "env_id", "variants": "variant"}
+        for option, field in fields.items():
             chosen = getattr(args, option)
-            present = {run.algo if option == "algos" else run.env_id for run in runs}
+            present = {getattr(run, field) for run in runs}
             if chosen and set(chosen) - present:
                 raise ValueError(f"--{option}: expected some of {sorted(present)}, got {sorted(set(chosen) - present)}")
         runs = [
-            run for run in runs if (not args.algos or run.algo in args.algos) and (not args.envs or run.env_id in args.envs)
+            run
+            for run in runs
+            if all(not getattr(args, option) or getattr(run, field) in getattr(args, option) for option, field in fields.items())
         ]
         if args.dry_run:
             for spec in runs:

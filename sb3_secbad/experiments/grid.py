@@ -13,6 +13,7 @@ hyperparameters by name::
     eval_episodes: 20                    # held-out seeded episodes, deterministic actions
     eval_seed: 100                       # episode i has seed eval_seed + i
     eval_freq: 50000                     # rl-zoo3's periodic evaluation (the learning curve)
+    checkpoint_freq: 50000               # steps between resumable checkpoints (a killed run goes on)
     results: docs/results/segments/runs  # summaries (committed)
     logs: logs/grid/segments             # models and logs (not committed)
     variants:                            # optional: else one variant named "default"
@@ -44,6 +45,7 @@ GRID_KEYS = {
     "eval_episodes",
     "eval_seed",
     "eval_freq",
+    "checkpoint_freq",
     "results",
     "logs",
     "variants",
@@ -72,6 +74,8 @@ class RunSpec:
     :param eval_freq: steps between rl-zoo3's periodic evaluations (the learning curve)
     :param results: folder of the summaries
     :param logs: folder of the models and logs
+    :param checkpoint_freq: steps between resumable checkpoints (``train.py --checkpoint-freq``): a
+        run killed part-way continues from its last one when the grid is started again
     """
 
     grid: str
@@ -88,6 +92,7 @@ class RunSpec:
     eval_freq: int
     results: str
     logs: str
+    checkpoint_freq: int = 50_000
 
     @property
     def key(self) -> str:
@@ -165,6 +170,7 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
         eval_episodes=int(spec.get("eval_episodes", 20)),
         eval_seed=int(spec.get("eval_seed", 100)),
         eval_freq=int(spec.get("eval_freq", 50_000)),
+        checkpoint_freq=int(spec.get("checkpoint_freq", 50_000)),
         results=str(spec.get("results", f"docs/results/{name}/runs")),
         logs=str(spec.get("logs", f"logs/grid/{name}")),
     )

@@ -22,10 +22,11 @@ import subprocess
 import sys
 import time
 import traceback
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from sb3_secbad.checkpoints import RESUMED_FROM_FILE, find_checkpoint
 from sb3_secbad.experiments.grid import RunSpec
 
 #: episodes of each of rl-zoo3's periodic evaluations (the learning curve's points)
@@ -50,10 +51,13 @@ def _zoo_values(values: Dict[str, Any]) -> List[str]:
     return [f"{key}:{value if isinstance(value, str) else repr(value)}" for key, value in values.items()]
 
 
-def train_arguments(spec: RunSpec, folder: pathlib.Path) -> List[str]:
-    """The ``train.py`` arguments of a run."""
+def train_arguments(spec: RunSpec, folder: pathlib.Path, checkpoint: Optional[pathlib.Path] = None) -> List[str]:
+    """The ``train.py`` arguments of a run; with ``checkpoint``, those that continue it from there."""
     arguments = ["--algo", spec.algo, "--env", spec.env_id, "--seed", str(spec.seed), "-f", str(folder)]
     arguments += ["--num-threads", "1", "--eval-freq", str(spec.eval_freq), "--eval-episodes", str(CURVE_EPISODES)]
+    arguments += ["--checkpoint-freq", str(spec.checkpoint_freq)]
+    if checkpoint is not None:
+        arguments += ["-i", str(checkpoint)]
     if spec.n_timesteps is not None:
         arguments += ["-n", str(spec.n_timesteps)]
     if spec.env_kwargs:
@@ -72,11 +76,14 @@ def evaluate_arguments(spec: RunSpec, folder: pathlib.Path, output: pathlib.Path
     return arguments
 
 
-def _run_script(root: pathlib.Path, script: str, arguments: List[str], log: pathlib.Path) -> float:
-    """Run a checkout script at one thread, its output to ``log``; the wall time in seconds."""
+def _run_script(root: pathlib.Path, script: str, arguments: List[str], log: pathlib.Path, append: bool = False) -> float:
+    """Run a checkout script at one thread, its output to ``log`` (after what it holds, with
+    ``append``); the wall time in seconds."""
     environment = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     start = time.perf_counter()
-    with open(log, "w") as output:
+    with open(log, "a" if append else "w") as output:
+        output.write(f"$ {script} {' '.join(arguments)}\n")
+        output.flush()
         process = subprocess.run(
             [sys.executable, script, *arguments], cwd=root, stdout=output, stderr=subprocess.STDOUT, env=environment
         )
@@ -96,13 +103,45 @@ def _commit(root: pathlib.Path) -> str:
     return commit.strip() + ("-dirty" if dirty else "")
 
 
+def run_parts(run_folder: pathlib.Path) -> List[Tuple[pathlib.Path, Optional[int]]]:
+    """The rl-zoo3 run folders a run was trained in, first to last, each with the step count up to
+    which it counts (the checkpoint the next part continued from; None for the last part). A run
+    never continued from a checkpoint has one part."""
+    parts: List[Tuple[pathlib.Path, Optional[int]]] = []
+    until = None
+    while run_folder is not None:
+        parts.insert(0, (run_folder, until))
+        resumed_path = run_folder / RESUMED_FROM_FILE
+        resumed = json.loads(resumed_path.read_text()) if resumed_path.is_file() else None
+        previous = pathlib.Path(resumed["checkpoint"]).parent.parent if resumed else None
+        run_folder = previous if previous is not None and previous.is_dir() else None  # moved away: curve from here
+        until = resumed["num_timesteps"] if resumed else None
+    return parts
+
+
 def _learning_curve(run_folder: pathlib.Path) -> Dict[str, List[float]]:
-    """rl-zoo3's periodic evaluations of a run (``evaluations.npz``): steps and mean return."""
-    path = run_folder / "evaluations.npz"
-    if not path.is_file():
-        return {"timesteps": [], "returns": []}
-    data = np.load(path)
-    return {"timesteps": data["timesteps"].astype(int).tolist(), "returns": data["results"].mean(axis=1).tolist()}
+    """rl-zoo3's periodic evaluations of a run (``evaluations.npz``): steps and mean return; for a
+    run continued from checkpoints, each part's evaluations up to the checkpoint the next continued from."""
+    timesteps: List[int] = []
+    returns: List[float] = []
+    for part, until in run_parts(run_folder):
+        path = part / "evaluations.npz"
+        if path.is_file():
+            data = np.load(path)
+            steps, means = data["timesteps"].astype(int), data["results"].mean(axis=1)
+            kept = steps <= until if until is not None else np.ones(len(steps), dtype=bool)
+            timesteps += steps[kept].tolist()
+            returns += means[kept].tolist()
+    return {"timesteps": timesteps, "returns": returns}
+
+
+def _latest_checkpoint(folder: pathlib.Path, run: RunSpec) -> Optional[pathlib.Path]:
+    """The newest resumable checkpoint among the run's rl-zoo3 run folders (a killed run's)."""
+    for run_folder in reversed(run_folders(folder, run.algo, run.env_id)):
+        checkpoint = find_checkpoint(run_folder)
+        if checkpoint is not None:
+            return checkpoint
+    return None
 
 
 def _saved_settings(run_folder: pathlib.Path, env_id: str) -> Dict[str, str]:
@@ -118,9 +157,14 @@ def _saved_settings(run_folder: pathlib.Path, env_id: str) -> Dict[str, str]:
     return {str(key): str(value) for key, value in pairs}
 
 
+def run_folders(folder: pathlib.Path, algo: str, env_id: str) -> List[pathlib.Path]:
+    """The ``<folder>/<algo>/<env>_<id>`` run folders rl-zoo3 made, oldest first."""
+    return sorted((folder / algo).glob(f"{env_id}_*"), key=lambda path: int(path.name.rsplit("_", 1)[1]))
+
+
 def latest_run_folder(folder: pathlib.Path, algo: str, env_id: str) -> pathlib.Path:
     """The newest ``<folder>/<algo>/<env>_<id>`` run folder rl-zoo3 made."""
-    runs = sorted((folder / algo).glob(f"{env_id}_*"), key=lambda path: int(path.name.rsplit("_", 1)[1]))
+    runs = run_folders(folder, algo, env_id)
     if not runs:
         raise RuntimeError(f"train.py left no run folder {folder / algo / (env_id + '_<id>')}")
     return runs[-1]
@@ -149,7 +193,8 @@ def run_one(spec: Dict[str, Any], root: str) -> Dict[str, Any]:
     trained = _trained_model(folder, run)
     train_seconds = None
     if trained is None:  # a run whose model exists (its evaluation failed, or it was placed there) is not retrained
-        train_seconds = round(_run_script(root_path, "train.py", train_arguments(run, folder), folder / "train.log"), 1)
+        arguments = train_arguments(run, folder, checkpoint=_latest_checkpoint(folder, run))
+        train_seconds = round(_run_script(root_path, "train.py", arguments, folder / "train.log", append=True), 1)
     run_folder = latest_run_folder(folder, run.algo, run.env_id)
     output = folder / "evaluation.json"
     evaluate_seconds = _run_script(root_path, "evaluate.py", evaluate_arguments(run, folder, output), folder / "evaluate.log")
@@ -165,7 +210,10 @@ def run_one(spec: Dict[str, Any], root: str) -> Dict[str, Any]:
         "settings": settings,
         "evaluation": evaluation,
         "learning_curve": _learning_curve(run_folder),
-        # train: None where the model was there already (trained before this grid ran)
+        # the steps of the checkpoints the run was continued from (empty: trained in one go)
+        "resumed_at_steps": [until for _, until in run_parts(run_folder)[:-1]],
+        # train: None where the model was there already (trained before this grid ran); the last
+        # part's only for a run continued from a checkpoint
         "wall_time_s": {"train": train_seconds, "evaluate": round(evaluate_seconds, 1)},
     }
 
