@@ -10,7 +10,7 @@ import yaml
 
 from sb3_secbad.experiments import load_grid, read_summaries
 from sb3_secbad.experiments.__main__ import main
-from sb3_secbad.experiments.aggregate import aggregate, comparison
+from sb3_secbad.experiments.aggregate import aggregate, comparison, verdict
 from sb3_secbad.experiments.runner import evaluate_arguments, find_checkout, run_grid, train_arguments
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -208,6 +208,14 @@ def test_aggregate_matches_a_direct_numpy_computation(tmp_path):
         [(normalised[env]["secbad_ppo"][:, None] > normalised[env]["varibad_ppo"][None, :]).mean() for env in scores]
     )
     assert result["probability_of_improvement"]["varibad_ppo"][0] == pytest.approx(direct)
+    # per env, on raw returns: the share of seed pairs, and the verdict its interval gives
+    per_env = result["per_env_probability_of_improvement"]
+    for env in scores:
+        share = (scores[env]["secbad_ppo"][:, None] > scores[env]["varibad_ppo"][None, :]).mean()
+        assert per_env[env]["varibad_ppo"]["estimate"][0] == pytest.approx(share)
+    assert per_env["B"]["ppo"] == {"estimate": [1.0, 1.0, 1.0], "verdict": "holds"}
+    assert per_env["A"]["oracle_ppo"]["verdict"] == "reversed"
+    assert [verdict(p) for p in ((0.6, 0.51, 0.7), (0.6, 0.3, 0.9), (0.4, 0.2, 0.49))] == ["holds", "not resolved", "reversed"]
     # per env: the mean over seeds of the raw returns
     assert result["per_env"]["B"]["secbad_ppo"]["mean"][0] == pytest.approx(scores["B"]["secbad_ppo"].mean())
     assert {p.name for p in tmp_path.iterdir()} == {
@@ -218,6 +226,7 @@ def test_aggregate_matches_a_direct_numpy_computation(tmp_path):
     }
     table = (tmp_path / "aggregate.md").read_text()
     assert "| `secbad_ppo` | 5 | 1e+06 |" in table and "P(improvement)" in table
+    assert "| `ppo` | 1.00 [1.00, 1.00] | holds |" in table
     assert json.loads((tmp_path / "aggregate.json").read_text())["normalised_envs"] == ["A", "B"]
 
 

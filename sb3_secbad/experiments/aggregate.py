@@ -5,7 +5,8 @@ the scores are normalised between ``ppo`` (0) and ``oracle_ppo`` (1), the means 
 that env: 1 is the return of an agent that sees the true context, 0 that of one that ignores it.
 Over seeds and envs, rliable gives the IQM and the mean with 95 % stratified bootstrap intervals,
 the probability that ``secbad_ppo`` beats each other algorithm on a random env (with its
-interval), performance profiles, and learning curves with intervals (IQM over seeds of the raw
+interval; per env too, on the raw returns, with the verdict it gives on the claim "``secbad_ppo``
+is better": holds, reversed or not resolved by these seeds), performance profiles, and learning curves with intervals (IQM over seeds of the raw
 periodic evaluation return). Without both reference algorithms on an env the raw returns are
 reported and nothing is normalised.
 """
@@ -117,6 +118,17 @@ def improvement_probabilities(
     return {
         other: (float(np.squeeze(points[other])), *(float(np.squeeze(bound)) for bound in intervals[other])) for other in pairs
     }
+
+
+def verdict(probability: Tuple[float, float, float]) -> str:
+    """What a probability of improvement with its 95 % interval says about ``focus > other``:
+    ``holds`` (the interval above 1/2), ``reversed`` (below 1/2) or ``not resolved`` (it holds 1/2)."""
+    _, low, high = probability
+    if low > 0.5:
+        return "holds"
+    if high < 0.5:
+        return "reversed"
+    return "not resolved"
 
 
 def _format(estimate: Tuple[float, float, float]) -> str:
@@ -269,7 +281,12 @@ def _aggregate(
     raw = score_table(summaries, variant)
     budgets = budget_table(summaries, variant)
     normalised = normalise(raw)
-    result: Dict[str, Any] = {"variant": variant, "per_env": {}, "normalised_envs": sorted(normalised)}
+    result: Dict[str, Any] = {
+        "variant": variant,
+        "per_env": {},
+        "per_env_probability_of_improvement": {},
+        "normalised_envs": sorted(normalised),
+    }
     lines = [f"# Aggregate over seeds: variant `{variant}`", ""]
     lines += [
         "Score of a run: the mean return of its held-out evaluation episodes. Per env, the mean over seeds with a",
@@ -283,6 +300,10 @@ def _aggregate(
         result["per_env"][env_id] = {
             algo: {**estimates[algo], "n_seeds": len(algos[algo]), "budget": budgets[env_id][algo]} for algo in algos
         }
+        improvement = improvement_probabilities(matrices, reps, seed)
+        result["per_env_probability_of_improvement"][env_id] = {
+            other: {"estimate": list(value), "verdict": verdict(value)} for other, value in improvement.items()
+        }
         lines += [f"## {env_id}", "", "| algorithm | n | budget | mean return [95 % CI] | IQM [95 % CI] |"]
         lines.append("|---|---|---|---|---|")
         for algo in sorted(algos, key=lambda name: -estimates[name]["mean"][0]):
@@ -291,6 +312,17 @@ def _aggregate(
                 f"| {_format(estimates[algo]['iqm'])} |"
             )
         lines.append("")
+        if improvement:
+            lines += [
+                f"`{FOCUS}` above each other algorithm on this env: P(a seed of `{FOCUS}` scores above a seed",
+                "of the other) with its 95 % bootstrap interval; the claim holds where the whole interval is",
+                "above 1/2, is reversed where it is below, and is not resolved by these seeds otherwise.",
+                "",
+                "| other | P(improvement) [95 % CI] | claim |",
+                "|---|---|---|",
+            ]
+            lines += [f"| `{other}` | {_format(value)} | {verdict(value)} |" for other, value in sorted(improvement.items())]
+            lines.append("")
     if normalised:
         envs = sorted(normalised)
         matrices = score_matrices(normalised, envs)
@@ -315,8 +347,8 @@ def _aggregate(
             )
         if improvement:
             lines += ["", f"Probability that `{FOCUS}` scores above the other algorithm on a random env [95 % CI]:", ""]
-            lines += ["| other | P(improvement) |", "|---|---|"]
-            lines += [f"| `{other}` | {_format(value)} |" for other, value in sorted(improvement.items())]
+            lines += ["| other | P(improvement) | claim |", "|---|---|---|"]
+            lines += [f"| `{other}` | {_format(value)} | {verdict(value)} |" for other, value in sorted(improvement.items())]
         if plots:
             _plot_profiles(matrices, out / f"{stem}_profiles.png", reps)
             lines += ["", f"![performance profiles]({stem}_profiles.png)"]
