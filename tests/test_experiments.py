@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import pathlib
+import re
 
 import numpy as np
 import pytest
@@ -63,6 +64,27 @@ def test_grid_expands_variants_and_limits_their_algorithms(tmp_path):
     assert arguments[arguments.index("--env-kwargs") + 1 :] == ["segment_params:dict(mean=80)"]
 
 
+def test_evaluation_only_variants_take_the_model_and_settings_of_another(tmp_path):
+    grid = write_grid(
+        tmp_path / "g.yml",
+        algos=["secbad_ppo"],
+        envs=["E"],
+        seeds=[0],
+        variants={
+            "learned": {"env_kwargs": {"noise_std": 0.1}, "hyperparams": {"decoder_noise": "'learned'"}},
+            "learned_same": {"model_from": "learned", "eval_load_kwargs": {"trajectory_hazard": "'same'"}},
+        },
+    )
+    trains, evaluates = load_grid(grid)
+    assert trains.model_from is None and trains.model_key == trains.key == "E/learned/secbad_ppo/seed0"
+    assert evaluates.model_from == "learned" and evaluates.model_key == "E/learned/secbad_ppo/seed0"
+    assert evaluates.key == "E/learned_same/secbad_ppo/seed0" and evaluates.model_folder(tmp_path) == tmp_path / "logs/grid/g" / trains.key
+    assert evaluates.hyperparams == trains.hyperparams and evaluates.env_kwargs == evaluates.eval_env_kwargs == {"noise_std": 0.1}
+    arguments = evaluate_arguments(evaluates, pathlib.Path("logs/x"), pathlib.Path("e.json"))
+    assert arguments[arguments.index("--load-kwargs") + 1 :] == ["trajectory_hazard:'same'"]
+    assert "--load-kwargs" not in evaluate_arguments(trains, pathlib.Path("logs/x"), pathlib.Path("e.json"))
+
+
 @pytest.mark.parametrize(
     "spec, message",
     [
@@ -72,10 +94,22 @@ def test_grid_expands_variants_and_limits_their_algorithms(tmp_path):
         (dict(algos=["ppo"], envs=["E"], seeds=[0], budgets={"ppo": 0}), "budgets.ppo: expected a budget >= 1 step"),
         (dict(algos=["ppo"], envs=["E"], seeds=[0], variants={"v": {"kwargs": {}}}), "variants.v: expected keys among"),
         (dict(algos=["ppo"], envs=["E"], seeds=[0], variants={"v": {"env_kwargs": [1]}}), "env_kwargs: expected a mapping"),
+        (
+            dict(algos=["ppo"], envs=["E"], seeds=[0], variants={"v": {"model_from": "w"}}),
+            "variants.v.model_from: expected another variant of the grid that trains its models, got 'w'",
+        ),
+        (
+            dict(algos=["ppo"], envs=["E"], seeds=[0], variants={"a": {}, "v": {"model_from": "a", "hyperparams": {"n_epochs": 2}}}),
+            "variants.v.hyperparams: expected none with model_from (it trains nothing)",
+        ),
+        (
+            dict(algos=["ppo", "sac"], envs=["E"], seeds=[0], variants={"a": {"algos": ["ppo"]}, "v": {"model_from": "a"}}),
+            "variants.v.algos: expected algorithms that a trains, got ['sac']",
+        ),
     ],
 )
 def test_bad_grid_files_are_rejected_with_the_key(tmp_path, spec, message):
-    with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(ValueError, match=re.escape(message)):
         load_grid(write_grid(tmp_path / "bad.yml", **spec))
 
 
@@ -123,26 +157,49 @@ def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
         eval_freq=1024,
         results=str(tmp_path / "results"),
         logs=str(tmp_path / "logs"),
-        variants={"default": {}, "broken": {"hyperparams": {"n_steps": -1}, "algos": ["ppo"]}},
+        variants={
+            "default": {},
+            "broken": {"hyperparams": {"n_steps": -1}, "algos": ["ppo"]},
+            "same_hazard": {"model_from": "default", "algos": ["secbad_ppo"], "eval_load_kwargs": {"trajectory_hazard": "'same'"}},
+            "of_broken": {"model_from": "broken", "algos": ["ppo"]},
+        },
     )
     runs = load_grid(grid)
     report = run_grid(runs, ROOT, num_cpus=2, progress=False)
-    good = [run.key for run in runs if run.variant == "default"]
+    good = [run.key for run in runs if run.variant in ("default", "same_hazard")]
     assert sorted(report["finished"]) == sorted(good) and report["skipped"] == []
-    assert sorted(report["failed"]) == ["SeCBAD-GridWorld-v0/broken/ppo/seed0", "SeCBAD-GridWorld-v0/broken/ppo/seed1"]
-    assert all("train.py exited with status" in text for text in report["failed"].values())
+    assert sorted(report["failed"]) == [
+        "SeCBAD-GridWorld-v0/broken/ppo/seed0",
+        "SeCBAD-GridWorld-v0/broken/ppo/seed1",
+        "SeCBAD-GridWorld-v0/of_broken/ppo/seed0",
+        "SeCBAD-GridWorld-v0/of_broken/ppo/seed1",
+    ]
+    assert all("train.py exited with status" in text for text in report["failed"].values())  # of_broken: its trainer's
 
     summaries = read_summaries(tmp_path / "results")
     assert [summary["key"] for summary in summaries] == sorted(good)
     for summary in summaries:
         assert len(summary["evaluation"]["returns"]) == 2 and summary["settings"]["n_timesteps"] == "2048"
-        assert summary["learning_curve"]["timesteps"] == [1024, 2048] and summary["wall_time_s"]["train"] > 0
+        assert summary["learning_curve"]["timesteps"] == [1024, 2048]
+        if summary["model_from"] is not None:
+            continue
+        assert summary["wall_time_s"]["train"] > 0
         # the model stays in the logs folder, in rl-zoo3's layout; the summary names where
         assert (
             tmp_path / "logs" / summary["key"] / summary["algo"] / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
         ).is_file()
     secbad = next(summary for summary in summaries if summary["algo"] == "secbad_ppo")
     assert "f1_effective" in secbad["evaluation"]
+    # the evaluation-only variant evaluated the default variant's model, trained once
+    for seed in (0, 1):
+        default, same = (
+            next(s for s in summaries if s["key"] == f"SeCBAD-GridWorld-v0/{variant}/secbad_ppo/seed{seed}")
+            for variant in ("default", "same_hazard")
+        )
+        assert same["model_from"] == "default" and same["wall_time_s"]["train"] is None
+        assert same["settings"] == default["settings"] and same["learning_curve"] == default["learning_curve"]
+        assert not (tmp_path / "logs" / same["key"] / "secbad_ppo").exists()  # nothing trained in its folder
+        assert (tmp_path / "logs" / same["key"] / "evaluation.json").is_file()
 
     # a run whose model exists is evaluated, not retrained
     reused = next(run for run in runs if run.variant == "default")
@@ -153,7 +210,7 @@ def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
     assert summary["wall_time_s"]["train"] is None and len(summary["evaluation"]["returns"]) == 2
 
     written = {path: path.stat().st_mtime_ns for path in (tmp_path / "results").rglob("*.json")}
-    finished_only = [run for run in runs if run.variant == "default"]
+    finished_only = [run for run in runs if run.variant in ("default", "same_hazard")]
     again = run_grid(finished_only, ROOT, num_cpus=2, progress=False)
     assert again == {"finished": [], "skipped": good, "failed": {}}
     assert {path: path.stat().st_mtime_ns for path in written} == written

@@ -115,3 +115,56 @@ def test_bad_distribution_parameters():
         LengthDistributionHazard(np.array([0.5, -0.1]))
     with pytest.raises(ValueError, match="k: expected integer segment lengths >= 1"):
         ConstantHazard(0.1)(np.array([0, 1]))
+
+
+def test_mean_length_from_the_hazard_matches_each_closed_form():
+    """The generic mean (a sum of survival probabilities) against the closed forms: 1 / rate, the
+    clipped normal's pmf, a fixed length, and a pmf summed directly."""
+    from sb3_secbad.inference import Hazard
+
+    generic = Hazard.mean_length
+    assert generic(ConstantHazard(1 / 80)) == pytest.approx(80.0, rel=1e-9)
+    assert ConstantHazard(1 / 80).mean_length() == pytest.approx(80.0)
+    clipped = ClippedNormalHazard(80, 20, 10)
+    assert generic(clipped) == pytest.approx(clipped.mean_length(), rel=1e-9)
+    assert generic(hazard_from_spec({"name": "fixed", "length": 50})) == pytest.approx(50.0)
+    pmf = np.array([0.0, 0.2, 0.0, 0.5, 0.3])
+    assert generic(LengthDistributionHazard(pmf)) == pytest.approx(float(np.sum(np.arange(1, 6) * pmf)))
+    assert CallableHazard(lambda k: np.full(k.shape, 0.25)).mean_length() == pytest.approx(4.0)
+
+
+def test_memoryless_hazard_keeps_the_mean_length():
+    from sb3_secbad.inference import memoryless_hazard
+
+    assert memoryless_hazard(ClippedNormalHazard(80, 20, 10)).rate == pytest.approx(1 / ClippedNormalHazard().mean_length())
+    assert memoryless_hazard({"name": "fixed", "length": 40}).rate == pytest.approx(1 / 40)
+    assert memoryless_hazard(0.1).rate == pytest.approx(0.1)
+
+
+def test_effective_hazard_merges_segments_that_redraw_the_same_context():
+    """Fixed segments of 5 steps whose context is +-1 with equal odds: an effective segment is 5 K
+    steps with K ~ Geometric(1/2), so P(len = 5k) = 2^-k; with a continuous context every segment
+    is effective; on a circle, 0.05 and 2 pi - 0.05 are the same direction."""
+    from sb3_secbad.inference import effective_hazard
+
+    hazard = effective_hazard(lambda rng: 5, lambda rng: rng.choice([-1.0, 1.0], size=1), threshold=0.25, n_segments=50_000)
+    pmf = hazard.pmf
+    assert np.flatnonzero(pmf[:40]).tolist() == [4, 9, 14, 19, 24, 29, 34, 39]  # only multiples of 5
+    np.testing.assert_allclose(pmf[[4, 9, 14]], [0.5, 0.25, 0.125], atol=0.01)
+    assert hazard.mean_length() == pytest.approx(10.0, rel=0.03)
+    every = effective_hazard(lambda rng: 5, lambda rng: rng.uniform(0, 1, size=1), threshold=0.0, n_segments=1000)
+    assert every.mean_length() == pytest.approx(5.0)
+    around = effective_hazard(
+        lambda rng: 5, lambda rng: rng.choice([0.05, 2 * np.pi - 0.05], size=1), threshold=0.2, period=2 * np.pi, n_segments=100
+    )
+    assert around.pmf.shape[0] == 500  # one effective segment: the whole draw
+    with pytest.raises(ValueError, match="n_segments: expected an integer >= 1, got 0"):
+        effective_hazard(lambda rng: 5, lambda rng: np.zeros(1), n_segments=0)
+
+
+def test_hazards_compare_by_value():
+    assert ConstantHazard(0.1) == ConstantHazard(0.1) != ConstantHazard(0.2)
+    assert ClippedNormalHazard(80, 20, 10) == ClippedNormalHazard(80.0, 20.0, 10) != ClippedNormalHazard(80, 20, 11)
+    assert LengthDistributionHazard(np.array([1.0, 1.0])) == LengthDistributionHazard(np.array([2.0, 2.0]))
+    assert LengthDistributionHazard(np.array([1.0, 1.0])) != LengthDistributionHazard(np.array([1.0, 2.0]))
+    assert ConstantHazard(0.5) != ClippedNormalHazard() and len({ConstantHazard(0.1), ConstantHazard(0.1)}) == 1

@@ -1,5 +1,7 @@
 """SeCBADPPO and VariBADPPO in Stable-Baselines3: predict, save/load, buffers, errors."""
 
+import inspect
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -254,6 +256,56 @@ def test_likelihood_temperature_reaches_predict_and_can_be_replaced_at_load(tmp_
     assert state.estimator.likelihood_temperature == 0.25
     with pytest.raises(ValueError, match="likelihood_temperature: expected a number in"):
         small_model(likelihood_temperature=2.0)
+
+
+def test_trajectory_hazard_is_the_prior_of_predict_only(tmp_path):
+    """``trajectory_hazard`` sets the prior of the trajectory posterior (``predict``, the
+    trajectory source); the context source keeps ``hazard``. ``"constant"`` (the default) keeps the
+    mean length of ``hazard``, ``"same"`` is ``hazard``, ``"effective"`` the Monte-Carlo hazard of
+    effective segments of the env's process; a model saved before the option existed loads with the
+    default, and ``load(trajectory_hazard=...)`` replaces it."""
+    from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
+
+    from sb3_secbad.inference import ClippedNormalHazard, ConstantHazard, LengthDistributionHazard
+
+    model = small_model(trajectory_hazard="constant")
+    mean_length = ClippedNormalHazard(20, 4, 8).mean_length()
+    assert isinstance(model.trajectory_segment_hazard, ConstantHazard)
+    assert model.trajectory_segment_hazard.rate == pytest.approx(1 / mean_length)
+    assert model.policy.make_estimator(1, segment_source="trajectory").hazard.rate == pytest.approx(1 / mean_length)
+    assert model.policy.make_estimator(1).hazard.rate == pytest.approx(1 / mean_length)  # trajectory is the default source
+    model.learn(64)  # the rollouts' estimator wraps the env at learn()
+    assert model.env.estimator.segment_source == "context" and isinstance(model.env.estimator.hazard, ClippedNormalHazard)
+    trained = small_model(segment_source="trajectory", trajectory_hazard="constant")
+    trained.learn(64)
+    assert isinstance(trained.env.estimator.hazard, ConstantHazard)  # the rollouts' trajectory posterior too
+    _, state = rollout_actions(model, seed=5, n_steps=3)
+    assert isinstance(state.estimator.hazard, ConstantHazard)
+
+    same = small_model(trajectory_hazard="same")
+    assert isinstance(same.policy.make_estimator(1).hazard, ClippedNormalHazard)
+    assert small_model(trajectory_hazard=0.02).policy.make_estimator(1).hazard.rate == 0.02
+    # the grid world draws a new goal per segment, which may be the last one's
+    effective = small_model(trajectory_hazard="effective").trajectory_segment_hazard
+    assert isinstance(effective, LengthDistributionHazard) and effective.mean_length() > mean_length * 1.05
+
+    model.save(tmp_path / "model")
+    assert SeCBADPPO.load(tmp_path / "model").trajectory_segment_hazard == model.trajectory_segment_hazard
+    replaced = SeCBADPPO.load(tmp_path / "model", trajectory_hazard="same")
+    assert isinstance(replaced.policy.make_estimator(1).hazard, ClippedNormalHazard)
+    small_model(trajectory_hazard="same").save(tmp_path / "same")
+    switched = SeCBADPPO.load(tmp_path / "same", env=grid_env(), trajectory_hazard="effective")
+    assert isinstance(switched.trajectory_segment_hazard, LengthDistributionHazard)  # not the stored one
+    assert SeCBADPPO.load(tmp_path / "same").trajectory_segment_hazard == small_model().segment_hazard
+    data, params, variables = load_from_zip_file(tmp_path / "model")
+    del data["trajectory_hazard"], data["trajectory_segment_hazard"], data["trajectory_hazard_setting"]
+    save_to_zip_file(tmp_path / "before.zip", data=data, params=params, pytorch_variables=variables)
+    before = SeCBADPPO.load(tmp_path / "before")  # takes the default
+    assert before.trajectory_hazard == inspect.signature(SeCBADPPO).parameters["trajectory_hazard"].default
+    assert before.trajectory_segment_hazard == small_model(trajectory_hazard=before.trajectory_hazard).trajectory_segment_hazard
+
+    with pytest.raises(ValueError, match="trajectory_hazard: expected 'env', 'empirical', a float"):
+        small_model(trajectory_hazard="exact")
 
 
 def test_models_saved_with_settings_in_policy_kwargs_still_load(tmp_path):

@@ -22,6 +22,9 @@ hyperparameters by name::
         hyperparams: {decoder_noise: "'learned'"}   # rl-zoo3 -params syntax
         eval_env_kwargs: {}              # optional: evaluate under other env kwargs (mismatch)
         algos: [secbad_ppo]              # optional: only these algorithms
+      mean40_same_hazard:
+        model_from: mean40               # trains nothing: evaluates the models of variant mean40
+        eval_load_kwargs: {trajectory_hazard: "'same'"}   # evaluate.py --load-kwargs (test-time settings)
 
 Paths are relative to the checkout (the folder with ``train.py``). A run's summary is
 ``<results>/<env>/<variant>/<algo>/seed<seed>.json``; a run whose summary exists is finished.
@@ -51,7 +54,7 @@ GRID_KEYS = {
     "variants",
 }
 #: keys a variant may have
-VARIANT_KEYS = {"env_kwargs", "hyperparams", "eval_env_kwargs", "algos"}
+VARIANT_KEYS = {"env_kwargs", "hyperparams", "eval_env_kwargs", "eval_load_kwargs", "algos", "model_from"}
 #: the variant of a grid that names none
 DEFAULT_VARIANT = "default"
 
@@ -76,6 +79,10 @@ class RunSpec:
     :param logs: folder of the models and logs
     :param checkpoint_freq: steps between resumable checkpoints (``train.py --checkpoint-freq``): a
         run killed part-way continues from its last one when the grid is started again
+    :param eval_load_kwargs: algorithm attributes replaced when the model is loaded for the
+        evaluation (``evaluate.py --load-kwargs``, rl-zoo3 syntax): test-time settings
+    :param model_from: another variant whose model of the same algorithm, env and seed this run
+        evaluates (it trains nothing); ``None``: the run trains its own
     """
 
     grid: str
@@ -93,11 +100,18 @@ class RunSpec:
     results: str
     logs: str
     checkpoint_freq: int = 50_000
+    eval_load_kwargs: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    model_from: Optional[str] = None
 
     @property
     def key(self) -> str:
         """``<env>/<variant>/<algo>/seed<seed>``: the run's place in the results and logs folders."""
         return f"{self.env_id}/{self.variant}/{self.algo}/seed{self.seed}"
+
+    @property
+    def model_key(self) -> str:
+        """The key of the run that trains this run's model: its own, or that of ``model_from``."""
+        return self.key if self.model_from is None else f"{self.env_id}/{self.model_from}/{self.algo}/seed{self.seed}"
 
     def summary_path(self, root: pathlib.Path) -> pathlib.Path:
         return root / self.results / f"{self.key}.json"
@@ -105,6 +119,10 @@ class RunSpec:
     def log_folder(self, root: pathlib.Path) -> pathlib.Path:
         """The run's own ``train.py -f`` folder (one per run: parallel runs never share a run id)."""
         return root / self.logs / self.key
+
+    def model_folder(self, root: pathlib.Path) -> pathlib.Path:
+        """The ``train.py -f`` folder of the run that trains this run's model."""
+        return root / self.logs / self.model_key
 
 
 def _expect(condition: bool, where: str, expected: str, given: Any) -> None:
@@ -151,6 +169,27 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
         unknown = set(overrides) - VARIANT_KEYS
         _expect(not unknown, f"{path}: variants.{variant}", f"keys among {sorted(VARIANT_KEYS)}", sorted(unknown))
         env_kwargs = _kwargs(f"{path}: variants.{variant}.env_kwargs", overrides.get("env_kwargs"))
+        model_from = overrides.get("model_from")
+        if model_from is not None:
+            source = variants.get(model_from)
+            _expect(
+                model_from != variant and isinstance(source, dict) and source.get("model_from") is None,
+                f"{path}: variants.{variant}.model_from",
+                "another variant of the grid that trains its models",
+                model_from,
+            )
+            trained = set(overrides.get("algos", spec["algos"])) - set(source.get("algos", spec["algos"]))
+            _expect(not trained, f"{path}: variants.{variant}.algos", f"algorithms that {model_from} trains", sorted(trained))
+            for key in ("env_kwargs", "hyperparams"):
+                _expect(
+                    not overrides.get(key),
+                    f"{path}: variants.{variant}.{key}",
+                    "none with model_from (it trains nothing)",
+                    overrides.get(key),
+                )
+            # the model's settings, as the variant that trains it has them
+            env_kwargs = _kwargs(f"{path}: variants.{model_from}.env_kwargs", source.get("env_kwargs"))
+            overrides = {**overrides, "hyperparams": source.get("hyperparams")}
         eval_env_kwargs = overrides.get("eval_env_kwargs")
         prepared.append(
             (
@@ -162,6 +201,8 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
                     eval_env_kwargs=env_kwargs
                     if eval_env_kwargs is None
                     else _kwargs(f"{path}: variants.{variant}.eval_env_kwargs", eval_env_kwargs),
+                    eval_load_kwargs=_kwargs(f"{path}: variants.{variant}.eval_load_kwargs", overrides.get("eval_load_kwargs")),
+                    model_from=None if model_from is None else str(model_from),
                 ),
             )
         )

@@ -73,6 +73,8 @@ def evaluate_arguments(spec: RunSpec, folder: pathlib.Path, output: pathlib.Path
     arguments += ["--seed", str(spec.eval_seed), "--deterministic", "--json", str(output)]
     if spec.eval_env_kwargs:
         arguments += ["--env-kwargs", *_zoo_values(spec.eval_env_kwargs)]
+    if spec.eval_load_kwargs:
+        arguments += ["--load-kwargs", *_zoo_values(spec.eval_load_kwargs)]
     return arguments
 
 
@@ -179,25 +181,31 @@ def _trained_model(folder: pathlib.Path, run: RunSpec) -> Optional[pathlib.Path]
     return model if model.is_file() else None
 
 
-def run_one(spec: Dict[str, Any], root: str) -> Dict[str, Any]:
+def run_one(spec: Dict[str, Any], root: str, after: Any = None) -> Dict[str, Any]:
     """Train and evaluate one run; its summary (what :func:`run_grid` writes).
 
     :param spec: the :class:`RunSpec` as a dict (what crosses to a Ray worker)
     :param root: the checkout
+    :param after: ignored: the result of the run that trains this run's model (``model_from``),
+        which Ray waits for before it starts this one
     """
     run = RunSpec(**spec)
     root_path = pathlib.Path(root)
-    folder = run.log_folder(root_path)
+    folder, model_folder = run.log_folder(root_path), run.model_folder(root_path)
     folder.mkdir(parents=True, exist_ok=True)
     commit = _commit(root_path)  # the code the run starts with
-    trained = _trained_model(folder, run)
+    trained = _trained_model(model_folder, run)
     train_seconds = None
+    if trained is None and run.model_from is not None:
+        raise RuntimeError(f"model_from {run.model_from!r}: no trained model of {run.model_key} in {model_folder}")
     if trained is None:  # a run whose model exists (its evaluation failed, or it was placed there) is not retrained
         arguments = train_arguments(run, folder, checkpoint=_latest_checkpoint(folder, run))
         train_seconds = round(_run_script(root_path, "train.py", arguments, folder / "train.log", append=True), 1)
-    run_folder = latest_run_folder(folder, run.algo, run.env_id)
+    run_folder = latest_run_folder(model_folder, run.algo, run.env_id)
     output = folder / "evaluation.json"
-    evaluate_seconds = _run_script(root_path, "evaluate.py", evaluate_arguments(run, folder, output), folder / "evaluate.log")
+    evaluate_seconds = _run_script(
+        root_path, "evaluate.py", evaluate_arguments(run, model_folder, output), folder / "evaluate.log"
+    )
     evaluation = next(iter(json.loads(output.read_text())["results"].values()))
     settings = _saved_settings(run_folder, run.env_id)
     if run.n_timesteps is not None:  # rl-zoo3 saves the zoo entry's budget, not the -n that overrode it
@@ -261,7 +269,22 @@ def run_grid(
         else:
             ray.init(address=address, logging_level="WARNING")
     task = ray.remote(num_cpus=1, max_retries=0)(run_one)
-    futures = {task.remote(dataclasses.asdict(run), str(root)): run for run in pending}
+    # first the evaluations of models trained already (minutes), then the runs that train, then the
+    # evaluations of models they train, each after its trainer (Ray holds a task until its
+    # arguments exist)
+    training = {run.key for run in pending if run.model_from is None}
+    trainers: Dict[str, Any] = {}
+    futures: Dict[Any, RunSpec] = {}
+    for run in pending:
+        if run.model_from is not None and run.model_key not in training:
+            futures[task.remote(dataclasses.asdict(run), str(root))] = run
+    for run in pending:
+        if run.model_from is None:
+            trainers[run.key] = task.remote(dataclasses.asdict(run), str(root))
+            futures[trainers[run.key]] = run
+    for run in pending:
+        if run.model_from is not None and run.model_key in training:
+            futures[task.remote(dataclasses.asdict(run), str(root), trainers[run.model_key])] = run
     try:
         with tqdm(total=len(futures), desc="runs", unit="run", disable=not progress) as bar:
             while futures:

@@ -14,11 +14,19 @@ from sb3_secbad.inference.hazards import (
     Hazard,
     LengthDistributionHazard,
     as_hazard,
+    effective_hazard,
     hazard_from_sampler,
     hazard_from_samples,
     hazard_from_spec,
+    memoryless_hazard,
 )
-from sb3_secbad.inference.metrics import DETECTION_KEYS, detection_summary, effective_segmentation, segment_detection_metrics
+from sb3_secbad.inference.metrics import (
+    DETECTION_KEYS,
+    detection_summary,
+    effective_changes,
+    effective_segmentation,
+    segment_detection_metrics,
+)
 from sb3_secbad.inference.segment_filter import SegmentLengthFilter
 
 __all__ = [
@@ -35,6 +43,8 @@ __all__ = [
     "as_hazard",
     "categorical_segment_posterior",
     "detection_summary",
+    "effective_changes",
+    "effective_hazard",
     "effective_segmentation",
     "episode_belief",
     "gaussian_filter_series",
@@ -42,6 +52,7 @@ __all__ = [
     "hazard_from_sampler",
     "hazard_from_samples",
     "hazard_from_spec",
+    "memoryless_hazard",
     "sample_segmentation",
     "segment_detection_metrics",
 ]

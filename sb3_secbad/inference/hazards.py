@@ -12,12 +12,17 @@ segment that has lasted ``k`` steps ends, so that step ``t`` starts a new one. A
   simulated segmentations, the paper's "prior 2".
 - :class:`CallableHazard`: any user function ``H(k)``.
 
+:func:`memoryless_hazard` is the constant hazard with another prior's mean length;
+:func:`effective_hazard` is the Monte-Carlo hazard of *effective* segments (a segment whose context
+equals the last one's, within the env's ``change_spec``, merges into it), the prior of what can be
+detected from transitions.
+
 :func:`as_hazard` turns a float, a callable, a spec dict or a :class:`Hazard` into a :class:`Hazard`;
 :func:`hazard_from_spec` reads the plain description an environment gives of its segment lengths.
 """
 
 from abc import ABC, abstractmethod
-from typing import Callable, Mapping, Tuple, Union
+from typing import Callable, Mapping, Optional, Tuple, Union
 
 import numpy as np
 import torch
@@ -72,6 +77,22 @@ class Hazard(ABC):
         with np.errstate(divide="ignore"):
             return np.log(values), np.log1p(-values)
 
+    def mean_length(self, max_length: int = 1_000_000) -> float:
+        """Mean segment length, ``sum_k P(len >= k)`` from the hazard, summed until the survival
+        is below 1e-12 (at most ``max_length`` lengths; subclasses with a closed form override it).
+
+        :param max_length: the longest length summed
+        """
+        survival, total, k, block = 1.0, 0.0, 1, 1024
+        while k <= max_length and survival > 1e-12:
+            hazards = self._values(np.arange(k, min(k + block, max_length + 1), dtype=np.int64))
+            # P(len >= j) for the block's j: the survival before each step, then through it
+            through = survival * np.cumprod(1.0 - hazards)
+            total += survival + float(np.sum(through[:-1]))
+            survival = float(through[-1])
+            k += hazards.shape[0]
+        return total
+
 
 class ConstantHazard(Hazard):
     """Memoryless segment lengths: ``H(k) = rate`` for every ``k`` (geometric lengths, mean ``1 / rate``).
@@ -84,6 +105,16 @@ class ConstantHazard(Hazard):
 
     def _values(self, k: np.ndarray) -> np.ndarray:
         return np.full(k.shape, self.rate)
+
+    def mean_length(self, max_length: int = 1_000_000) -> float:
+        """Mean segment length, ``1 / rate``."""
+        return 1.0 / self.rate
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, ConstantHazard) and other.rate == self.rate
+
+    def __hash__(self) -> int:
+        return hash((ConstantHazard, self.rate))
 
     def __repr__(self) -> str:
         return f"ConstantHazard(rate={self.rate!r})"
@@ -121,12 +152,22 @@ class ClippedNormalHazard(Hazard):
         values = torch.where(kt > self.min_length, tail, torch.where(kt == self.min_length, first, 0.0))
         return values.numpy()
 
-    def mean_length(self) -> float:
+    def mean_length(self, max_length: int = 1_000_000) -> float:
         """Mean segment length, summed from the exact pmf."""
         k = np.arange(1, int(self.mean + 40 * self.std) + self.min_length + 2)
         h = self._values(k)
         survival = np.concatenate([[1.0], np.cumprod(1.0 - h)[:-1]])
         return float(np.sum(k * h * survival))
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, ClippedNormalHazard) and (other.mean, other.std, other.min_length) == (
+            self.mean,
+            self.std,
+            self.min_length,
+        )
+
+    def __hash__(self) -> int:
+        return hash((ClippedNormalHazard, self.mean, self.std, self.min_length))
 
     def __repr__(self) -> str:
         return f"ClippedNormalHazard(mean={self.mean!r}, std={self.std!r}, min_length={self.min_length!r})"
@@ -158,9 +199,14 @@ class LengthDistributionHazard(Hazard):
     def _values(self, k: np.ndarray) -> np.ndarray:
         return np.where(k <= self._table.shape[0], self._table[np.minimum(k, self._table.shape[0]) - 1], 1.0)
 
-    def mean_length(self) -> float:
+    def mean_length(self, max_length: int = 1_000_000) -> float:
         """Mean segment length."""
         return float(np.sum(np.arange(1, self.pmf.shape[0] + 1) * self.pmf))
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, LengthDistributionHazard) and np.array_equal(other.pmf, self.pmf)
+
+    __hash__ = None  # a pmf array is mutable
 
     def __repr__(self) -> str:
         return f"LengthDistributionHazard(<pmf over 1..{self.pmf.shape[0]}>)"
@@ -212,6 +258,50 @@ def hazard_from_sampler(
     n_samples = check_positive_int("n_samples", n_samples)
     rng = np.random.default_rng(seed)
     return hazard_from_samples(np.asarray(sampler(rng, n_samples)).astype(np.int64).ravel())
+
+
+def memoryless_hazard(hazard: HazardLike) -> ConstantHazard:
+    """The constant hazard with the mean segment length of ``hazard``: ``1 / E[len]``.
+
+    :param hazard: the prior whose mean is kept (anything :func:`as_hazard` reads)
+    """
+    return ConstantHazard(1.0 / as_hazard(hazard).mean_length())
+
+
+def effective_hazard(
+    sample_duration: Callable[[np.random.Generator], int],
+    sample_context: Callable[[np.random.Generator], np.ndarray],
+    threshold: float = 0.0,
+    period: Optional[float] = None,
+    n_segments: int = 100_000,
+    seed: int = 0,
+) -> LengthDistributionHazard:
+    """Monte-Carlo hazard of effective segment lengths: ``n_segments`` segments drawn from a
+    piecewise-stable process, each merged into the one before when its latent context does not
+    differ from it by more than ``threshold`` (:func:`~sb3_secbad.inference.metrics.effective_changes`).
+
+    Where a segment can redraw the context it had (CheetahDir's two directions: half the changes),
+    what the agent's transitions can reveal are the effective segments, which last longer and
+    vary more than the drawn ones; their hazard is the prior of what can be detected.
+
+    :param sample_duration: ``sample_duration(rng)``, one segment length
+    :param sample_context: ``sample_context(rng)``, one segment's latent context
+    :param threshold: largest context change that does not count (the env's ``change_spec``)
+    :param period: period of a circular context (angles: ``2 pi``), else None
+    :param n_segments: number of segments drawn
+    :param seed: seed of the generator
+    """
+    from sb3_secbad.inference.metrics import effective_changes
+
+    n_segments = check_positive_int("n_segments", n_segments)
+    rng = np.random.default_rng(seed)
+    durations = np.array([sample_duration(rng) for _ in range(n_segments)], dtype=np.int64)
+    contexts = np.stack([np.asarray(sample_context(rng), dtype=np.float64).reshape(-1) for _ in range(n_segments)])
+    effective = np.concatenate([[True], effective_changes(contexts[:-1], contexts[1:], threshold, period)])
+    ends = np.cumsum(durations)
+    starts = np.concatenate([[0], ends[:-1]])[effective]
+    lengths = np.diff(np.append(starts, ends[-1]))
+    return hazard_from_samples(lengths)
 
 
 def hazard_from_spec(spec: Mapping) -> Hazard:

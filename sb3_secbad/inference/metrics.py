@@ -72,6 +72,22 @@ def segment_detection_metrics(
     }
 
 
+def effective_changes(
+    previous: np.ndarray, current: np.ndarray, threshold: float = 0.0, period: Optional[float] = None
+) -> np.ndarray:
+    """Whether a move of the latent context from ``previous`` to ``current`` (``(..., d)`` each) is
+    effective: ``max_i d(previous_i, current_i) > threshold``, ``d`` the absolute difference, taken
+    around the circle when ``period`` is given (angles: ``period = 2 pi``, so 0.1 and 6.2 rad are
+    0.18 apart).
+
+    :return: bool array of the leading shape
+    """
+    difference = np.abs(np.asarray(current, dtype=np.float64) - np.asarray(previous, dtype=np.float64))
+    if period is not None:
+        difference = np.minimum(difference % period, period - difference % period)
+    return difference.max(axis=-1) > threshold
+
+
 def effective_segmentation(
     segment_start: np.ndarray, latent_context: np.ndarray, threshold: float = 0.0, period: Optional[float] = None
 ) -> Tuple[np.ndarray, np.ndarray]:
@@ -96,11 +112,8 @@ def effective_segmentation(
         latent = latent[..., None]
     if latent.shape[:-1] != starts.shape:
         raise ValueError(f"latent_context: expected leading shape {starts.shape} (that of segment_start), got {latent.shape}")
-    difference = np.abs(np.diff(latent, axis=-2))
-    if period is not None:
-        difference = np.minimum(difference % period, period - difference % period)
     effective = starts.copy()
-    effective[..., 1:] &= difference.max(axis=-1) > threshold
+    effective[..., 1:] &= effective_changes(latent[..., :-1, :], latent[..., 1:, :], threshold, period)
     effective[..., 0] = True
     steps = np.broadcast_to(np.arange(starts.shape[-1]), starts.shape)
     last_start = np.maximum.accumulate(np.where(effective, steps, 0), axis=-1)

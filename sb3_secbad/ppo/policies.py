@@ -150,7 +150,8 @@ class SeCBADPolicy(ActorCriticPolicy):
     :param lr_schedule: PPO's learning-rate schedule
     :param vae_kwargs: arguments of :class:`~sb3_secbad.belief.BeliefVAE` (besides the dimensions)
     :param context_dim: size of ``info["context"]`` (for the context decoder)
-    :param estimator_kwargs: ``hazard``, ``max_segment_length``, ``top_k``, ``n_samples`` of the estimators
+    :param estimator_kwargs: ``hazard``, ``max_segment_length``, ``top_k``, ``n_samples`` of the
+        estimators, and ``trajectory_hazard``, the hazard of those with the ``"trajectory"`` source
     :param predict_belief: belief mode in :meth:`predict` (``"map"`` or ``"mixture"``)
     :param predict_source: segmentation in :meth:`predict`: ``"trajectory"`` (SeCBAD) or ``"episode"`` (VariBAD)
     :param normalize_states: give the actor-critic running-normalised states (the VAE keeps the raw ones)
@@ -223,8 +224,13 @@ class SeCBADPolicy(ActorCriticPolicy):
         return data
 
     def make_estimator(self, n_envs: int, **kwargs) -> OnlineBeliefEstimator:
-        """A fresh estimator with this policy's VAE and settings (``kwargs`` override them)."""
-        return OnlineBeliefEstimator(self.vae, n_envs, **{**self.estimator_kwargs, **kwargs})
+        """A fresh estimator with this policy's VAE and settings (``kwargs`` override them); one
+        with the ``"trajectory"`` source uses ``trajectory_hazard`` where the settings give one."""
+        settings = {**self.estimator_kwargs, **kwargs}
+        trajectory_hazard = settings.pop("trajectory_hazard", None)
+        if trajectory_hazard is not None and settings.get("segment_source", "trajectory") == "trajectory":
+            settings["hazard"] = trajectory_hazard
+        return OnlineBeliefEstimator(self.vae, n_envs, **settings)
 
     def action_features(self, actions: Union[np.ndarray, torch.Tensor]) -> torch.Tensor:
         """Executed actions as the VAE sees them: float, one-hot for Discrete."""

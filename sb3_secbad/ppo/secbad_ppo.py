@@ -33,13 +33,15 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_secbad.belief import episode_segmentation, segment_elbo
 from sb3_secbad.belief.estimator import BELIEF_MODES
 from sb3_secbad.belief.vae import DECODER_NOISE
-from sb3_secbad.inference import ConstantHazard, hazard_from_sampler
+from sb3_secbad.inference import ConstantHazard, effective_hazard, hazard_from_sampler, memoryless_hazard
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, SeCBADPolicy, check_observation_space
 from sb3_secbad.validation import check_non_negative, check_probability
 
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
+#: the named priors of the trajectory posterior (besides what ``hazard`` takes)
+TRAJECTORY_HAZARDS = ("constant", "same", "effective")
 #: ``policy_kwargs`` keys that models saved before the settings were stored once (on the algorithm)
 #: carry; read back on load and dropped
 _LEGACY_POLICY_KEYS = ("vae_kwargs", "context_dim", "estimator_kwargs", "predict_belief", "predict_source", "normalize_states")
@@ -62,6 +64,13 @@ class SeCBADPPO(PPO):
         constant 1/80 when the env describes none), ``"empirical"`` (the paper's "prior 2": the
         hazard of 100,000 segment lengths drawn from the env's own segment process, Monte Carlo),
         a float (constant hazard, the paper's "prior 1" is 1/80), a spec dict or a Hazard
+    :param trajectory_hazard: the segment-length prior of the trajectory posterior p(G_t | tau_1:t)
+        (``predict``, and the ``"trajectory"`` training source): ``"constant"`` (memoryless, with the
+        mean length of ``hazard``: our default, see ``docs/results/detection``), ``"same"``
+        (``hazard`` itself, the paper), ``"effective"`` (the Monte-Carlo hazard of *effective*
+        segments, merged where a new segment redraws the last one's context within the env's
+        ``change_spec``), or any value ``hazard`` takes. The context and oracle sources keep
+        ``hazard``: the context reveals every change, transitions do not
     :param max_segment_length: cap on candidate lengths
     :param top_k: keep the ``top_k`` most probable candidates (``None``: all up to the cap)
     :param n_samples: latent draws per candidate when scoring a transition
@@ -127,6 +136,7 @@ class SeCBADPPO(PPO):
         rollout_belief: str = "sample",
         predict_belief: str = "map",
         hazard: Any = "env",
+        trajectory_hazard: Any = "same",
         max_segment_length: Optional[int] = 200,
         top_k: Optional[int] = 32,
         n_samples: int = 4,
@@ -166,8 +176,12 @@ class SeCBADPPO(PPO):
         self.segment_source = self.forced_segment_source or segment_source
         self.rollout_belief, self.predict_belief = rollout_belief, predict_belief
         self.hazard = hazard
-        #: the hazard and the size of ``info["context"]`` as resolved from the env at set-up
+        self.trajectory_hazard = trajectory_hazard
+        #: the hazards and the size of ``info["context"]`` as resolved from the env at set-up
         self.segment_hazard: Any = None
+        self.trajectory_segment_hazard: Any = None
+        #: the ``trajectory_hazard`` that ``trajectory_segment_hazard`` was derived from
+        self.trajectory_hazard_setting: Any = None
         self.context_dim: Optional[int] = None
         self.max_segment_length, self.top_k, self.n_samples = max_segment_length, top_k, n_samples
         self.likelihood_temperature = check_probability("likelihood_temperature", likelihood_temperature)
@@ -220,23 +234,47 @@ class SeCBADPPO(PPO):
         except AttributeError:
             return None
 
-    def _resolve_hazard(self):
-        """The hazard the estimators use: ``hazard`` itself, or for ``"env"`` the env's
-        ``segment_spec`` (the paper's "prior 1", a constant 1/80, when the env describes none)."""
-        if isinstance(self.hazard, str):
-            if self.hazard not in ("env", "empirical"):
-                raise ValueError(f"hazard: expected 'env', 'empirical', a float, a spec dict or a Hazard, got {self.hazard!r}")
-            if self.hazard == "empirical":
-                process = self._env_attribute("process")
-                if not hasattr(process, "sample_duration"):
-                    raise ValueError(
-                        "hazard: 'empirical' draws segment lengths from the env's segment process "
-                        "(env.process.sample_duration), and this env has none"
-                    )
-                return hazard_from_sampler(lambda rng, size: [process.sample_duration(rng) for _ in range(size)])
-            spec = self._env_attribute("segment_spec")
-            return ConstantHazard(1 / 80) if spec is None else dict(spec)
-        return self.hazard
+    def _resolve_hazard(self, hazard: Any, name: str = "hazard") -> Any:
+        """A hazard the estimators can use: ``hazard`` itself, or for ``"env"`` the env's
+        ``segment_spec`` (the paper's "prior 1", a constant 1/80, when the env describes none), for
+        ``"empirical"`` the Monte-Carlo hazard of the env's segment process.
+
+        :param hazard: the setting
+        :param name: the setting's name, for errors
+        """
+        if not isinstance(hazard, str):
+            return hazard
+        if hazard not in ("env", "empirical"):
+            raise ValueError(f"{name}: expected 'env', 'empirical', a float, a spec dict or a Hazard, got {hazard!r}")
+        if hazard == "empirical":
+            process = self._env_attribute("process")
+            if not hasattr(process, "sample_duration"):
+                raise ValueError(
+                    f"{name}: 'empirical' draws segment lengths from the env's segment process "
+                    "(env.process.sample_duration), and this env has none"
+                )
+            return hazard_from_sampler(lambda rng, size: [process.sample_duration(rng) for _ in range(size)])
+        spec = self._env_attribute("segment_spec")
+        return ConstantHazard(1 / 80) if spec is None else dict(spec)
+
+    def _resolve_trajectory_hazard(self) -> Any:
+        """The trajectory posterior's hazard (see ``trajectory_hazard``), from the resolved
+        ``segment_hazard`` and, for ``"effective"``, the env's segment process and ``change_spec``."""
+        if isinstance(self.trajectory_hazard, str) and self.trajectory_hazard in TRAJECTORY_HAZARDS:
+            if self.trajectory_hazard == "same":
+                return self.segment_hazard
+            if self.trajectory_hazard == "constant":
+                return memoryless_hazard(self.segment_hazard)
+            process, change_spec = self._env_attribute("process"), self._env_attribute("change_spec")
+            if not hasattr(process, "sample_duration") or not hasattr(process, "sample_context") or change_spec is None:
+                raise ValueError(
+                    "trajectory_hazard: 'effective' simulates the env's segment process (env.process."
+                    "sample_duration and sample_context) and its change_spec, and this env has not both"
+                )
+            return effective_hazard(
+                process.sample_duration, process.sample_context, change_spec["threshold"], change_spec.get("period")
+            )
+        return self._resolve_hazard(self.trajectory_hazard, "trajectory_hazard")
 
     def _resolve_context_dim(self) -> int:
         """Size of ``info["context"]``, read from the reset info of the first env (the env is reset
@@ -276,6 +314,7 @@ class SeCBADPPO(PPO):
             "context_dim": self.context_dim,
             "estimator_kwargs": dict(
                 hazard=self.segment_hazard,
+                trajectory_hazard=self.trajectory_segment_hazard,
                 max_segment_length=self.max_segment_length,
                 top_k=self.top_k,
                 n_samples=self.n_samples,
@@ -314,7 +353,14 @@ class SeCBADPPO(PPO):
         self._read_legacy_policy_kwargs()
         # read from the env once, then stored with the model (loading needs no env)
         if self.segment_hazard is None:
-            self.segment_hazard = self._resolve_hazard()
+            self.segment_hazard = self._resolve_hazard(self.hazard)
+        # derived again at set-up where no env is needed or the setting changed (so that
+        # load(trajectory_hazard=...) takes effect); one read from the env is kept, as segment_hazard is
+        from_env = isinstance(self.trajectory_hazard, str) and self.trajectory_hazard in ("effective", "env", "empirical")
+        changed = self.trajectory_hazard_setting is None or self.trajectory_hazard_setting != self.trajectory_hazard
+        if self.trajectory_segment_hazard is None or changed or not from_env:
+            self.trajectory_segment_hazard = self._resolve_trajectory_hazard()
+            self.trajectory_hazard_setting = self.trajectory_hazard
         if self.context_dim is None:
             self.context_dim = self._resolve_context_dim()
         self.policy_observation_space = self.belief_observation_space(self.observation_space)
