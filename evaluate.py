@@ -221,12 +221,13 @@ def load_model(algo: str, path: pathlib.Path, env: VecEnv, load_kwargs: Optional
     :func:`make_eval_env`; one-line errors).
 
     :param load_kwargs: attributes of the algorithm replaced at load (SB3's ``load(**kwargs)``), e.g.
-        ``likelihood_temperature`` of a SeCBAD-family model
+        ``likelihood_temperature`` of a SeCBAD-family model; with them the model is loaded with
+        ``env`` (a setting such as ``trajectory_hazard="effective"`` is derived from the env)
     """
     if not path.exists():
         raise SystemExit(f"model file not found: {path}")
     try:
-        model = ALGOS[algo].load(path, device="cpu", **(load_kwargs or {}))
+        model = ALGOS[algo].load(path, device="cpu", **({"env": env, **load_kwargs} if load_kwargs else {}))
     except Exception as error:  # a corrupt zip raises zipfile, pickle or torch errors
         raise SystemExit(f"cannot load {path} as {algo}: {type(error).__name__}: {error}") from None
     if model.observation_space != env.observation_space or model.action_space != env.action_space:

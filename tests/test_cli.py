@@ -551,3 +551,17 @@ def test_evaluate_load_kwargs_replace_the_models_likelihood_temperature(trained,
     assert (plain["n_detections"], plain["map_accuracy"]) != (tempered["n_detections"], tempered["map_accuracy"])
     with pytest.raises(SystemExit, match="likelihood_temperature: expected a number in"):
         evaluate.main(arguments + ["--load-kwargs", "likelihood_temperature:2.0"])
+
+
+def test_evaluate_load_kwargs_that_need_the_env_get_it(trained):
+    """``trajectory_hazard="effective"`` is derived from the env's segment process at load: the
+    evaluation loads the model with the env it runs."""
+    import evaluate
+
+    from sb3_secbad.inference import LengthDistributionHazard
+
+    path = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
+    run = evaluate.saved_hyperparams("secbad_ppo", "SeCBAD-GridWorld-v0", path)
+    env = evaluate.make_eval_env("SeCBAD-GridWorld-v0", *run)
+    model = evaluate.load_model("secbad_ppo", path, env, {"trajectory_hazard": "effective"})
+    assert isinstance(model.policy.make_estimator(1).hazard, LengthDistributionHazard)

@@ -32,5 +32,3 @@ variants:
   learned_effective:
     model_from: learned
     eval_load_kwargs: {trajectory_hazard: "'effective'"}
-  learned_constant_hazard:
-    hyperparams: {decoder_noise: "'learned'", hazard: 0.0125}
