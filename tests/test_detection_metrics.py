@@ -155,3 +155,21 @@ def test_a_detector_that_never_fires_scores_zero_even_with_changeless_episodes()
     summary = detection_summary([never, changeless, changeless])
     assert (summary["f1"], summary["f1_effective"], summary["false_alarms_per_100"]) == (0.0, 0.0, 0.0)
     assert summary["mean_delay"] is None and summary["n_changes_effective"] == 1.0
+
+
+def test_match_changes_takes_the_first_unmatched_detection_within_the_tolerance():
+    from sb3_secbad.inference.metrics import detections_of, match_changes
+
+    # 49 comes before the change at 50, 13 is taken by nothing (10 took 12), 70 is missed
+    assert match_changes([10, 50, 70], [12, 13, 49, 52, 80], tolerance=5) == [2, 2, None]
+    assert match_changes([10, 11], [12], tolerance=5) == [2, None]  # one detection matches once
+    assert match_changes([], [3]) == [] and match_changes([4], []) == [None]
+    assert detections_of(np.array([1, 2, 3, 1, 2, 5, 6])).tolist() == [3, 5]
+
+
+def test_context_change_size_takes_the_largest_dimension_and_wraps_angles():
+    from sb3_secbad.inference.metrics import context_change_size, effective_changes
+
+    np.testing.assert_allclose(context_change_size(np.array([[0.0, 1.0]]), np.array([[0.5, -1.0]])), [2.0])
+    np.testing.assert_allclose(context_change_size(np.array([0.1]), np.array([2 * np.pi - 0.1]), period=2 * np.pi), 0.2)
+    assert effective_changes(np.array([[0.0], [0.0]]), np.array([[0.3], [0.2]]), threshold=0.25).tolist() == [True, False]

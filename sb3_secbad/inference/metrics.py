@@ -14,12 +14,36 @@ detected, and a detection at a merged change is a false alarm. Each environment 
 threshold in ``change_spec`` (``{"threshold": float, "period": float or None}``).
 """
 
-from typing import Dict, Mapping, Optional, Sequence, Tuple
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
 #: the detection metrics of :func:`detection_summary` (each also with the suffix ``_effective``)
 DETECTION_KEYS = ("f1", "precision", "recall", "mean_delay", "false_alarms_per_100", "map_accuracy")
+
+
+def match_changes(changes: Sequence[int], detections: Sequence[int], tolerance: int = 5) -> List[Optional[int]]:
+    """Match each change point to the first unmatched detection within ``tolerance`` steps after it
+    (changes in order): the delay of each change's detection, ``None`` where it was missed.
+
+    :param changes: steps of the change points, increasing
+    :param detections: steps where G*_t did not grow by one (the estimator's change points)
+    :param tolerance: largest delay that still counts
+    """
+    unmatched = list(detections)
+    delays: List[Optional[int]] = []
+    for change in changes:
+        hits = [t for t in unmatched if change <= t <= change + tolerance]
+        if hits:
+            unmatched.remove(hits[0])
+        delays.append(hits[0] - change if hits else None)
+    return delays
+
+
+def detections_of(map_length: np.ndarray) -> np.ndarray:
+    """The steps of one episode where G*_t is not G*_{t-1} + 1: the estimator's change points."""
+    estimate = np.asarray(map_length)
+    return np.flatnonzero(estimate[1:] != estimate[:-1] + 1) + 1
 
 
 def segment_detection_metrics(
@@ -45,16 +69,13 @@ def segment_detection_metrics(
     n_changes = n_detections = matched = 0
     delays = []
     for episode_starts, episode_estimate in zip(starts, estimate):
-        detections = list(np.flatnonzero(episode_estimate[1:] != episode_estimate[:-1] + 1) + 1)
+        detections = detections_of(episode_estimate)
         changes = np.flatnonzero(episode_starts[1:]) + 1
         n_changes += len(changes)
         n_detections += len(detections)
-        for change in changes:
-            hits = [t for t in detections if change <= t <= change + tolerance]
-            if hits:
-                detections.remove(hits[0])
-                delays.append(hits[0] - change)
-                matched += 1
+        found = [delay for delay in match_changes(changes, detections, tolerance) if delay is not None]
+        delays += found
+        matched += len(found)
     precision = matched / n_detections if n_detections else 1.0
     recall = matched / n_changes if n_changes else 1.0
     f1 = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
@@ -72,20 +93,28 @@ def segment_detection_metrics(
     }
 
 
-def effective_changes(
-    previous: np.ndarray, current: np.ndarray, threshold: float = 0.0, period: Optional[float] = None
-) -> np.ndarray:
-    """Whether a move of the latent context from ``previous`` to ``current`` (``(..., d)`` each) is
-    effective: ``max_i d(previous_i, current_i) > threshold``, ``d`` the absolute difference, taken
-    around the circle when ``period`` is given (angles: ``period = 2 pi``, so 0.1 and 6.2 rad are
-    0.18 apart).
+def context_change_size(previous: np.ndarray, current: np.ndarray, period: Optional[float] = None) -> np.ndarray:
+    """How far the latent context moved from ``previous`` to ``current`` (``(..., d)`` each):
+    ``max_i d(previous_i, current_i)``, ``d`` the absolute difference, taken around the circle when
+    ``period`` is given (angles: ``period = 2 pi``, so 0.1 and 6.2 rad are 0.18 apart).
 
-    :return: bool array of the leading shape
+    :return: float array of the leading shape
     """
     difference = np.abs(np.asarray(current, dtype=np.float64) - np.asarray(previous, dtype=np.float64))
     if period is not None:
         difference = np.minimum(difference % period, period - difference % period)
-    return difference.max(axis=-1) > threshold
+    return difference.max(axis=-1)
+
+
+def effective_changes(
+    previous: np.ndarray, current: np.ndarray, threshold: float = 0.0, period: Optional[float] = None
+) -> np.ndarray:
+    """Whether a move of the latent context from ``previous`` to ``current`` is effective: its
+    :func:`context_change_size` is above ``threshold``.
+
+    :return: bool array of the leading shape
+    """
+    return context_change_size(previous, current, period) > threshold
 
 
 def effective_segmentation(

@@ -1,0 +1,110 @@
+"""Which context changes the trajectory posterior detects: recall by the size of the change
+(prints; asserts nothing).
+
+    python benchmarks/bench_detection_by_change.py --model secbad_ppo:logs/.../SeCBAD-AntDir-v0.zip \\
+        --env SeCBAD-AntDir-v0 --n-episodes 20 --seed 100 --load-kwargs trajectory_hazard:"'constant'"
+
+Each saved SeCBAD-family model runs ``evaluate.py``'s seeded episodes (deterministic actions). Every
+effective change point (the latent context moved by more than the env's ``change_spec`` threshold,
+around the circle for angles) gets its size, ``max_i |x_c,i - x_c-1,i|``, and whether G*_t of the
+trajectory posterior detected it within ``--tolerance`` steps (matched as ``evaluate.py`` matches
+them). Printed per model: the recall and mean delay in each quartile of the change sizes, the
+overall recall, precision and false alarms per 100 steps. A detector limited by what the
+transitions reveal misses the small changes first.
+"""
+
+import argparse
+import json
+import pathlib
+import sys
+from typing import Any, Dict, List
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # evaluate.py, a script beside the package
+import evaluate  # noqa: E402
+from rl_zoo3.utils import StoreDict  # noqa: E402
+
+from sb3_secbad.inference.metrics import context_change_size, detections_of, effective_segmentation, match_changes  # noqa: E402
+
+
+def change_records(episodes: List[Dict[str, np.ndarray]], change_spec: Dict[str, Any], tolerance: int) -> Dict[str, Any]:
+    """The size and detection delay (None: missed) of every effective change of ``episodes``, and
+    the counts of detections and steps."""
+    sizes, delays, n_detections, n_steps = [], [], 0, 0
+    threshold, period = change_spec.get("threshold", 0.0), change_spec.get("period")
+    for episode in episodes:
+        latent = episode["latent"].reshape(len(episode["latent"]), -1)
+        starts, _ = effective_segmentation(episode["segment_start"], latent, threshold, period)
+        changes = np.flatnonzero(starts[1:]) + 1
+        detections = detections_of(episode["map_length"])
+        sizes += context_change_size(latent[changes - 1], latent[changes], period).tolist()
+        delays += match_changes(changes, detections, tolerance)
+        n_detections += len(detections)
+        n_steps += len(episode["map_length"])
+    return {"sizes": sizes, "delays": delays, "n_detections": n_detections, "n_steps": n_steps}
+
+
+def by_quartile(records: Dict[str, Any]) -> List[Dict[str, float]]:
+    """Recall and mean delay in each quartile of the change sizes."""
+    sizes, delays = np.array(records["sizes"]), records["delays"]
+    found = np.array([delay is not None for delay in delays])
+    edges = np.quantile(sizes, [0.0, 0.25, 0.5, 0.75, 1.0])
+    rows = []
+    for low, high, last in zip(edges[:-1], edges[1:], [False, False, False, True]):
+        inside = (sizes >= low) & ((sizes <= high) if last else (sizes < high))
+        matched = [delays[i] for i in np.flatnonzero(inside & found)]
+        rows.append(
+            {
+                "size_low": float(low),
+                "size_high": float(high),
+                "n_changes": int(inside.sum()),
+                "recall": float(found[inside].mean()) if inside.any() else float("nan"),
+                "mean_delay": float(np.mean(matched)) if matched else float("nan"),
+            }
+        )
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", action="append", required=True, help="[LABEL=]ALGO:PATH of a SeCBAD-family model (repeatable)")
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--n-episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=100)
+    parser.add_argument("--tolerance", type=int, default=5)
+    parser.add_argument("--load-kwargs", type=str, nargs="+", action=StoreDict, default={}, help="as evaluate.py's")
+    parser.add_argument("--json", help="write the results here")
+    args = parser.parse_args()
+    results = {}
+    for item in args.model:
+        label, spec = evaluate.split_label(item)
+        algo, path = spec.split(":", 1)
+        run = evaluate.saved_hyperparams(algo, args.env, pathlib.Path(path))
+        env = evaluate.make_eval_env(args.env, *run)
+        model = evaluate.load_model(algo, pathlib.Path(path), env, args.load_kwargs)
+        change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None) or {}
+        episodes = [evaluate.run_episode(model, env, args.seed + i, deterministic=True) for i in range(args.n_episodes)]
+        env.close()
+        records = change_records(episodes, change_spec, args.tolerance)
+        found = sum(delay is not None for delay in records["delays"])
+        results[label or item] = {
+            "quartiles": by_quartile(records),
+            "recall": found / len(records["delays"]),
+            "precision": found / records["n_detections"] if records["n_detections"] else 1.0,
+            "false_alarms_per_100": 100.0 * (records["n_detections"] - found) / records["n_steps"],
+            "n_changes": len(records["delays"]),
+        }
+    for name, result in results.items():
+        print(f"{name}: {result['n_changes']} effective changes, recall {result['recall']:.2f}, "
+              f"precision {result['precision']:.2f}, {result['false_alarms_per_100']:.2f} false alarms per 100 steps")
+        print(f"  {'change size':>20}{'n':>6}{'recall':>9}{'delay':>8}")
+        for row in result["quartiles"]:
+            print(f"  {row['size_low']:>9.3f} - {row['size_high']:<8.3f}{row['n_changes']:>6}{row['recall']:>9.2f}{row['mean_delay']:>8.2f}")
+    if args.json:
+        output = {"env": args.env, "seed": args.seed, "tolerance": args.tolerance, "load_kwargs": args.load_kwargs}
+        pathlib.Path(args.json).write_text(json.dumps({**output, "results": results}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
