@@ -46,12 +46,16 @@ def change_records(episodes: List[Dict[str, np.ndarray]], change_spec: Dict[str,
 
 
 def by_quartile(records: Dict[str, Any]) -> List[Dict[str, float]]:
-    """Recall and mean delay in each quartile of the change sizes."""
+    """Recall and mean delay in each quartile of the change sizes (fewer bins where quartiles
+    coincide: CheetahDir's changes all have size 2)."""
     sizes, delays = np.array(records["sizes"]), records["delays"]
     found = np.array([delay is not None for delay in delays])
-    edges = np.quantile(sizes, [0.0, 0.25, 0.5, 0.75, 1.0])
+    edges = np.unique(np.quantile(sizes, [0.0, 0.25, 0.5, 0.75, 1.0]))
+    if edges.shape[0] == 1:
+        edges = np.repeat(edges, 2)
     rows = []
-    for low, high, last in zip(edges[:-1], edges[1:], [False, False, False, True]):
+    for index, (low, high) in enumerate(zip(edges[:-1], edges[1:])):
+        last = index == edges.shape[0] - 2
         inside = (sizes >= low) & ((sizes <= high) if last else (sizes < high))
         matched = [delays[i] for i in np.flatnonzero(inside & found)]
         rows.append(
