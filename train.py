@@ -71,7 +71,11 @@ def _learn_from_checkpoint(manager, model, original_learn, done: int) -> None:
     from sb3_secbad.checkpoints import RESUMED_FROM_FILE
 
     remaining = manager.n_timesteps - done
-    resumed = {"checkpoint": str(pathlib.Path(manager.trained_agent).resolve()), "num_timesteps": done, "n_timesteps": manager.n_timesteps}
+    resumed = {
+        "checkpoint": str(pathlib.Path(manager.trained_agent).resolve()),
+        "num_timesteps": done,
+        "n_timesteps": manager.n_timesteps,
+    }
     pathlib.Path(manager.save_path, RESUMED_FROM_FILE).write_text(json.dumps(resumed))
     manager.n_timesteps = remaining
     algorithm = type(model)
@@ -110,7 +114,9 @@ def run_zoo(entry_point, argv: Optional[List[str]] = None, with_config: bool = T
     def learn(self, model):
         done = checkpoint_progress(self.trained_agent) if self.continue_training else None
         if done is not None and done >= self.n_timesteps:
-            raise ValueError(f"-i {self.trained_agent}: the checkpoint has {done} steps, the budget -n only {self.n_timesteps}")
+            raise ValueError(
+                f"-i {self.trained_agent}: the checkpoint has {done} steps, the budget -n only {self.n_timesteps}"
+            )
         training.append(True)
         if checkpoint_freq > 0:
             self.callbacks.append(ResumableCheckpointCallback(checkpoint_freq, self.save_path, str(self.env_name)))

@@ -22,9 +22,9 @@ from typing import Any, Dict, List
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # evaluate.py, a script beside the package
-import evaluate  # noqa: E402
 from rl_zoo3.utils import StoreDict  # noqa: E402
 
+import evaluate  # noqa: E402
 from sb3_secbad.inference.metrics import context_change_size, detections_of, effective_segmentation, match_changes  # noqa: E402
 
 
@@ -72,7 +72,9 @@ def by_quartile(records: Dict[str, Any]) -> List[Dict[str, float]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", action="append", required=True, help="[LABEL=]ALGO:PATH of a SeCBAD-family model (repeatable)")
+    parser.add_argument(
+        "--model", action="append", required=True, help="[LABEL=]ALGO:PATH of a SeCBAD-family model (repeatable)"
+    )
     parser.add_argument("--env", required=True)
     parser.add_argument("--n-episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=100)
@@ -100,11 +102,14 @@ def main() -> None:
             "n_changes": len(records["delays"]),
         }
     for name, result in results.items():
-        print(f"{name}: {result['n_changes']} effective changes, recall {result['recall']:.2f}, "
-              f"precision {result['precision']:.2f}, {result['false_alarms_per_100']:.2f} false alarms per 100 steps")
+        print(
+            f"{name}: {result['n_changes']} effective changes, recall {result['recall']:.2f}, "
+            f"precision {result['precision']:.2f}, {result['false_alarms_per_100']:.2f} false alarms per 100 steps"
+        )
         print(f"  {'change size':>20}{'n':>6}{'recall':>9}{'delay':>8}")
         for row in result["quartiles"]:
-            print(f"  {row['size_low']:>9.3f} - {row['size_high']:<8.3f}{row['n_changes']:>6}{row['recall']:>9.2f}{row['mean_delay']:>8.2f}")
+            sizes = f"{row['size_low']:>9.3f} - {row['size_high']:<8.3f}"
+            print(f"  {sizes}{row['n_changes']:>6}{row['recall']:>9.2f}{row['mean_delay']:>8.2f}")
     if args.json:
         output = {"env": args.env, "seed": args.seed, "tolerance": args.tolerance, "load_kwargs": args.load_kwargs}
         pathlib.Path(args.json).write_text(json.dumps({**output, "results": results}, indent=2))

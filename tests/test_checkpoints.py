@@ -104,7 +104,10 @@ def test_grid_run_killed_part_way_goes_on_from_its_checkpoint(tmp_path):
     assert second["learning_curve"]["timesteps"] == [256, 512, 768, 1024]
     assert second["learning_curve"]["returns"][:3] == first["learning_curve"]["returns"][:3]
     assert 1e6 not in second["learning_curve"]["returns"]
-    assert PPO.load(tmp_path / "logs" / run.key / "ppo" / "SeCBAD-GridWorld-v0_2" / "SeCBAD-GridWorld-v0.zip").num_timesteps == 1024
+    assert (
+        PPO.load(tmp_path / "logs" / run.key / "ppo" / "SeCBAD-GridWorld-v0_2" / "SeCBAD-GridWorld-v0.zip").num_timesteps
+        == 1024
+    )
     commands = [line for line in (tmp_path / "logs" / run.key / "train.log").read_text().splitlines() if line.startswith("$ ")]
     assert len(commands) == 2 and "-i" not in commands[0].split()
     assert f"-i {folder / 'checkpoint' / 'model.zip'} " in commands[1]

@@ -545,8 +545,10 @@ def test_evaluate_load_kwargs_replace_the_models_likelihood_temperature(trained,
         return loaded
 
     monkeypatch.setattr(evaluate, "load_model", load_model)
-    plain = evaluate.main(arguments)["secbad_ppo"]
-    tempered = evaluate.main(arguments + ["--load-kwargs", "likelihood_temperature:0.05"])["secbad_ppo"]
+    # the exact hazard: this tiny model's G*_t changes under it (the constant one's does not)
+    same = ["--load-kwargs", "trajectory_hazard:'same'"]
+    plain = evaluate.main(arguments + same)["secbad_ppo"]
+    tempered = evaluate.main(arguments + same + ["likelihood_temperature:0.05"])["secbad_ppo"]
     assert temperatures == [1.0, 0.05]
     assert (plain["n_detections"], plain["map_accuracy"]) != (tempered["n_detections"], tempered["map_accuracy"])
     with pytest.raises(SystemExit, match="likelihood_temperature: expected a number in"):
@@ -557,7 +559,6 @@ def test_evaluate_load_kwargs_that_need_the_env_get_it(trained):
     """``trajectory_hazard="effective"`` is derived from the env's segment process at load: the
     evaluation loads the model with the env it runs."""
     import evaluate
-
     from sb3_secbad.inference import LengthDistributionHazard
 
     path = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"

@@ -78,8 +78,13 @@ def test_evaluation_only_variants_take_the_model_and_settings_of_another(tmp_pat
     trains, evaluates = load_grid(grid)
     assert trains.model_from is None and trains.model_key == trains.key == "E/learned/secbad_ppo/seed0"
     assert evaluates.model_from == "learned" and evaluates.model_key == "E/learned/secbad_ppo/seed0"
-    assert evaluates.key == "E/learned_same/secbad_ppo/seed0" and evaluates.model_folder(tmp_path) == tmp_path / "logs/grid/g" / trains.key
-    assert evaluates.hyperparams == trains.hyperparams and evaluates.env_kwargs == evaluates.eval_env_kwargs == {"noise_std": 0.1}
+    assert (
+        evaluates.key == "E/learned_same/secbad_ppo/seed0"
+        and evaluates.model_folder(tmp_path) == tmp_path / "logs/grid/g" / trains.key
+    )
+    assert evaluates.hyperparams == trains.hyperparams and evaluates.env_kwargs == evaluates.eval_env_kwargs == {
+        "noise_std": 0.1
+    }
     arguments = evaluate_arguments(evaluates, pathlib.Path("logs/x"), pathlib.Path("e.json"))
     assert arguments[arguments.index("--load-kwargs") + 1 :] == ["trajectory_hazard:'same'"]
     assert "--load-kwargs" not in evaluate_arguments(trains, pathlib.Path("logs/x"), pathlib.Path("e.json"))
@@ -99,7 +104,12 @@ def test_evaluation_only_variants_take_the_model_and_settings_of_another(tmp_pat
             "variants.v.model_from: expected another variant of the grid that trains its models, got 'w'",
         ),
         (
-            dict(algos=["ppo"], envs=["E"], seeds=[0], variants={"a": {}, "v": {"model_from": "a", "hyperparams": {"n_epochs": 2}}}),
+            dict(
+                algos=["ppo"],
+                envs=["E"],
+                seeds=[0],
+                variants={"a": {}, "v": {"model_from": "a", "hyperparams": {"n_epochs": 2}}},
+            ),
             "variants.v.hyperparams: expected none with model_from (it trains nothing)",
         ),
         (
@@ -160,7 +170,11 @@ def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
         variants={
             "default": {},
             "broken": {"hyperparams": {"n_steps": -1}, "algos": ["ppo"]},
-            "same_hazard": {"model_from": "default", "algos": ["secbad_ppo"], "eval_load_kwargs": {"trajectory_hazard": "'same'"}},
+            "same_hazard": {
+                "model_from": "default",
+                "algos": ["secbad_ppo"],
+                "eval_load_kwargs": {"trajectory_hazard": "'same'"},
+            },
             "of_broken": {"model_from": "broken", "algos": ["ppo"]},
         },
     )

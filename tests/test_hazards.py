@@ -155,7 +155,11 @@ def test_effective_hazard_merges_segments_that_redraw_the_same_context():
     every = effective_hazard(lambda rng: 5, lambda rng: rng.uniform(0, 1, size=1), threshold=0.0, n_segments=1000)
     assert every.mean_length() == pytest.approx(5.0)
     around = effective_hazard(
-        lambda rng: 5, lambda rng: rng.choice([0.05, 2 * np.pi - 0.05], size=1), threshold=0.2, period=2 * np.pi, n_segments=100
+        lambda rng: 5,
+        lambda rng: rng.choice([0.05, 2 * np.pi - 0.05], size=1),
+        threshold=0.2,
+        period=2 * np.pi,
+        n_segments=100,
     )
     assert around.pmf.shape[0] == 500  # one effective segment: the whole draw
     with pytest.raises(ValueError, match="n_segments: expected an integer >= 1, got 0"):

@@ -106,7 +106,8 @@ def test_trajectory_detection_callback_logs_what_evaluate_measures(tmp_path):
 
     from sb3_secbad.ppo import TrajectoryDetectionCallback
 
-    model = small_model(env=grid_env(max_episode_steps=30))
+    # the exact hazard: on this tiny run its G*_t changes within the episode (the test needs detections)
+    model = small_model(env=grid_env(max_episode_steps=30), trajectory_hazard="same")
     model.set_logger(configure(str(tmp_path), ["csv"]))
     callback = TrajectoryDetectionCallback(eval_freq=64, n_episodes=1, seed=7)
     model.learn(128, callback=callback)
@@ -268,7 +269,8 @@ def test_trajectory_hazard_is_the_prior_of_predict_only(tmp_path):
 
     from sb3_secbad.inference import ClippedNormalHazard, ConstantHazard, LengthDistributionHazard
 
-    model = small_model(trajectory_hazard="constant")
+    model = small_model()  # the default: "constant"
+    assert model.trajectory_hazard == "constant"
     mean_length = ClippedNormalHazard(20, 4, 8).mean_length()
     assert isinstance(model.trajectory_segment_hazard, ConstantHazard)
     assert model.trajectory_segment_hazard.rate == pytest.approx(1 / mean_length)
@@ -302,7 +304,9 @@ def test_trajectory_hazard_is_the_prior_of_predict_only(tmp_path):
     save_to_zip_file(tmp_path / "before.zip", data=data, params=params, pytorch_variables=variables)
     before = SeCBADPPO.load(tmp_path / "before")  # takes the default
     assert before.trajectory_hazard == inspect.signature(SeCBADPPO).parameters["trajectory_hazard"].default
-    assert before.trajectory_segment_hazard == small_model(trajectory_hazard=before.trajectory_hazard).trajectory_segment_hazard
+    assert (
+        before.trajectory_segment_hazard == small_model(trajectory_hazard=before.trajectory_hazard).trajectory_segment_hazard
+    )
 
     with pytest.raises(ValueError, match="trajectory_hazard: expected 'env', 'empirical', a float"):
         small_model(trajectory_hazard="exact")

@@ -63,7 +63,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         runs = [
             run
             for run in runs
-            if all(not getattr(args, option) or getattr(run, field) in getattr(args, option) for option, field in fields.items())
+            if all(
+                not getattr(args, option) or getattr(run, field) in getattr(args, option) for option, field in fields.items()
+            )
         ]
         if args.dry_run:
             for spec in runs:

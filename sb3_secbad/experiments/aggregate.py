@@ -6,9 +6,9 @@ that env: 1 is the return of an agent that sees the true context, 0 that of one 
 Over seeds and envs, rliable gives the IQM and the mean with 95 % stratified bootstrap intervals,
 the probability that ``secbad_ppo`` beats each other algorithm on a random env (with its
 interval; per env too, on the raw returns, with the verdict it gives on the claim "``secbad_ppo``
-is better": holds, reversed or not resolved by these seeds), performance profiles, and learning curves with intervals (IQM over seeds of the raw
-periodic evaluation return). Without both reference algorithms on an env the raw returns are
-reported and nothing is normalised.
+is better": holds, reversed or not resolved by these seeds), performance profiles, and learning
+curves with intervals (IQM over seeds of the raw periodic evaluation return). Without both
+reference algorithms on an env the raw returns are reported and nothing is normalised.
 """
 
 import json

@@ -201,7 +201,9 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
                     eval_env_kwargs=env_kwargs
                     if eval_env_kwargs is None
                     else _kwargs(f"{path}: variants.{variant}.eval_env_kwargs", eval_env_kwargs),
-                    eval_load_kwargs=_kwargs(f"{path}: variants.{variant}.eval_load_kwargs", overrides.get("eval_load_kwargs")),
+                    eval_load_kwargs=_kwargs(
+                        f"{path}: variants.{variant}.eval_load_kwargs", overrides.get("eval_load_kwargs")
+                    ),
                     model_from=None if model_from is None else str(model_from),
                 ),
             )

@@ -136,7 +136,7 @@ class SeCBADPPO(PPO):
         rollout_belief: str = "sample",
         predict_belief: str = "map",
         hazard: Any = "env",
-        trajectory_hazard: Any = "same",
+        trajectory_hazard: Any = "constant",
         max_segment_length: Optional[int] = 200,
         top_k: Optional[int] = 32,
         n_samples: int = 4,
