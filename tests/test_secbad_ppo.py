@@ -308,7 +308,7 @@ def test_trajectory_hazard_is_the_prior_of_predict_only(tmp_path):
         before.trajectory_segment_hazard == small_model(trajectory_hazard=before.trajectory_hazard).trajectory_segment_hazard
     )
 
-    with pytest.raises(ValueError, match="trajectory_hazard: expected 'env', 'empirical', a float"):
+    with pytest.raises(ValueError, match="trajectory_hazard: expected one of \\['constant', 'same', 'effective'\\], 'env'"):
         small_model(trajectory_hazard="exact")
 
 

@@ -269,10 +269,15 @@ class SeCBADPPO(PPO):
             if not hasattr(process, "sample_duration") or not hasattr(process, "sample_context") or change_spec is None:
                 raise ValueError(
                     "trajectory_hazard: 'effective' simulates the env's segment process (env.process."
-                    "sample_duration and sample_context) and its change_spec, and this env has not both"
+                    "sample_duration and sample_context) and its change_spec, and this env lacks them"
                 )
             return effective_hazard(
                 process.sample_duration, process.sample_context, change_spec["threshold"], change_spec.get("period")
+            )
+        if isinstance(self.trajectory_hazard, str) and self.trajectory_hazard not in ("env", "empirical"):
+            raise ValueError(
+                f"trajectory_hazard: expected one of {list(TRAJECTORY_HAZARDS)}, 'env', 'empirical', a float, a spec dict "
+                f"or a Hazard, got {self.trajectory_hazard!r}"
             )
         return self._resolve_hazard(self.trajectory_hazard, "trajectory_hazard")
 
