@@ -287,6 +287,7 @@ def test_aggregate_matches_a_direct_numpy_computation(tmp_path):
     assert per_env["B"]["ppo"] == {"estimate": [1.0, 1.0, 1.0], "verdict": "holds"}
     assert per_env["A"]["oracle_ppo"]["verdict"] == "reversed"
     assert [verdict(p) for p in ((0.6, 0.51, 0.7), (0.6, 0.3, 0.9), (0.4, 0.2, 0.49))] == ["holds", "not resolved", "reversed"]
+    assert verdict((1.0, 1.0, 1.0), n_seeds=1) == verdict((1.0, 1.0, 1.0), n_seeds=2) == "too few seeds"
     # per env: the mean over seeds of the raw returns
     assert result["per_env"]["B"]["secbad_ppo"]["mean"][0] == pytest.approx(scores["B"]["secbad_ppo"].mean())
     assert {p.name for p in tmp_path.iterdir()} == {

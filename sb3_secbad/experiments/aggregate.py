@@ -120,9 +120,21 @@ def improvement_probabilities(
     }
 
 
-def verdict(probability: Tuple[float, float, float]) -> str:
+#: the fewest seeds on each side for a verdict: with fewer, the bootstrap interval of a probability
+#: of improvement collapses (one seed each: a single pair, the interval a point)
+MIN_SEEDS_FOR_VERDICT = 3
+
+
+def verdict(probability: Tuple[float, float, float], n_seeds: int = MIN_SEEDS_FOR_VERDICT) -> str:
     """What a probability of improvement with its 95 % interval says about ``focus > other``:
-    ``holds`` (the interval above 1/2), ``reversed`` (below 1/2) or ``not resolved`` (it holds 1/2)."""
+    ``holds`` (the interval above 1/2), ``reversed`` (below 1/2) or ``not resolved`` (it holds 1/2);
+    ``too few seeds`` where either side has fewer than :data:`MIN_SEEDS_FOR_VERDICT`.
+
+    :param probability: ``(point, low, high)``
+    :param n_seeds: the fewer seeds of the two sides
+    """
+    if n_seeds < MIN_SEEDS_FOR_VERDICT:
+        return "too few seeds"
     _, low, high = probability
     if low > 0.5:
         return "holds"
@@ -302,7 +314,8 @@ def _aggregate(
         }
         improvement = improvement_probabilities(matrices, reps, seed)
         result["per_env_probability_of_improvement"][env_id] = {
-            other: {"estimate": list(value), "verdict": verdict(value)} for other, value in improvement.items()
+            other: {"estimate": list(value), "verdict": verdict(value, min(len(algos[FOCUS]), len(algos[other])))}
+            for other, value in improvement.items()
         }
         lines += [f"## {env_id}", "", "| algorithm | n | budget | mean return [95 % CI] | IQM [95 % CI] |"]
         lines.append("|---|---|---|---|---|")
@@ -316,12 +329,16 @@ def _aggregate(
             lines += [
                 f"`{FOCUS}` above each other algorithm on this env: P(a seed of `{FOCUS}` scores above a seed",
                 "of the other) with its 95 % bootstrap interval; the claim holds where the whole interval is",
-                "above 1/2, is reversed where it is below, and is not resolved by these seeds otherwise.",
+                "above 1/2, is reversed where it is below, and is not resolved by these seeds otherwise (no verdict",
+                f"with fewer than {MIN_SEEDS_FOR_VERDICT} seeds on a side).",
                 "",
                 "| other | P(improvement) [95 % CI] | claim |",
                 "|---|---|---|",
             ]
-            lines += [f"| `{other}` | {_format(value)} | {verdict(value)} |" for other, value in sorted(improvement.items())]
+            lines += [
+                f"| `{other}` | {_format(value)} | {result['per_env_probability_of_improvement'][env_id][other]['verdict']} |"
+                for other, value in sorted(improvement.items())
+            ]
             lines.append("")
     if normalised:
         envs = sorted(normalised)
@@ -348,7 +365,10 @@ def _aggregate(
         if improvement:
             lines += ["", f"Probability that `{FOCUS}` scores above the other algorithm on a random env [95 % CI]:", ""]
             lines += ["| other | P(improvement) | claim |", "|---|---|---|"]
-            lines += [f"| `{other}` | {_format(value)} | {verdict(value)} |" for other, value in sorted(improvement.items())]
+            fewest = min(matrices[algo].shape[0] for algo in matrices)
+            lines += [
+                f"| `{other}` | {_format(value)} | {verdict(value, fewest)} |" for other, value in sorted(improvement.items())
+            ]
         if plots:
             _plot_profiles(matrices, out / f"{stem}_profiles.png", reps)
             lines += ["", f"![performance profiles]({stem}_profiles.png)"]
