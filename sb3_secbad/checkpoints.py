@@ -45,7 +45,7 @@ class ResumableCheckpointCallback(BaseCallback):
     :param save_freq: env steps between checkpoints (the first is written once that many are done)
     :param save_path: the run folder
     :param env_name: the env id (the normaliser's sub-folder, as rl-zoo3 lays it out)
-    :param verbose: 1 prints a line per checkpoint
+    :param verbose: 1 logs a line per checkpoint (SB3 logger, level INFO)
     """
 
     def __init__(self, save_freq: int, save_path: Union[str, os.PathLike], env_name: str, verbose: int = 0):
@@ -87,7 +87,7 @@ class ResumableCheckpointCallback(BaseCallback):
         partial.rename(final)
         shutil.rmtree(previous, ignore_errors=True)
         if self.verbose >= 1:
-            print(f"Checkpoint at {self.num_timesteps} steps: {final}")
+            self.logger.info(f"Checkpoint at {self.num_timesteps} steps: {final}")
         return final
 
 
