@@ -68,13 +68,14 @@ def split_checkpoint_argument(argv: List[str]) -> Tuple[int, List[str]]:
 def _learn_from_checkpoint(manager, model, original_learn, done: int) -> None:
     """rl-zoo3's ``learn`` for the steps that remain after the checkpoint ``manager.trained_agent``
     (``done`` steps), without resetting the step count (so the schedules go on from there)."""
-    from sb3_secbad.checkpoints import RESUMED_FROM_FILE
+    from sb3_secbad.checkpoints import RESUMED_FROM_FILE, checkpoint_train_seconds
 
     remaining = manager.n_timesteps - done
     resumed = {
         "checkpoint": str(pathlib.Path(manager.trained_agent).resolve()),
         "num_timesteps": done,
         "n_timesteps": manager.n_timesteps,
+        "train_seconds": checkpoint_train_seconds(manager.trained_agent),
     }
     pathlib.Path(manager.save_path, RESUMED_FROM_FILE).write_text(json.dumps(resumed))
     manager.n_timesteps = remaining
@@ -104,7 +105,7 @@ def run_zoo(entry_point, argv: Optional[List[str]] = None, with_config: bool = T
     """
     from rl_zoo3.exp_manager import ExperimentManager
 
-    from sb3_secbad.checkpoints import ResumableCheckpointCallback, checkpoint_progress
+    from sb3_secbad.checkpoints import ResumableCheckpointCallback, checkpoint_progress, checkpoint_train_seconds
 
     program, given = sys.argv[0], sys.argv
     sys.argv = [program] + zoo_arguments(sys.argv[1:] if argv is None else argv, with_config)
@@ -119,7 +120,10 @@ def run_zoo(entry_point, argv: Optional[List[str]] = None, with_config: bool = T
             )
         training.append(True)
         if checkpoint_freq > 0:
-            self.callbacks.append(ResumableCheckpointCallback(checkpoint_freq, self.save_path, str(self.env_name)))
+            before = 0.0 if done is None else checkpoint_train_seconds(self.trained_agent)
+            self.callbacks.append(
+                ResumableCheckpointCallback(checkpoint_freq, self.save_path, str(self.env_name), train_seconds_before=before)
+            )
         if done is not None:
             return _learn_from_checkpoint(self, model, original_learn, done)
         return original_learn(self, model)

@@ -8,12 +8,13 @@ that holds all a continuation needs::
 
     <run folder>/checkpoint/model.zip                  the model (weights, optimisers, step count)
     <run folder>/checkpoint/<env id>/vecnormalize.pkl  the normaliser, where rl-zoo3's -i looks for it
-    <run folder>/checkpoint/progress.json              {"num_timesteps": N}
+    <run folder>/checkpoint/progress.json              {"num_timesteps": N, "train_seconds": S}
 
 The folder is replaced atomically (written beside it, then renamed), so a kill at any moment leaves
 the previous checkpoint or the new one, never a torn one. ``train.py -i <run>/checkpoint/model.zip``
 with the run's budget ``-n`` then trains the remaining steps only, with ``reset_num_timesteps=False``
-so the step count and the schedules go on from N (see :func:`checkpoint_progress`). What does not
+so the step count and the schedules go on from N (see :func:`checkpoint_progress`); S is the
+training wall time behind the checkpoint, over every part of the run. What does not
 survive a resume: the envs restart their episodes, the random streams are reseeded, and the
 rollout data of the belief model's buffer starts empty.
 """
@@ -22,6 +23,7 @@ import json
 import os
 import pathlib
 import shutil
+import time
 from typing import Optional, Union
 
 from stable_baselines3.common.callbacks import BaseCallback
@@ -46,17 +48,29 @@ class ResumableCheckpointCallback(BaseCallback):
     :param save_path: the run folder
     :param env_name: the env id (the normaliser's sub-folder, as rl-zoo3 lays it out)
     :param verbose: 1 logs a line per checkpoint (SB3 logger, level INFO)
+    :param train_seconds_before: training wall time of the earlier parts of a run continued from a
+        checkpoint (the checkpoints count it in; ``None``: unknown, and then not recorded)
     """
 
-    def __init__(self, save_freq: int, save_path: Union[str, os.PathLike], env_name: str, verbose: int = 0):
+    def __init__(
+        self,
+        save_freq: int,
+        save_path: Union[str, os.PathLike],
+        env_name: str,
+        verbose: int = 0,
+        train_seconds_before: Optional[float] = 0.0,
+    ):
         super().__init__(verbose)
         self.save_freq = check_positive_int("save_freq", save_freq)
         self.save_path = pathlib.Path(save_path)
         self.env_name = env_name
+        self.train_seconds_before = train_seconds_before
         self._next_save: Optional[int] = None
+        self._start = time.perf_counter()
 
     def _init_callback(self) -> None:
         self._next_save = self.num_timesteps + self.save_freq
+        self._start = time.perf_counter()
 
     def _on_rollout_start(self) -> None:
         if self.num_timesteps >= self._next_save:
@@ -78,7 +92,10 @@ class ResumableCheckpointCallback(BaseCallback):
         if vec_normalize is not None:
             (partial / self.env_name).mkdir()
             vec_normalize.save(str(partial / self.env_name / "vecnormalize.pkl"))
-        (partial / PROGRESS_FILE).write_text(json.dumps({"num_timesteps": int(self.num_timesteps)}))
+        seconds = None
+        if self.train_seconds_before is not None:
+            seconds = round(self.train_seconds_before + time.perf_counter() - self._start, 1)
+        (partial / PROGRESS_FILE).write_text(json.dumps({"num_timesteps": int(self.num_timesteps), "train_seconds": seconds}))
         # a directory cannot be renamed over a full one: move the old one aside first; a kill in
         # between leaves checkpoint.previous, which find_checkpoint falls back to
         shutil.rmtree(previous, ignore_errors=True)
@@ -107,3 +124,12 @@ def checkpoint_progress(model_path: Union[str, os.PathLike]) -> Optional[int]:
     if not progress.is_file():
         return None
     return int(json.loads(progress.read_text())["num_timesteps"])
+
+
+def checkpoint_train_seconds(model_path: Union[str, os.PathLike]) -> Optional[float]:
+    """The training wall time behind the checkpoint whose model is ``model_path`` (all parts of its
+    run); None where unknown (not a checkpoint, or one written before the time was recorded)."""
+    progress = pathlib.Path(model_path).parent / PROGRESS_FILE
+    if not progress.is_file():
+        return None
+    return json.loads(progress.read_text()).get("train_seconds")

@@ -11,7 +11,12 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_secbad import SeCBADPPO
-from sb3_secbad.checkpoints import ResumableCheckpointCallback, checkpoint_progress, find_checkpoint
+from sb3_secbad.checkpoints import (
+    ResumableCheckpointCallback,
+    checkpoint_progress,
+    checkpoint_train_seconds,
+    find_checkpoint,
+)
 from sb3_secbad.experiments.grid import RunSpec
 from sb3_secbad.experiments.runner import find_checkout, run_one
 
@@ -44,6 +49,13 @@ def test_callback_writes_model_normaliser_and_steps_and_replaces_them(tmp_path):
     # a model that is not a checkpoint has no progress: -i on it keeps rl-zoo3's meaning
     model.save(tmp_path / "final.zip")
     assert checkpoint_progress(tmp_path / "final.zip") is None
+    assert checkpoint_train_seconds(tmp_path / "final.zip") is None
+    # the wall time behind a checkpoint counts the parts before a resume in; unknown stays unknown
+    for before, expected in ((100.0, (100.0, 160.0)), (None, None)):
+        later = ResumableCheckpointCallback(64, tmp_path / str(before), "CartPole-v1", train_seconds_before=before)
+        later.init_callback(model)
+        seconds = checkpoint_train_seconds(later.save() / "model.zip")
+        assert seconds is None if expected is None else expected[0] <= seconds < expected[1]
     with pytest.raises(ValueError, match="save_freq: expected an integer >= 1, got 0"):
         ResumableCheckpointCallback(0, tmp_path, "CartPole-v1")
 
@@ -60,7 +72,14 @@ def test_train_continues_a_checkpoint_for_the_remaining_steps(tmp_path, cli):
     cli.run("train.py", "--algo", "secbad_ppo", *grid, "-n", "512", "-i", checkpoint, *SMALL, cwd=tmp_path)
     second = tmp_path / "secbad_ppo" / "SeCBAD-GridWorld-v0_2"
     resumed = json.loads((second / "resumed_from.json").read_text())
-    assert resumed == {"checkpoint": str(checkpoint.resolve()), "num_timesteps": 256, "n_timesteps": 512}
+    seconds = checkpoint_train_seconds(checkpoint)
+    assert seconds > 0
+    assert resumed == {
+        "checkpoint": str(checkpoint.resolve()),
+        "num_timesteps": 256,
+        "n_timesteps": 512,
+        "train_seconds": seconds,
+    }
     model = SeCBADPPO.load(second / "SeCBAD-GridWorld-v0.zip")
     assert model.num_timesteps == 512 and model._total_timesteps == 512  # 256 steps more, not 512
     continued = saved_normaliser(second / "SeCBAD-GridWorld-v0" / "vecnormalize.pkl")
@@ -101,6 +120,10 @@ def test_grid_run_killed_part_way_goes_on_from_its_checkpoint(tmp_path):
     np.savez(folder / "evaluations.npz", **data)
     second = run_one(vars(run).copy(), str(ROOT))
     assert second["resumed_at_steps"] == [768]
+    before = json.loads((folder / "checkpoint" / "progress.json").read_text())["train_seconds"]
+    assert 0 < before < first["wall_time_s"]["train"]
+    assert first["wall_time_s"]["train_total"] == first["wall_time_s"]["train"]
+    assert second["wall_time_s"]["train_total"] == pytest.approx(before + second["wall_time_s"]["train"], abs=0.11)
     assert second["learning_curve"]["timesteps"] == [256, 512, 768, 1024]
     assert second["learning_curve"]["returns"][:3] == first["learning_curve"]["returns"][:3]
     assert 1e6 not in second["learning_curve"]["returns"]

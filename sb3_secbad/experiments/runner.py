@@ -121,6 +121,18 @@ def run_parts(run_folder: pathlib.Path) -> List[Tuple[pathlib.Path, Optional[int
     return parts
 
 
+def _total_train_seconds(run_folder: pathlib.Path, last_part_seconds: Optional[float]) -> Optional[float]:
+    """The training wall time of a run: ``last_part_seconds`` plus the time behind the checkpoint
+    the last part continued from (recorded in its ``resumed_from.json``)."""
+    if last_part_seconds is None:
+        return None
+    resumed_path = run_folder / RESUMED_FROM_FILE
+    if not resumed_path.is_file():
+        return last_part_seconds
+    before = json.loads(resumed_path.read_text()).get("train_seconds")
+    return None if before is None else round(before + last_part_seconds, 1)
+
+
 def _learning_curve(run_folder: pathlib.Path) -> Dict[str, List[float]]:
     """rl-zoo3's periodic evaluations of a run (``evaluations.npz``): steps and mean return; for a
     run continued from checkpoints, each part's evaluations up to the checkpoint the next continued from."""
@@ -202,6 +214,7 @@ def run_one(spec: Dict[str, Any], root: str, after: Any = None) -> Dict[str, Any
         arguments = train_arguments(run, folder, checkpoint=_latest_checkpoint(folder, run))
         train_seconds = round(_run_script(root_path, "train.py", arguments, folder / "train.log", append=True), 1)
     run_folder = latest_run_folder(model_folder, run.algo, run.env_id)
+    parts = run_parts(run_folder)
     output = folder / "evaluation.json"
     evaluate_seconds = _run_script(
         root_path, "evaluate.py", evaluate_arguments(run, model_folder, output), folder / "evaluate.log"
@@ -219,10 +232,16 @@ def run_one(spec: Dict[str, Any], root: str, after: Any = None) -> Dict[str, Any
         "evaluation": evaluation,
         "learning_curve": _learning_curve(run_folder),
         # the steps of the checkpoints the run was continued from (empty: trained in one go)
-        "resumed_at_steps": [until for _, until in run_parts(run_folder)[:-1]],
-        # train: None where the model was there already (trained before this grid ran); the last
-        # part's only for a run continued from a checkpoint
-        "wall_time_s": {"train": train_seconds, "evaluate": round(evaluate_seconds, 1)},
+        "resumed_at_steps": [until for _, until in parts[:-1]],
+        "wall_time_s": {
+            # the train.py call of this start (None where the model was there already); for a run
+            # continued from a checkpoint, the last part only
+            "train": train_seconds,
+            # every part's up to the checkpoint the next continued from, and the last part's (None
+            # where unknown: checkpoints written before they recorded it, or no training here)
+            "train_total": _total_train_seconds(run_folder, train_seconds),
+            "evaluate": round(evaluate_seconds, 1),
+        },
     }
 
 
