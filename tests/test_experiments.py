@@ -90,6 +90,80 @@ def test_evaluation_only_variants_take_the_model_and_settings_of_another(tmp_pat
     assert "--load-kwargs" not in evaluate_arguments(trains, pathlib.Path("logs/x"), pathlib.Path("e.json"))
 
 
+def test_variants_can_evaluate_the_runs_of_another_grid(tmp_path):
+    source = write_grid(
+        tmp_path / "main.yml",
+        name="main",
+        algos=["ppo", "secbad_ppo"],
+        envs=["E"],
+        seeds=[0, 1],
+        budgets={"ppo": 1000},
+        variants={"default": {"env_kwargs": {"noise_std": 0.1}, "hyperparams": {"n_epochs": 2}}},
+    )
+    (tmp_path / "sub").mkdir()
+    grid = write_grid(
+        tmp_path / "sub" / "segments.yml",
+        name="segments",
+        algos=["secbad_ppo"],
+        envs=["E"],
+        seeds=[1],
+        variants={
+            "mean80": {"models_from": {"grid": "../main.yml", "variant": "default"}},
+            "mismatch": {"models_from": {"grid": "../main.yml", "variant": "default"}, "eval_env_kwargs": {}},
+            "mean40": {"env_kwargs": {"noise_std": 0.5}},
+        },
+    )
+    reused, mismatch, trained = load_grid(grid)
+    main_run = next(run for run in load_grid(source) if run.algo == "secbad_ppo" and run.seed == 1)
+    assert reused.key == "E/mean80/secbad_ppo/seed1" and reused.model_key == main_run.key
+    assert reused.model_folder(tmp_path) == tmp_path / "logs/grid/main" / main_run.key
+    assert (reused.env_kwargs, reused.hyperparams, reused.n_timesteps) == (
+        main_run.env_kwargs,
+        main_run.hyperparams,
+        main_run.n_timesteps,
+    )
+    assert reused.eval_env_kwargs == {"noise_std": 0.1} and mismatch.eval_env_kwargs == {}
+    assert reused.log_folder(tmp_path) == tmp_path / "logs/grid/segments" / reused.key
+    assert trained.model_logs is None and trained.model_folder(tmp_path) == trained.log_folder(tmp_path)
+    of_ppo = write_grid(
+        tmp_path / "sub" / "ppo.yml",
+        algos=["ppo"],
+        envs=["E"],
+        seeds=[0],
+        n_timesteps=5000,
+        variants={"v": {"models_from": {"grid": "../main.yml", "variant": "default"}}},
+    )
+    assert [run.n_timesteps for run in load_grid(of_ppo)] == [1000]  # the other grid's budget, not this one's
+
+    for variants, message in (
+        ({"v": {"models_from": {"grid": "../main.yml"}}}, "variants.v.models_from: expected a mapping with the keys grid"),
+        (
+            {"v": {"models_from": {"grid": "../main.yml", "variant": "default"}, "hyperparams": {"n_epochs": 3}}},
+            "variants.v.hyperparams: expected none with models_from (it trains nothing)",
+        ),
+        (
+            {"v": {"models_from": {"grid": "../main.yml", "variant": "nope"}}},
+            "variants.v.models_from.variant: expected a variant of ../main.yml that trains its models, got 'nope'",
+        ),
+        (
+            {"v": {"models_from": {"grid": "segments.yml", "variant": "v"}}},
+            "variants.v.models_from.grid: expected another grid file",
+        ),
+    ):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            load_grid(write_grid(grid, name="segments", algos=["secbad_ppo"], envs=["E"], seeds=[1], variants=variants))
+    with pytest.raises(ValueError, match=re.escape("no ppo on E with seed 7 there")):
+        load_grid(
+            write_grid(
+                grid,
+                algos=["ppo"],
+                envs=["E"],
+                seeds=[7],
+                variants={"v": {"models_from": {"grid": "../main.yml", "variant": "default"}}},
+            )
+        )
+
+
 @pytest.mark.parametrize(
     "spec, message",
     [
@@ -228,6 +302,26 @@ def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
     again = run_grid(finished_only, ROOT, num_cpus=2, progress=False)
     assert again == {"finished": [], "skipped": good, "failed": {}}
     assert {path: path.stat().st_mtime_ns for path in written} == written
+
+    # another grid evaluates this one's models where they are, trains nothing
+    other = write_grid(
+        tmp_path / "other.yml",
+        name="other",
+        algos=["ppo"],
+        envs=["SeCBAD-GridWorld-v0"],
+        seeds=[0],
+        eval_episodes=3,
+        results=str(tmp_path / "other_results"),
+        logs=str(tmp_path / "other_logs"),
+        variants={"reused": {"models_from": {"grid": "tiny.yml", "variant": "default"}}},
+    )
+    (reused_elsewhere,) = load_grid(other)
+    assert run_grid([reused_elsewhere], ROOT, num_cpus=1, progress=False)["finished"] == [reused_elsewhere.key]
+    summary = json.loads(reused_elsewhere.summary_path(ROOT).read_text())
+    source = json.loads((tmp_path / "results" / "SeCBAD-GridWorld-v0/default/ppo/seed0.json").read_text())
+    assert summary["wall_time_s"]["train"] is None and len(summary["evaluation"]["returns"]) == 3
+    assert summary["model_logs"] == str(tmp_path / "logs") and summary["settings"] == source["settings"]
+    assert not (tmp_path / "other_logs" / reused_elsewhere.key / "ppo").exists()
 
 
 def synthetic_summaries(scores):

@@ -25,8 +25,11 @@ hyperparameters by name::
       mean40_same_hazard:
         model_from: mean40               # trains nothing: evaluates the models of variant mean40
         eval_load_kwargs: {trajectory_hazard: "'same'"}   # evaluate.py --load-kwargs (test-time settings)
+      mean80:
+        models_from: {grid: main.yml, variant: default}   # trains nothing: evaluates the runs of
+                                         # another grid (its settings and budgets; path relative to this file)
 
-Paths are relative to the checkout (the folder with ``train.py``). A run's summary is
+Paths are relative to the checkout (the folder with ``train.py``), except ``models_from.grid``. A run's summary is
 ``<results>/<env>/<variant>/<algo>/seed<seed>.json``; a run whose summary exists is finished.
 """
 
@@ -54,7 +57,7 @@ GRID_KEYS = {
     "variants",
 }
 #: keys a variant may have
-VARIANT_KEYS = {"env_kwargs", "hyperparams", "eval_env_kwargs", "eval_load_kwargs", "algos", "model_from"}
+VARIANT_KEYS = {"env_kwargs", "hyperparams", "eval_env_kwargs", "eval_load_kwargs", "algos", "model_from", "models_from"}
 #: the variant of a grid that names none
 DEFAULT_VARIANT = "default"
 
@@ -83,6 +86,8 @@ class RunSpec:
         evaluation (``evaluate.py --load-kwargs``, rl-zoo3 syntax): test-time settings
     :param model_from: another variant whose model of the same algorithm, env and seed this run
         evaluates (it trains nothing); ``None``: the run trains its own
+    :param model_logs: the logs folder of the grid that trains the model of ``model_from``
+        (``None``: this grid's)
     """
 
     grid: str
@@ -102,6 +107,7 @@ class RunSpec:
     checkpoint_freq: int = 50_000
     eval_load_kwargs: Dict[str, Any] = dataclasses.field(default_factory=dict)
     model_from: Optional[str] = None
+    model_logs: Optional[str] = None
 
     @property
     def key(self) -> str:
@@ -122,7 +128,7 @@ class RunSpec:
 
     def model_folder(self, root: pathlib.Path) -> pathlib.Path:
         """The ``train.py -f`` folder of the run that trains this run's model."""
-        return root / self.logs / self.model_key
+        return root / (self.model_logs or self.logs) / self.model_key
 
 
 def _expect(condition: bool, where: str, expected: str, given: Any) -> None:
@@ -170,6 +176,10 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
         _expect(not unknown, f"{path}: variants.{variant}", f"keys among {sorted(VARIANT_KEYS)}", sorted(unknown))
         env_kwargs = _kwargs(f"{path}: variants.{variant}.env_kwargs", overrides.get("env_kwargs"))
         model_from = overrides.get("model_from")
+        sources = None
+        if overrides.get("models_from") is not None:
+            sources = _other_grid_runs(path, variant, overrides)
+            overrides = {key: value for key, value in overrides.items() if key != "models_from"}
         if model_from is not None:
             source = variants.get(model_from)
             _expect(
@@ -206,6 +216,7 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
                     ),
                     model_from=None if model_from is None else str(model_from),
                 ),
+                sources,
             )
         )
     shared = dict(
@@ -222,15 +233,67 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
     runs = []
     for seed in spec["seeds"]:
         for env_id in spec["envs"]:
-            for variant, algos, overrides in prepared:
+            for variant, algos, overrides, sources in prepared:
                 for algo in algos:
                     budget = int(float(budgets[algo])) if algo in budgets else n_timesteps
-                    runs.append(
-                        RunSpec(
-                            algo=algo, env_id=env_id, seed=seed, variant=variant, n_timesteps=budget, **overrides, **shared
-                        )
+                    run = RunSpec(
+                        algo=algo, env_id=env_id, seed=seed, variant=variant, n_timesteps=budget, **overrides, **shared
                     )
+                    if sources is not None:
+                        run = _evaluating(run, sources, f"{path}: variants.{variant}.models_from")
+                    runs.append(run)
     return runs
+
+
+def _other_grid_runs(path: pathlib.Path, variant: str, overrides: Dict[str, Any]) -> Dict[tuple, RunSpec]:
+    """The runs of the other grid and variant that ``models_from`` names, by (algo, env, seed);
+    the key ``"eval_env_kwargs"`` says whether the variant gives its own evaluation env kwargs."""
+    where = f"{path}: variants.{variant}.models_from"
+    source = overrides["models_from"]
+    _expect(
+        isinstance(source, dict) and set(source) == {"grid", "variant"},
+        where,
+        "a mapping with the keys grid (a grid file, relative to this one) and variant",
+        source,
+    )
+    for key in ("model_from", "env_kwargs", "hyperparams"):
+        _expect(
+            not overrides.get(key),
+            f"{path}: variants.{variant}.{key}",
+            "none with models_from (it trains nothing)",
+            overrides.get(key),
+        )
+    other = (path.parent / str(source["grid"])).resolve()
+    _expect(
+        other != path.resolve(), f"{where}.grid", "another grid file (model_from names a variant of this one)", source["grid"]
+    )
+    runs = {
+        (run.algo, run.env_id, run.seed): run
+        for run in load_grid(other)
+        if run.variant == str(source["variant"]) and run.model_from is None
+    }
+    _expect(bool(runs), f"{where}.variant", f"a variant of {source['grid']} that trains its models", source["variant"])
+    return {**runs, "eval_env_kwargs": overrides.get("eval_env_kwargs") is not None}
+
+
+def _evaluating(run: RunSpec, sources: Dict[tuple, RunSpec], where: str) -> RunSpec:
+    """``run`` as the evaluation of the matching run of another grid: its model, settings and budget."""
+    source = sources.get((run.algo, run.env_id, run.seed))
+    _expect(
+        source is not None,
+        where,
+        "a grid with a run of every algorithm, env and seed of this variant",
+        f"no {run.algo} on {run.env_id} with seed {run.seed} there",
+    )
+    return dataclasses.replace(
+        run,
+        env_kwargs=source.env_kwargs,
+        hyperparams=source.hyperparams,
+        eval_env_kwargs=run.eval_env_kwargs if sources["eval_env_kwargs"] else source.env_kwargs,
+        n_timesteps=source.n_timesteps,
+        model_from=source.variant,
+        model_logs=source.logs,
+    )
 
 
 def read_summaries(folder: pathlib.Path) -> List[Dict[str, Any]]:

@@ -290,19 +290,23 @@ def run_grid(
     task = ray.remote(num_cpus=1, max_retries=0)(run_one)
     # first the evaluations of models trained already (minutes), then the runs that train, then the
     # evaluations of models they train, each after its trainer (Ray holds a task until its
-    # arguments exist)
+    # arguments exist); a model of another grid (model_logs) is there or not: it has no trainer here
     training = {run.key for run in pending if run.model_from is None}
     trainers: Dict[str, Any] = {}
     futures: Dict[Any, RunSpec] = {}
+
+    def waits(run: RunSpec) -> bool:
+        return run.model_from is not None and run.model_logs is None and run.model_key in training
+
     for run in pending:
-        if run.model_from is not None and run.model_key not in training:
+        if run.model_from is not None and not waits(run):
             futures[task.remote(dataclasses.asdict(run), str(root))] = run
     for run in pending:
         if run.model_from is None:
             trainers[run.key] = task.remote(dataclasses.asdict(run), str(root))
             futures[trainers[run.key]] = run
     for run in pending:
-        if run.model_from is not None and run.model_key in training:
+        if waits(run):
             futures[task.remote(dataclasses.asdict(run), str(root), trainers[run.model_key])] = run
     try:
         with tqdm(total=len(futures), desc="runs", unit="run", disable=not progress) as bar:

@@ -1,5 +1,7 @@
 # Context noise (paper Fig. 7): CheetahVel's target velocity observed through noise of std 0.2
-# (default), 0.5 and 1.0 (the context source's conjugate model reads the std from the env).
+# (default), 0.5 and 1.0 (the context source's conjugate model reads the std from the env). std0.2
+# is the main grid's default (the same settings): its runs are evaluated where the main grid
+# trained them.
 name: noise
 algos: [secbad_ppo, varibad_ppo]
 envs: [SeCBAD-CheetahVel-v0]
@@ -7,7 +9,8 @@ seeds: [0, 1, 2]
 results: docs/results/noise/runs
 logs: logs/grid/noise
 variants:
-  std0.2: {}
+  std0.2:
+    models_from: {grid: main.yml, variant: default}
   std0.5:
     env_kwargs: {noise_std: 0.5}
   std1.0:
