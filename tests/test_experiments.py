@@ -11,7 +11,7 @@ import yaml
 
 from sb3_secbad.experiments import load_grid, read_summaries
 from sb3_secbad.experiments.__main__ import main
-from sb3_secbad.experiments.aggregate import aggregate, comparison, verdict
+from sb3_secbad.experiments.aggregate import aggregate, comparison, trend, verdict
 from sb3_secbad.experiments.runner import evaluate_arguments, find_checkout, run_grid, train_arguments
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -417,3 +417,50 @@ def test_comparison_gives_mean_and_std_over_seeds_per_variant(tmp_path):
     assert rows["A/learned/secbad_ppo"]["n_seeds"] == 1 and rows["A/learned/secbad_ppo"]["f1_effective"] is None
     table = (tmp_path / "comparison.md").read_text()
     assert "| A | `default` | `secbad_ppo` | 2 | 2.00 ± 1.00 | 0.60 ± 0.10 | 2.00 ± 0.00 | - | - |" in table
+
+
+def test_trend_over_variants_matches_a_direct_computation(tmp_path):
+    rng = np.random.default_rng(1)
+    by_variant = {
+        "mean200": {
+            "ppo": [0.0, 1.0, 2.0],
+            "oracle_ppo": [10.0, 11.0, 12.0],
+            "secbad_ppo": rng.normal(8, 1, 3),
+            "varibad_ppo": rng.normal(8, 1, 3),
+        },
+        "mean20": {
+            "ppo": [0.0, 1.0, 2.0],
+            "oracle_ppo": [20.0, 21.0, 22.0],
+            "secbad_ppo": rng.normal(8, 1, 3),
+            "varibad_ppo": rng.normal(2, 0.5, 3),
+        },
+    }
+    summaries = []
+    for variant, algos in by_variant.items():
+        for summary in synthetic_summaries({"A": algos}):
+            summary["variant"], summary["key"] = variant, summary["key"].replace("/default/", f"/{variant}/")
+            summaries.append(summary)
+    result = trend(summaries, tmp_path, ["mean200", "mean20"], reps=300)
+    per_env = result["per_env"]["A"]
+    for variant, algos in by_variant.items():
+        low, high = np.mean(algos["ppo"]), np.mean(algos["oracle_ppo"])
+        for algo, values in algos.items():
+            assert per_env["returns"][algo][variant]["mean"][0] == pytest.approx(np.mean(values))
+            assert per_env["normalised"][algo][variant][0] == pytest.approx((np.mean(values) - low) / (high - low))
+        share = (np.asarray(algos["secbad_ppo"])[:, None] > np.asarray(algos["varibad_ppo"])[None, :]).mean()
+        assert per_env["focus_above"]["varibad_ppo"][variant]["estimate"][0] == pytest.approx(share)
+    # varibad falls from mean200 to mean20 in every seed pair: its change is a reversal; ppo's
+    # identical seeds tie in every pair (1/2), which no interval can resolve
+    assert per_env["change_from_first"]["varibad_ppo"]["mean20"] == {"estimate": [0.0, 0.0, 0.0], "verdict": "reversed"}
+    assert per_env["change_from_first"]["ppo"]["mean20"]["estimate"][0] == pytest.approx(0.5)
+    assert per_env["change_from_first"]["ppo"]["mean20"]["verdict"] == "not resolved"
+    assert per_env["focus_above"]["varibad_ppo"]["mean20"]["verdict"] == "holds"
+    assert {path.name for path in tmp_path.iterdir()} == {"trend.md", "trend.json", "trend.png"}
+    assert "| `varibad_ppo` | 0.00 [0.00, 0.00] reversed |" in (tmp_path / "trend.md").read_text()
+    with pytest.raises(
+        ValueError,
+        match=re.escape(
+            "variants: expected two or more of ['mean20', 'mean200'], in order, got ['mean200', 'x'] (missing: ['x'])"
+        ),
+    ):
+        trend(summaries, tmp_path, ["mean200", "x"])

@@ -6,6 +6,8 @@
     python -m sb3_secbad.experiments run GRID.yml --algos ppo oracle_ppo        # part of a grid
     python -m sb3_secbad.experiments run GRID.yml --variants unit --envs SeCBAD-RTC-v0
     python -m sb3_secbad.experiments aggregate docs/results/main/runs --out docs/results/main
+    python -m sb3_secbad.experiments aggregate docs/results/segments/runs --out docs/results/segments \
+        --trend mean200 mean80 mean40 mean20    # also how each algorithm moves along the variants
 
 Run from the checkout (the folder with ``train.py``); finished runs (their summary exists) are
 skipped, so a grid resumes where it stopped, on this machine or another one.
@@ -37,19 +39,27 @@ def main(argv: Optional[List[str]] = None) -> int:
     summary.add_argument("--out", type=pathlib.Path, required=True, help="where aggregate.md/.json and the figures go")
     summary.add_argument("--variant", help="the variant to aggregate (default: each, and a comparison table of all)")
     summary.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
+    summary.add_argument(
+        "--trend",
+        nargs="+",
+        metavar="VARIANT",
+        help="variants in order: also write trend.md/.json/.png (the first is the reference)",
+    )
     args = parser.parse_args(argv)
 
     from sb3_secbad.experiments.runner import find_checkout, run_grid
 
     try:
         if args.command == "aggregate":
-            from sb3_secbad.experiments.aggregate import aggregate, comparison
+            from sb3_secbad.experiments.aggregate import aggregate, comparison, trend
 
             summaries = read_summaries(args.results)
             variants = [args.variant] if args.variant else sorted({summary["variant"] for summary in summaries})
             for variant in variants:
                 aggregate(summaries, args.out, variant=variant, reps=args.reps)
             comparison(summaries, args.out)
+            if args.trend:
+                trend(summaries, args.out, args.trend, reps=args.reps)
             print(f"wrote {args.out}")
             return 0
         root = find_checkout()

@@ -379,3 +379,174 @@ def _aggregate(
     (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     (out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
     return result
+
+
+def trend(
+    summaries: List[Dict[str, Any]],
+    out: pathlib.Path,
+    variants: Sequence[str],
+    reps: int = 2000,
+    seed: int = 0,
+    plots: bool = True,
+) -> Dict[str, Any]:
+    """Write ``trend.md``, ``trend.json`` and ``trend.png``: how each algorithm's score moves along
+    an ordered list of variants (segments per episode, a prior, a noise level), per env.
+
+    Per algorithm and variant: the mean return over seeds with its 95 % bootstrap interval (and the
+    return normalised between that variant's ``ppo`` and ``oracle_ppo`` where both ran); per
+    variant, P(``secbad_ppo`` > each other algorithm); per algorithm, P(its score at a variant >
+    its score at the first variant), which tells a degradation (``reversed``) from no detectable
+    change (``not resolved``).
+
+    :param summaries: run summaries
+    :param out: the folder to write to
+    :param variants: the variants in order (the first is the reference of the change)
+    :param reps: bootstrap replications
+    :param seed: seed of the bootstrap
+    :param plots: write the PNG figure
+    :return: what ``trend.json`` holds
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
+        return _trend(summaries, pathlib.Path(out), list(variants), reps, seed, plots)
+
+
+def _trend(
+    summaries: List[Dict[str, Any]], out: pathlib.Path, variants: List[str], reps: int, seed: int, plots: bool
+) -> Dict[str, Any]:
+    present = sorted({summary["variant"] for summary in summaries})
+    missing = [variant for variant in variants if variant not in present]
+    if len(variants) < 2 or missing:
+        raise ValueError(f"variants: expected two or more of {present}, in order, got {variants} (missing: {missing})")
+    tables = {variant: score_table(summaries, variant) for variant in variants}
+    normalised = {variant: normalise(table) for variant, table in tables.items()}
+    envs = sorted(set.union(*(set(table) for table in tables.values())))
+    result: Dict[str, Any] = {"variants": variants, "per_env": {}}
+    lines = [
+        f"# Trend over variants: {', '.join(f'`{v}`' for v in variants)}",
+        "",
+        "Score of a run: the mean return of its held-out evaluation episodes. Mean over seeds with a 95 %",
+        f"bootstrap interval and the number of seeds; bootstrap with {reps} replications. A claim holds where",
+        "the whole interval of its probability is above 1/2, is reversed where it is below, and is not",
+        f"resolved by these seeds otherwise (no verdict with fewer than {MIN_SEEDS_FOR_VERDICT} seeds on a side).",
+        "",
+    ]
+    for env_id in envs:
+        algos = sorted(set.union(*(set(tables[variant].get(env_id, {})) for variant in variants)))
+        per_env: Dict[str, Any] = {"returns": {}, "normalised": {}, "focus_above": {}, "change_from_first": {}}
+        header = "| algorithm | " + " | ".join(f"`{variant}`" for variant in variants) + " |"
+        rule = "|---" * (len(variants) + 1) + "|"
+        lines += [f"## {env_id}", "", "Mean return [95 % CI] (seeds):", "", header, rule]
+        for algo in algos:
+            cells, entries = [], {}
+            for variant in variants:
+                seeds = tables[variant].get(env_id, {}).get(algo)
+                if not seeds:
+                    cells.append("-")
+                    continue
+                estimate = interval_estimates({algo: np.array(list(seeds.values()))[:, None]}, reps, seed)[algo]["mean"]
+                entries[variant] = {"mean": list(estimate), "n_seeds": len(seeds)}
+                cells.append(f"{_format(estimate)} ({len(seeds)})")
+            per_env["returns"][algo] = entries
+            lines.append(f"| `{algo}` | " + " | ".join(cells) + " |")
+        lines.append("")
+        if any(env_id in normalised[variant] for variant in variants):
+            lines += [
+                f"Normalised between each variant's own `{LOW_REFERENCE}` (0) and `{HIGH_REFERENCE}` (1), mean [95 % CI]:",
+                "",
+                header,
+                rule,
+            ]
+            for algo in algos:
+                cells, entries = [], {}
+                for variant in variants:
+                    seeds = normalised[variant].get(env_id, {}).get(algo)
+                    if not seeds:
+                        cells.append("-")
+                        continue
+                    matrix = {algo: np.array(list(seeds.values()))[:, None]}
+                    estimate = interval_estimates(matrix, reps, seed)[algo]["mean"]
+                    entries[variant] = list(estimate)
+                    cells.append(_format(estimate))
+                per_env["normalised"][algo] = entries
+                lines.append(f"| `{algo}` | " + " | ".join(cells) + " |")
+            lines.append("")
+        if FOCUS in algos and len(algos) > 1:
+            lines += [f"P(a seed of `{FOCUS}` scores above a seed of the other) [95 % CI], claim:", "", header, rule]
+            for other in (algo for algo in algos if algo != FOCUS):
+                cells, entries = [], {}
+                for variant in variants:
+                    table = tables[variant].get(env_id, {})
+                    if FOCUS not in table or other not in table:
+                        cells.append("-")
+                        continue
+                    matrices = {algo: np.array(list(table[algo].values()))[:, None] for algo in (FOCUS, other)}
+                    value = improvement_probabilities(matrices, reps, seed)[other]
+                    claim = verdict(value, min(len(table[FOCUS]), len(table[other])))
+                    entries[variant] = {"estimate": list(value), "verdict": claim}
+                    cells.append(f"{_format(value)} {claim}")
+                per_env["focus_above"][other] = entries
+                lines.append(f"| `{other}` | " + " | ".join(cells) + " |")
+            lines.append("")
+        first = variants[0]
+        lines += [
+            f"P(a seed at the variant scores above a seed at `{first}`), same algorithm [95 % CI], claim",
+            "(`reversed`: worse than at the first variant):",
+            "",
+            "| algorithm | " + " | ".join(f"`{variant}`" for variant in variants[1:]) + " |",
+            "|---" * len(variants) + "|",
+        ]
+        for algo in algos:
+            reference = tables[first].get(env_id, {}).get(algo)
+            cells, entries = [], {}
+            for variant in variants[1:]:
+                seeds = tables[variant].get(env_id, {}).get(algo)
+                if not reference or not seeds:
+                    cells.append("-")
+                    continue
+                matrices = {
+                    "later": np.array(list(seeds.values()))[:, None],
+                    "first": np.array(list(reference.values()))[:, None],
+                }
+                value = improvement_probabilities(matrices, reps, seed, focus="later")["first"]
+                claim = verdict(value, min(len(seeds), len(reference)))
+                entries[variant] = {"estimate": list(value), "verdict": claim}
+                cells.append(f"{_format(value)} {claim}")
+            per_env["change_from_first"][algo] = entries
+            lines.append(f"| `{algo}` | " + " | ".join(cells) + " |")
+        lines.append("")
+        result["per_env"][env_id] = per_env
+    out.mkdir(parents=True, exist_ok=True)
+    if plots:
+        _plot_trend(result, out / "trend.png")
+        lines += ["![trend over variants](trend.png)", ""]
+    (out / "trend.md").write_text("\n".join(lines))
+    (out / "trend.json").write_text(json.dumps(result, indent=1) + "\n")
+    return result
+
+
+def _plot_trend(result: Dict[str, Any], path: pathlib.Path) -> None:
+    """Per env, each algorithm's mean return with its 95 % interval against the variants (the
+    normalised score where every point of the env has one)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    variants = result["variants"]
+    envs = sorted(result["per_env"])
+    figure, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 3.8), squeeze=False)
+    for axis, env_id in zip(axes[0], envs):
+        for offset, (algo, entries) in enumerate(sorted(result["per_env"][env_id]["returns"].items())):
+            shown = [(index, entries[variant]["mean"]) for index, variant in enumerate(variants) if variant in entries]
+            if not shown:
+                continue
+            x = np.array([index for index, _ in shown]) + 0.04 * (offset - 2)
+            point, low, high = (np.array([estimate[i] for _, estimate in shown]) for i in range(3))
+            axis.errorbar(x, point, yerr=[point - low, high - point], marker="o", capsize=3, label=algo)
+        axis.set_xticks(range(len(variants)), variants)
+        axis.set(title=env_id, xlabel="variant", ylabel="mean return (95 % CI over seeds)")
+        axis.legend(fontsize=7)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
