@@ -1,7 +1,7 @@
-# Context noise (paper Fig. 7): CheetahVel's target velocity observed through noise of std 0.2
-# (default), 0.5 and 1.0 (the context source's conjugate model reads the std from the env). std0.2
-# is the main grid's default (the same settings): its runs are evaluated where the main grid
-# trained them.
+# Context noise (paper Fig. 7): CheetahVel's per-step target velocity x_t (what the reward and the
+# context source see) drawn with noise of std 0.1 (default), 0.5 and 1.0; the context source's
+# conjugate model reads the std from the env. std0.1 is the main grid's default (the same
+# settings): its runs are evaluated where the main grid trained them.
 name: noise
 algos: [secbad_ppo, varibad_ppo]
 envs: [SeCBAD-CheetahVel-v0]
@@ -9,7 +9,7 @@ seeds: [0, 1, 2]
 results: docs/results/noise/runs
 logs: logs/grid/noise
 variants:
-  std0.2:
+  std0.1:
     models_from: {grid: main.yml, variant: default}
   std0.5:
     env_kwargs: {noise_std: 0.5}
