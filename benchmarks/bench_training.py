@@ -5,6 +5,32 @@ algorithm gets the same PPO settings (:data:`PPO_SETTINGS`: n_steps 256, batch 2
 Goal: secbad_ppo >= 0.5 x ppo, varibad_ppo >= 0.6 x ppo, secbad_ppo >= 4 x recurrent_ppo.
 
 Usage: ``python benchmarks/bench_training.py [--steps 16384] [--env SeCBAD-CheetahDir-v0] [--threads 1]``
+
+Where the time goes: a cProfile of 16,384 steps of ``secbad_ppo`` and of ``ppo`` (``--threads 1``,
+2026-12-15; the profiler's overhead makes the totals 9.8 s and 3.9 s for runs that take 7.9 s and
+2.7 s unprofiled, and inflates the many small calls most):
+
+====================================================  ==========  =====
+part (profiled seconds)                               secbad_ppo  ppo
+====================================================  ==========  =====
+MuJoCo envs and DummyVecEnv (with its info copies)     2.21        2.03
+policy forward in the rollouts                         0.96        0.82
+PPO update                                             1.11        0.71
+VAE update (1 per rollout, 10 episodes)                0.81        -
+estimator step: GRU over 8 x 33 candidates             0.77        -
+estimator step: filter 0.54, context model 0.29,       1.41        -
+embedding and the rest 0.58
+belief read 0.49, belief normaliser 0.29               0.78        -
+rest of the wrapper (recording, policy                 1.39        -
+observation, info parsing, checks)
+rest of the rollout loop                               0.37        0.35
+====================================================  ==========  =====
+
+Unprofiled, ``varibad_ppo`` (one candidate) costs 3.9 s per 16,384 steps more than ``ppo``, already
+above the 2.7 s that 0.5 x would leave ``secbad_ppo``: the goal needs the per-step work fused (a
+few large ops instead of about 60 small ones, each of which costs 3-10 us of dispatch on this CPU),
+not fewer candidates. ``torch.compile`` of the branch-free filter step alone measured 49 us against
+80 us eager (beside two training runs; its own call overhead is about 30 us), so a fusion has to cover the whole step to pay.
 """
 
 import argparse
