@@ -29,8 +29,11 @@ rest of the rollout loop                               0.37        0.35
 Unprofiled, ``varibad_ppo`` (one candidate) costs 3.9 s per 16,384 steps more than ``ppo``, already
 above the 2.7 s that 0.5 x would leave ``secbad_ppo``: the goal needs the per-step work fused (a
 few large ops instead of about 60 small ones, each of which costs 3-10 us of dispatch on this CPU),
-not fewer candidates. ``torch.compile`` of the branch-free filter step alone measured 49 us against
-80 us eager (beside two training runs; its own call overhead is about 30 us), so a fusion has to cover the whole step to pay.
+not fewer candidates. Fusion with ``torch.compile`` pays less than that needs: the filter step alone
+compiled takes 49 us against 80 us eager, and a prototype of the whole rollout step of the context
+source in one branch-free graph (context model, filter, GRU, belief draw, normaliser) 0.69 ms
+against 1.28 ms for today's code (both beside two training runs; the GRU's 0.4 ms of matrix
+products stay), about 1.2 s of the 7.9 s: 0.34 x would become about 0.39 x.
 """
 
 import argparse
