@@ -27,9 +27,9 @@ rest of the rollout loop                               0.37        0.35
 ====================================================  ==========  =====
 
 Unprofiled, ``varibad_ppo`` (one candidate) costs 3.9 s per 16,384 steps more than ``ppo``, already
-above the 2.7 s that 0.5 x would leave ``secbad_ppo``: the goal needs the per-step work fused (a
-few large ops instead of about 60 small ones, each of which costs 3-10 us of dispatch on this CPU),
-not fewer candidates. Fusion with ``torch.compile`` pays less than that needs: the filter step alone
+above the 2.7 s that 0.5 x would leave ``secbad_ppo``: the goal needs the fixed per-step work cut
+(about 60 small torch ops and numpy round trips, each costing 3-10 us of dispatch on this CPU), not
+fewer candidates. Fusing them with ``torch.compile`` pays less than that needs: the filter step alone
 compiled takes 49 us against 80 us eager, and a prototype of the whole rollout step of the context
 source in one branch-free graph (context model, filter, GRU, belief draw, normaliser) 0.69 ms
 against 1.28 ms for today's code (both beside two training runs; the GRU's 0.4 ms of matrix
