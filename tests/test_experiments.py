@@ -464,3 +464,43 @@ def test_trend_over_variants_matches_a_direct_computation(tmp_path):
         ),
     ):
         trend(summaries, tmp_path, ["mean200", "x"])
+
+
+def test_runs_of_two_grids_in_one_call_wait_for_the_model_they_evaluate(tmp_path, capsys, monkeypatch):
+    """An evaluation-only run of one grid, started with the grid that trains its model, runs after
+    that training (not first, when the model does not exist yet)."""
+    shared = dict(envs=["SeCBAD-GridWorld-v0"], seeds=[0], eval_episodes=2, eval_freq=-1)
+    trains = write_grid(
+        tmp_path / "trains.yml",
+        name="trains",
+        algos=["ppo"],
+        n_timesteps=512,
+        results=str(tmp_path / "trains_results"),
+        logs=str(tmp_path / "trains_logs"),
+        variants={"default": {"hyperparams": {"n_envs": 2, "n_steps": 64, "batch_size": 64}}},
+        **shared,
+    )
+    evaluates = write_grid(
+        tmp_path / "evaluates.yml",
+        name="evaluates",
+        algos=["ppo"],
+        results=str(tmp_path / "evaluates_results"),
+        logs=str(tmp_path / "evaluates_logs"),
+        variants={"reused": {"models_from": {"grid": "trains.yml", "variant": "default"}}},
+        **shared,
+    )
+    monkeypatch.chdir(ROOT)
+    assert main(["run", str(evaluates), str(trains), "--dry-run"]) == 0
+    assert capsys.readouterr().out.split() == [
+        "to",
+        "run",
+        "SeCBAD-GridWorld-v0/reused/ppo/seed0",
+        "to",
+        "run",
+        "SeCBAD-GridWorld-v0/default/ppo/seed0",
+    ]
+    runs = load_grid(evaluates) + load_grid(trains)
+    report = run_grid(runs, ROOT, num_cpus=2, progress=False)
+    assert report["failed"] == {} and sorted(report["finished"]) == sorted(run.key for run in runs)
+    summary = json.loads(runs[0].summary_path(ROOT).read_text())
+    assert summary["model_logs"] == str(tmp_path / "trains_logs") and summary["wall_time_s"]["train"] is None

@@ -1,6 +1,7 @@
 """Run an experiment grid on Ray, or aggregate its results with rliable.
 
     python -m sb3_secbad.experiments run docs/results/grids/main.yml            # local Ray, all cores
+    python -m sb3_secbad.experiments run grids/prior.yml grids/noise.yml         # several grids, in order
     python -m sb3_secbad.experiments run GRID.yml --address auto                # a running Ray cluster
     python -m sb3_secbad.experiments run GRID.yml --dry-run                     # list the runs
     python -m sb3_secbad.experiments run GRID.yml --algos ppo oracle_ppo        # part of a grid
@@ -27,7 +28,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     )
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser("run", help="train and evaluate every unfinished run of a grid")
-    run.add_argument("grid", type=pathlib.Path, help="the grid's YAML file")
+    run.add_argument("grids", nargs="+", type=pathlib.Path, help="grid YAML files (their runs in this order)")
     run.add_argument("--address", help="join this running Ray cluster (e.g. auto, or HEAD:6379) instead of a local one")
     run.add_argument("--num-cpus", type=int, help="CPUs of the local Ray instance (default: all); one run per CPU")
     run.add_argument("--dry-run", action="store_true", help="list the runs and whether each is finished, run nothing")
@@ -63,7 +64,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             print(f"wrote {args.out}")
             return 0
         root = find_checkout()
-        runs = load_grid(args.grid)
+        runs = [run for grid in args.grids for run in load_grid(grid)]
         fields = {"algos": "algo", "envs": "env_id", "variants": "variant"}
         for option, field in fields.items():
             chosen = getattr(args, option)

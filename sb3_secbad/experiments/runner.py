@@ -290,24 +290,25 @@ def run_grid(
     task = ray.remote(num_cpus=1, max_retries=0)(run_one)
     # first the evaluations of models trained already (minutes), then the runs that train, then the
     # evaluations of models they train, each after its trainer (Ray holds a task until its
-    # arguments exist); a model of another grid (model_logs) is there or not: it has no trainer here
-    training = {run.key for run in pending if run.model_from is None}
-    trainers: Dict[str, Any] = {}
+    # arguments exist); a model of a grid not run here (model_logs) is there or not
+    # (runs of several grids: a model is known by its grid's logs folder and its key)
+    trainers: Dict[Tuple[str, str], Any] = {}
     futures: Dict[Any, RunSpec] = {}
 
-    def waits(run: RunSpec) -> bool:
-        return run.model_from is not None and run.model_logs is None and run.model_key in training
+    def trainer_of(run: RunSpec) -> Tuple[str, str]:
+        return (run.model_logs or run.logs, run.model_key)
 
+    training = {(run.logs, run.key) for run in pending if run.model_from is None}
     for run in pending:
-        if run.model_from is not None and not waits(run):
+        if run.model_from is not None and trainer_of(run) not in training:
             futures[task.remote(dataclasses.asdict(run), str(root))] = run
     for run in pending:
         if run.model_from is None:
-            trainers[run.key] = task.remote(dataclasses.asdict(run), str(root))
-            futures[trainers[run.key]] = run
+            trainers[(run.logs, run.key)] = task.remote(dataclasses.asdict(run), str(root))
+            futures[trainers[(run.logs, run.key)]] = run
     for run in pending:
-        if waits(run):
-            futures[task.remote(dataclasses.asdict(run), str(root), trainers[run.model_key])] = run
+        if run.model_from is not None and trainer_of(run) in training:
+            futures[task.remote(dataclasses.asdict(run), str(root), trainers[trainer_of(run)])] = run
     try:
         with tqdm(total=len(futures), desc="runs", unit="run", disable=not progress) as bar:
             while futures:
