@@ -1,5 +1,6 @@
-# Segments per episode (the paper's appendix ablation varies the episode length instead): trained and evaluated with segment means 200 (one segment
-# per 200-step episode), 80 (the default), 40 and 20, 3 seeds; ppo and oracle_ppo fix each
+# Segments per episode: trained and evaluated with segment means 200 (one segment per 200-step
+# episode), 80 (the default), 40 and 20, 3 seeds (the paper's appendix ablation varies the episode
+# length at a fixed segment length instead); ppo and oracle_ppo fix each
 # variant's normalised score. mean80 is the main grid's default (the same settings): its runs are
 # evaluated where the main grid trained them, nothing is trained twice.
 name: segments
