@@ -229,3 +229,33 @@ def test_summaries_match_dense_posterior():
     for env in range(3):
         frequencies = np.bincount(draws[:, env], minlength=41)[1:] / 4000
         np.testing.assert_allclose(frequencies, dense[env], atol=0.03)
+
+
+@pytest.mark.parametrize("hazard", [0.5, {"name": "clipped_normal", "mean": 6.0, "std": 2.0, "min_length": 2}, 1.0])
+def test_step_given_equals_the_general_step_with_a_one_hot_likelihood(hazard):
+    """The known-segmentation step (oracle and episode sources) against the general step fed the
+    likelihood those sources gave it before: 0 for the candidate the segmentation picks, -inf for
+    the other; with pending restarts, episode starts and (hazard 1: every slot must end) the
+    case where no candidate explains the observation."""
+    rng = np.random.default_rng(3)
+    general, given = (SegmentLengthFilter(5, hazard, max_segment_length=None, top_k=1) for _ in range(2))
+    new_column = torch.arange(2) == 0
+    for t in range(120):
+        change = torch.as_tensor(rng.random(5) < 0.15)
+        episode_start = torch.as_tensor(rng.random(5) < 0.05)
+        if t % 37 == 5:
+            mask = torch.as_tensor(rng.random(5) < 0.5)
+            for segment_filter in (general, given):
+                segment_filter.reset(mask, pending=bool(t % 2))
+        # a restart pending from reset() is a change too (the segmentation a source gives has it)
+        known = change | episode_start | general._pending_start
+        likelihood = torch.where(known.unsqueeze(1) == new_column, 0.0, -torch.inf)
+        kept = general.step(likelihood, episode_start)
+        assert torch.equal(given.step_given(change, episode_start), kept)
+        assert torch.equal(given.log_posterior, general.log_posterior)
+        assert torch.equal(given.lengths, general.lengths)
+        assert torch.equal(given.log_evidence, general.log_evidence)
+        assert given.longest_possible == general.longest_possible
+    assert int(given.lengths.max()) > 6 if hazard != 1.0 else int(given.lengths.max()) == 1
+    with pytest.raises(ValueError, match="step_given: expected a one-slot filter \\(top_k=1\\), this one has 4 slots"):
+        SegmentLengthFilter(2, 0.5, max_segment_length=4).step_given(torch.zeros(2, dtype=torch.bool))

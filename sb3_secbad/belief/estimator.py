@@ -160,7 +160,6 @@ class OnlineBeliefEstimator:
         :param segment_start: bool ``(n_envs,)`` true segment starts, needed by the ``"oracle"`` source
         :param generator: torch generator for the latent draws
         """
-        n_columns = self.filter.capacity + 1
         # the candidates' states before e_t: scored (trajectory source), then advanced with e_t
         candidates = self._candidates()
         if episode_start is None:
@@ -184,9 +183,11 @@ class OnlineBeliefEstimator:
                 change = torch.as_tensor(segment_start, device=self.device).bool() | episode_start
             else:
                 change = episode_start
-            new_column = torch.arange(n_columns, device=self.device) == 0
-            log_likelihood = torch.where(change.unsqueeze(1) == new_column, 0.0, -torch.inf)
-        keep_index = self.filter.step(log_likelihood, episode_start)
+            log_likelihood = None  # the segmentation is given: no candidate to score
+        if log_likelihood is None:
+            keep_index = self.filter.step_given(change, episode_start)
+        else:
+            keep_index = self.filter.step(log_likelihood, episode_start)
         if self.context_model is not None:
             self.context_model.update(context, keep_index)
 
@@ -254,7 +255,11 @@ class OnlineBeliefEstimator:
         if mode == "map":
             slot = self.filter.log_posterior.argmax(dim=1)
         elif mode == "sample":
-            slot = torch.multinomial(self.filter.posterior, 1, generator=generator).squeeze(1)
+            if self.segment_source in ("oracle", "episode"):
+                # one slot, certain: no draw (the generator's stream is left to the other draws)
+                slot = torch.zeros(self.n_envs, dtype=torch.long, device=self.device)
+            else:
+                slot = torch.multinomial(self.filter.posterior, 1, generator=generator).squeeze(1)
         else:
             raise ValueError(f"mode: expected one of {list(BELIEF_MODES)}, got {mode!r}")
         # the heads run on the chosen slot only, picked as whole rows of the flattened states

@@ -205,6 +205,39 @@ class SegmentLengthFilter:
         self.log_evidence = torch.where(starts, torch.zeros_like(self.log_evidence), self.log_evidence) + log_norm
         return keep_index
 
+    def step_given(self, change: torch.Tensor, episode_start: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Absorb one observation whose segmentation is given (the ``oracle`` and ``episode``
+        sources): the same result as :meth:`step` with a log likelihood of 0 for the candidate the
+        segmentation picks and -inf for the other, in a few operations instead of the general step's
+        thirty. Needs a one-slot filter (``top_k=1``), the only one such a source uses.
+
+        :param change: bool ``(n_envs,)``, True where this observation starts a new segment
+        :param episode_start: bool ``(n_envs,)``, True where this observation is an episode's first
+        :return: ``keep_index``, long ``(n_envs, 1)``: 0 where the new segment was kept, 1 where the
+            slot grew
+        """
+        if self.capacity != 1:
+            raise ValueError(f"step_given: expected a one-slot filter (top_k=1), this one has {self.capacity} slots")
+        change = self._check_mask("change", change, default=False)
+        starts = self._check_mask("episode_start", episode_start, default=False) | self._pending_start
+        self._pending_start = torch.zeros_like(self._pending_start)
+        self._episode_steps += 1
+        self._episode_steps[starts.cpu().numpy()] = 1
+        if self.max_segment_length is None and self.longest_possible > self._table_size:
+            self._build_tables(2 * self.longest_possible)
+        new = (change | starts).unsqueeze(1)
+        index = (self._raw_lengths - 1).clamp(0, self._table_size - 1)
+        # the one candidate the segmentation allows: the prior of a change or of growing the slot
+        log_prior = self.log_posterior + torch.where(new, self._log_hazard[index], self._log_survive[index])
+        log_prior = torch.where(starts.unsqueeze(1), 0.0, log_prior)  # an episode start is certain
+        # no candidate explains the observation (-inf): the new segment takes the mass, as in step
+        keep_index = torch.where(new | ~torch.isfinite(log_prior), 0, 1)
+        self._raw_lengths = torch.where(keep_index == 0, 1, self._raw_lengths + 1)
+        self.log_posterior = torch.zeros_like(self.log_posterior)
+        base = torch.where(starts, torch.zeros_like(self.log_evidence), self.log_evidence)
+        self.log_evidence = base + log_prior.squeeze(1).to(self.dtype)
+        return keep_index
+
     def _check_mask(self, name: str, mask: Optional[torch.Tensor], default: bool) -> torch.Tensor:
         if mask is None:
             return torch.full((self.n_envs,), default, dtype=torch.bool, device=self.device)
