@@ -161,12 +161,7 @@ class SegmentLengthFilter:
         if not isinstance(log_likelihood, torch.Tensor) or tuple(log_likelihood.shape) != expected:
             shape = tuple(log_likelihood.shape) if isinstance(log_likelihood, torch.Tensor) else type(log_likelihood)
             raise ValueError(f"log_likelihood: expected a tensor of shape {expected}, got {shape}")
-        starts = self._check_mask("episode_start", episode_start, default=False) | self._pending_start
-        self._pending_start = torch.zeros_like(self._pending_start)
-        self._episode_steps += 1
-        self._episode_steps[starts.cpu().numpy()] = 1
-        if self.max_segment_length is None and self.longest_possible > self._table_size:
-            self._build_tables(2 * self.longest_possible)
+        starts = self._start_step(episode_start)
 
         if self.top_k is None:
             log_hazard = self._log_hazard[: self.capacity]
@@ -219,12 +214,7 @@ class SegmentLengthFilter:
         if self.capacity != 1:
             raise ValueError(f"step_given: expected a one-slot filter (top_k=1), this one has {self.capacity} slots")
         change = self._check_mask("change", change, default=False)
-        starts = self._check_mask("episode_start", episode_start, default=False) | self._pending_start
-        self._pending_start = torch.zeros_like(self._pending_start)
-        self._episode_steps += 1
-        self._episode_steps[starts.cpu().numpy()] = 1
-        if self.max_segment_length is None and self.longest_possible > self._table_size:
-            self._build_tables(2 * self.longest_possible)
+        starts = self._start_step(episode_start)
         new = (change | starts).unsqueeze(1)
         index = (self._raw_lengths - 1).clamp(0, self._table_size - 1)
         # the one candidate the segmentation allows: the prior of a change or of growing the slot
@@ -237,6 +227,17 @@ class SegmentLengthFilter:
         base = torch.where(starts, torch.zeros_like(self.log_evidence), self.log_evidence)
         self.log_evidence = base + log_prior.squeeze(1).to(self.dtype)
         return keep_index
+
+    def _start_step(self, episode_start: Optional[torch.Tensor]) -> torch.Tensor:
+        """The bookkeeping of a step before its posterior update: the episode starts (flagged or
+        pending from :meth:`reset`), the steps per episode, the hazard tables grown to them."""
+        starts = self._check_mask("episode_start", episode_start, default=False) | self._pending_start
+        self._pending_start = torch.zeros_like(self._pending_start)
+        self._episode_steps += 1
+        self._episode_steps[starts.cpu().numpy()] = 1
+        if self.max_segment_length is None and self.longest_possible > self._table_size:
+            self._build_tables(2 * self.longest_possible)
+        return starts
 
     def _check_mask(self, name: str, mask: Optional[torch.Tensor], default: bool) -> torch.Tensor:
         if mask is None:
