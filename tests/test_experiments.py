@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from sb3_secbad.experiments import load_grid, read_summaries
-from sb3_secbad.experiments.__main__ import main
+from sb3_secbad.experiments.__main__ import main, remaining_time
 from sb3_secbad.experiments.aggregate import aggregate, comparison, trend, verdict
 from sb3_secbad.experiments.runner import evaluate_arguments, find_checkout, run_grid, train_arguments
 
@@ -201,12 +201,16 @@ def test_cli_lists_runs_and_rejects_a_missing_grid(tmp_path, capsys, monkeypatch
     monkeypatch.chdir(ROOT)
     grid = write_grid(tmp_path / "g.yml", algos=["ppo"], envs=["SeCBAD-GridWorld-v0"], seeds=[3], results=str(tmp_path / "r"))
     assert main(["run", str(grid), "--dry-run"]) == 0
-    assert capsys.readouterr().out.split() == ["to", "run", "SeCBAD-GridWorld-v0/default/ppo/seed3"]
+    listed = capsys.readouterr().out.splitlines()
+    assert listed[0].split() == ["to", "run", "SeCBAD-GridWorld-v0/default/ppo/seed3"]
+    assert listed[1].startswith("0 finished, 1 to run (1 train); 0 of those have a finished run")
     grid = write_grid(
         tmp_path / "h.yml", algos=["ppo", "secbad_ppo"], envs=["SeCBAD-GridWorld-v0"], seeds=[3], results=str(tmp_path / "r")
     )
     assert main(["run", str(grid), "--dry-run", "--algos", "secbad_ppo"]) == 0
-    assert capsys.readouterr().out.split() == ["to", "run", "SeCBAD-GridWorld-v0/default/secbad_ppo/seed3"]
+    assert [line.split() for line in capsys.readouterr().out.splitlines()[:-1]] == [
+        ["to", "run", "SeCBAD-GridWorld-v0/default/secbad_ppo/seed3"]
+    ]
     assert main(["run", str(grid), "--dry-run", "--algos", "sac"]) == 2
     assert "--algos: expected some of ['ppo', 'secbad_ppo'], got ['sac']" in capsys.readouterr().err
     grid = write_grid(
@@ -218,7 +222,9 @@ def test_cli_lists_runs_and_rejects_a_missing_grid(tmp_path, capsys, monkeypatch
         variants={"a": {}, "b": {"hyperparams": {"n_epochs": 2}}},
     )
     assert main(["run", str(grid), "--dry-run", "--variants", "b"]) == 0
-    assert capsys.readouterr().out.split() == ["to", "run", "SeCBAD-GridWorld-v0/b/ppo/seed3"]
+    assert [line.split() for line in capsys.readouterr().out.splitlines()[:-1]] == [
+        ["to", "run", "SeCBAD-GridWorld-v0/b/ppo/seed3"]
+    ]
     assert main(["run", str(grid), "--dry-run", "--variants", "c"]) == 2
     assert "--variants: expected some of ['a', 'b'], got ['c']" in capsys.readouterr().err
     assert main(["run", str(tmp_path / "none.yml")]) == 2
@@ -491,16 +497,34 @@ def test_runs_of_two_grids_in_one_call_wait_for_the_model_they_evaluate(tmp_path
     )
     monkeypatch.chdir(ROOT)
     assert main(["run", str(evaluates), str(trains), "--dry-run"]) == 0
-    assert capsys.readouterr().out.split() == [
-        "to",
-        "run",
-        "SeCBAD-GridWorld-v0/reused/ppo/seed0",
-        "to",
-        "run",
-        "SeCBAD-GridWorld-v0/default/ppo/seed0",
+    assert [line.split() for line in capsys.readouterr().out.splitlines()[:2]] == [
+        ["to", "run", "SeCBAD-GridWorld-v0/reused/ppo/seed0"],
+        ["to", "run", "SeCBAD-GridWorld-v0/default/ppo/seed0"],
     ]
     runs = load_grid(evaluates) + load_grid(trains)
     report = run_grid(runs, ROOT, num_cpus=2, progress=False)
     assert report["failed"] == {} and sorted(report["finished"]) == sorted(run.key for run in runs)
     summary = json.loads(runs[0].summary_path(ROOT).read_text())
     assert summary["model_logs"] == str(tmp_path / "trains_logs") and summary["wall_time_s"]["train"] is None
+
+
+def test_dry_run_estimates_the_training_left_from_finished_runs(tmp_path):
+    grid = write_grid(
+        tmp_path / "g.yml",
+        algos=["ppo", "sac"],
+        envs=["E"],
+        seeds=[0, 1, 2],
+        results=str(tmp_path / "r"),
+        variants={"a": {}, "again": {"model_from": "a", "algos": ["ppo"]}},
+    )
+    runs = load_grid(grid)
+    for run, wall in zip(
+        [r for r in runs if r.variant == "a" and r.algo == "ppo" and r.seed < 2], ({"train": 3600.0}, {"train_total": 7200.0})
+    ):
+        run.summary_path(tmp_path).parent.mkdir(parents=True, exist_ok=True)
+        run.summary_path(tmp_path).write_text(json.dumps({"wall_time_s": wall}))
+    # left: ppo seed 2 (about 1.5 h, the mean of the two), sac x 3 (never finished), 3 evaluations
+    assert remaining_time(runs, tmp_path) == (
+        "2 finished, 7 to run (4 train); 1 of those have a finished run of the same algorithm, env and budget: "
+        "about 1.5 h of one core for them"
+    )

@@ -19,7 +19,36 @@ import pathlib
 import sys
 from typing import List, Optional
 
-from sb3_secbad.experiments.grid import load_grid, read_summaries
+from sb3_secbad.experiments.grid import RunSpec, load_grid, read_summaries
+
+
+def remaining_time(runs: List[RunSpec], root: pathlib.Path) -> str:
+    """A line on what is left of ``runs``: how many are finished, and the training time of the
+    others, estimated from the finished ones of the same algorithm, env and budget (their
+    ``wall_time_s.train_total``, else ``train``); evaluation-only runs take seconds."""
+    import json
+
+    seconds: dict = {}
+    for run in runs:
+        path = run.summary_path(root)
+        if path.exists():
+            wall = json.loads(path.read_text()).get("wall_time_s", {})
+            measured = wall.get("train_total") or wall.get("train")
+            if measured:
+                seconds.setdefault((run.algo, run.env_id, run.n_timesteps), []).append(measured)
+    pending = [run for run in runs if not run.summary_path(root).exists()]
+    training = [run for run in pending if run.model_from is None]
+    known = [
+        seconds[(run.algo, run.env_id, run.n_timesteps)]
+        for run in training
+        if (run.algo, run.env_id, run.n_timesteps) in seconds
+    ]
+    total = sum(sum(times) / len(times) for times in known)
+    return (
+        f"{len(runs) - len(pending)} finished, {len(pending)} to run ({len(training)} train); "
+        f"{len(known)} of those have a finished run of the same algorithm, env and budget: "
+        f"about {total / 3600:.1f} h of one core for them"
+    )
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -81,6 +110,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.dry_run:
             for spec in runs:
                 print(f"{'finished' if spec.summary_path(root).exists() else 'to run':<10}{spec.key}")
+            print(remaining_time(runs, root))
             return 0
         report = run_grid(runs, root, address=args.address, num_cpus=args.num_cpus)
     except ValueError as error:
