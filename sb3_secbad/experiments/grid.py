@@ -36,7 +36,7 @@ Paths are relative to the checkout (the folder with ``train.py``), except ``mode
 import dataclasses
 import json
 import pathlib
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, NamedTuple, Optional, Tuple
 
 import yaml
 
@@ -245,9 +245,17 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
     return runs
 
 
-def _other_grid_runs(path: pathlib.Path, variant: str, overrides: Dict[str, Any]) -> Dict[tuple, RunSpec]:
-    """The runs of the other grid and variant that ``models_from`` names, by (algo, env, seed);
-    the key ``"eval_env_kwargs"`` says whether the variant gives its own evaluation env kwargs."""
+class _OtherGrid(NamedTuple):
+    """What a ``models_from`` variant takes from another grid."""
+
+    #: the runs of the named variant, by (algo, env, seed)
+    runs: Dict[Tuple[str, str, int], RunSpec]
+    #: whether the variant gives its own ``eval_env_kwargs`` (else the other runs' env kwargs)
+    own_eval_env_kwargs: bool
+
+
+def _other_grid_runs(path: pathlib.Path, variant: str, overrides: Dict[str, Any]) -> _OtherGrid:
+    """The runs of the other grid and variant that ``models_from`` names."""
     where = f"{path}: variants.{variant}.models_from"
     source = overrides["models_from"]
     _expect(
@@ -273,12 +281,12 @@ def _other_grid_runs(path: pathlib.Path, variant: str, overrides: Dict[str, Any]
         if run.variant == str(source["variant"]) and run.model_from is None
     }
     _expect(bool(runs), f"{where}.variant", f"a variant of {source['grid']} that trains its models", source["variant"])
-    return {**runs, "eval_env_kwargs": overrides.get("eval_env_kwargs") is not None}
+    return _OtherGrid(runs, overrides.get("eval_env_kwargs") is not None)
 
 
-def _evaluating(run: RunSpec, sources: Dict[tuple, RunSpec], where: str) -> RunSpec:
+def _evaluating(run: RunSpec, other: _OtherGrid, where: str) -> RunSpec:
     """``run`` as the evaluation of the matching run of another grid: its model, settings and budget."""
-    source = sources.get((run.algo, run.env_id, run.seed))
+    source = other.runs.get((run.algo, run.env_id, run.seed))
     _expect(
         source is not None,
         where,
@@ -289,7 +297,7 @@ def _evaluating(run: RunSpec, sources: Dict[tuple, RunSpec], where: str) -> RunS
         run,
         env_kwargs=source.env_kwargs,
         hyperparams=source.hyperparams,
-        eval_env_kwargs=run.eval_env_kwargs if sources["eval_env_kwargs"] else source.env_kwargs,
+        eval_env_kwargs=run.eval_env_kwargs if other.own_eval_env_kwargs else source.env_kwargs,
         n_timesteps=source.n_timesteps,
         model_from=source.variant,
         model_logs=source.logs,
