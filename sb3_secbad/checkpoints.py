@@ -120,16 +120,18 @@ def find_checkpoint(run_folder: Union[str, os.PathLike]) -> Optional[pathlib.Pat
 def checkpoint_progress(model_path: Union[str, os.PathLike]) -> Optional[int]:
     """The step count of the checkpoint whose model is ``model_path``; None for a model that is not
     a checkpoint (a final model, an rl-zoo3 snapshot): ``-i`` on it trains a new budget as usual."""
-    progress = pathlib.Path(model_path).parent / PROGRESS_FILE
-    if not progress.is_file():
-        return None
-    return int(json.loads(progress.read_text())["num_timesteps"])
+    progress = _read_progress(model_path)
+    return None if progress is None else int(progress["num_timesteps"])
 
 
 def checkpoint_train_seconds(model_path: Union[str, os.PathLike]) -> Optional[float]:
     """The training wall time behind the checkpoint whose model is ``model_path`` (all parts of its
     run); None where unknown (not a checkpoint, or one written before the time was recorded)."""
+    progress = _read_progress(model_path)
+    return None if progress is None else progress.get("train_seconds")
+
+
+def _read_progress(model_path: Union[str, os.PathLike]) -> Optional[dict]:
+    """The ``progress.json`` beside ``model_path``, or None where there is none."""
     progress = pathlib.Path(model_path).parent / PROGRESS_FILE
-    if not progress.is_file():
-        return None
-    return json.loads(progress.read_text()).get("train_seconds")
+    return json.loads(progress.read_text()) if progress.is_file() else None
