@@ -7,8 +7,9 @@ Goal: secbad_ppo >= 0.5 x ppo, varibad_ppo >= 0.6 x ppo, secbad_ppo >= 4 x recur
 Usage: ``python benchmarks/bench_training.py [--steps 16384] [--env SeCBAD-CheetahDir-v0] [--threads 1]``
 
 Where the time goes: a cProfile of 16,384 steps of ``secbad_ppo`` and of ``ppo`` (``--threads 1``,
-2026-12-15; the profiler's overhead makes the totals 9.8 s and 3.9 s for runs that take 7.9 s and
-2.7 s unprofiled, and inflates the many small calls most):
+2026-12-15, beside two training runs; the profiler and the shared cores make the totals 9.8 s and
+3.9 s for what takes 7.9 s and 2.7 s alone unprofiled, and the profiler inflates the many small
+calls most):
 
 ====================================================  ==========  =====
 part (profiled seconds)                               secbad_ppo  ppo
