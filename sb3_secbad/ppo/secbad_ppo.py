@@ -42,6 +42,8 @@ from sb3_secbad.validation import check_non_negative, check_probability
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
 #: the named priors of the trajectory posterior (besides what ``hazard`` takes)
 TRAJECTORY_HAZARDS = ("constant", "same", "effective")
+#: the ``hazard`` settings that read the env (its ``segment_spec``, or its segment process)
+ENV_HAZARDS = ("env", "empirical")
 #: ``policy_kwargs`` keys that models saved before the settings were stored once (on the algorithm)
 #: carry; read back on load and dropped
 _LEGACY_POLICY_KEYS = ("vae_kwargs", "context_dim", "estimator_kwargs", "predict_belief", "predict_source", "normalize_states")
@@ -244,7 +246,7 @@ class SeCBADPPO(PPO):
         """
         if not isinstance(hazard, str):
             return hazard
-        if hazard not in ("env", "empirical"):
+        if hazard not in ENV_HAZARDS:
             raise ValueError(f"{name}: expected 'env', 'empirical', a float, a spec dict or a Hazard, got {hazard!r}")
         if hazard == "empirical":
             process = self._env_attribute("process")
@@ -274,7 +276,7 @@ class SeCBADPPO(PPO):
             return effective_hazard(
                 process.sample_duration, process.sample_context, change_spec["threshold"], change_spec.get("period")
             )
-        if isinstance(self.trajectory_hazard, str) and self.trajectory_hazard not in ("env", "empirical"):
+        if isinstance(self.trajectory_hazard, str) and self.trajectory_hazard not in ENV_HAZARDS:
             raise ValueError(
                 f"trajectory_hazard: expected one of {list(TRAJECTORY_HAZARDS)}, 'env', 'empirical', a float, a spec dict "
                 f"or a Hazard, got {self.trajectory_hazard!r}"
@@ -361,7 +363,7 @@ class SeCBADPPO(PPO):
             self.segment_hazard = self._resolve_hazard(self.hazard)
         # derived again at set-up where no env is needed or the setting changed (so that
         # load(trajectory_hazard=...) takes effect); one read from the env is kept, as segment_hazard is
-        from_env = isinstance(self.trajectory_hazard, str) and self.trajectory_hazard in ("effective", "env", "empirical")
+        from_env = isinstance(self.trajectory_hazard, str) and self.trajectory_hazard in ("effective", *ENV_HAZARDS)
         changed = self.trajectory_hazard_setting is None or self.trajectory_hazard_setting != self.trajectory_hazard
         if self.trajectory_segment_hazard is None or changed or not from_env:
             self.trajectory_segment_hazard = self._resolve_trajectory_hazard()
