@@ -11,6 +11,7 @@ curves with intervals (IQM over seeds of the raw periodic evaluation return). Wi
 reference algorithms on an env the raw returns are reported and nothing is normalised.
 """
 
+import contextlib
 import json
 import pathlib
 import warnings
@@ -254,6 +255,14 @@ def comparison(summaries: List[Dict[str, Any]], out: pathlib.Path) -> Dict[str, 
     return rows
 
 
+@contextlib.contextmanager
+def _quiet_bootstrap():
+    """rliable hands arch a RandomState, which arch deprecates with a FutureWarning per call: mute it."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
+        yield
+
+
 def aggregate(
     summaries: List[Dict[str, Any]],
     out: pathlib.Path,
@@ -272,9 +281,7 @@ def aggregate(
     :param plots: write the PNG figures
     :return: what ``aggregate.json`` holds
     """
-    with warnings.catch_warnings():
-        # rliable hands arch a RandomState, which arch deprecates with a FutureWarning per call
-        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
+    with _quiet_bootstrap():
         return _aggregate(summaries, pathlib.Path(out), variant, reps, seed, plots)
 
 
@@ -406,8 +413,7 @@ def trend(
     :param plots: write the PNG figure
     :return: what ``trend.json`` holds
     """
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
+    with _quiet_bootstrap():
         return _trend(summaries, pathlib.Path(out), list(variants), reps, seed, plots)
 
 
