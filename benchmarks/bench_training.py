@@ -35,6 +35,14 @@ compiled takes 49 us against 80 us eager, and a prototype of the whole rollout s
 source in one branch-free graph (context model, filter, GRU, belief draw, normaliser) 0.69 ms
 against 1.28 ms for today's code (both beside two training runs; the GRU's 0.4 ms of matrix
 products stay), about 1.2 s of the 7.9 s: 0.34 x would become about 0.39 x.
+
+Fewer candidates (a smaller ``top_k``) would cut the GRU and the filter, but not for free: over
+16,384 rollout steps of a trained CheetahDir model (the prior grid's ``empirical`` seed 1,
+2026-12-16), the posterior mass outside the k most probable of the 32 slots was, mean / 99th
+percentile, for the ``context`` source (training) k=8 0.066 / 0.68, k=16 0.037 / 0.39, k=24 0.012 /
+0.13, and for the ``trajectory`` source k=8 0.12 / 0.23, k=16 0.070 / 0.15: after a stretch without a
+visible change the posterior spreads over every length since the last one, so a shorter list drops
+real mass (and would need the detection grid again).
 """
 
 import argparse
