@@ -36,6 +36,25 @@ source in one branch-free graph (context model, filter, GRU, belief draw, normal
 against 1.28 ms for today's code (both beside two training runs; the GRU's 0.4 ms of matrix
 products stay), about 1.2 s of the 7.9 s: 0.34 x would become about 0.39 x.
 
+The script also prints each algorithm's split into rollouts, VAE update and PPO update, and what
+the goals leave to the rollout side. One run (2026-12-16, ``--threads 1 --rounds 1``, beside two
+training runs; ppo 6058, secbad_ppo 1908 (0.31 x), varibad_ppo 2366 (0.39 x) env-steps/s), seconds
+per 16,384 steps:
+
+=============  ========  ==========  ==========
+algorithm      rollouts  VAE update  PPO update
+=============  ========  ==========  ==========
+ppo            2.04      -           0.66
+secbad_ppo     6.63      0.88        1.07
+varibad_ppo    4.96      0.82        1.14
+=============  ========  ==========  ==========
+
+The VAE update and the larger policy update (the belief embedding) alone cap both belief models at
+0.68 x; within that, the goals leave the rollout side 86 us (secbad_ppo) and 31 us (varibad_ppo) per
+env step beyond ppo's, against 280 us and 178 us today: the rollout overhead must shrink 3.3 x and
+5.7 x, where the GRU over the 33 candidates alone takes about 50 us per env step and one batched GRU
+call of VariBAD's 8 envs 12-20 us (``bench_belief.py``).
+
 Fewer candidates (a smaller ``top_k``) would cut the GRU and the filter, but not for free: over
 16,384 rollout steps of a trained CheetahDir model (the prior grid's ``empirical`` seed 1,
 2026-12-16), the posterior mass outside the k most probable of the 32 slots was, mean / 99th
@@ -47,6 +66,8 @@ real mass (and would need the detection grid again).
 
 import argparse
 import time
+from collections import defaultdict
+from typing import Dict
 
 import torch
 from stable_baselines3.common.env_util import make_vec_env
@@ -67,6 +88,24 @@ def make_model(algo: str, env_id: str, n_envs: int):
     return ALGOS[algo](policy, env, **PPO_SETTINGS)
 
 
+def time_parts(model, seconds: Dict[str, float]) -> None:
+    """Accumulate the wall time of the model's rollouts, VAE update (the belief models) and whole
+    update into ``seconds`` (keys ``rollouts``, ``vae``, ``update``), by wrapping its bound methods."""
+    for name, key in (("collect_rollouts", "rollouts"), ("train_vae", "vae"), ("train", "update")):
+        method = getattr(model, name, None)
+        if method is None:
+            continue
+
+        def timed(*args, _method=method, _key=key, **kwargs):
+            start = time.perf_counter()
+            try:
+                return _method(*args, **kwargs)
+            finally:
+                seconds[_key] += time.perf_counter() - start
+
+        setattr(model, name, timed)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=16_384, help="timed env steps per algorithm (after one warm-up update)")
@@ -81,14 +120,23 @@ def main() -> None:
     algos = ("ppo", "secbad_ppo", "varibad_ppo", "recurrent_ppo")
     models = {algo: make_model(algo, args.env, args.n_envs) for algo in algos}
     rates = {algo: 0.0 for algo in algos}
+    #: per algorithm, the seconds per timed step of each part in its fastest round
+    parts: Dict[str, Dict[str, float]] = {}
     for model in models.values():
         model.learn(256 * args.n_envs)  # warm-up: one rollout and update
     for round_index in range(args.rounds):
         for algo, model in models.items():
             steps = args.steps if algo != "recurrent_ppo" else max(args.steps // 4, 256 * args.n_envs)
+            seconds: Dict[str, float] = defaultdict(float)
+            time_parts(model, seconds)
             start = time.perf_counter()
             model.learn(steps, reset_num_timesteps=False)
-            rates[algo] = max(rates[algo], steps / (time.perf_counter() - start))
+            rate = steps / (time.perf_counter() - start)
+            if rate > rates[algo]:
+                rates[algo] = rate
+                parts[algo] = {key: value / steps for key, value in seconds.items()}
+            for name in ("collect_rollouts", "train_vae", "train"):
+                model.__dict__.pop(name, None)  # the class's own methods again
             print(f"round {round_index + 1}: {algo:<15}{steps / (time.perf_counter() - start):>10.0f} env-steps/s", flush=True)
     print()
     for algo in algos:
@@ -96,6 +144,25 @@ def main() -> None:
     print(f"\nsecbad_ppo / ppo           = {rates['secbad_ppo'] / rates['ppo']:.2f}  (goal >= 0.5)")
     print(f"secbad_ppo / recurrent_ppo = {rates['secbad_ppo'] / rates['recurrent_ppo']:.1f}  (goal >= 4)")
     print(f"varibad_ppo / ppo          = {rates['varibad_ppo'] / rates['ppo']:.2f}  (goal >= 0.6)")
+    per = args.steps
+    print(f"\nseconds per {per} env steps (fastest round): rollouts, VAE update, PPO update")
+    for algo in algos:
+        part = parts[algo]
+        ppo_update = part.get("update", 0.0) - part.get("vae", 0.0)
+        print(f"{algo:<15}{per * part['rollouts']:>8.2f}{per * part.get('vae', 0.0):>8.2f}{per * ppo_update:>8.2f}")
+    ppo_total = sum(per * parts["ppo"].get(key, 0.0) for key in ("rollouts", "update"))
+    for algo, goal in (("secbad_ppo", 0.5), ("varibad_ppo", 0.6)):
+        # the ratio this algorithm would reach if its rollouts cost no more than ppo's: the ceiling
+        # that its VAE update and its larger policy update leave, whatever the rollout side does;
+        # and the rollout time beyond ppo's that the goal leaves, against today's
+        fixed = per * (parts[algo].get("update", 0.0) - parts["ppo"].get("update", 0.0))
+        allowed = ppo_total / goal - ppo_total - fixed
+        now = per * (parts[algo]["rollouts"] - parts["ppo"]["rollouts"])
+        print(
+            f"{algo}: / ppo with rollouts as cheap as ppo's = {ppo_total / (ppo_total + fixed):.2f}; "
+            f"rollout time beyond ppo's per env step: {1e6 * now / per:.0f} us, the goal {goal} leaves "
+            f"{1e6 * max(allowed, 0.0) / per:.0f} us"
+        )
 
 
 if __name__ == "__main__":
