@@ -461,8 +461,21 @@ def test_trend_over_variants_matches_a_direct_computation(tmp_path):
     assert per_env["change_from_first"]["ppo"]["mean20"]["estimate"][0] == pytest.approx(0.5)
     assert per_env["change_from_first"]["ppo"]["mean20"]["verdict"] == "not resolved"
     assert per_env["focus_above"]["varibad_ppo"]["mean20"]["verdict"] == "holds"
+    # on each variant's own scale (its ppo and oracle_ppo): secbad's raw returns hold, but the
+    # oracle doubles at mean20, so its normalised score falls in every seed pair
+    normalised = {
+        variant: (np.asarray(algos["secbad_ppo"]) - np.mean(algos["ppo"]))
+        / (np.mean(algos["oracle_ppo"]) - np.mean(algos["ppo"]))
+        for variant, algos in by_variant.items()
+    }
+    share = (normalised["mean20"][:, None] > normalised["mean200"][None, :]).mean()
+    change = per_env["normalised_change_from_first"]["secbad_ppo"]["mean20"]
+    assert change["estimate"][0] == pytest.approx(share) == 0.0 and change["verdict"] == "reversed"
+    assert per_env["normalised_change_from_first"]["oracle_ppo"]["mean20"]["estimate"][0] == pytest.approx(0.5)
     assert {path.name for path in tmp_path.iterdir()} == {"trend.md", "trend.json", "trend.png"}
-    assert "| `varibad_ppo` | 0.00 [0.00, 0.00] reversed |" in (tmp_path / "trend.md").read_text()
+    text = (tmp_path / "trend.md").read_text()
+    assert "| `varibad_ppo` | 0.00 [0.00, 0.00] reversed |" in text
+    assert "The same on the normalised scores (each variant's own `ppo` and `oracle_ppo`), claim" in text
     with pytest.raises(
         ValueError,
         match=re.escape(

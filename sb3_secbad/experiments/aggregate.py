@@ -403,7 +403,9 @@ def trend(
     return normalised between that variant's ``ppo`` and ``oracle_ppo`` where both ran); per
     variant, P(``secbad_ppo`` > each other algorithm); per algorithm, P(its score at a variant >
     its score at the first variant), which tells a degradation (``reversed``) from no detectable
-    change (``not resolved``).
+    change (``not resolved``), on the returns and, where every variant has both references, on the
+    normalised scores (``normalised_change_from_first``: a fall that the references share, such as
+    that of every agent as segments shorten, is not the algorithm's own).
 
     :param summaries: run summaries
     :param out: the folder to write to
@@ -495,32 +497,20 @@ def _trend(
                 lines.append(f"| `{other}` | " + " | ".join(cells) + " |")
             lines.append("")
         first = variants[0]
-        lines += [
-            f"P(a seed at the variant scores above a seed at `{first}`), same algorithm [95 % CI], claim",
-            "(`reversed`: worse than at the first variant):",
-            "",
-            "| algorithm | " + " | ".join(f"`{variant}`" for variant in variants[1:]) + " |",
-            "|---" * len(variants) + "|",
-        ]
-        for algo in algos:
-            reference = tables[first].get(env_id, {}).get(algo)
-            cells, entries = [], {}
-            for variant in variants[1:]:
-                seeds = tables[variant].get(env_id, {}).get(algo)
-                if not reference or not seeds:
-                    cells.append("-")
-                    continue
-                matrices = {
-                    "later": np.array(list(seeds.values()))[:, None],
-                    "first": np.array(list(reference.values()))[:, None],
-                }
-                value = improvement_probabilities(matrices, reps, seed, focus="later")["first"]
-                claim = verdict(value, min(len(seeds), len(reference)))
-                entries[variant] = {"estimate": list(value), "verdict": claim}
-                cells.append(f"{_format(value)} {claim}")
-            per_env["change_from_first"][algo] = entries
-            lines.append(f"| `{algo}` | " + " | ".join(cells) + " |")
-        lines.append("")
+        lines.append(f"P(a seed at the variant scores above a seed at `{first}`), same algorithm [95 % CI], claim")
+        change_lines, per_env["change_from_first"] = _change_from_first(tables, env_id, algos, variants, reps, seed)
+        lines += change_lines
+        if all(env_id in normalised[variant] for variant in variants):
+            # the raw return of every algorithm may fall with the variant (shorter segments cost every
+            # agent, the oracle too); on the scale of each variant's own references, a fall is the
+            # algorithm's own
+            lines.append(
+                f"The same on the normalised scores (each variant's own `{LOW_REFERENCE}` and `{HIGH_REFERENCE}`), claim"
+            )
+            change_lines, per_env["normalised_change_from_first"] = _change_from_first(
+                normalised, env_id, algos, variants, reps, seed
+            )
+            lines += change_lines
         result["per_env"][env_id] = per_env
     out.mkdir(parents=True, exist_ok=True)
     if plots:
@@ -531,9 +521,52 @@ def _trend(
     return result
 
 
+def _change_from_first(
+    tables: Dict[str, Dict[str, Dict[str, Dict[int, float]]]],
+    env_id: str,
+    algos: Sequence[str],
+    variants: Sequence[str],
+    reps: int,
+    seed: int,
+) -> Tuple[List[str], Dict[str, Dict[str, Any]]]:
+    """Per algorithm and later variant, P(a seed at the variant scores above a seed at the first)
+    with its verdict (``reversed``: worse than at the first), as Markdown lines and as entries.
+
+    :param tables: per variant, the scores ``{env: {algo: {seed: score}}}`` (raw or normalised)
+    """
+    first = variants[0]
+    lines = [
+        "(`reversed`: worse than at the first variant):",
+        "",
+        "| algorithm | " + " | ".join(f"`{variant}`" for variant in variants[1:]) + " |",
+        "|---" * len(variants) + "|",
+    ]
+    result: Dict[str, Dict[str, Any]] = {}
+    for algo in algos:
+        reference = tables[first].get(env_id, {}).get(algo)
+        cells, entries = [], {}
+        for variant in variants[1:]:
+            seeds = tables[variant].get(env_id, {}).get(algo)
+            if not reference or not seeds:
+                cells.append("-")
+                continue
+            matrices = {
+                "later": np.array(list(seeds.values()))[:, None],
+                "first": np.array(list(reference.values()))[:, None],
+            }
+            value = improvement_probabilities(matrices, reps, seed, focus="later")["first"]
+            claim = verdict(value, min(len(seeds), len(reference)))
+            entries[variant] = {"estimate": list(value), "verdict": claim}
+            cells.append(f"{_format(value)} {claim}")
+        result[algo] = entries
+        lines.append(f"| `{algo}` | " + " | ".join(cells) + " |")
+    lines.append("")
+    return lines, result
+
+
 def _plot_trend(result: Dict[str, Any], path: pathlib.Path) -> None:
-    """Per env, each algorithm's mean return with its 95 % interval against the variants (the
-    normalised score where every point of the env has one)."""
+    """Per env, each algorithm's mean return with its 95 % interval against the variants, and below
+    it the normalised score where every variant of the env has one."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -541,18 +574,34 @@ def _plot_trend(result: Dict[str, Any], path: pathlib.Path) -> None:
 
     variants = result["variants"]
     envs = sorted(result["per_env"])
-    figure, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 3.8), squeeze=False)
-    for axis, env_id in zip(axes[0], envs):
-        for offset, (algo, entries) in enumerate(sorted(result["per_env"][env_id]["returns"].items())):
-            shown = [(index, entries[variant]["mean"]) for index, variant in enumerate(variants) if variant in entries]
-            if not shown:
+    panels = [("returns", "mean return (95 % CI over seeds)")]
+    if any(_fully_normalised(result["per_env"][env_id], variants) for env_id in envs):
+        panels.append(("normalised", "normalised score (95 % CI)"))
+    figure, axes = plt.subplots(len(panels), len(envs), figsize=(5.5 * len(envs), 3.8 * len(panels)), squeeze=False)
+    for row, (key, ylabel) in enumerate(panels):
+        for axis, env_id in zip(axes[row], envs):
+            per_env = result["per_env"][env_id]
+            if key == "normalised" and not _fully_normalised(per_env, variants):
+                axis.set_axis_off()
                 continue
-            x = np.array([index for index, _ in shown]) + 0.04 * (offset - 2)
-            point, low, high = (np.array([estimate[i] for _, estimate in shown]) for i in range(3))
-            axis.errorbar(x, point, yerr=[point - low, high - point], marker="o", capsize=3, label=algo)
-        axis.set_xticks(range(len(variants)), variants)
-        axis.set(title=env_id, xlabel="variant", ylabel="mean return (95 % CI over seeds)")
-        axis.legend(fontsize=7)
+            for offset, (algo, entries) in enumerate(sorted(per_env[key].items())):
+                # returns hold {"mean": estimate, "n_seeds": n}, normalised scores the estimate itself
+                estimates = {variant: entry["mean"] if key == "returns" else entry for variant, entry in entries.items()}
+                shown = [(index, estimates[variant]) for index, variant in enumerate(variants) if variant in estimates]
+                if not shown:
+                    continue
+                x = np.array([index for index, _ in shown]) + 0.04 * (offset - 2)
+                point, low, high = (np.array([estimate[i] for _, estimate in shown]) for i in range(3))
+                axis.errorbar(x, point, yerr=[point - low, high - point], marker="o", capsize=3, label=algo)
+            axis.set_xticks(range(len(variants)), variants)
+            axis.set(title=env_id, xlabel="variant", ylabel=ylabel)
+            axis.legend(fontsize=7)
     figure.tight_layout()
     figure.savefig(path, dpi=120)
     plt.close(figure)
+
+
+def _fully_normalised(per_env: Dict[str, Any], variants: Sequence[str]) -> bool:
+    """Whether every algorithm of the env has a normalised score at every variant it ran at."""
+    normalised = per_env["normalised"]
+    return bool(normalised) and all(set(normalised[algo]) == set(per_env["returns"][algo]) for algo in normalised)
