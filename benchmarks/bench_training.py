@@ -137,7 +137,7 @@ def main() -> None:
                 parts[algo] = {key: value / steps for key, value in seconds.items()}
             for name in ("collect_rollouts", "train_vae", "train"):
                 model.__dict__.pop(name, None)  # the class's own methods again
-            print(f"round {round_index + 1}: {algo:<15}{steps / (time.perf_counter() - start):>10.0f} env-steps/s", flush=True)
+            print(f"round {round_index + 1}: {algo:<15}{rate:>10.0f} env-steps/s", flush=True)
     print()
     for algo in algos:
         print(f"{algo:<15}{rates[algo]:>10.0f} env-steps/s (best of {args.rounds})")
