@@ -575,13 +575,13 @@ def _plot_trend(result: Dict[str, Any], path: pathlib.Path) -> None:
     variants = result["variants"]
     envs = sorted(result["per_env"])
     panels = [("returns", "mean return (95 % CI over seeds)")]
-    if any(_fully_normalised(result["per_env"][env_id], variants) for env_id in envs):
+    if any(_fully_normalised(result["per_env"][env_id]) for env_id in envs):
         panels.append(("normalised", "normalised score (95 % CI)"))
     figure, axes = plt.subplots(len(panels), len(envs), figsize=(5.5 * len(envs), 3.8 * len(panels)), squeeze=False)
     for row, (key, ylabel) in enumerate(panels):
         for axis, env_id in zip(axes[row], envs):
             per_env = result["per_env"][env_id]
-            if key == "normalised" and not _fully_normalised(per_env, variants):
+            if key == "normalised" and not _fully_normalised(per_env):
                 axis.set_axis_off()
                 continue
             for offset, (algo, entries) in enumerate(sorted(per_env[key].items())):
@@ -601,7 +601,7 @@ def _plot_trend(result: Dict[str, Any], path: pathlib.Path) -> None:
     plt.close(figure)
 
 
-def _fully_normalised(per_env: Dict[str, Any], variants: Sequence[str]) -> bool:
+def _fully_normalised(per_env: Dict[str, Any]) -> bool:
     """Whether every algorithm of the env has a normalised score at every variant it ran at."""
     normalised = per_env["normalised"]
     return bool(normalised) and all(set(normalised[algo]) == set(per_env["returns"][algo]) for algo in normalised)
