@@ -12,7 +12,7 @@ import yaml
 from sb3_secbad.experiments import load_grid, read_summaries
 from sb3_secbad.experiments.__main__ import main, remaining_time
 from sb3_secbad.experiments.aggregate import aggregate, comparison, trend, verdict
-from sb3_secbad.experiments.runner import evaluate_arguments, find_checkout, run_grid, train_arguments
+from sb3_secbad.experiments.runner import evaluate_arguments, find_checkout, run_grid, run_one, train_arguments
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -162,6 +162,53 @@ def test_variants_can_evaluate_the_runs_of_another_grid(tmp_path):
                 variants={"v": {"models_from": {"grid": "../main.yml", "variant": "default"}}},
             )
         )
+
+
+def test_a_model_on_another_machine_is_evaluated_by_its_grids_summary(tmp_path):
+    """A models_from run whose model is not here (its grid ran elsewhere) takes the other grid's
+    summary where that one evaluated the same model in the same way, and fails otherwise."""
+    shared = dict(envs=["E"], seeds=[0], eval_episodes=4, logs=str(tmp_path / "logs_main"))
+    write_grid(tmp_path / "main.yml", name="main", algos=["ppo"], results=str(tmp_path / "main_runs"), **shared)
+    reuse = {"models_from": {"grid": "main.yml", "variant": "default"}}
+
+    def noise_grid(eval_episodes):
+        return write_grid(
+            tmp_path / "noise.yml",
+            name="noise",
+            algos=["ppo"],
+            envs=["E"],
+            seeds=[0],
+            eval_episodes=eval_episodes,
+            results=str(tmp_path / "noise_runs"),
+            logs=str(tmp_path / "logs_noise"),
+            variants={"same": reuse, "mismatch": {**reuse, "eval_env_kwargs": {"noise_std": 0.4}}},
+        )
+
+    assert [run.summary_from for run in load_grid(noise_grid(20))] == [None, None]  # other episodes: not the same
+    same, mismatch = load_grid(noise_grid(4))
+    assert same.summary_from == str(tmp_path / "main_runs" / "E/default/ppo/seed0.json") and mismatch.summary_from is None
+    with pytest.raises(RuntimeError, match="no trained model of E/default/ppo/seed0"):
+        run_one(dataclasses.asdict(same), str(ROOT))  # the other grid's summary is not there either
+    source = {
+        "key": "E/default/ppo/seed0",
+        "variant": "default",
+        "grid": "main",
+        "commit": "abc",
+        "host": "elsewhere",
+        "settings": {"n_timesteps": "1000"},
+        "evaluation": {"returns": [1.0, 2.0, 3.0, 4.0], "return_mean": 2.5},
+        "learning_curve": {"timesteps": [500, 1000], "returns": [0.5, 2.0]},
+        "wall_time_s": {"train": 60.0, "train_total": 60.0, "evaluate": 2.0},
+    }
+    pathlib.Path(same.summary_from).parent.mkdir(parents=True)
+    pathlib.Path(same.summary_from).write_text(json.dumps(source))
+    summary = run_one(dataclasses.asdict(same), str(ROOT))
+    assert summary["key"] == same.key == "E/same/ppo/seed0" and (summary["variant"], summary["grid"]) == ("same", "noise")
+    for name in ("commit", "host", "settings", "evaluation", "learning_curve"):
+        assert summary[name] == source[name]
+    assert summary["summary_from"] == same.summary_from and summary["wall_time_s"]["train"] is None
+    with pytest.raises(RuntimeError, match="no trained model"):  # evaluated otherwise: must run here
+        run_one(dataclasses.asdict(mismatch), str(ROOT))
 
 
 @pytest.mark.parametrize(

@@ -29,6 +29,10 @@ hyperparameters by name::
         models_from: {grid: main.yml, variant: default}   # trains nothing: evaluates the runs of
                                          # another grid (its settings and budgets; path relative to this file)
 
+A ``models_from`` run whose model is not on this machine (the other grid ran elsewhere) takes the
+other grid's summary of that model where it was evaluated the same way (env kwargs, episodes, seeds,
+load kwargs), so a grid resumed from committed summaries needs no models of the grids it builds on.
+
 Paths are relative to the checkout (the folder with ``train.py``), except ``models_from.grid``. A run's summary is
 ``<results>/<env>/<variant>/<algo>/seed<seed>.json``; a run whose summary exists is finished.
 """
@@ -88,6 +92,10 @@ class RunSpec:
         evaluates (it trains nothing); ``None``: the run trains its own
     :param model_logs: the logs folder of the grid that trains the model of ``model_from``
         (``None``: this grid's)
+    :param summary_from: the summary of another grid's run that evaluated the same model in the
+        same way (same env kwargs, episodes, seeds and load kwargs): where that model is not on
+        this machine (its grid ran elsewhere), the run takes its evaluation from there instead of
+        failing (``None``: no such summary, the model must be here)
     """
 
     grid: str
@@ -108,6 +116,7 @@ class RunSpec:
     eval_load_kwargs: Dict[str, Any] = dataclasses.field(default_factory=dict)
     model_from: Optional[str] = None
     model_logs: Optional[str] = None
+    summary_from: Optional[str] = None
 
     @property
     def key(self) -> str:
@@ -293,7 +302,7 @@ def _evaluating(run: RunSpec, other: _OtherGrid, where: str) -> RunSpec:
         "a grid with a run of every algorithm, env and seed of this variant",
         f"no {run.algo} on {run.env_id} with seed {run.seed} there",
     )
-    return dataclasses.replace(
+    run = dataclasses.replace(
         run,
         env_kwargs=source.env_kwargs,
         hyperparams=source.hyperparams,
@@ -302,6 +311,13 @@ def _evaluating(run: RunSpec, other: _OtherGrid, where: str) -> RunSpec:
         model_from=source.variant,
         model_logs=source.logs,
     )
+    same_evaluation = all(
+        getattr(run, name) == getattr(source, name)
+        for name in ("eval_env_kwargs", "eval_load_kwargs", "eval_episodes", "eval_seed")
+    )
+    if not same_evaluation:
+        return run
+    return dataclasses.replace(run, summary_from=str(pathlib.Path(source.results) / f"{source.key}.json"))
 
 
 def read_summaries(folder: pathlib.Path) -> List[Dict[str, Any]]:

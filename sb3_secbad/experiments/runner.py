@@ -209,6 +209,8 @@ def run_one(spec: Dict[str, Any], root: str, after: Any = None) -> Dict[str, Any
     trained = _trained_model(model_folder, run)
     train_seconds = None
     if trained is None and run.model_from is not None:
+        if run.summary_from is not None and (root_path / run.summary_from).is_file():
+            return _summary_taken_from(run, root_path / run.summary_from)
         raise RuntimeError(f"model_from {run.model_from!r}: no trained model of {run.model_key} in {model_folder}")
     if trained is None:  # a run whose model exists (its evaluation failed, or it was placed there) is not retrained
         arguments = train_arguments(run, folder, checkpoint=_latest_checkpoint(folder, run))
@@ -242,6 +244,24 @@ def run_one(spec: Dict[str, Any], root: str, after: Any = None) -> Dict[str, Any
             "train_total": _total_train_seconds(run_folder, train_seconds),
             "evaluate": round(evaluate_seconds, 1),
         },
+    }
+
+
+def _summary_taken_from(run: RunSpec, path: pathlib.Path) -> Dict[str, Any]:
+    """The summary of a run that evaluates another grid's model in the way that grid's own run did,
+    where the model is not on this machine: that run's evaluation, settings and learning curve (the
+    same model, episodes and seeds: the same numbers), under this run's key and specification.
+
+    :param run: the evaluating run (its ``summary_from`` names ``path``)
+    :param path: the other grid's summary
+    """
+    source = json.loads(path.read_text())
+    return {
+        **source,
+        "key": run.key,
+        **dataclasses.asdict(run),
+        # nothing ran here: the evaluation is the other grid's, made with its commit on its host
+        "wall_time_s": {"train": None, "train_total": None, "evaluate": None},
     }
 
 
