@@ -204,14 +204,14 @@ def run_one(spec: Dict[str, Any], root: str, after: Any = None) -> Dict[str, Any
     run = RunSpec(**spec)
     root_path = pathlib.Path(root)
     folder, model_folder = run.log_folder(root_path), run.model_folder(root_path)
-    folder.mkdir(parents=True, exist_ok=True)
-    commit = _commit(root_path)  # the code the run starts with
     trained = _trained_model(model_folder, run)
-    train_seconds = None
-    if trained is None and run.model_from is not None:
+    if trained is None and run.model_from is not None:  # nothing runs here: no log folder, no commit
         if run.summary_from is not None and (root_path / run.summary_from).is_file():
             return _summary_taken_from(run, root_path / run.summary_from)
         raise RuntimeError(f"model_from {run.model_from!r}: no trained model of {run.model_key} in {model_folder}")
+    folder.mkdir(parents=True, exist_ok=True)
+    commit = _commit(root_path)  # the code the run starts with
+    train_seconds = None
     if trained is None:  # a run whose model exists (its evaluation failed, or it was placed there) is not retrained
         arguments = train_arguments(run, folder, checkpoint=_latest_checkpoint(folder, run))
         train_seconds = round(_run_script(root_path, "train.py", arguments, folder / "train.log", append=True), 1)
