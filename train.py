@@ -67,7 +67,8 @@ def split_checkpoint_argument(argv: List[str]) -> Tuple[int, List[str]]:
 
 def _learn_from_checkpoint(manager, model, original_learn, done: int) -> None:
     """rl-zoo3's ``learn`` for the steps that remain after the checkpoint ``manager.trained_agent``
-    (``done`` steps), without resetting the step count (so the schedules go on from there)."""
+    (``done`` steps), without resetting the step count (so the schedules, the periodic evaluations
+    and ``--save-freq`` go on from there)."""
     from sb3_secbad.checkpoints import RESUMED_FROM_FILE, checkpoint_train_seconds
 
     remaining = manager.n_timesteps - done
@@ -79,6 +80,10 @@ def _learn_from_checkpoint(manager, model, original_learn, done: int) -> None:
     }
     pathlib.Path(manager.save_path, RESUMED_FROM_FILE).write_text(json.dumps(resumed))
     manager.n_timesteps = remaining
+    # rl-zoo3's evaluation and --save-freq callbacks count their calls from 0 in every learn: start
+    # them where an uninterrupted run would be, so that a resumed run evaluates at the same steps
+    for callback in manager.callbacks:
+        callback.n_calls = done // model.n_envs
     algorithm = type(model)
     learn_from_start, own_learn = algorithm.learn, "learn" in vars(algorithm)
 

@@ -104,13 +104,13 @@ def test_grid_run_killed_part_way_goes_on_from_its_checkpoint(tmp_path):
         n_timesteps=1024,
         eval_episodes=2,
         eval_seed=100,
-        eval_freq=256,
+        eval_freq=320,
         results=str(tmp_path / "results"),
         logs=str(tmp_path / "logs"),
         checkpoint_freq=384,
     )
     first = run_one(vars(run).copy(), str(ROOT))
-    assert first["resumed_at_steps"] == [] and first["learning_curve"]["timesteps"] == [256, 512, 768, 1024]
+    assert first["resumed_at_steps"] == [] and first["learning_curve"]["timesteps"] == [320, 640, 960]
     # as if killed after the checkpoint at 768: no final model; the next start continues from there
     folder = tmp_path / "logs" / run.key / "ppo" / "SeCBAD-GridWorld-v0_1"
     assert checkpoint_progress(folder / "checkpoint" / "model.zip") == 768
@@ -124,8 +124,9 @@ def test_grid_run_killed_part_way_goes_on_from_its_checkpoint(tmp_path):
     assert 0 < before < first["wall_time_s"]["train"]
     assert first["wall_time_s"]["train_total"] == first["wall_time_s"]["train"]
     assert second["wall_time_s"]["train_total"] == pytest.approx(before + second["wall_time_s"]["train"], abs=0.11)
-    assert second["learning_curve"]["timesteps"] == [256, 512, 768, 1024]
-    assert second["learning_curve"]["returns"][:3] == first["learning_curve"]["returns"][:3]
+    # evaluated at the steps of the uninterrupted run, though 768 is no multiple of 320
+    assert second["learning_curve"]["timesteps"] == [320, 640, 960]
+    assert second["learning_curve"]["returns"][:2] == first["learning_curve"]["returns"][:2]
     assert 1e6 not in second["learning_curve"]["returns"]
     assert (
         PPO.load(tmp_path / "logs" / run.key / "ppo" / "SeCBAD-GridWorld-v0_2" / "SeCBAD-GridWorld-v0.zip").num_timesteps

@@ -456,6 +456,34 @@ def test_aggregate_without_reference_algorithms_reports_raw_returns_only(tmp_pat
         aggregate(synthetic_summaries({"A": {"ppo": [1.0]}}), tmp_path, variant="x")
 
 
+def test_a_shorter_budget_is_also_compared_at_its_own_step(tmp_path):
+    rng = np.random.default_rng(1)
+    summaries = synthetic_summaries({"A": {"secbad_ppo": [0.0] * 3, "recurrent_ppo": [0.0] * 2}, "B": {"ppo": [1.0]}})
+    at_300k = {}
+    for summary in summaries:
+        steps = [100_000, 200_000, 300_000] + ([] if summary["algo"] == "recurrent_ppo" else [400_000, 1_000_000])
+        summary["learning_curve"] = {"timesteps": steps, "returns": rng.normal(0, 10, len(steps)).tolist()}
+        if summary["env_id"] == "A":
+            at_300k.setdefault(summary["algo"], []).append(summary["learning_curve"]["returns"][2])
+        if summary["algo"] == "recurrent_ppo":
+            summary["n_timesteps"] = 300_000
+    # a run whose evaluations fell elsewhere gives its last one before the shortest budget, and says so
+    summaries[0]["learning_curve"]["timesteps"][2:4] = [250_000, 350_000]
+    result = aggregate(summaries, tmp_path, reps=100, plots=False)["per_env_equal_budget"]
+    assert list(result) == ["A"]  # B's runs share one budget
+    assert result["A"]["budget"] == 300_000
+    assert result["A"]["algos"]["secbad_ppo"]["steps"] == [250_000, 300_000, 300_000]
+    for algo, values in at_300k.items():
+        assert result["A"]["algos"][algo]["n_seeds"] == len(values)
+        assert result["A"]["algos"][algo]["mean"][0] == pytest.approx(np.mean(values))
+    share = (np.array(at_300k["secbad_ppo"])[:, None] > np.array(at_300k["recurrent_ppo"])[None, :]).mean()
+    assert result["A"]["probability_of_improvement"]["recurrent_ppo"]["estimate"][0] == pytest.approx(share)
+    assert result["A"]["probability_of_improvement"]["recurrent_ppo"]["verdict"] == "too few seeds"
+    table = (tmp_path / "aggregate.md").read_text()
+    assert f"| `recurrent_ppo` | 2 | 300,000 | {np.mean(at_300k['recurrent_ppo']):.2f} [" in table
+    assert "| `secbad_ppo` | 3 | 250,000-300,000 | " in table
+
+
 def test_comparison_gives_mean_and_std_over_seeds_per_variant(tmp_path):
     summaries = synthetic_summaries({"A": {"secbad_ppo": [1.0, 3.0]}})
     for summary, f1, delay in zip(summaries, (0.5, 0.7), (2.0, None)):

@@ -7,15 +7,18 @@ Over seeds and envs, rliable gives the IQM and the mean with 95 % stratified boo
 the probability that ``secbad_ppo`` beats each other algorithm on a random env (with its
 interval; per env too, on the raw returns, with the verdict it gives on the claim "``secbad_ppo``
 is better": holds, reversed or not resolved by these seeds), performance profiles, and learning
-curves with intervals (IQM over seeds of the raw periodic evaluation return). Without both
-reference algorithms on an env the raw returns are reported and nothing is normalised.
+curves with intervals (IQM over seeds of the raw periodic evaluation return). Where an env's
+runs were trained for different budgets (an algorithm given a stated shorter one), the per-env
+comparison is repeated at the shortest budget on the periodic evaluations at that step, so that a
+shorter budget is not read as a worse algorithm. Without both reference algorithms on an env the
+raw returns are reported and nothing is normalised.
 """
 
 import contextlib
 import json
 import pathlib
 import warnings
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -36,18 +39,63 @@ def score_table(summaries: List[Dict[str, Any]], variant: str) -> Dict[str, Dict
     return table
 
 
+def _budget(summary: Dict[str, Any]) -> Optional[float]:
+    """A run's training budget in env steps: the grid's, else the zoo entry's as rl-zoo3 saved it."""
+    budget = summary.get("n_timesteps") or summary.get("settings", {}).get("n_timesteps")
+    return None if budget is None else float(budget)
+
+
 def budget_table(summaries: List[Dict[str, Any]], variant: str) -> Dict[str, Dict[str, str]]:
-    """``table[env][algo]``: the runs' training budgets as text (the grid's, else the zoo entry's
-    as rl-zoo3 saved it; ``zoo`` where neither is known)."""
+    """``table[env][algo]``: the runs' training budgets as text (``zoo`` where none is known)."""
     budgets: Dict[str, Dict[str, set]] = {}
     for summary in summaries:
         if summary["variant"] == variant:
-            budget = summary.get("n_timesteps") or summary.get("settings", {}).get("n_timesteps")
-            budget = None if budget is None else float(budget)
+            budget = _budget(summary)
             budgets.setdefault(summary["env_id"], {}).setdefault(summary["algo"], set()).add(
                 "zoo" if budget is None else f"{budget:.3g}"
             )
     return {env_id: {algo: ", ".join(sorted(values)) for algo, values in algos.items()} for env_id, algos in budgets.items()}
+
+
+class EqualBudget(NamedTuple):
+    """One env's scores at its shortest budget."""
+
+    #: the shortest training budget among the env's runs (env steps)
+    budget: int
+    #: ``scores[algo][seed]``: the run's last periodic evaluation return at or before ``budget``
+    scores: Dict[str, Dict[int, float]]
+    #: ``steps[algo]``: the steps those evaluations were made at, one per seed
+    steps: Dict[str, List[int]]
+
+
+def equal_budget_table(summaries: List[Dict[str, Any]], variant: str) -> Dict[str, EqualBudget]:
+    """For each env whose runs were trained for different budgets: each run's last periodic
+    evaluation at or before the shortest budget (its learning curve, not its held-out episodes: the
+    one score that every run has at that step). A run resumed from a checkpoint before ``train.py``
+    kept the evaluation steps of an uninterrupted run may have its last one earlier; ``steps`` says
+    where each score came from. Runs without a known budget or a learning curve are left out."""
+    runs = [
+        summary
+        for summary in summaries
+        if summary["variant"] == variant and summary["learning_curve"]["timesteps"] and _budget(summary) is not None
+    ]
+    tables = {}
+    for env_id in sorted({run["env_id"] for run in runs}):
+        env_runs = [run for run in runs if run["env_id"] == env_id]
+        budgets = {_budget(run) for run in env_runs}
+        if len(budgets) < 2:
+            continue
+        shortest = min(budgets)
+        scores: Dict[str, Dict[int, float]] = {}
+        steps: Dict[str, List[int]] = {}
+        for run in env_runs:
+            timesteps, returns = run["learning_curve"]["timesteps"], run["learning_curve"]["returns"]
+            reached = [index for index, step in enumerate(timesteps) if step <= shortest]
+            if reached:
+                scores.setdefault(run["algo"], {})[run["seed"]] = float(returns[reached[-1]])
+                steps.setdefault(run["algo"], []).append(int(timesteps[reached[-1]]))
+        tables[env_id] = EqualBudget(int(shortest), scores, steps)
+    return tables
 
 
 def normalise(table: Dict[str, Dict[str, Dict[int, float]]]) -> Dict[str, Dict[str, Dict[int, float]]]:
@@ -300,10 +348,12 @@ def _aggregate(
     raw = score_table(summaries, variant)
     budgets = budget_table(summaries, variant)
     normalised = normalise(raw)
+    equal_budget = equal_budget_table(summaries, variant)
     result: Dict[str, Any] = {
         "variant": variant,
         "per_env": {},
         "per_env_probability_of_improvement": {},
+        "per_env_equal_budget": {},
         "normalised_envs": sorted(normalised),
     }
     lines = [f"# Aggregate over seeds: variant `{variant}`", ""]
@@ -347,6 +397,8 @@ def _aggregate(
                 for other, value in sorted(improvement.items())
             ]
             lines.append("")
+        if env_id in equal_budget:
+            lines += _equal_budget_section(env_id, equal_budget[env_id], result, reps, seed)
     if normalised:
         envs = sorted(normalised)
         matrices = score_matrices(normalised, envs)
@@ -386,6 +438,42 @@ def _aggregate(
     (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     (out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
     return result
+
+
+def _equal_budget_section(env_id: str, equal: EqualBudget, result: Dict[str, Any], reps: int, seed: int) -> List[str]:
+    """The Markdown of one env's comparison at its shortest budget; fills ``result["per_env_equal_budget"]``."""
+    from sb3_secbad.experiments.runner import CURVE_EPISODES
+
+    table = equal.scores
+    matrices = {algo: np.array(list(seeds.values()))[:, None] for algo, seeds in table.items()}
+    estimates = interval_estimates(matrices, reps, seed)
+    improvement = improvement_probabilities(matrices, reps, seed)
+    verdicts = {other: verdict(value, min(len(table[FOCUS]), len(table[other]))) for other, value in improvement.items()}
+    result["per_env_equal_budget"][env_id] = {
+        "budget": equal.budget,
+        "algos": {
+            algo: {"mean": list(estimates[algo]["mean"]), "n_seeds": len(table[algo]), "steps": equal.steps[algo]}
+            for algo in table
+        },
+        "probability_of_improvement": {
+            other: {"estimate": list(value), "verdict": verdicts[other]} for other, value in improvement.items()
+        },
+    }
+    lines = [
+        f"At the shortest budget, {equal.budget:,} env steps: each run's last periodic evaluation at or before",
+        f"it during training (its learning curve: {CURVE_EPISODES} episodes of the training's evaluation env, not",
+        "the held-out ones), the mean over seeds with its 95 % bootstrap interval, and P(a seed of",
+        f"`{FOCUS}` scores above a seed of the other) there.",
+        "",
+        f"| algorithm | n | evaluated at (steps) | return [95 % CI] | P(`{FOCUS}` above it) [95 % CI] | claim |",
+        "|---|---|---|---|---|---|",
+    ]
+    for algo in sorted(table, key=lambda name: -estimates[name]["mean"][0]):
+        steps = equal.steps[algo]
+        at = f"{min(steps):,}" if min(steps) == max(steps) else f"{min(steps):,}-{max(steps):,}"
+        probability = f"{_format(improvement[algo])} | {verdicts[algo]}" if algo in improvement else "- | -"
+        lines.append(f"| `{algo}` | {len(table[algo])} | {at} | {_format(estimates[algo]['mean'])} | {probability} |")
+    return lines + [""]
 
 
 def trend(
