@@ -1,7 +1,8 @@
-# sb3-contrib RecurrentPPO (LSTM policy), the same PPO settings; about 5x slower than secbad_ppo.
+# sb3-contrib RecurrentPPO (LSTM policy), the same PPO settings; its LSTM trains several times slower
+# than secbad_ppo (docs/benchmarks.md), hence the shorter budget.
 # Ant tasks: observations normalised and the action std starting at e^-1, as for secbad_ppo.
 
-# SeCBAD-AntDir-v0: budget 3e+05 steps, about 12 min on a 2-core CPU with 4 epochs (not yet measured with these 10); MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
+# SeCBAD-AntDir-v0: budget 3e+05 steps, 58 min measured on a 2-core CPU (two runs at a time, one thread each: 87 env-steps/s); MuJoCo PPO settings shared with every algorithm (see secbad_ppo.yml).
 SeCBAD-AntDir-v0:
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_timesteps: !!float 3e5
@@ -19,7 +20,7 @@ SeCBAD-AntDir-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-AntVel-v0: budget 3e+05 steps, about 12 min on a 2-core CPU; the paper trains far longer (its curves run to 1e8 frames).
+# SeCBAD-AntVel-v0: budget 3e+05 steps, not timed (AntDir's entry, with 10 epochs to these 4, takes 58 min two runs at a time); the paper trains far longer (its curves run to 1e8 frames).
 SeCBAD-AntVel-v0:
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   n_timesteps: !!float 3e5
@@ -37,7 +38,7 @@ SeCBAD-AntVel-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-CheetahDir-v0: budget 3e+05 steps, about 9 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+# SeCBAD-CheetahDir-v0: budget 3e+05 steps, 22 min measured on a 2-core CPU (two runs at a time, one thread each); the paper's curves run to 1e8 frames.
 SeCBAD-CheetahDir-v0:
   n_timesteps: !!float 3e5
   policy: MlpLstmPolicy
@@ -54,7 +55,7 @@ SeCBAD-CheetahDir-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-CheetahVel-v0: budget 3e+05 steps, about 9 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+# SeCBAD-CheetahVel-v0: budget 3e+05 steps, 22 min measured on a 2-core CPU (two runs at a time, one thread each); the paper's curves run to 1e8 frames.
 SeCBAD-CheetahVel-v0:
   n_timesteps: !!float 3e5
   policy: MlpLstmPolicy
@@ -71,7 +72,7 @@ SeCBAD-CheetahVel-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-CheetahGoal-v0: budget 3e+05 steps, about 9 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+# SeCBAD-CheetahGoal-v0: budget 3e+05 steps, about 22 min on a 2-core CPU (as CheetahDir, not timed); the paper's curves run to 1e8 frames.
 SeCBAD-CheetahGoal-v0:
   n_timesteps: !!float 3e5
   policy: MlpLstmPolicy

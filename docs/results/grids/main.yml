@@ -1,7 +1,8 @@
 # Main comparison (paper Fig. 3 / Table 1): every algorithm with its zoo entry (shared PPO
 # settings per env, shared belief-model settings), the 1M budget, 3 seeds; add seeds 3-4 for the
-# two belief models with a second grid file once these are done. recurrent_ppo trains at about
-# 130 env-steps/s here (2 h per 1M steps), so it gets a stated shorter budget, marked in the tables.
+# two belief models with a second grid file once these are done. recurrent_ppo trains at 87 (AntDir)
+# to 230 (the others) env-steps/s here, two runs at a time (1-3 h per 1M steps), so it gets a
+# stated shorter budget, marked in the tables.
 # python -m sb3_secbad.experiments run docs/results/grids/main.yml
 name: main
 algos: [secbad_ppo, varibad_ppo, fans_ppo, recurrent_ppo, ppo, oracle_ppo]
