@@ -449,6 +449,15 @@ def test_aggregate_matches_a_direct_numpy_computation(tmp_path):
     assert json.loads((tmp_path / "aggregate.json").read_text())["normalised_envs"] == ["A", "B"]
 
 
+def test_a_verdict_over_envs_counts_the_seeds_of_its_own_pair(tmp_path):
+    low, high = [0.0, 1.0, 2.0], [100.0, 101.0, 102.0]
+    algos = {"ppo": low, "oracle_ppo": high, "secbad_ppo": [90.0, 91.0, 92.0], "varibad_ppo": low, "recurrent_ppo": low[:2]}
+    aggregate(synthetic_summaries({"A": algos, "B": algos}), tmp_path, reps=100, plots=False)
+    table = (tmp_path / "aggregate.md").read_text().split("on a random env")[1]
+    assert "| `varibad_ppo` | 1.00 [1.00, 1.00] | holds |" in table  # 3 seeds a side, whatever the others have
+    assert "| `recurrent_ppo` | 1.00 [1.00, 1.00] | too few seeds |" in table
+
+
 def test_aggregate_without_reference_algorithms_reports_raw_returns_only(tmp_path):
     result = aggregate(synthetic_summaries({"A": {"secbad_ppo": [1.0, 2.0, 3.0]}}), tmp_path, reps=100, plots=False)
     assert "overall" not in result and result["per_env"]["A"]["secbad_ppo"]["n_seeds"] == 3

@@ -424,9 +424,9 @@ def _aggregate(
         if improvement:
             lines += ["", f"Probability that `{FOCUS}` scores above the other algorithm on a random env [95 % CI]:", ""]
             lines += ["| other | P(improvement) | claim |", "|---|---|---|"]
-            fewest = min(matrices[algo].shape[0] for algo in matrices)
             lines += [
-                f"| `{other}` | {_format(value)} | {verdict(value, fewest)} |" for other, value in sorted(improvement.items())
+                f"| `{other}` | {_format(value)} | {verdict(value, min(len(matrices[FOCUS]), len(matrices[other])))} |"
+                for other, value in sorted(improvement.items())
             ]
         if plots:
             _plot_profiles(matrices, out / f"{stem}_profiles.png", reps)
