@@ -192,6 +192,23 @@ def verdict(probability: Tuple[float, float, float], n_seeds: int = MIN_SEEDS_FO
     return "not resolved"
 
 
+def _one_env_matrix(seeds: Dict[int, float]) -> np.ndarray:
+    """rliable's ``(n_seeds, 1)`` layout of one algorithm's scores on one env."""
+    return np.array(list(seeds.values()))[:, None]
+
+
+def _compare_on_one_env(
+    table: Dict[str, Dict[int, float]], reps: int, seed: int
+) -> Tuple[Dict[str, Dict[str, Tuple[float, float, float]]], Dict[str, Tuple[float, float, float]], Dict[str, str]]:
+    """One env's ``table[algo][seed]``: every algorithm's IQM and mean with intervals, P(``focus`` >
+    other) with its interval, and the verdict each gives (counting the seeds of its own pair)."""
+    matrices = {algo: _one_env_matrix(seeds) for algo, seeds in table.items()}
+    estimates = interval_estimates(matrices, reps, seed)
+    improvement = improvement_probabilities(matrices, reps, seed)
+    verdicts = {other: verdict(value, min(len(table[FOCUS]), len(table[other]))) for other, value in improvement.items()}
+    return estimates, improvement, verdicts
+
+
 def _format(estimate: Tuple[float, float, float]) -> str:
     point, low, high = estimate
     return f"{point:.2f} [{low:.2f}, {high:.2f}]"
@@ -364,15 +381,12 @@ def _aggregate(
         "",
     ]
     for env_id, algos in sorted(raw.items()):
-        matrices = {algo: np.array(list(seeds.values()))[:, None] for algo, seeds in algos.items()}
-        estimates = interval_estimates(matrices, reps, seed)
+        estimates, improvement, verdicts = _compare_on_one_env(algos, reps, seed)
         result["per_env"][env_id] = {
             algo: {**estimates[algo], "n_seeds": len(algos[algo]), "budget": budgets[env_id][algo]} for algo in algos
         }
-        improvement = improvement_probabilities(matrices, reps, seed)
         result["per_env_probability_of_improvement"][env_id] = {
-            other: {"estimate": list(value), "verdict": verdict(value, min(len(algos[FOCUS]), len(algos[other])))}
-            for other, value in improvement.items()
+            other: {"estimate": list(value), "verdict": verdicts[other]} for other, value in improvement.items()
         }
         lines += [f"## {env_id}", "", "| algorithm | n | budget | mean return [95 % CI] | IQM [95 % CI] |"]
         lines.append("|---|---|---|---|---|")
@@ -445,10 +459,7 @@ def _equal_budget_section(env_id: str, equal: EqualBudget, result: Dict[str, Any
     from sb3_secbad.experiments.runner import CURVE_EPISODES
 
     table = equal.scores
-    matrices = {algo: np.array(list(seeds.values()))[:, None] for algo, seeds in table.items()}
-    estimates = interval_estimates(matrices, reps, seed)
-    improvement = improvement_probabilities(matrices, reps, seed)
-    verdicts = {other: verdict(value, min(len(table[FOCUS]), len(table[other]))) for other, value in improvement.items()}
+    estimates, improvement, verdicts = _compare_on_one_env(table, reps, seed)
     result["per_env_equal_budget"][env_id] = {
         "budget": equal.budget,
         "algos": {
@@ -540,7 +551,7 @@ def _trend(
                 if not seeds:
                     cells.append("-")
                     continue
-                estimate = interval_estimates({algo: np.array(list(seeds.values()))[:, None]}, reps, seed)[algo]["mean"]
+                estimate = interval_estimates({algo: _one_env_matrix(seeds)}, reps, seed)[algo]["mean"]
                 entries[variant] = {"mean": list(estimate), "n_seeds": len(seeds)}
                 cells.append(f"{_format(estimate)} ({len(seeds)})")
             per_env["returns"][algo] = entries
@@ -560,7 +571,7 @@ def _trend(
                     if not seeds:
                         cells.append("-")
                         continue
-                    matrix = {algo: np.array(list(seeds.values()))[:, None]}
+                    matrix = {algo: _one_env_matrix(seeds)}
                     estimate = interval_estimates(matrix, reps, seed)[algo]["mean"]
                     entries[variant] = list(estimate)
                     cells.append(_format(estimate))
@@ -576,7 +587,7 @@ def _trend(
                     if FOCUS not in table or other not in table:
                         cells.append("-")
                         continue
-                    matrices = {algo: np.array(list(table[algo].values()))[:, None] for algo in (FOCUS, other)}
+                    matrices = {algo: _one_env_matrix(table[algo]) for algo in (FOCUS, other)}
                     value = improvement_probabilities(matrices, reps, seed)[other]
                     claim = verdict(value, min(len(table[FOCUS]), len(table[other])))
                     entries[variant] = {"estimate": list(value), "verdict": claim}
@@ -639,8 +650,8 @@ def _change_from_first(
                 cells.append("-")
                 continue
             matrices = {
-                "later": np.array(list(seeds.values()))[:, None],
-                "first": np.array(list(reference.values()))[:, None],
+                "later": _one_env_matrix(seeds),
+                "first": _one_env_matrix(reference),
             }
             value = improvement_probabilities(matrices, reps, seed, focus="later")["first"]
             claim = verdict(value, min(len(seeds), len(reference)))
