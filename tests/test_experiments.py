@@ -449,6 +449,26 @@ def test_aggregate_matches_a_direct_numpy_computation(tmp_path):
     assert json.loads((tmp_path / "aggregate.json").read_text())["normalised_envs"] == ["A", "B"]
 
 
+def test_aggregate_intervals_depend_on_the_seed_and_the_scores_only(tmp_path):
+    rng = np.random.default_rng(2)
+    scores = {env: {algo: rng.normal(0, 10, 6) for algo in ("ppo", "oracle_ppo", "secbad_ppo")} for env in "AB"}
+    with_fourth = {env: {**algos, "varibad_ppo": rng.normal(0, 10, 6)} for env, algos in scores.items()}
+    results = []
+    for global_seed, table in ((1, scores), (2, scores), (3, with_fourth)):
+        np.random.seed(global_seed)  # rliable draws its resamples from numpy's global RNG
+        results.append(aggregate(synthetic_summaries(table), tmp_path / str(global_seed), reps=300, plots=False))
+        # the caller's global RNG is left where its seed put it
+        assert np.random.get_state()[1][0] == np.random.RandomState(global_seed).get_state()[1][0]
+    first, second, third = results
+    assert first == second  # another global RNG state: byte for byte the same intervals
+    assert (tmp_path / "1" / "aggregate.md").read_text() == (tmp_path / "2" / "aggregate.md").read_text()
+    for algo in ("ppo", "oracle_ppo", "secbad_ppo"):  # a fourth algorithm leaves the others' intervals alone
+        assert third["overall"][algo] == first["overall"][algo]
+        assert third["per_env"]["A"][algo] == first["per_env"]["A"][algo]
+    lows = {first["overall"][algo]["iqm"][1] for algo in ("ppo", "oracle_ppo", "secbad_ppo")}
+    assert len(lows) == 3  # real intervals: the three algorithms' bounds differ
+
+
 def test_a_verdict_over_envs_counts_the_seeds_of_its_own_pair(tmp_path):
     low, high = [0.0, 1.0, 2.0], [100.0, 101.0, 102.0]
     algos = {"ppo": low, "oracle_ppo": high, "secbad_ppo": [90.0, 91.0, 92.0], "varibad_ppo": low, "recurrent_ppo": low[:2]}

@@ -18,7 +18,7 @@ import contextlib
 import json
 import pathlib
 import warnings
-from typing import Any, Dict, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -127,18 +127,56 @@ def score_matrices(table: Dict[str, Dict[str, Dict[int, float]]], envs: Sequence
     return matrices
 
 
+@contextlib.contextmanager
+def _seeded_global_rng(seed: int):
+    """Seed numpy's global RNG for a block and restore its state after. rliable 1.2's stratified
+    bootstraps draw their resamples with ``np.random.choice`` in ``update_indices``, not from the
+    ``random_state`` they are handed, so without this an aggregate's intervals change from one
+    process to the next; restoring the state leaves the caller's global RNG as it was."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
+def bootstrap_estimates(
+    score_dict: Dict[str, Any], func: Callable[..., np.ndarray], reps: int, seed: int
+) -> Tuple[Dict[str, np.ndarray], Dict[str, np.ndarray]]:
+    """rliable's ``get_interval_estimates``, one key at a time, each from the same ``seed``: a
+    key's interval depends on its own scores only, not on which other algorithms are in the table
+    or their order, and the same scores give the same interval in every process.
+
+    :param score_dict: per key, rliable's score matrix (or a tuple of them for a pairwise metric)
+    :param func: the aggregate, as for ``get_interval_estimates``
+    :param reps: bootstrap replications
+    :param seed: seed of every key's bootstrap
+    :return: the point estimates and the 95 % intervals, per key
+    """
+    from rliable import library as rly
+
+    points, intervals = {}, {}
+    for key, scores in score_dict.items():
+        with _seeded_global_rng(seed):
+            point, interval = rly.get_interval_estimates(
+                {key: scores}, func, reps=reps, random_state=np.random.RandomState(seed)
+            )
+        points[key], intervals[key] = point[key], interval[key]
+    return points, intervals
+
+
 def interval_estimates(
     matrices: Dict[str, np.ndarray], reps: int, seed: int
 ) -> Dict[str, Dict[str, Tuple[float, float, float]]]:
     """IQM and mean of every algorithm with 95 % stratified bootstrap intervals:
     ``{algo: {"iqm": (point, low, high), "mean": (...)}}``."""
-    from rliable import library as rly
     from rliable import metrics
 
     def aggregates(scores: np.ndarray) -> np.ndarray:
         return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
 
-    points, intervals = rly.get_interval_estimates(matrices, aggregates, reps=reps, random_state=np.random.RandomState(seed))
+    points, intervals = bootstrap_estimates(matrices, aggregates, reps, seed)
     return {
         algo: {
             name: (float(points[algo][i]), float(intervals[algo][0, i]), float(intervals[algo][1, i]))
@@ -153,7 +191,6 @@ def improvement_probabilities(
 ) -> Dict[str, Tuple[float, float, float]]:
     """P(``focus`` > other) on a random env with its 95 % interval, for every other algorithm:
     ``{other: (point, low, high)}`` (empty without ``focus``)."""
-    from rliable import library as rly
     from rliable import metrics
 
     if focus not in matrices:
@@ -161,9 +198,7 @@ def improvement_probabilities(
     pairs = {other: (matrices[focus], matrices[other]) for other in matrices if other != focus}
     if not pairs:
         return {}
-    points, intervals = rly.get_interval_estimates(
-        pairs, metrics.probability_of_improvement, reps=reps, random_state=np.random.RandomState(seed)
-    )
+    points, intervals = bootstrap_estimates(pairs, metrics.probability_of_improvement, reps, seed)
     return {
         other: (float(np.squeeze(points[other])), *(float(np.squeeze(bound)) for bound in intervals[other])) for other in pairs
     }
@@ -214,7 +249,7 @@ def _format(estimate: Tuple[float, float, float]) -> str:
     return f"{point:.2f} [{low:.2f}, {high:.2f}]"
 
 
-def _plot_profiles(matrices: Dict[str, np.ndarray], path: pathlib.Path, reps: int) -> None:
+def _plot_profiles(matrices: Dict[str, np.ndarray], path: pathlib.Path, reps: int, seed: int) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -224,7 +259,8 @@ def _plot_profiles(matrices: Dict[str, np.ndarray], path: pathlib.Path, reps: in
     from rliable import plot_utils
 
     taus = np.linspace(min(m.min() for m in matrices.values()) - 0.1, max(m.max() for m in matrices.values()) + 0.1, 81)
-    profiles, cis = rly.create_performance_profile(matrices, taus, reps=reps)
+    with _seeded_global_rng(seed):
+        profiles, cis = rly.create_performance_profile(matrices, taus, reps=reps)
     colors = dict(zip(matrices, plt.get_cmap("tab10").colors))
     figure, axis = plt.subplots(figsize=(7, 4))
     plot_utils.plot_performance_profiles(
@@ -243,7 +279,6 @@ def _plot_curves(summaries: List[Dict[str, Any]], variant: str, path: pathlib.Pa
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from rliable import library as rly
     from rliable import metrics
 
     curves: Dict[str, Dict[str, List[Dict[str, List[float]]]]] = {}
@@ -258,11 +293,11 @@ def _plot_curves(summaries: List[Dict[str, Any]], variant: str, path: pathlib.Pa
             length = min(len(run["returns"]) for run in runs)
             steps = np.array(runs[0]["timesteps"][:length])
             returns = np.array([run["returns"][:length] for run in runs])  # (n_seeds, n_points)
-            point_dict, interval_dict = rly.get_interval_estimates(
+            point_dict, interval_dict = bootstrap_estimates(
                 {algo: returns[:, None, :]},
                 lambda scores: np.array([metrics.aggregate_iqm(scores[..., i]) for i in range(scores.shape[-1])]),
-                reps=reps,
-                random_state=np.random.RandomState(seed),
+                reps,
+                seed,
             )
             axis.plot(steps, point_dict[algo], label=f"{algo} ({len(runs)} seeds)")
             axis.fill_between(steps, interval_dict[algo][0], interval_dict[algo][1], alpha=0.2)
@@ -443,7 +478,7 @@ def _aggregate(
                 for other, value in sorted(improvement.items())
             ]
         if plots:
-            _plot_profiles(matrices, out / f"{stem}_profiles.png", reps)
+            _plot_profiles(matrices, out / f"{stem}_profiles.png", reps, seed)
             lines += ["", f"![performance profiles]({stem}_profiles.png)"]
     if plots:
         _plot_curves(summaries, variant, out / f"{stem}_curves.png", reps, seed)
