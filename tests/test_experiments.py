@@ -456,9 +456,10 @@ def test_aggregate_intervals_depend_on_the_seed_and_the_scores_only(tmp_path):
     results = []
     for global_seed, table in ((1, scores), (2, scores), (3, with_fourth)):
         np.random.seed(global_seed)  # rliable draws its resamples from numpy's global RNG
+        before = np.random.get_state()
         results.append(aggregate(synthetic_summaries(table), tmp_path / str(global_seed), reps=300, plots=False))
-        # the caller's global RNG is left where its seed put it
-        assert np.random.get_state()[1][0] == np.random.RandomState(global_seed).get_state()[1][0]
+        after = np.random.get_state()  # the caller's global RNG is left where it was
+        assert np.array_equal(after[1], before[1]) and after[2:] == before[2:]
     first, second, third = results
     assert first == second  # another global RNG state: byte for byte the same intervals
     assert (tmp_path / "1" / "aggregate.md").read_text() == (tmp_path / "2" / "aggregate.md").read_text()
