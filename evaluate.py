@@ -16,7 +16,11 @@ changes ("F1 all"), then on effective changes the mean delay, false alarms per 1
 accuracy of G*_t, each from the counts pooled over the episodes. The JSON has every metric both ways
 (``*_effective`` and raw). Each model's env is built as rl-zoo3's enjoy builds it
 (``create_test_env``): with the wrappers and frozen VecNormalize statistics its run saved beside it
-(a file outside rl-zoo3's layout gets the env wrapper of its ``zoo_configs/`` entry). On
+(a file outside rl-zoo3's layout gets the env wrapper of its ``zoo_configs/`` entry).
+``--detection-bound`` adds a row ``NAME: bound`` per model: the detection, on the same episodes, of
+the exact Bayesian filter over ``(G_t, c)`` that knows the env's reward function and segment-length
+distribution (:mod:`envs.likelihood`; ``envs.REWARD_LIKELIHOOD_IDS`` declare it). It is
+privileged, a ceiling on what the rewards reveal, not an agent. On
 SeCBAD-RTC-v0 the table adds the QoE (receive rate, one-way delay, loss, link utilisation:
 per-episode means of the steps, then means over episodes), and ``gcc`` (``--model gcc`` or
 ``--algo gcc``, no file) runs Google Congestion Control on the same seeds.
@@ -36,7 +40,7 @@ from stable_baselines3.common.vec_env import VecEnv
 import envs
 from envs.rtc.gcc import GCCPolicy
 from sb3_secbad import ALGOS
-from sb3_secbad.inference import detection_summary
+from sb3_secbad.inference import categorical_map_length, detection_summary, hazard_from_spec
 from sb3_secbad.ppo import SeCBADPolicy
 
 CONFIGS = pathlib.Path(__file__).resolve().parent / "zoo_configs"
@@ -99,9 +103,21 @@ def make_eval_env(
     )
 
 
-def run_episode(model, env: VecEnv, seed: int, deterministic: bool, frames: Optional[list] = None) -> Dict[str, np.ndarray]:
+def run_episode(
+    model,
+    env: VecEnv,
+    seed: int,
+    deterministic: bool,
+    frames: Optional[list] = None,
+    bound_grid: Optional[np.ndarray] = None,
+) -> Dict[str, np.ndarray]:
     """One seeded episode of a one-env VecEnv; per-step arrays of the rewards (the env's own), the
-    truth and the model's estimates."""
+    truth and the model's estimates.
+
+    :param bound_grid: ``(K, d)`` latent contexts: also record ``bound_log_likelihood``, ``(T, K)``,
+        the env's reward likelihood of each step's observation (:mod:`envs.likelihood`; row 0, the
+        reset, carries none), aligned with ``map_length``
+    """
     base = env.unwrapped.envs[0].unwrapped
     env.seed(seed)
     obs = env.reset()
@@ -110,6 +126,8 @@ def run_episode(model, env: VecEnv, seed: int, deterministic: bool, frames: Opti
     trace: Dict[str, list] = {
         k: [] for k in ("reward", "segment_start", "true_length", "latent", "behaviour", "map_length", "belief", "qoe")
     }
+    if bound_grid is not None:
+        trace["bound_log_likelihood"] = [np.zeros(len(bound_grid))]
     done = False
     while not done:
         action, state = model.predict(obs, state=state, episode_start=np.array([start]), deterministic=deterministic)
@@ -127,6 +145,8 @@ def run_episode(model, env: VecEnv, seed: int, deterministic: bool, frames: Opti
         obs, rewards, dones, infos = env.step(action)
         info = infos[0]
         trace["reward"].append(float(rewards[0]))  # create_test_env never normalises rewards
+        if bound_grid is not None and not dones[0]:  # the terminal step's reward follows the last G*_t
+            trace["bound_log_likelihood"].append(base.reward_log_likelihood(rewards[0], info, bound_grid))
         report = getattr(base, "context_behaviour", None)  # what the agent does that the context is about
         trace["behaviour"].append(float("nan") if report is None else report(info))
         if "receive_rate" in info:
@@ -135,14 +155,23 @@ def run_episode(model, env: VecEnv, seed: int, deterministic: bool, frames: Opti
     return {k: np.asarray(v) for k, v in trace.items()}
 
 
-def evaluate_model(model, algo: str, env: VecEnv, n_episodes: int, seed: int, deterministic: bool, tolerance: int):
+def evaluate_model(
+    model, algo: str, env: VecEnv, n_episodes: int, seed: int, deterministic: bool, tolerance: int, bound: bool = False
+):
     """Returns (and QoE, detection) of ``n_episodes`` seeded episodes (episode ``i``: seed ``seed + i``).
 
     :param env: the one-env VecEnv of :func:`make_eval_env`
+    :param bound: also the detection of the exact reward-likelihood filter on the same episodes
+        (:func:`bound_detection`), under ``result["bound"]``
     """
     if algo == "gcc":
         model = GCCPolicy(env)
-    episodes = [run_episode(model, env, seed + i, deterministic) for i in range(n_episodes)]
+    grid = check_bound_env(env)[0] if bound else None
+    episodes = []
+    for index in range(n_episodes):
+        episodes.append(run_episode(model, env, seed + index, deterministic, bound_grid=grid))
+        if bound:
+            add_bound_map_length(env, episodes[-1])
     returns = np.array([e["reward"].sum() for e in episodes])
     result: Dict[str, Any] = {
         "return_mean": float(returns.mean()),
@@ -153,11 +182,62 @@ def evaluate_model(model, algo: str, env: VecEnv, n_episodes: int, seed: int, de
         per_episode = np.array([e["qoe"].mean(axis=0) for e in episodes])
         for column, (_, key, scale) in enumerate(QOE):
             result[key] = float(per_episode[:, column].mean() * scale)
+    change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None)
     if isinstance(getattr(model, "policy", None), SeCBADPolicy):
         # no episode had a detection: the mean delay is undefined (None, JSON null)
         traces = [{**episode, "latent_context": episode["latent"]} for episode in episodes]
-        result.update(detection_summary(traces, tolerance, getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None)))
+        result.update(detection_summary(traces, tolerance, change_spec))
+    if bound:
+        result["bound"] = bound_detection(episodes, tolerance, change_spec)
     return result, episodes
+
+
+def check_bound_env(env: VecEnv) -> Tuple[np.ndarray, np.ndarray]:
+    """The context grid and log prior of an env that declares the reward-likelihood contract of
+    :mod:`envs.likelihood` (a one-line error for one that does not)."""
+    base = env.unwrapped.envs[0].unwrapped
+    if not getattr(base, "declares_reward_likelihood", False):
+        name = base.spec.id if base.spec is not None else type(base).__name__
+        raise SystemExit(
+            f"--detection-bound: {name} declares no reward likelihood; envs with one: {list(envs.REWARD_LIKELIHOOD_IDS)}"
+        )
+    return base.context_grid()
+
+
+def add_bound_map_length(env: VecEnv, episode: Dict[str, np.ndarray]) -> None:
+    """Run the exact filter over ``(G_t, c)`` on the env's context grid over the rewards of an episode
+    recorded by :func:`run_episode` with ``bound_grid``: its G*_t becomes ``bound_map_length`` (the
+    ``(T, K)`` likelihood is dropped). What an observer that knows the reward function and the
+    segment-length distribution detects; privileged: it reads the env's reward function and ``info``
+    quantities (velocities, received rate) that the agent sees only through its observation."""
+    base = env.unwrapped.envs[0].unwrapped
+    _, log_prior = base.context_grid()
+    hazard = hazard_from_spec(base.segment_spec)
+    episode["bound_map_length"] = categorical_map_length(episode.pop("bound_log_likelihood"), hazard, log_prior)
+
+
+def bound_detection(episodes: List[Dict[str, np.ndarray]], tolerance: int, change_spec) -> Dict[str, Any]:
+    """Detection metrics of the bound's G*_t (:func:`add_bound_map_length`) over ``episodes``."""
+    traces = [{**e, "map_length": e["bound_map_length"], "latent_context": e["latent"]} for e in episodes]
+    return detection_summary(traces, tolerance, change_spec)
+
+
+BOUND_NOTE = (
+    "bound: the exact Bayesian filter over (G_t, c) that knows the reward function and the segment-length "
+    "distribution, on the same episodes; privileged (it reads the env's reward function and info quantities "
+    "such as the torso velocity or the received rate): what the rewards reveal, not an agent"
+)
+
+
+def table_rows(results: Dict[str, Dict[str, Any]]) -> Dict[str, Dict[str, Any]]:
+    """The printed rows: each model, then its detection bound (``NAME: bound``, no return) where
+    one was measured."""
+    rows = {}
+    for name, result in results.items():
+        rows[name] = result
+        if "bound" in result:
+            rows[f"{name}: bound"] = result["bound"]
+    return rows
 
 
 def case_study_plot(path: str, traces: Dict[str, Dict[str, np.ndarray]]) -> None:
@@ -330,6 +410,12 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--deterministic", action="store_true", help="the mode of each action distribution")
     parser.add_argument("--tolerance", type=int, default=5, help="detection tolerance (steps)")
+    parser.add_argument(
+        "--detection-bound",
+        action="store_true",
+        help="a row per model with the detection of the exact filter that knows the reward function, on the "
+        "model's episodes (privileged: a ceiling, not an agent)",
+    )
     parser.add_argument("--json", help="write the results as JSON here")
     parser.add_argument("--markdown", help="write the table as Markdown here (for a results page)")
     parser.add_argument("--plot", help="write the case-study figure of the first episode here (PNG)")
@@ -352,7 +438,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         env = make_eval_env(args.env, *run, env_kwargs=args.env_kwargs)
         model = None if path is None else load_model(algo, path, env, args.load_kwargs)
         results[name], episodes = evaluate_model(
-            model, algo, env, args.n_episodes, args.seed, args.deterministic, args.tolerance
+            model, algo, env, args.n_episodes, args.seed, args.deterministic, args.tolerance, args.detection_bound
         )
         env.close()
         first_traces[name] = episodes[0]
@@ -374,17 +460,22 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         headers += ["recv kbps", "OWD ms", "loss %", "util %"]
     title = f"{args.env}, {args.n_episodes} episodes, seeds {args.seed}..{args.seed + args.n_episodes - 1}"
     print(title)
-    width = max(28, *(len(name) + 2 for name in results))
+    rows = table_rows(results)
+    width = max(28, *(len(name) + 2 for name in rows))
     print(f"{'model':<{width}}" + "".join(f"{h:>10}" for h in headers))
-    for name, result in results.items():
+    for name, result in rows.items():
         cells = [f"{result[c]:>10.2f}" if result.get(c) is not None else f"{'-':>10}" for c in columns]
         print(f"{name:<{width}}" + "".join(cells))
+    if args.detection_bound:
+        print(BOUND_NOTE)
     if args.markdown:
         lines = [f"{title}, {'deterministic' if args.deterministic else 'stochastic'} actions", ""]
         lines += ["| model | " + " | ".join(headers) + " |", "|---" * (len(headers) + 1) + "|"]
-        for name, result in results.items():
+        for name, result in rows.items():
             cells = [f"{result[c]:.2f}" if result.get(c) is not None else "-" for c in columns]
             lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
+        if args.detection_bound:
+            lines += ["", BOUND_NOTE]
         pathlib.Path(args.markdown).write_text("\n".join(lines) + "\n")
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps({"env": args.env, "seed": args.seed, "results": results}, indent=2))

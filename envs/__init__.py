@@ -44,6 +44,21 @@ for _env_id, _entry_point in ENV_IDS.items():
     if _env_id not in registry:
         register(id=_env_id, entry_point=_entry_point, max_episode_steps=200)
 
+#: ids whose env declares the reward-likelihood contract of :mod:`envs.likelihood` (the detection
+#: bound of ``evaluate.py --detection-bound``)
+REWARD_LIKELIHOOD_IDS = tuple(
+    env_id
+    for env_id, env_class in (
+        ("SeCBAD-AntDir-v0", AntDirEnv),
+        ("SeCBAD-AntVel-v0", AntVelEnv),
+        ("SeCBAD-CheetahDir-v0", CheetahDirEnv),
+        ("SeCBAD-CheetahVel-v0", CheetahVelEnv),
+        ("SeCBAD-CheetahGoal-v0", CheetahGoalEnv),
+        ("SeCBAD-RTC-v0", RTCEnv),
+    )
+    if env_class.declares_reward_likelihood
+)
+
 #: classes imported on first access: the mazes import gymnasium-robotics (and its notice), which only
 #: maze users need
 _LAZY = {"AntMazeSegmentEnv": "envs.mazes", "PointMazeSegmentEnv": "envs.mazes"}
@@ -57,6 +72,7 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "ENV_IDS",
+    "REWARD_LIKELIHOOD_IDS",
     "SEGMENT_DEFAULTS",
     "AntDirEnv",
     "AntMazeSegmentEnv",

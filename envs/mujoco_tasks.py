@@ -21,7 +21,12 @@ from gymnasium.envs.mujoco.ant_v5 import AntEnv
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
+from envs.likelihood import REWARD_RESOLUTION, log_normal_pdf, log_of, normal_pdf, uniform_context_grid
 from envs.segments import SegmentProcess, check_range
+
+#: the reward terms of the base envs besides the forward reward: functions of the state and action
+#: (control and contact costs, survive bonus), reported in ``info``
+_BASE_TERMS = ("reward_ctrl", "reward_contact", "reward_survive")
 
 
 def _check_base_kwargs(task: type, base: type, kwargs: Dict[str, Any]) -> None:
@@ -53,8 +58,48 @@ class _PiecewiseContextMixin:
     #: (velocities and positions: a change of 0.25 or less, 2.5 x the velocity tasks' noise, does
     #: not count; CheetahDir's redraw of the same direction is a change of 0)
     change_spec: Dict[str, Any] = {"threshold": 0.25, "period": None}
+    #: whether the task declares :meth:`reward_log_likelihood` (:mod:`envs.likelihood`)
+    declares_reward_likelihood: bool = False
+    #: cells of :meth:`context_grid` by default
+    context_grid_points: int = 200
 
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
+        raise NotImplementedError
+
+    def context_grid(self, n_points: Optional[int] = None) -> Tuple[np.ndarray, np.ndarray]:
+        """A grid of latent contexts covering the context prior and the log prior mass of each
+        point (the reward-likelihood contract of :mod:`envs.likelihood`): the choices of a discrete
+        context, else the midpoints of ``n_points`` equal cells of the range per dimension.
+
+        :param n_points: cells per dimension (default :attr:`context_grid_points`)
+        :return: ``(K, d)`` contexts and ``(K,)`` log prior
+        """
+        if self._context_choices is not None:
+            choices = self._context_choices.reshape(-1, 1)
+            return choices.copy(), np.full(choices.shape[0], -np.log(choices.shape[0]))
+        space = self.latent_context_space
+        dim = space.shape[0]
+        return uniform_context_grid(float(space.low[0]), float(space.high[0]), n_points or self.context_grid_points, dim)
+
+    def reward_log_likelihood(self, reward: float, info: Dict[str, Any], contexts: np.ndarray) -> np.ndarray:
+        """Log density of a step's reward given that step's ``info`` and each latent context, the
+        per-step context noise integrated out (the reward-likelihood contract of
+        :mod:`envs.likelihood`). The task term is the reward less the base env's control and contact
+        costs and survive bonus (``info``'s ``reward_ctrl``, ``reward_contact``, ``reward_survive``);
+        the density is that of the task term (the other terms do not depend on the context).
+
+        :param reward: the step's reward, as the env returned it
+        :param info: the step's info (velocities and reward terms)
+        :param contexts: ``(K, d)`` latent contexts, e.g. from :meth:`context_grid`
+        :return: ``(K,)`` float64 log densities
+        """
+        if not self.declares_reward_likelihood:
+            raise NotImplementedError(f"{type(self).__name__} declares no reward likelihood")
+        task = float(reward) - sum(float(info[key]) for key in _BASE_TERMS if key in info)
+        return self._task_log_density(task, info, np.asarray(contexts, dtype=np.float64).reshape(len(contexts), -1))
+
+    def _task_log_density(self, task: float, info: Dict[str, Any], contexts: np.ndarray) -> np.ndarray:
+        """``(K,)`` log density of the task term given ``info`` and each latent context."""
         raise NotImplementedError
 
     def context_behaviour(self, info: Dict[str, Any]) -> float:
@@ -79,8 +124,9 @@ class _PiecewiseContextMixin:
     ) -> None:
         """Build the context process (uniform on ``context_range`` per dimension, or uniform over
         ``choices``), check the base env's keyword arguments and build the base env."""
+        self._context_choices = None if choices is None else np.asarray(choices, dtype=np.float64)
         if choices is not None:
-            choices = np.asarray(choices, dtype=np.float64)
+            choices = self._context_choices
 
             def sample(rng):
                 return rng.choice(choices, size=dim)
@@ -120,6 +166,19 @@ class _PiecewiseContextMixin:
         # the base env builds a fresh info dict every step: extend it in place
         info["reward_task"] = task_term
         return observation, reward, bool(terminated), bool(truncated), self.process.write_info(info)
+
+
+def _noise_with_resolution(noise_std: float) -> float:
+    """The context noise std widened by the reward's resolution (a density where the noise is 0)."""
+    return float(np.hypot(noise_std, REWARD_RESOLUTION))
+
+
+def _absolute_error_log_density(error: float, centre: float, contexts: np.ndarray, std: float) -> np.ndarray:
+    """``(K,)`` log density of ``|x - centre| = error`` with ``x ~ N(context, std^2)``: the two roots
+    ``x = centre +- error``, each with Jacobian 1 (CheetahVel's and CheetahGoal's task terms)."""
+    error = max(error, 0.0)
+    density = normal_pdf(centre + error, contexts[:, 0], std) + normal_pdf(centre - error, contexts[:, 0], std)
+    return log_of(density)
 
 
 def _planar_terms(info: Dict[str, Any], direction: np.ndarray) -> Tuple[float, float]:
@@ -194,9 +253,39 @@ class AntDirEnv(_PiecewiseContextMixin, AntEnv):
         observation, reward, terminated, truncated, info = super().step(action)
         return observation, reward, terminated, truncated, self._observable(info)
 
+    declares_reward_likelihood = True
+    #: one-degree cells
+    context_grid_points = 360
+    #: weight of the sideways speed in the task term
+    SIDEWAYS_WEIGHT = 0.2
+
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         forward, sideways = _planar_terms(info, np.array([np.cos(context[0]), np.sin(context[0])]))
-        return forward - 0.2 * sideways
+        return forward - self.SIDEWAYS_WEIGHT * sideways
+
+    def _task_log_density(self, task: float, info: Dict[str, Any], contexts: np.ndarray) -> np.ndarray:
+        """With ``v = speed (cos phi, sin phi)`` and ``delta = x_t - phi`` the task term is
+        ``speed g(delta)``, ``g(delta) = cos delta - w |sin delta| = A cos(|delta| + alpha)`` with
+        ``A = sqrt(1 + w^2)``, ``alpha = atan w``. ``g = y`` has the roots ``|delta| = theta - alpha``
+        (for ``y <= 1``) and ``2 pi - theta - alpha`` (for ``y <= -1``), ``theta = arccos(y / A)``,
+        each on both sides of ``phi`` and each with ``|dg/d delta| = A sin theta``; the density sums
+        the wrapped normal of ``x_t`` at every root over that Jacobian. A torso at rest reveals
+        nothing (0 for every context)."""
+        speed = float(np.hypot(info["x_velocity"], info["y_velocity"]))
+        if speed < 1e-9:
+            return np.zeros(contexts.shape[0])
+        heading = float(np.arctan2(info["y_velocity"], info["x_velocity"]))
+        amplitude, alpha = float(np.hypot(1.0, self.SIDEWAYS_WEIGHT)), float(np.arctan(self.SIDEWAYS_WEIGHT))
+        theta = float(np.arccos(np.clip(task / speed / amplitude, -1.0, 1.0)))
+        offsets = [theta - alpha] + ([2.0 * np.pi - theta - alpha] if theta >= np.pi - alpha else [])
+        roots = np.array([heading + sign * offset for offset in offsets for sign in (1.0, -1.0)])
+        std = _noise_with_resolution(self.process.noise_std)
+        difference = roots[:, None] - contexts[None, :, 0]
+        wrapped = (difference + np.pi) % (2.0 * np.pi) - np.pi
+        # the wrapped normal: the nearest copies on the circle (enough for stds up to about 1 rad)
+        copies = wrapped[..., None] + 2.0 * np.pi * np.array([-1.0, 0.0, 1.0])
+        density = normal_pdf(copies, 0.0, std).sum(axis=(0, 2)) / (speed * amplitude * max(np.sin(theta), 1e-12))
+        return log_of(density)
 
     def context_behaviour(self, info: Dict[str, Any]) -> float:
         """What the agent does that the context is about, on the context's scale (for case-study
@@ -273,8 +362,16 @@ class CheetahDirEnv(_CheetahTask):
         self._setup(HalfCheetahEnv, noise_std, segment_distribution, segment_params, kwargs, choices=(-1.0, 1.0))
         utils.EzPickle.__init__(self, noise_std, segment_distribution, segment_params, **kwargs)
 
+    declares_reward_likelihood = True
+
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         return float(context[0] * info["x_velocity"])
+
+    def _task_log_density(self, task: float, info: Dict[str, Any], contexts: np.ndarray) -> np.ndarray:
+        """``x_t v ~ N(c v, noise_std^2 v^2)``, widened by the reward's resolution."""
+        velocity = float(info["x_velocity"])
+        std = float(np.hypot(self.process.noise_std * velocity, REWARD_RESOLUTION))
+        return log_normal_pdf(task, contexts[:, 0] * velocity, std)
 
 
 class CheetahVelEnv(_CheetahTask):
@@ -302,8 +399,17 @@ class CheetahVelEnv(_CheetahTask):
         )
         utils.EzPickle.__init__(self, noise_std, velocity_range, segment_distribution, segment_params, **kwargs)
 
+    declares_reward_likelihood = True
+    #: cells of 0.025 over the default range (a quarter of the default noise)
+    context_grid_points = 400
+
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         return -abs(float(context[0]) - float(info["x_velocity"]))
+
+    def _task_log_density(self, task: float, info: Dict[str, Any], contexts: np.ndarray) -> np.ndarray:
+        """``|x_t - v| = -task``: two roots ``x_t = v +- task``."""
+        std = _noise_with_resolution(self.process.noise_std)
+        return _absolute_error_log_density(-task, float(info["x_velocity"]), contexts, std)
 
 
 class CheetahGoalEnv(_CheetahTask):
@@ -330,8 +436,15 @@ class CheetahGoalEnv(_CheetahTask):
         self._setup(HalfCheetahEnv, noise_std, segment_distribution, segment_params, kwargs, 1, "goal_range", goal_range)
         utils.EzPickle.__init__(self, noise_std, goal_range, segment_distribution, segment_params, **kwargs)
 
+    declares_reward_likelihood = True
+
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         return -abs(float(info["x_position"]) - float(context[0]))
+
+    def _task_log_density(self, task: float, info: Dict[str, Any], contexts: np.ndarray) -> np.ndarray:
+        """``|x_a - x_t| = -task``: two roots ``x_t = x_a +- task``."""
+        std = _noise_with_resolution(self.process.noise_std)
+        return _absolute_error_log_density(-task, float(info["x_position"]), contexts, std)
 
     def context_behaviour(self, info: Dict[str, Any]) -> float:
         """What the agent does that the context is about, on the context's scale (for case-study

@@ -17,11 +17,12 @@ from sb3_secbad.inference import ClippedNormalHazard, categorical_segment_poster
 EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
 
 
-def brute_force(log_likelihood, hazard_fn):
-    """p(G_t = g | data) and p(c_t = k | data) by summing over every change-point set."""
+def brute_force(log_likelihood, hazard_fn, prior=None):
+    """p(G_t = g | data) and p(c_t = k | data) by summing over every change-point set, each
+    segment's context integrated over the hypotheses with ``prior`` (default uniform)."""
     likelihood = np.exp(log_likelihood)
     n_steps, n_goals = likelihood.shape
-    prior = np.full(n_goals, 1.0 / n_goals)
+    prior = np.full(n_goals, 1.0 / n_goals) if prior is None else np.asarray(prior) / np.sum(prior)
     lengths, beliefs = np.zeros((n_steps, n_steps)), np.zeros((n_steps, n_goals))
     for t in range(1, n_steps + 1):
         joint = np.zeros((t, n_goals))

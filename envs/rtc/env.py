@@ -49,6 +49,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from envs.likelihood import REWARD_RESOLUTION, log_of, normal_pdf, uniform_context_grid
 from envs.rtc import link
 from envs.rtc.traces import LinkTrace, PathLike, load_trace
 from envs.segments import SegmentProcess, check_range
@@ -416,7 +417,7 @@ class RTCEnv(gym.Env):
         else:
             delay = max(oldest_age, rtt / 2.0)
             observed_delay = oldest_age
-        reward = 2.0 * receive_rate / capacity - (delay - rtt / 2.0) - loss_rate - 1.0
+        reward = self.reward_of(receive_rate, capacity, delay, rtt, loss_rate)
 
         short = np.array([self._normalised_rate(receive_rate), loss_rate, min(observed_delay, 1.0)])
         if self._step_index == 1:
@@ -443,6 +444,66 @@ class RTCEnv(gym.Env):
         return observation, float(reward), False, False, info
 
     @staticmethod
+    def reward_of(receive_rate: float, capacity: float, delay: float, rtt: float, loss_rate: float) -> float:
+        """The paper's reward ``2 R / C - (D - RTT / 2) - L - 1`` (rates in bit/s, times in s)."""
+        return 2.0 * receive_rate / capacity - (delay - rtt / 2.0) - loss_rate - 1.0
+
+    # -- the reward-likelihood contract (envs.likelihood) -----------------------------------------
+
+    #: RTC declares :meth:`reward_log_likelihood`
+    declares_reward_likelihood = True
+    #: cells per context dimension of :meth:`context_grid` (half the default noise)
+    context_grid_points = 100
+    #: Gauss-Legendre nodes of the one integral the likelihood does numerically
+    _QUADRATURE_NODES = 24
+
+    def context_grid(self, n_points: Optional[int] = None) -> Tuple[np.ndarray, np.ndarray]:
+        """Midpoints of ``n_points`` x ``n_points`` equal cells of the normalised square, each with
+        its uniform prior mass (the reward-likelihood contract of :mod:`envs.likelihood`).
+
+        :param n_points: cells per dimension (default :attr:`context_grid_points`)
+        :return: ``(K, 2)`` contexts and ``(K,)`` log prior
+        """
+        return uniform_context_grid(0.0, 1.0, n_points or self.context_grid_points, dim=2)
+
+    def reward_log_likelihood(self, reward: float, info: Dict[str, Any], contexts: np.ndarray) -> np.ndarray:
+        """Log density of a step's reward given the step's receive rate ``R``, delay ``D`` and loss
+        ``L`` (from ``info``) and each latent context ``c`` (the contract of :mod:`envs.likelihood`).
+
+        ``K = r + D + L + 1 = a(x_0) + b(x_1)`` with ``a = 2 R / C(x_0)``, ``b = RTT(x_1) / 2`` and
+        ``x = clip(c + N(0, noise_std^2), 0, 1)``: each of ``x_0``, ``x_1`` is a point mass at 0, one at
+        1 and a normal density between, so the density of ``K`` has nine parts: both clipped (a point
+        mass, read at :data:`~envs.likelihood.REWARD_RESOLUTION`), one clipped (a change of
+        variables through the other), neither (a convolution, integrated numerically over the
+        narrower of the two). With nothing received ``a = 0`` and only the RTT is revealed. Taking
+        ``R``, ``D`` and ``L`` as given, it is the likelihood of the reward alone, a lower bound on
+        what the whole transition reveals (the delays of single packets also carry the RTT).
+
+        :param reward: the step's reward
+        :param info: the step's info (``receive_rate``, ``delay``, ``loss_rate``)
+        :param contexts: ``(K, 2)`` latent contexts, e.g. from :meth:`context_grid`
+        :return: ``(K,)`` float64 log densities
+        """
+        if self.traces:
+            raise ValueError("reward_log_likelihood: a replayed trace has no context process; use sampled contexts")
+        contexts = np.asarray(contexts, dtype=np.float64).reshape(-1, 2)
+        total = float(reward) + float(info["delay"]) + float(info["loss_rate"]) + 1.0
+        received = float(info["receive_rate"])
+        parts = _ClippedAxis(contexts[:, 1], self.process.noise_std, *(r / 2.0 for r in self.rtt_range_s), linear=True)
+        if received <= 0.0:
+            return log_of(parts.density(total))
+        low, high = (2.0 * received / c for c in self.capacity_range_bps)  # a at x_0 = 0 and 1
+        rates = _ClippedAxis(contexts[:, 0], self.process.noise_std, low, high, linear=False)
+        density = (
+            rates.p_low * parts.density(total - low)
+            + rates.p_high * parts.density(total - high)
+            + parts.p_low * rates.interior_density(total - parts.low)
+            + parts.p_high * rates.interior_density(total - parts.high)
+            + _interior_convolution(rates, parts, total, self._QUADRATURE_NODES)
+        )
+        return log_of(density)
+
+    @staticmethod
     def _feedback(packets: np.ndarray, loss_rate: float, now: float) -> Dict[str, Any]:
         return {
             "send_time": packets[link.O_SEND].copy(),
@@ -460,3 +521,82 @@ class RTCEnv(gym.Env):
         :param info: the info of the step that led to the current state
         """
         return float(self.context_from_conditions(info["target_rate"], info["rtt"])[0])
+
+
+class _ClippedAxis:
+    """One context dimension's contribution to RTC's reward: ``f(clip(x, 0, 1))`` with
+    ``x ~ N(context, noise_std^2)`` per context and ``f`` linear from ``low`` (at 0) to ``high`` (at 1)
+    or, with ``linear=False``, geometric (``low (high / low)^x``, the term ``2 R / C``).
+
+    :param contexts: ``(K,)`` latent values of the dimension
+    """
+
+    def __init__(self, contexts: np.ndarray, noise_std: float, low: float, high: float, linear: bool):
+        self.contexts, self.std, self.low, self.high, self.linear = contexts, max(noise_std, 1e-12), low, high, linear
+        self.p_low = _normal_cdf(-contexts / self.std)
+        self.p_high = _normal_cdf((contexts - 1.0) / self.std)
+
+    def inverse(self, value: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """The ``x`` in ``(0, 1)`` with ``f(x) = value`` (NaN where none) and ``|f'(x)|``."""
+        value = np.asarray(value, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if self.linear:
+                x, slope = (value - self.low) / (self.high - self.low), np.full(value.shape, abs(self.high - self.low))
+            else:
+                log_ratio = math.log(self.high / self.low)
+                x, slope = np.log(value / self.low) / log_ratio, np.abs(value * log_ratio)
+        inside = (x > 0.0) & (x < 1.0)
+        return np.where(inside, x, np.nan), slope
+
+    def interior_density(self, value: np.ndarray) -> np.ndarray:
+        """Density of ``f(x)`` at ``value`` from the unclipped part of ``x`` (0 outside ``f``'s range),
+        per context (``value`` broadcast against the contexts)."""
+        x, slope = self.inverse(value)
+        return np.nan_to_num(normal_pdf(x, self.contexts, self.std) / slope, nan=0.0)
+
+    def density(self, value: np.ndarray) -> np.ndarray:
+        """Density of ``f(clip(x))`` at ``value``: the interior part and the two point masses, read at
+        the reward's resolution."""
+        masses = self.p_low * normal_pdf(value, self.low, REWARD_RESOLUTION)
+        masses = masses + self.p_high * normal_pdf(value, self.high, REWARD_RESOLUTION)
+        return masses + self.interior_density(value)
+
+    @property
+    def spread(self) -> np.ndarray:
+        """``(K,)`` std of ``f(x)`` near each context to first order: the narrower one is integrated."""
+        _, slope = self.inverse(self._values(np.clip(self.contexts, 0.0, 1.0)))
+        return self.std * slope
+
+    def _values(self, x: np.ndarray) -> np.ndarray:
+        if self.linear:
+            return self.low + x * (self.high - self.low)
+        return self.low * (self.high / self.low) ** x
+
+
+def _normal_cdf(z: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + _erf(np.asarray(z, dtype=np.float64) / math.sqrt(2.0)))
+
+
+_erf = np.vectorize(math.erf, otypes=[np.float64])
+
+
+def _interior_convolution(first: _ClippedAxis, second: _ClippedAxis, total: float, n_nodes: int) -> np.ndarray:
+    """``(K,)`` density of ``f_1(x_1) + f_2(x_2) = total`` with both ``x`` unclipped: per context, a
+    Gauss-Legendre integral over the dimension whose term is the narrower (the other term's density is
+    smooth on its scale), on ``context +- 8 noise_std`` within ``(0, 1)``."""
+    nodes, weights = np.polynomial.legendre.leggauss(n_nodes)
+    result = np.zeros(first.contexts.shape[0])
+    narrow_first = first.spread <= second.spread
+    for outer, inner, rows in ((first, second, narrow_first), (second, first, ~narrow_first)):
+        if not rows.any():
+            continue
+        centre, std = outer.contexts[rows], outer.std
+        low, high = np.clip(centre - 8.0 * std, 0.0, 1.0), np.clip(centre + 8.0 * std, 0.0, 1.0)
+        half = (high - low) / 2.0
+        x = (low + high)[:, None] / 2.0 + half[:, None] * nodes[None, :]
+        outer_density = normal_pdf(x, centre[:, None], std)
+        remainder = total - outer._values(x)
+        inner_x, slope = inner.inverse(remainder)
+        inner_density = np.nan_to_num(normal_pdf(inner_x, inner.contexts[rows, None], inner.std) / slope, nan=0.0)
+        result[rows] = (half[:, None] * weights[None, :] * outer_density * inner_density).sum(axis=1)
+    return result

@@ -4,7 +4,12 @@ Pure numpy/torch; no Stable-Baselines3 here.
 """
 
 from sb3_secbad.inference.backward import sample_segmentation
-from sb3_secbad.inference.categorical import CategoricalSegmentModel, categorical_segment_posterior, episode_belief
+from sb3_secbad.inference.categorical import (
+    CategoricalSegmentModel,
+    categorical_map_length,
+    categorical_segment_posterior,
+    episode_belief,
+)
 from sb3_secbad.inference.gaussian import GaussianSegmentModel, gaussian_filter_series, gaussian_segment_posterior
 from sb3_secbad.inference.hazards import (
     SEGMENT_DISTRIBUTIONS,
@@ -41,6 +46,7 @@ __all__ = [
     "LengthDistributionHazard",
     "SegmentLengthFilter",
     "as_hazard",
+    "categorical_map_length",
     "categorical_segment_posterior",
     "detection_summary",
     "effective_changes",

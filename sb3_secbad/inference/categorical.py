@@ -17,8 +17,8 @@ from typing import Optional, Tuple
 import numpy as np
 import torch
 
-from sb3_secbad.inference.hazards import HazardLike
-from sb3_secbad.inference.segment_filter import SegmentLengthFilter
+from sb3_secbad.inference.hazards import HazardLike, as_hazard
+from sb3_secbad.inference.segment_filter import SegmentLengthFilter, _logsumexp
 from sb3_secbad.validation import check_positive_int
 
 
@@ -39,21 +39,33 @@ class CategoricalSegmentModel:
         shape = (segment_filter.n_envs, segment_filter.capacity, self.n_hypotheses)
         self.log_likelihood_sum = torch.zeros(shape, dtype=segment_filter.dtype, device=segment_filter.device)
 
-    def _candidates(self) -> torch.Tensor:
+    def _live_slots(self) -> int:
+        """How many leading slots may hold a segment: every slot without pruning (``top_k``), else
+        the observations absorbed so far (slot ``j`` holds length ``j + 1``), so that the cost of a
+        step grows with the episode, not with ``max_segment_length``."""
+        if self.filter.top_k is not None:
+            return self.filter.capacity
+        return min(self.filter.longest_possible, self.filter.capacity)
+
+    def _candidates(self, live: int) -> torch.Tensor:
         fresh = torch.zeros_like(self.log_likelihood_sum[:, :1])
-        return torch.cat([fresh, self.log_likelihood_sum], dim=1)
+        return torch.cat([fresh, self.log_likelihood_sum[:, :live]], dim=1)
 
     def log_predictive(self, log_likelihood: torch.Tensor) -> torch.Tensor:
         """
         :param log_likelihood: ``(n_envs, K)`` log p(obs_t | hypothesis k)
-        :return: ``(n_envs, C + 1)`` log predictive of obs_t under each candidate
+        :return: ``(n_envs, C + 1)`` log predictive of obs_t under each candidate (-inf for slots
+            that cannot hold a segment yet)
         """
-        log_belief = self.log_prior + self._candidates()
-        log_predictive = torch.logsumexp(log_belief + log_likelihood.unsqueeze(1), dim=-1) - torch.logsumexp(
-            log_belief, dim=-1
-        )
+        live = self._live_slots()
+        log_belief = self.log_prior + self._candidates(live)
+        # the guarded logsumexp: a fine grid holds many hypotheses whose exp() underflows, which
+        # makes the native one 5x slower (measured at 10,000 hypotheses)
+        log_predictive = _logsumexp(log_belief + log_likelihood.unsqueeze(1), dim=-1) - _logsumexp(log_belief, dim=-1)
         # a candidate whose own data rule out every hypothesis has predictive 0 (not -inf - -inf = NaN)
-        return torch.nan_to_num(log_predictive, nan=-torch.inf)
+        log_predictive = torch.nan_to_num(log_predictive, nan=-torch.inf)
+        empty = log_predictive.new_full((log_predictive.shape[0], self.filter.capacity - live), -torch.inf)
+        return torch.cat([log_predictive, empty], dim=1)
 
     def step(self, log_likelihood: torch.Tensor, episode_start: Optional[torch.Tensor] = None) -> None:
         """Score the observation, update the filter and every candidate's evidence.
@@ -63,10 +75,16 @@ class CategoricalSegmentModel:
         :param episode_start: bool ``(n_envs,)``
         """
         log_likelihood = log_likelihood.to(self.filter.dtype)
+        live = self._live_slots()
         keep_index = self.filter.step(self.log_predictive(log_likelihood), episode_start)
-        candidates = self._candidates() + log_likelihood.unsqueeze(1)
-        index = keep_index.unsqueeze(-1).expand(-1, -1, self.n_hypotheses)
-        self.log_likelihood_sum = torch.gather(candidates, 1, index)
+        candidates = self._candidates(live) + log_likelihood.unsqueeze(1)
+        if self.filter.top_k is None:
+            # without pruning slot j always holds length j + 1: new slot j is candidate j
+            grown = min(live + 1, self.filter.capacity)
+            self.log_likelihood_sum[:, :grown] = candidates[:, :grown]
+        else:
+            index = keep_index.unsqueeze(-1).expand(-1, -1, self.n_hypotheses)
+            self.log_likelihood_sum = torch.gather(candidates, 1, index)
 
     def slot_beliefs(self) -> torch.Tensor:
         """``(n_envs, C, K)`` belief over the hypotheses for each slot's segment."""
@@ -103,6 +121,29 @@ def _check_log_prior(log_prior: Optional[np.ndarray], size: int) -> np.ndarray:
     return values
 
 
+def _categorical_filter(
+    log_likelihood: np.ndarray,
+    hazard: HazardLike,
+    log_prior: Optional[np.ndarray],
+    max_segment_length: Optional[int],
+) -> Tuple[np.ndarray, SegmentLengthFilter, CategoricalSegmentModel]:
+    """The checked ``(T, K)`` log likelihood and an exact one-env filter with its model (every
+    candidate kept: ``T`` slots, or ``max_segment_length``)."""
+    values = _check_log_likelihood(log_likelihood)
+    n_steps, n_hypotheses = values.shape
+    prior = _check_log_prior(log_prior, n_hypotheses)
+    max_segment_length = check_positive_int("max_segment_length", max_segment_length, allow_none=True)
+    top_k = None
+    if max_segment_length is None:
+        # no segment of T steps is longer than T: a cap of T changes nothing and keeps slot j at
+        # length j + 1 (the cheap layout), unless H(T) = 0 forbids that cap (a minimum length above
+        # T); then T unpruned top-k slots
+        log_hazard, _ = as_hazard(hazard).log_tables(n_steps)
+        max_segment_length, top_k = (n_steps, None) if np.isfinite(log_hazard[-1]) else (None, n_steps)
+    segment_filter = SegmentLengthFilter(1, hazard, max_segment_length, top_k, dtype=torch.float64)
+    return values, segment_filter, CategoricalSegmentModel(segment_filter, torch.as_tensor(prior))
+
+
 def categorical_segment_posterior(
     log_likelihood: np.ndarray,
     hazard: HazardLike,
@@ -117,14 +158,9 @@ def categorical_segment_posterior(
     :param max_segment_length: cap on the segment length (``None``: none)
     :return: ``(T, L)`` segment-length posterior (``L = max_segment_length`` or ``T``) and ``(T, K)`` belief
     """
-    values = _check_log_likelihood(log_likelihood)
+    values, segment_filter, model = _categorical_filter(log_likelihood, hazard, log_prior, max_segment_length)
     n_steps, n_hypotheses = values.shape
-    prior = _check_log_prior(log_prior, n_hypotheses)
-    max_segment_length = check_positive_int("max_segment_length", max_segment_length, allow_none=True)
     width = max_segment_length or n_steps
-    top_k = n_steps if max_segment_length is None else None
-    segment_filter = SegmentLengthFilter(1, hazard, max_segment_length, top_k, dtype=torch.float64)
-    model = CategoricalSegmentModel(segment_filter, torch.as_tensor(prior))
     lengths, beliefs = np.zeros((n_steps, width)), np.zeros((n_steps, n_hypotheses))
     observations = torch.as_tensor(values).unsqueeze(1)
     for t in range(n_steps):
@@ -132,6 +168,31 @@ def categorical_segment_posterior(
         lengths[t] = segment_filter.as_numpy(width)[0]
         beliefs[t] = model.belief()[0].numpy()
     return lengths, beliefs
+
+
+def categorical_map_length(
+    log_likelihood: np.ndarray,
+    hazard: HazardLike,
+    log_prior: Optional[np.ndarray] = None,
+    max_segment_length: Optional[int] = None,
+) -> np.ndarray:
+    """The most probable segment length ``G*_t`` of the exact filter of
+    :func:`categorical_segment_posterior`, without its dense tables (for large ``K``: a fine grid of a
+    continuous context, the detection bound of ``evaluate.py --detection-bound``).
+
+    :param log_likelihood: ``(T, K)``, ``[t - 1, k] = log p(obs_t | c = k)``
+    :param hazard: segment-length prior
+    :param log_prior: ``(K,)`` log prior of a segment's context (default uniform)
+    :param max_segment_length: cap on the segment length (``None``: none)
+    :return: ``(T,)`` int64 ``G*_t``
+    """
+    values, segment_filter, model = _categorical_filter(log_likelihood, hazard, log_prior, max_segment_length)
+    observations = torch.as_tensor(values).unsqueeze(1)
+    map_length = np.zeros(values.shape[0], dtype=np.int64)
+    for t in range(values.shape[0]):
+        model.step(observations[t])
+        map_length[t] = int(segment_filter.map_length()[0])
+    return map_length
 
 
 def episode_belief(log_likelihood: np.ndarray, log_prior: Optional[np.ndarray] = None) -> np.ndarray:

@@ -1,0 +1,249 @@
+"""The detection bound: the envs' exact reward likelihoods against Monte Carlo of the envs' own reward
+computation, the grid filter over (G_t, c) against brute force, and ``evaluate.py --detection-bound``."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from test_gridworld_belief import brute_force
+
+import envs
+from envs.likelihood import REWARD_RESOLUTION, uniform_context_grid
+from envs.rtc.traces import LinkTrace
+from sb3_secbad.inference import (
+    ClippedNormalHazard,
+    categorical_map_length,
+    categorical_segment_posterior,
+    detection_summary,
+    hazard_from_spec,
+)
+
+N_DRAWS = 200_000
+
+
+def interval_probability(env, info, context, edges, base_terms=0.0):
+    """P(reward in each bin of ``edges``) from the env's reward likelihood, integrated on a fine
+    grid inside each bin."""
+    probabilities = []
+    for low, high in zip(edges[:-1], edges[1:]):
+        points = np.linspace(low, high, 201)
+        density = np.array([np.exp(env.reward_log_likelihood(r + base_terms, info, context[None])[0]) for r in points])
+        probabilities.append(np.trapezoid(density, points))
+    return np.array(probabilities)
+
+
+def assert_matches_monte_carlo(env, info, context, rewards, base_terms=0.0):
+    """The likelihood's mass in 12 bins between the 2nd and 98th percentile of ``rewards`` (drawn
+    with the env's own reward computation) within 4.5 Monte Carlo standard errors (+ 0.002)."""
+    edges = np.quantile(rewards, np.linspace(0.02, 0.98, 13))
+    expected = np.histogram(rewards, edges)[0] / rewards.size
+    got = interval_probability(env, info, context, edges, base_terms)
+    tolerance = 4.5 * np.sqrt(expected * (1 - expected) / rewards.size) + 0.002
+    np.testing.assert_array_less(np.abs(got - expected), tolerance)
+
+
+#: the Ant's control and contact costs and survive bonus of a step
+ANT_TERMS = {"reward_ctrl": -0.3, "reward_contact": -0.01, "reward_survive": 1.0}
+MUJOCO_CASES = [
+    # env id, info of the step, latent context
+    ("SeCBAD-AntDir-v0", {"x_velocity": 1.2, "y_velocity": -0.7, **ANT_TERMS}, 5.9),
+    # moving almost backwards: g = cos - 0.2 |sin| has four roots for values below -1
+    ("SeCBAD-AntDir-v0", {"x_velocity": -0.9, "y_velocity": 0.05, **ANT_TERMS}, 0.1),
+    ("SeCBAD-CheetahVel-v0", {"x_velocity": 2.0, "reward_ctrl": -0.4}, 2.05),
+    ("SeCBAD-CheetahGoal-v0", {"x_position": -1.0, "reward_ctrl": -0.1}, 0.5),
+]
+
+
+@pytest.mark.parametrize("env_id, info, latent", MUJOCO_CASES)
+def test_mujoco_reward_likelihood_matches_monte_carlo_of_the_task_term(env_id, info, latent):
+    env = gym.make(env_id).unwrapped
+    rng = np.random.default_rng(0)
+    noisy = latent + env.process.noise_std * rng.standard_normal(N_DRAWS)
+    base_terms = sum(value for key, value in info.items() if key.startswith("reward_"))
+    rewards = np.array([env._task_term(info, np.array([x])) for x in noisy])
+    assert_matches_monte_carlo(env, info, np.array([latent]), rewards, base_terms)
+    env.close()
+
+
+def test_cheetah_dir_likelihood_is_the_direction_at_the_reward_resolution():
+    env = gym.make("SeCBAD-CheetahDir-v0").unwrapped
+    info, contexts = {"x_velocity": 1.5, "reward_ctrl": -0.2}, np.array([[-1.0], [1.0]])
+    values = env.reward_log_likelihood(1.5 - 0.2, info, contexts)
+    assert values[1] == pytest.approx(-np.log(REWARD_RESOLUTION * np.sqrt(2 * np.pi)))
+    assert values[0] < -1e5  # the other direction is ruled out, without -inf
+    # at rest nothing is revealed
+    resting = env.reward_log_likelihood(-0.2, {"x_velocity": 0.0, "reward_ctrl": -0.2}, contexts)
+    assert resting[0] == resting[1]
+    # with noise: x_t v ~ N(c v, (noise v)^2 + resolution^2)
+    noisy = gym.make("SeCBAD-CheetahDir-v0", noise_std=0.3).unwrapped
+    rng = np.random.default_rng(1)
+    rewards = (1.0 + 0.3 * rng.standard_normal(N_DRAWS)) * 1.5
+    assert_matches_monte_carlo(noisy, {"x_velocity": 1.5}, np.array([1.0]), rewards)
+
+
+@pytest.mark.parametrize(
+    "context, info",
+    [
+        (np.array([0.55, 0.3]), {"receive_rate": 1.5e6, "delay": 0.12, "loss_rate": 0.01}),
+        # the capacity clipped at its low end about half of the time: a point mass in 2 R / C
+        (np.array([0.01, 0.5]), {"receive_rate": 1.5e6, "delay": 0.12, "loss_rate": 0.01}),
+        # RTT clipped at its high end
+        (np.array([0.6, 0.995]), {"receive_rate": 8e5, "delay": 0.3, "loss_rate": 0.0}),
+        # a slow sender on a fast link: 2 R / C is the narrower term
+        (np.array([0.9, 0.4]), {"receive_rate": 2e4, "delay": 0.15, "loss_rate": 0.0}),
+        # nothing received: the reward reveals the RTT only
+        (np.array([0.3, 0.7]), {"receive_rate": 0.0, "delay": 0.5, "loss_rate": 1.0}),
+    ],
+)
+def test_rtc_reward_likelihood_matches_monte_carlo_of_the_env_reward(context, info):
+    env = gym.make("SeCBAD-RTC-v0").unwrapped
+    rng = np.random.default_rng(2)
+    noisy = np.clip(context + env.process.noise_std * rng.standard_normal((N_DRAWS, 2)), 0.0, 1.0)
+    rewards = np.empty(N_DRAWS)
+    for index, x in enumerate(noisy):
+        capacity, rtt = env.conditions_from_context(x)
+        rewards[index] = env.reward_of(info["receive_rate"], capacity, info["delay"], rtt, info["loss_rate"])
+    assert_matches_monte_carlo(env, info, context, rewards)
+    if info["receive_rate"] == 0.0:  # the capacity plays no part
+        other = np.array([[0.9, context[1]]])
+        assert env.reward_log_likelihood(rewards[0], info, other) == pytest.approx(
+            env.reward_log_likelihood(rewards[0], info, context[None])
+        )
+
+
+def test_rtc_likelihood_refuses_a_replayed_trace():
+    trace = LinkTrace(durations=[10.0], capacity_bps=[1e6], rtt=[0.1], loss=[0.0])
+    env = gym.make("SeCBAD-RTC-v0", trace=trace).unwrapped
+    with pytest.raises(ValueError, match="replayed trace has no context process"):
+        env.reward_log_likelihood(0.0, {"receive_rate": 1.0, "delay": 0.1, "loss_rate": 0.0}, np.array([[0.5, 0.5]]))
+
+
+@pytest.mark.parametrize("env_id", envs.REWARD_LIKELIHOOD_IDS)
+def test_real_steps_are_likely_under_their_latent_context(env_id):
+    """On the env's own steps the likelihood of the true latent context is finite and, summed over a
+    segment, beats every grid context farther than 3 noise stds from it (the grid covers the prior)."""
+    env = gym.make(env_id)
+    base = env.unwrapped
+    contexts, log_prior = base.context_grid()
+    assert contexts.shape[0] == log_prior.shape[0] and np.isclose(np.logaddexp.reduce(log_prior), 0.0)
+    observation, info = env.reset(seed=3)
+    rng = np.random.default_rng(3)
+    total, latent = np.zeros(contexts.shape[0]), info["latent_context"]
+    for _ in range(8):
+        observation, reward, _, _, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        if info["segment_start"]:
+            break
+        if "reward_task" in info:  # the task term is the reward less the base env's terms
+            base_terms = sum(info[key] for key in ("reward_ctrl", "reward_contact", "reward_survive") if key in info)
+            assert reward - base_terms == pytest.approx(info["reward_task"], abs=1e-9)
+        total += base.reward_log_likelihood(reward, info, contexts)
+        assert np.isfinite(base.reward_log_likelihood(reward, info, latent[None].astype(np.float64)))
+    distance = np.abs(contexts - latent).max(axis=1)
+    if env_id == "SeCBAD-AntDir-v0":
+        distance = np.minimum(distance, 2 * np.pi - distance)
+    near = distance <= 3 * max(base.process.noise_std, 0.02) + 0.05
+    assert total[near].max() > total[~near].max()
+    env.close()
+
+
+def test_envs_without_a_reward_likelihood_say_so():
+    env = gym.make("SeCBAD-AntVel-v0").unwrapped
+    assert "SeCBAD-AntVel-v0" not in envs.REWARD_LIKELIHOOD_IDS
+    with pytest.raises(NotImplementedError, match="AntVelEnv declares no reward likelihood"):
+        env.reward_log_likelihood(0.0, {"x_velocity": 0.0, "y_velocity": 0.0}, np.zeros((1, 2)))
+
+
+def test_uniform_context_grid():
+    contexts, log_prior = uniform_context_grid(0.0, 1.0, 4, dim=2)
+    assert contexts.shape == (16, 2) and np.allclose(np.exp(log_prior), 1 / 16)
+    np.testing.assert_allclose(np.unique(contexts[:, 0]), [0.125, 0.375, 0.625, 0.875])
+    with pytest.raises(ValueError, match="n_points: expected an integer >= 1"):
+        uniform_context_grid(0.0, 1.0, 0)
+
+
+def test_grid_filter_matches_brute_force_on_env_likelihoods():
+    """The exact filter over (G_t, c) on a CheetahVel grid with a non-uniform prior, against every
+    segmentation enumerated with c integrated on the grid."""
+    env = gym.make("SeCBAD-CheetahVel-v0").unwrapped
+    contexts = np.linspace(-1.0, 1.0, 7)[:, None]
+    prior = np.linspace(1.0, 2.0, 7)
+    velocities = [0.1, 0.3, -0.2, 0.0, 0.9, 1.1, 0.8, 1.0]
+    targets = [0.3, 0.3, 0.3, 0.3, 1.0, 1.0, 1.0, 1.0]
+    rows = [np.zeros(7)] + [
+        env.reward_log_likelihood(-abs(x - v), {"x_velocity": v}, contexts) for v, x in zip(velocities[1:], targets[1:])
+    ]
+    hazard = ClippedNormalHazard(3.0, 1.5, 2)
+    expected_lengths, expected_beliefs = brute_force(np.array(rows), lambda k: hazard(np.array([k]))[0], prior)
+    lengths, beliefs = categorical_segment_posterior(np.array(rows), hazard, np.log(prior))
+    np.testing.assert_allclose(lengths, expected_lengths, atol=1e-10, rtol=0)
+    np.testing.assert_allclose(beliefs, expected_beliefs, atol=1e-10, rtol=0)
+    map_length = categorical_map_length(np.array(rows), hazard, np.log(prior))
+    np.testing.assert_array_equal(map_length, expected_lengths.argmax(axis=1) + 1)
+
+
+def test_map_length_with_a_minimum_segment_longer_than_the_series():
+    """H(T) = 0 forbids the cap at T: the unpruned top-k layout gives the same G*_t."""
+    rows = np.random.default_rng(4).normal(size=(6, 3))
+    hazard = ClippedNormalHazard(20.0, 2.0, 10)
+    lengths, _ = categorical_segment_posterior(rows, hazard)
+    np.testing.assert_array_equal(categorical_map_length(rows, hazard), lengths.argmax(axis=1) + 1)
+    np.testing.assert_array_equal(categorical_map_length(rows, hazard), np.arange(1, 7))
+
+
+def test_bound_finds_the_changes_of_a_random_action_episode():
+    """CheetahVel under random actions: the reward fixes x_t up to a reflection at every step, so the
+    exact filter finds every effective change within the tolerance."""
+    env = gym.make("SeCBAD-CheetahVel-v0", segment_params={"mean": 40.0, "std": 5.0, "min_length": 20})
+    base = env.unwrapped
+    contexts, log_prior = base.context_grid()
+    _, info = env.reset(seed=5)
+    rng = np.random.default_rng(5)
+    rows, starts, lengths, latents = [np.zeros(len(contexts))], [True], [1], [info["latent_context"]]
+    for _ in range(199):
+        _, reward, _, _, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        rows.append(base.reward_log_likelihood(reward, info, contexts))
+        starts.append(info["segment_start"])
+        lengths.append(info["segment_length"])
+        latents.append(info["latent_context"])
+    map_length = categorical_map_length(np.array(rows), hazard_from_spec(base.segment_spec), log_prior)
+    episode = {"segment_start": np.array(starts), "map_length": map_length, "true_length": np.array(lengths)}
+    summary = detection_summary([{**episode, "latent_context": np.array(latents)}], 5, base.change_spec)
+    assert summary["n_changes_effective"] >= 3
+    assert summary["recall_effective"] == 1.0 and summary["mean_delay_effective"] <= 2.0
+    env.close()
+
+
+def test_evaluate_prints_the_bound_beside_each_model(tmp_path, cli):
+    output = cli.run(
+        "evaluate.py",
+        "--model",
+        "gcc",
+        "--env",
+        "SeCBAD-RTC-v0",
+        "--n-episodes",
+        "1",
+        "--seed",
+        "100",
+        "--detection-bound",
+        "--json",
+        tmp_path / "r.json",
+        "--markdown",
+        tmp_path / "t.md",
+        cwd=tmp_path,
+    )
+    bound = json.loads((tmp_path / "r.json").read_text())["results"]["gcc"]["bound"]
+    assert {"f1_effective", "recall", "map_accuracy_effective", "n_changes_effective"} <= set(bound)
+    assert 0.0 <= bound["f1_effective"] <= 1.0 and bound["map_accuracy_effective"] > 0.5
+    line = next(row for row in output.splitlines() if row.startswith("gcc: bound"))
+    assert line.split()[2:4] == ["-", "-"]  # no return of its own
+    assert "privileged" in output and "| `gcc: bound` | - | - |" in (tmp_path / "t.md").read_text()
+
+
+def test_bound_of_an_env_without_a_reward_likelihood_is_a_one_line_error():
+    import evaluate
+
+    env = evaluate.make_eval_env("SeCBAD-GridWorld-v0", {}, None)
+    with pytest.raises(SystemExit, match="SeCBAD-GridWorld-v0 declares no reward likelihood; envs with one: "):
+        evaluate.check_bound_env(env)
+    env.close()
