@@ -20,7 +20,10 @@ accuracy of G*_t, each from the counts pooled over the episodes. The JSON has ev
 ``--detection-bound`` adds a row ``NAME: bound`` per model: the detection, on the same episodes, of
 the exact Bayesian filter over ``(G_t, c)`` that knows the env's reward function and segment-length
 distribution (:mod:`envs.likelihood`; ``envs.REWARD_LIKELIHOOD_IDS`` declare it). It is
-privileged, a ceiling on what the rewards reveal, not an agent. On
+privileged, a ceiling on what the rewards reveal, not an agent. ``--hold-margin M`` adds rows
+``NAME: held`` (and ``NAME: bound, held``): the detection of a G*_t read from the same posterior that
+holds the current segment's start until another is more probable by ``M`` nats
+(:func:`sb3_secbad.inference.held_map_length`; the policy still acts on the plain MAP). On
 SeCBAD-RTC-v0 the table adds the QoE (receive rate, one-way delay, loss, link utilisation:
 per-episode means of the steps, then means over episodes), and ``gcc`` (``--model gcc`` or
 ``--algo gcc``, no file) runs Google Congestion Control on the same seeds.
@@ -40,13 +43,15 @@ from stable_baselines3.common.vec_env import VecEnv
 import envs
 from envs.rtc.gcc import GCCPolicy
 from sb3_secbad import ALGOS
-from sb3_secbad.inference import categorical_map_length, detection_summary, hazard_from_spec
+from sb3_secbad.inference import categorical_length_posterior, detection_summary, hazard_from_spec, held_map_length
 from sb3_secbad.ppo import SeCBADPolicy
 
 CONFIGS = pathlib.Path(__file__).resolve().parent / "zoo_configs"
 #: heuristics that evaluate without a model file
 HEURISTICS = ("gcc",)
 RTC_ENV = "SeCBAD-RTC-v0"
+#: lengths of the recorded trajectory posterior p(G_t = 1..POSTERIOR_WIDTH | tau_1:t) (the episodes' 200 steps)
+POSTERIOR_WIDTH = 200
 #: QoE columns of the RTC table: info key, result key, scale to the printed unit
 QOE = (
     ("receive_rate", "receive_kbps", 1e-3),
@@ -124,7 +129,8 @@ def run_episode(
     info = env.unwrapped.reset_infos[0]
     state, start = None, True
     trace: Dict[str, list] = {
-        k: [] for k in ("reward", "segment_start", "true_length", "latent", "behaviour", "map_length", "belief", "qoe")
+        k: []
+        for k in ("reward", "segment_start", "true_length", "latent", "behaviour", "map_length", "posterior", "belief", "qoe")
     }
     if bound_grid is not None:
         trace["bound_log_likelihood"] = [np.zeros(len(bound_grid))]
@@ -133,6 +139,7 @@ def run_episode(
         action, state = model.predict(obs, state=state, episode_start=np.array([start]), deterministic=deterministic)
         if isinstance(getattr(model, "policy", None), SeCBADPolicy):
             trace["map_length"].append(int(state.estimator.map_length()[0]))
+            trace["posterior"].append(state.estimator.dense_posterior(POSTERIOR_WIDTH)[0])
             trace["belief"].append(state.estimator.belief("map")[0][0].cpu().numpy())
         trace["segment_start"].append(bool(info.get("segment_start", False)))
         trace["true_length"].append(int(info.get("segment_length", 0)))
@@ -156,13 +163,23 @@ def run_episode(
 
 
 def evaluate_model(
-    model, algo: str, env: VecEnv, n_episodes: int, seed: int, deterministic: bool, tolerance: int, bound: bool = False
+    model,
+    algo: str,
+    env: VecEnv,
+    n_episodes: int,
+    seed: int,
+    deterministic: bool,
+    tolerance: int,
+    bound: bool = False,
+    hold_margin: Optional[float] = None,
 ):
     """Returns (and QoE, detection) of ``n_episodes`` seeded episodes (episode ``i``: seed ``seed + i``).
 
     :param env: the one-env VecEnv of :func:`make_eval_env`
     :param bound: also the detection of the exact reward-likelihood filter on the same episodes
-        (:func:`bound_detection`), under ``result["bound"]``
+        (:func:`add_bound_map_length`), under ``result["bound"]``
+    :param hold_margin: also the detection of the held G*_t with this margin (nats), under
+        ``result["held"]`` (and ``result["bound"]["held"]``)
     """
     if algo == "gcc":
         model = GCCPolicy(env)
@@ -183,12 +200,20 @@ def evaluate_model(
         for column, (_, key, scale) in enumerate(QOE):
             result[key] = float(per_episode[:, column].mean() * scale)
     change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None)
-    if isinstance(getattr(model, "policy", None), SeCBADPolicy):
+    learned = isinstance(getattr(model, "policy", None), SeCBADPolicy)
+    if learned:
         # no episode had a detection: the mean delay is undefined (None, JSON null)
-        traces = [{**episode, "latent_context": episode["latent"]} for episode in episodes]
-        result.update(detection_summary(traces, tolerance, change_spec))
+        result.update(detection_of(episodes, tolerance, change_spec))
     if bound:
-        result["bound"] = bound_detection(episodes, tolerance, change_spec)
+        result["bound"] = detection_of(episodes, tolerance, change_spec, "bound_map_length")
+    if hold_margin is not None:
+        for episode in episodes:
+            add_held_map_length(episode, hold_margin)
+        if learned:
+            result["held"] = {"margin": hold_margin, **detection_of(episodes, tolerance, change_spec, "held_map_length")}
+        if bound:
+            held_bound = detection_of(episodes, tolerance, change_spec, "held_bound_map_length")
+            result["bound"]["held"] = {"margin": hold_margin, **held_bound}
     return result, episodes
 
 
@@ -213,13 +238,28 @@ def add_bound_map_length(env: VecEnv, episode: Dict[str, np.ndarray]) -> None:
     base = env.unwrapped.envs[0].unwrapped
     _, log_prior = base.context_grid()
     hazard = hazard_from_spec(base.segment_spec)
-    episode["bound_map_length"] = categorical_map_length(episode.pop("bound_log_likelihood"), hazard, log_prior)
+    posterior = categorical_length_posterior(episode.pop("bound_log_likelihood"), hazard, log_prior)
+    episode["bound_posterior"] = posterior
+    episode["bound_map_length"] = posterior.argmax(axis=1) + 1
 
 
-def bound_detection(episodes: List[Dict[str, np.ndarray]], tolerance: int, change_spec) -> Dict[str, Any]:
-    """Detection metrics of the bound's G*_t (:func:`add_bound_map_length`) over ``episodes``."""
-    traces = [{**e, "map_length": e["bound_map_length"], "latent_context": e["latent"]} for e in episodes]
+def detection_of(
+    episodes: List[Dict[str, np.ndarray]], tolerance: int, change_spec, estimate: str = "map_length"
+) -> Dict[str, Any]:
+    """Detection metrics of the episodes' G*_t under the key ``estimate`` (``map_length``: the model's
+    trajectory posterior; ``bound_map_length``: the bound of :func:`add_bound_map_length`; the
+    ``held_*`` of :func:`add_held_map_length`)."""
+    traces = [{**e, "map_length": e[estimate], "latent_context": e["latent"]} for e in episodes]
     return detection_summary(traces, tolerance, change_spec)
+
+
+def add_held_map_length(episode: Dict[str, np.ndarray], margin: float) -> None:
+    """The held G*_t (:func:`sb3_secbad.inference.held_map_length`) of the episode's trajectory
+    posterior (``held_map_length``) and of its bound's (``held_bound_map_length``), where recorded."""
+    if len(episode["posterior"]):
+        episode["held_map_length"] = held_map_length(episode["posterior"], margin)
+    if "bound_posterior" in episode:
+        episode["held_bound_map_length"] = held_map_length(episode["bound_posterior"], margin)
 
 
 BOUND_NOTE = (
@@ -230,13 +270,17 @@ BOUND_NOTE = (
 
 
 def table_rows(results: Dict[str, Dict[str, Any]]) -> Dict[str, Dict[str, Any]]:
-    """The printed rows: each model, then its detection bound (``NAME: bound``, no return) where
-    one was measured."""
+    """The printed rows: each model, its held G*_t (``NAME: held``), then its detection bound
+    (``NAME: bound``, ``NAME: bound, held``; no return of their own) where measured."""
     rows = {}
     for name, result in results.items():
         rows[name] = result
+        if "held" in result:
+            rows[f"{name}: held"] = result["held"]
         if "bound" in result:
             rows[f"{name}: bound"] = result["bound"]
+            if "held" in result["bound"]:
+                rows[f"{name}: bound, held"] = result["bound"]["held"]
     return rows
 
 
@@ -416,6 +460,11 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         help="a row per model with the detection of the exact filter that knows the reward function, on the "
         "model's episodes (privileged: a ceiling, not an agent)",
     )
+    parser.add_argument(
+        "--hold-margin",
+        type=float,
+        help="also rows with a G*_t that holds the current start until another is more probable by this many nats",
+    )
     parser.add_argument("--json", help="write the results as JSON here")
     parser.add_argument("--markdown", help="write the table as Markdown here (for a results page)")
     parser.add_argument("--plot", help="write the case-study figure of the first episode here (PNG)")
@@ -425,6 +474,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         target = getattr(args, option)
         if target and not pathlib.Path(target).resolve().parent.is_dir():
             raise SystemExit(f"--{option}: folder of {target} does not exist")
+    if args.hold_margin is not None and not args.hold_margin >= 0:
+        raise SystemExit(f"--hold-margin: expected a margin >= 0 (nats), got {args.hold_margin}")
     if args.env not in envs.ENV_IDS:
         raise SystemExit(f"--env: expected one of {sorted(envs.ENV_IDS)}, got {args.env!r}")
 
@@ -438,7 +489,15 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         env = make_eval_env(args.env, *run, env_kwargs=args.env_kwargs)
         model = None if path is None else load_model(algo, path, env, args.load_kwargs)
         results[name], episodes = evaluate_model(
-            model, algo, env, args.n_episodes, args.seed, args.deterministic, args.tolerance, args.detection_bound
+            model,
+            algo,
+            env,
+            args.n_episodes,
+            args.seed,
+            args.deterministic,
+            args.tolerance,
+            args.detection_bound,
+            args.hold_margin,
         )
         env.close()
         first_traces[name] = episodes[0]

@@ -9,15 +9,18 @@ effective change point (the latent context moved by more than the env's ``change
 around the circle for angles) gets its size, ``max_i |x_c,i - x_c-1,i|``, and whether G*_t of the
 trajectory posterior detected it within ``--tolerance`` steps (matched as ``evaluate.py`` matches
 them). Printed per model: the recall and mean delay in each quartile of the change sizes, the
-overall recall, precision and false alarms per 100 steps. A detector limited by what the
-transitions reveal misses the small changes first.
+overall recall, precision and false alarms per 100 steps, and beside them the same for the
+detection bound on the same episodes (``evaluate.py --detection-bound``: the exact filter that knows
+the reward function; privileged) with the ratio of the two recalls per quartile. A detector limited
+by what the transitions reveal misses the small changes first; the bound shows which ones they do
+reveal.
 """
 
 import argparse
 import json
 import pathlib
 import sys
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 
@@ -28,20 +31,26 @@ import evaluate  # noqa: E402
 from sb3_secbad.inference.metrics import context_change_size, detections_of, effective_segmentation, match_changes  # noqa: E402
 
 
-def change_records(episodes: List[Dict[str, np.ndarray]], change_spec: Dict[str, Any], tolerance: int) -> Dict[str, Any]:
+def change_records(
+    episodes: List[Dict[str, np.ndarray]], change_spec: Dict[str, Any], tolerance: int, estimate: str = "map_length"
+) -> Dict[str, Any]:
     """The size and detection delay (None: missed) of every effective change of ``episodes``, and
-    the counts of detections and steps."""
+    the counts of detections and steps.
+
+    :param estimate: the episodes' G*_t to score: ``map_length`` (the model's trajectory
+        posterior) or ``bound_map_length`` (the detection bound)
+    """
     sizes, delays, n_detections, n_steps = [], [], 0, 0
     threshold, period = change_spec.get("threshold", 0.0), change_spec.get("period")
     for episode in episodes:
         latent = episode["latent"].reshape(len(episode["latent"]), -1)
         starts, _ = effective_segmentation(episode["segment_start"], latent, threshold, period)
         changes = np.flatnonzero(starts[1:]) + 1
-        detections = detections_of(episode["map_length"])
+        detections = detections_of(episode[estimate])
         sizes += context_change_size(latent[changes - 1], latent[changes], period).tolist()
         delays += match_changes(changes, detections, tolerance)
         n_detections += len(detections)
-        n_steps += len(episode["map_length"])
+        n_steps += len(episode[estimate])
     return {"sizes": sizes, "delays": delays, "n_detections": n_detections, "n_steps": n_steps}
 
 
@@ -70,6 +79,40 @@ def by_quartile(records: Dict[str, Any]) -> List[Dict[str, float]]:
     return rows
 
 
+def summarise(records: Dict[str, Any]) -> Dict[str, Any]:
+    """Recall per size quartile and overall, precision and false alarms of one detector."""
+    found = sum(delay is not None for delay in records["delays"])
+    return {
+        "quartiles": by_quartile(records),
+        "recall": found / len(records["delays"]),
+        "precision": found / records["n_detections"] if records["n_detections"] else 1.0,
+        "false_alarms_per_100": 100.0 * (records["n_detections"] - found) / records["n_steps"],
+        "n_changes": len(records["delays"]),
+    }
+
+
+def print_summary(name: str, result: Dict[str, Any], bound: Optional[Dict[str, Any]]) -> None:
+    print(
+        f"{name}: {result['n_changes']} effective changes, recall {result['recall']:.2f}, "
+        f"precision {result['precision']:.2f}, {result['false_alarms_per_100']:.2f} false alarms per 100 steps"
+    )
+    if bound is not None:
+        print(
+            f"  bound on the same episodes: recall {bound['recall']:.2f}, precision {bound['precision']:.2f}, "
+            f"{bound['false_alarms_per_100']:.2f} false alarms per 100 steps"
+        )
+    header = f"  {'change size':>20}{'n':>6}{'recall':>9}{'delay':>8}"
+    print(header + (f"{'bound':>9}{'delay':>8}{'ratio':>8}" if bound is not None else ""))
+    for index, row in enumerate(result["quartiles"]):
+        sizes = f"{row['size_low']:>9.3f} - {row['size_high']:<8.3f}"
+        line = f"  {sizes}{row['n_changes']:>6}{row['recall']:>9.2f}{row['mean_delay']:>8.2f}"
+        if bound is not None:
+            ceiling = bound["quartiles"][index]
+            ratio = row["recall"] / ceiling["recall"] if ceiling["recall"] > 0 else float("nan")
+            line += f"{ceiling['recall']:>9.2f}{ceiling['mean_delay']:>8.2f}{ratio:>8.2f}"
+        print(line)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument(
@@ -80,6 +123,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=100)
     parser.add_argument("--tolerance", type=int, default=5)
     parser.add_argument("--load-kwargs", type=str, nargs="+", action=StoreDict, default={}, help="as evaluate.py's")
+    parser.add_argument(
+        "--no-bound", action="store_true", help="skip the detection bound (for envs without a reward likelihood)"
+    )
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     results = {}
@@ -90,26 +136,20 @@ def main() -> None:
         env = evaluate.make_eval_env(args.env, *run)
         model = evaluate.load_model(algo, pathlib.Path(path), env, args.load_kwargs)
         change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None) or {}
-        episodes = [evaluate.run_episode(model, env, args.seed + i, deterministic=True) for i in range(args.n_episodes)]
+        grid = None if args.no_bound else evaluate.check_bound_env(env)[0]
+        episodes = []
+        for index in range(args.n_episodes):
+            episodes.append(evaluate.run_episode(model, env, args.seed + index, deterministic=True, bound_grid=grid))
+            if grid is not None:
+                evaluate.add_bound_map_length(env, episodes[-1])
         env.close()
-        records = change_records(episodes, change_spec, args.tolerance)
-        found = sum(delay is not None for delay in records["delays"])
-        results[label or item] = {
-            "quartiles": by_quartile(records),
-            "recall": found / len(records["delays"]),
-            "precision": found / records["n_detections"] if records["n_detections"] else 1.0,
-            "false_alarms_per_100": 100.0 * (records["n_detections"] - found) / records["n_steps"],
-            "n_changes": len(records["delays"]),
-        }
+        results[label or item] = summarise(change_records(episodes, change_spec, args.tolerance))
+        if grid is not None:
+            results[label or item]["bound"] = summarise(
+                change_records(episodes, change_spec, args.tolerance, "bound_map_length")
+            )
     for name, result in results.items():
-        print(
-            f"{name}: {result['n_changes']} effective changes, recall {result['recall']:.2f}, "
-            f"precision {result['precision']:.2f}, {result['false_alarms_per_100']:.2f} false alarms per 100 steps"
-        )
-        print(f"  {'change size':>20}{'n':>6}{'recall':>9}{'delay':>8}")
-        for row in result["quartiles"]:
-            sizes = f"{row['size_low']:>9.3f} - {row['size_high']:<8.3f}"
-            print(f"  {sizes}{row['n_changes']:>6}{row['recall']:>9.2f}{row['mean_delay']:>8.2f}")
+        print_summary(name, result, result.get("bound"))
     if args.json:
         output = {"env": args.env, "seed": args.seed, "tolerance": args.tolerance, "load_kwargs": args.load_kwargs}
         pathlib.Path(args.json).write_text(json.dumps({**output, "results": results}, indent=2))

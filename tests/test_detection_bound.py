@@ -13,10 +13,11 @@ from envs.likelihood import REWARD_RESOLUTION, uniform_context_grid
 from envs.rtc.traces import LinkTrace
 from sb3_secbad.inference import (
     ClippedNormalHazard,
-    categorical_map_length,
+    categorical_length_posterior,
     categorical_segment_posterior,
     detection_summary,
     hazard_from_spec,
+    held_map_length,
 )
 
 N_DRAWS = 200_000
@@ -178,17 +179,44 @@ def test_grid_filter_matches_brute_force_on_env_likelihoods():
     lengths, beliefs = categorical_segment_posterior(np.array(rows), hazard, np.log(prior))
     np.testing.assert_allclose(lengths, expected_lengths, atol=1e-10, rtol=0)
     np.testing.assert_allclose(beliefs, expected_beliefs, atol=1e-10, rtol=0)
-    map_length = categorical_map_length(np.array(rows), hazard, np.log(prior))
-    np.testing.assert_array_equal(map_length, expected_lengths.argmax(axis=1) + 1)
+    np.testing.assert_allclose(
+        categorical_length_posterior(np.array(rows), hazard, np.log(prior)), expected_lengths, atol=1e-10
+    )
+
+
+def test_held_map_length_holds_a_start_until_another_clearly_wins():
+    # two competing starts (lengths 3 vs 1 at t = 3): the MAP flickers, the held estimate does not
+    posterior = np.array(
+        [
+            [1.0, 0.0, 0.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0, 0.0],
+            [0.45, 0.0, 0.55, 0.0, 0.0],
+            [0.0, 0.5, 0.0, 0.5, 0.0],  # a tie: the held length 4 stays
+            [0.9, 0.0, 0.05, 0.0, 0.05],  # the new start wins by log(0.9 / 0.05) = 2.9 nats
+        ]
+    )
+    np.testing.assert_array_equal(held_map_length(posterior, 0.0), [1, 2, 3, 4, 1])
+    np.testing.assert_array_equal(held_map_length(posterior, 3.0), [1, 2, 3, 4, 5])
+    np.testing.assert_array_equal(held_map_length(posterior, 2.0), [1, 2, 3, 4, 1])
+    # the plain MAP at margin 0 wherever there are no ties
+    rng = np.random.default_rng(6)
+    random = rng.dirichlet(np.ones(7), size=30)
+    np.testing.assert_array_equal(held_map_length(random, 0.0), random.argmax(axis=1) + 1)
+    # the held length past the table, or without mass, gives way
+    np.testing.assert_array_equal(held_map_length(np.array([[0.0, 1.0], [0.0, 1.0]]), 5.0), [2, 2])
+    with pytest.raises(ValueError, match="margin: expected a finite value >= 0"):
+        held_map_length(posterior, -1.0)
+    with pytest.raises(ValueError, match="posterior: expected a \\(T, L\\) array"):
+        held_map_length(np.ones(3), 1.0)
 
 
 def test_map_length_with_a_minimum_segment_longer_than_the_series():
-    """H(T) = 0 forbids the cap at T: the unpruned top-k layout gives the same G*_t."""
+    """H(T) = 0 forbids the cap at T: the unpruned top-k layout gives the same posterior."""
     rows = np.random.default_rng(4).normal(size=(6, 3))
     hazard = ClippedNormalHazard(20.0, 2.0, 10)
     lengths, _ = categorical_segment_posterior(rows, hazard)
-    np.testing.assert_array_equal(categorical_map_length(rows, hazard), lengths.argmax(axis=1) + 1)
-    np.testing.assert_array_equal(categorical_map_length(rows, hazard), np.arange(1, 7))
+    np.testing.assert_allclose(categorical_length_posterior(rows, hazard), lengths, atol=1e-12)
+    np.testing.assert_array_equal(lengths.argmax(axis=1) + 1, np.arange(1, 7))
 
 
 def test_bound_finds_the_changes_of_a_random_action_episode():
@@ -206,7 +234,7 @@ def test_bound_finds_the_changes_of_a_random_action_episode():
         starts.append(info["segment_start"])
         lengths.append(info["segment_length"])
         latents.append(info["latent_context"])
-    map_length = categorical_map_length(np.array(rows), hazard_from_spec(base.segment_spec), log_prior)
+    map_length = categorical_length_posterior(np.array(rows), hazard_from_spec(base.segment_spec), log_prior).argmax(1) + 1
     episode = {"segment_start": np.array(starts), "map_length": map_length, "true_length": np.array(lengths)}
     summary = detection_summary([{**episode, "latent_context": np.array(latents)}], 5, base.change_spec)
     assert summary["n_changes_effective"] >= 3
@@ -226,6 +254,8 @@ def test_evaluate_prints_the_bound_beside_each_model(tmp_path, cli):
         "--seed",
         "100",
         "--detection-bound",
+        "--hold-margin",
+        "2.0",
         "--json",
         tmp_path / "r.json",
         "--markdown",
@@ -234,6 +264,8 @@ def test_evaluate_prints_the_bound_beside_each_model(tmp_path, cli):
     )
     bound = json.loads((tmp_path / "r.json").read_text())["results"]["gcc"]["bound"]
     assert {"f1_effective", "recall", "map_accuracy_effective", "n_changes_effective"} <= set(bound)
+    assert bound["held"]["margin"] == 2.0 and bound["held"]["n_changes_effective"] == bound["n_changes_effective"]
+    assert "gcc: bound, held" in output
     assert 0.0 <= bound["f1_effective"] <= 1.0 and bound["map_accuracy_effective"] > 0.5
     line = next(row for row in output.splitlines() if row.startswith("gcc: bound"))
     assert line.split()[2:4] == ["-", "-"]  # no return of its own

@@ -6,7 +6,7 @@ Pure numpy/torch; no Stable-Baselines3 here.
 from sb3_secbad.inference.backward import sample_segmentation
 from sb3_secbad.inference.categorical import (
     CategoricalSegmentModel,
-    categorical_map_length,
+    categorical_length_posterior,
     categorical_segment_posterior,
     episode_belief,
 )
@@ -30,6 +30,7 @@ from sb3_secbad.inference.metrics import (
     detection_summary,
     effective_changes,
     effective_segmentation,
+    held_map_length,
     segment_detection_metrics,
 )
 from sb3_secbad.inference.segment_filter import SegmentLengthFilter
@@ -46,7 +47,7 @@ __all__ = [
     "LengthDistributionHazard",
     "SegmentLengthFilter",
     "as_hazard",
-    "categorical_map_length",
+    "categorical_length_posterior",
     "categorical_segment_posterior",
     "detection_summary",
     "effective_changes",
@@ -58,6 +59,7 @@ __all__ = [
     "hazard_from_sampler",
     "hazard_from_samples",
     "hazard_from_spec",
+    "held_map_length",
     "memoryless_hazard",
     "sample_segmentation",
     "segment_detection_metrics",

@@ -170,29 +170,30 @@ def categorical_segment_posterior(
     return lengths, beliefs
 
 
-def categorical_map_length(
+def categorical_length_posterior(
     log_likelihood: np.ndarray,
     hazard: HazardLike,
     log_prior: Optional[np.ndarray] = None,
     max_segment_length: Optional[int] = None,
 ) -> np.ndarray:
-    """The most probable segment length ``G*_t`` of the exact filter of
-    :func:`categorical_segment_posterior`, without its dense tables (for large ``K``: a fine grid of a
-    continuous context, the detection bound of ``evaluate.py --detection-bound``).
+    """The segment-length posterior of :func:`categorical_segment_posterior` without its beliefs (for
+    large ``K``: a fine grid of a continuous context, the detection bound of ``evaluate.py
+    --detection-bound``); ``G*_t`` is its row-wise argmax + 1.
 
     :param log_likelihood: ``(T, K)``, ``[t - 1, k] = log p(obs_t | c = k)``
     :param hazard: segment-length prior
     :param log_prior: ``(K,)`` log prior of a segment's context (default uniform)
     :param max_segment_length: cap on the segment length (``None``: none)
-    :return: ``(T,)`` int64 ``G*_t``
+    :return: ``(T, L)`` with ``[t - 1, g - 1] = p(G_t = g | data_1:t)``, ``L = max_segment_length`` or ``T``
     """
     values, segment_filter, model = _categorical_filter(log_likelihood, hazard, log_prior, max_segment_length)
+    width = max_segment_length or values.shape[0]
     observations = torch.as_tensor(values).unsqueeze(1)
-    map_length = np.zeros(values.shape[0], dtype=np.int64)
+    posterior = np.zeros((values.shape[0], width))
     for t in range(values.shape[0]):
         model.step(observations[t])
-        map_length[t] = int(segment_filter.map_length()[0])
-    return map_length
+        posterior[t] = segment_filter.as_numpy(width)[0]
+    return posterior
 
 
 def episode_belief(log_likelihood: np.ndarray, log_prior: Optional[np.ndarray] = None) -> np.ndarray:
