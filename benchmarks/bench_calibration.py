@@ -11,7 +11,12 @@ prediction, the quantity whose likelihood weighs the candidates in Eq. 6. Printe
 residual's RMS beside the reward's own std, the std the decoder assumes (1 under unit noise), the
 mean negative log-likelihood (nats) and the share of rewards inside the central 50 % and 90 %
 intervals of the predictive (a Gaussian, or a Student-t with ``decoder_noise="student_t"``; 0.50
-and 0.90 when calibrated).
+and 0.90 when calibrated). Two columns separate the decoder's own error from the rest: ``oracle``,
+the residual RMS under the belief formed from the true current segment (the same VAE, segmented by
+``info["segment_start"]``: no detection error in it), and ``floor``, the RMS std of the reward
+given the true latent context and the step's ``info``, the noise ``x_t`` induces (Monte Carlo of the
+env's ``reward_given_context``; ``-`` where an env declares none). An ``oracle`` far above ``floor``
+is the belief model's own error, which no segmentation can remove.
 """
 
 import argparse
@@ -25,6 +30,7 @@ import torch
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # evaluate.py, a script beside the package
 import evaluate  # noqa: E402
+from sb3_secbad.belief.estimator import OnlineBeliefEstimator  # noqa: E402
 from sb3_secbad.ppo import SeCBADPolicy  # noqa: E402
 from sb3_secbad.ppo.policies import OBSERVATION_KEY, PREVIOUS_REWARD_KEY  # noqa: E402
 
@@ -44,47 +50,73 @@ def half_width(predictive: torch.distributions.Distribution, level: float) -> fl
 
 
 @torch.no_grad()
-def held_out_predictions(model, env, n_episodes: int, seed: int) -> Dict[str, np.ndarray]:
+def held_out_predictions(model, env, n_episodes: int, seed: int, floor_draws: int = 256) -> Dict[str, np.ndarray]:
     """Rewards, predicted means and stds, log-likelihoods and interval half-widths of every
-    transition of ``n_episodes`` seeded episodes."""
+    transition of ``n_episodes`` seeded episodes; the mean predicted under the belief formed from
+    the true current segment (``oracle_mean``); and, where the env declares its reward function
+    (``reward_given_context``), the std of the reward given the true latent context and the step's
+    ``info`` (``floor_std``: the noise that ``x_t`` induces, by Monte Carlo over ``floor_draws``
+    draws of it)."""
     policy: SeCBADPolicy = model.policy
-    rewards, means, stds, log_likelihoods, widths = [], [], [], [], []
+    vae = policy.vae
+    base = env.unwrapped.envs[0].unwrapped
+    reward_at = getattr(base, "reward_given_context", None)
+    rng = np.random.default_rng(seed)
+    columns = ("reward", "mean", "std", "log_likelihood", "half_width", "oracle_mean", "floor_std")
+    records: Dict[str, list] = {key: [] for key in columns}
     for episode in range(n_episodes):
         env.seed(seed + episode)
         obs = env.reset()
+        # the belief of the true segment: the same VAE, segmented by info["segment_start"]
+        oracle = OnlineBeliefEstimator(vae, 1, 0.5, segment_source="oracle")
+        first = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32)
+        start_flag = torch.tensor([True])
+        oracle.step(first, torch.zeros(1, vae.action_dim), torch.zeros(1), first, start_flag, segment_start=start_flag)
         state, start, done = None, True, False
         while not done:
             action, state = model.predict(obs, state=state, episode_start=np.array([start]), deterministic=True)
             belief_mean, _ = state.estimator.belief("map")  # the belief the action was chosen on
+            oracle_mean, _ = oracle.belief("map")
             previous_state = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32)
-            obs, _, dones, _ = env.step(action)
+            obs, _, dones, infos = env.step(action)
             done, start = bool(dones[0]), False
             if done:  # the next observation is already the next episode's
                 break
             arrived = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32)
-            predictive = policy.vae.reward_distribution(previous_state, state.previous_action, arrived, belief_mean)
+            predictive = vae.reward_distribution(previous_state, state.previous_action, arrived, belief_mean)
             reward = float(np.asarray(obs[PREVIOUS_REWARD_KEY]).reshape(-1)[0])
-            rewards.append(reward)
-            means.append(float(predictive.mean[0]))
-            stds.append(float(predictive.stddev[0]))
-            log_likelihoods.append(float(predictive.log_prob(torch.tensor([reward]))[0]))
-            widths.append([half_width(predictive, level) for level in LEVELS])
-    return {
-        "reward": np.array(rewards),
-        "mean": np.array(means),
-        "std": np.array(stds),
-        "log_likelihood": np.array(log_likelihoods),
-        "half_width": np.array(widths),
-    }
+            records["reward"].append(reward)
+            records["mean"].append(float(predictive.mean[0]))
+            records["std"].append(float(predictive.stddev[0]))
+            records["log_likelihood"].append(float(predictive.log_prob(torch.tensor([reward]))[0]))
+            records["half_width"].append([half_width(predictive, level) for level in LEVELS])
+            oracle_predictive = vae.reward_distribution(previous_state, state.previous_action, arrived, oracle_mean)
+            records["oracle_mean"].append(float(oracle_predictive.mean[0]))
+            info = infos[0]
+            if reward_at is not None:
+                latent = np.asarray(info["latent_context"], dtype=np.float64)
+                draws = latent + base.process.noise_std * rng.standard_normal((floor_draws, latent.size))
+                records["floor_std"].append(float(np.std([reward_at(info, x) for x in draws])))
+            oracle.step(
+                previous_state,
+                state.previous_action,
+                torch.tensor([reward], dtype=torch.float32),
+                arrived,
+                segment_start=torch.tensor([bool(info["segment_start"])]),
+            )
+    return {key: np.array(values) for key, values in records.items()}
 
 
 def calibration(predictions: Dict[str, np.ndarray]) -> Dict[str, float]:
     """RMS residual, reward std, mean predicted std, NLL and interval coverage."""
     residual = predictions["reward"] - predictions["mean"]
     inside = np.abs(residual)[:, None] <= predictions["half_width"]
+    floor = predictions["floor_std"]
     return {
         "n_transitions": int(residual.size),
         "residual_rms": float(np.sqrt(np.mean(residual**2))),
+        "oracle_residual_rms": float(np.sqrt(np.mean((predictions["reward"] - predictions["oracle_mean"]) ** 2))),
+        "floor_rms": float(np.sqrt(np.mean(floor**2))) if floor.size else None,
         "reward_std": float(np.std(predictions["reward"])),
         "predicted_std": float(np.mean(predictions["std"])),
         "nll": float(-np.mean(predictions["log_likelihood"])),
@@ -112,12 +144,13 @@ def main() -> None:
         results[item] = calibration(held_out_predictions(model, env, args.n_episodes, args.seed))
         env.close()
         results[item]["decoder_noise"] = model.policy.vae.decoder_noise
-    header = f"{'model':<60}{'noise':>16}{'RMS':>8}{'r std':>8}{'pred std':>9}{'NLL':>8}{'cov50':>7}{'cov90':>7}"
-    print(header)
+    header = f"{'model':<60}{'noise':>16}{'RMS':>8}{'oracle':>8}{'floor':>8}{'r std':>8}{'pred std':>9}{'NLL':>8}"
+    print(header + f"{'cov50':>7}{'cov90':>7}")
     for name, r in results.items():
+        floor = f"{r['floor_rms']:>8.3f}" if r["floor_rms"] is not None else f"{'-':>8}"
         print(
-            f"{name[-60:]:<60}{r['decoder_noise']:>16}{r['residual_rms']:>8.3f}{r['reward_std']:>8.3f}"
-            f"{r['predicted_std']:>9.3f}{r['nll']:>8.3f}{r['coverage_50']:>7.2f}{r['coverage_90']:>7.2f}"
+            f"{name[-60:]:<60}{r['decoder_noise']:>16}{r['residual_rms']:>8.3f}{r['oracle_residual_rms']:>8.3f}{floor}"
+            f"{r['reward_std']:>8.3f}{r['predicted_std']:>9.3f}{r['nll']:>8.3f}{r['coverage_50']:>7.2f}{r['coverage_90']:>7.2f}"
         )
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps({"env": args.env, "seed": args.seed, "results": results}, indent=2))

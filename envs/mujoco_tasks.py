@@ -102,6 +102,16 @@ class _PiecewiseContextMixin:
         """``(K,)`` log density of the task term given ``info`` and each latent context."""
         raise NotImplementedError
 
+    def reward_given_context(self, info: Dict[str, Any], context: np.ndarray) -> float:
+        """The reward the step of ``info`` would have given under the noisy context ``context``
+        (``x_t``): the env's own reward computation, for Monte Carlo over the context noise.
+
+        :param info: the step's info (velocities and reward terms)
+        :param context: ``(d,)`` a value of ``x_t``
+        """
+        base_terms = sum(float(info[key]) for key in _BASE_TERMS if key in info)
+        return base_terms + float(self._task_term(info, np.asarray(context, dtype=np.float64).reshape(-1)))
+
     def context_behaviour(self, info: Dict[str, Any]) -> float:
         """What the agent does that the context is about, on the context's scale (for case-study
         plots): the forward velocity.

@@ -23,23 +23,23 @@ from sb3_secbad.inference import (
 N_DRAWS = 200_000
 
 
-def interval_probability(env, info, context, edges, base_terms=0.0):
+def interval_probability(env, info, context, edges):
     """P(reward in each bin of ``edges``) from the env's reward likelihood, integrated on a fine
     grid inside each bin."""
     probabilities = []
     for low, high in zip(edges[:-1], edges[1:]):
         points = np.linspace(low, high, 201)
-        density = np.array([np.exp(env.reward_log_likelihood(r + base_terms, info, context[None])[0]) for r in points])
+        density = np.array([np.exp(env.reward_log_likelihood(r, info, context[None])[0]) for r in points])
         probabilities.append(np.trapezoid(density, points))
     return np.array(probabilities)
 
 
-def assert_matches_monte_carlo(env, info, context, rewards, base_terms=0.0):
+def assert_matches_monte_carlo(env, info, context, rewards):
     """The likelihood's mass in 12 bins between the 2nd and 98th percentile of ``rewards`` (drawn
     with the env's own reward computation) within 4.5 Monte Carlo standard errors (+ 0.002)."""
     edges = np.quantile(rewards, np.linspace(0.02, 0.98, 13))
     expected = np.histogram(rewards, edges)[0] / rewards.size
-    got = interval_probability(env, info, context, edges, base_terms)
+    got = interval_probability(env, info, context, edges)
     tolerance = 4.5 * np.sqrt(expected * (1 - expected) / rewards.size) + 0.002
     np.testing.assert_array_less(np.abs(got - expected), tolerance)
 
@@ -61,9 +61,11 @@ def test_mujoco_reward_likelihood_matches_monte_carlo_of_the_task_term(env_id, i
     env = gym.make(env_id).unwrapped
     rng = np.random.default_rng(0)
     noisy = latent + env.process.noise_std * rng.standard_normal(N_DRAWS)
+    rewards = np.array([env.reward_given_context(info, np.array([x])) for x in noisy])
     base_terms = sum(value for key, value in info.items() if key.startswith("reward_"))
-    rewards = np.array([env._task_term(info, np.array([x])) for x in noisy])
-    assert_matches_monte_carlo(env, info, np.array([latent]), rewards, base_terms)
+    # the reward is the base env's terms plus the task term, computed as the env's step does
+    assert rewards[0] == pytest.approx(base_terms + env._task_term(info, noisy[:1]))
+    assert_matches_monte_carlo(env, info, np.array([latent]), rewards)
     env.close()
 
 
@@ -101,10 +103,9 @@ def test_rtc_reward_likelihood_matches_monte_carlo_of_the_env_reward(context, in
     env = gym.make("SeCBAD-RTC-v0").unwrapped
     rng = np.random.default_rng(2)
     noisy = np.clip(context + env.process.noise_std * rng.standard_normal((N_DRAWS, 2)), 0.0, 1.0)
-    rewards = np.empty(N_DRAWS)
-    for index, x in enumerate(noisy):
-        capacity, rtt = env.conditions_from_context(x)
-        rewards[index] = env.reward_of(info["receive_rate"], capacity, info["delay"], rtt, info["loss_rate"])
+    rewards = np.array([env.reward_given_context(info, x) for x in noisy])
+    capacity, rtt = env.conditions_from_context(noisy[0])
+    assert rewards[0] == env.reward_of(info["receive_rate"], capacity, info["delay"], rtt, info["loss_rate"])
     assert_matches_monte_carlo(env, info, context, rewards)
     if info["receive_rate"] == 0.0:  # the capacity plays no part
         other = np.array([[0.9, context[1]]])

@@ -450,6 +450,17 @@ class RTCEnv(gym.Env):
 
     # -- the reward-likelihood contract (envs.likelihood) -----------------------------------------
 
+    def reward_given_context(self, info: Dict[str, Any], context: np.ndarray) -> float:
+        """The reward the step of ``info`` would have given with its receive rate, delay and loss under
+        the noisy context ``context`` (``x_t``, clipped as the link clips it): for Monte Carlo over the
+        context noise.
+
+        :param info: the step's info (``receive_rate``, ``delay``, ``loss_rate``)
+        :param context: ``(2,)`` a value of ``x_t``
+        """
+        capacity, rtt = self.conditions_from_context(context)
+        return self.reward_of(info["receive_rate"], capacity, info["delay"], rtt, info["loss_rate"])
+
     #: RTC declares :meth:`reward_log_likelihood`
     declares_reward_likelihood = True
     #: cells per context dimension of :meth:`context_grid` (half the default noise)
