@@ -9,7 +9,8 @@ effective change point (the latent context moved by more than the env's ``change
 around the circle for angles) gets its size, ``max_i |x_c,i - x_c-1,i|``, and whether G*_t of the
 trajectory posterior detected it within ``--tolerance`` steps (matched as ``evaluate.py`` matches
 them). Printed per model: the recall and mean delay in each quartile of the change sizes, the
-overall recall, precision and false alarms per 100 steps, and beside them the same for the
+overall recall, precision and false alarms per 100 steps, the return and ``evaluate.py``'s detection
+metrics (F1, delay, G*_t accuracy on effective changes) of the same episodes, and beside them the same for the
 detection bound on the same episodes (``evaluate.py --detection-bound``: the exact filter that knows
 the reward function; privileged) with the ratio of the two recalls per quartile. A detector limited
 by what the transitions reveal misses the small changes first; the bound shows which ones they do
@@ -91,15 +92,24 @@ def summarise(records: Dict[str, Any]) -> Dict[str, Any]:
     }
 
 
+def detection_line(detection: Dict[str, Any]) -> str:
+    """F1, mean delay, false alarms and G*_t accuracy on effective changes, as ``evaluate.py``'s table."""
+    delay = detection["mean_delay_effective"]
+    return (
+        f"F1 {detection['f1_effective']:.2f}, delay {'-' if delay is None else f'{delay:.2f}'}, "
+        f"FA/100 {detection['false_alarms_per_100_effective']:.2f}, G* acc {detection['map_accuracy_effective']:.2f}"
+    )
+
+
 def print_summary(name: str, result: Dict[str, Any], bound: Optional[Dict[str, Any]]) -> None:
     print(
-        f"{name}: {result['n_changes']} effective changes, recall {result['recall']:.2f}, "
-        f"precision {result['precision']:.2f}, {result['false_alarms_per_100']:.2f} false alarms per 100 steps"
+        f"{name}: return {result['return_mean']:.1f} +- {result['return_std']:.1f}; {result['n_changes']} effective "
+        f"changes, recall {result['recall']:.2f}, precision {result['precision']:.2f}; {detection_line(result['detection'])}"
     )
     if bound is not None:
         print(
-            f"  bound on the same episodes: recall {bound['recall']:.2f}, precision {bound['precision']:.2f}, "
-            f"{bound['false_alarms_per_100']:.2f} false alarms per 100 steps"
+            f"  bound on the same episodes: recall {bound['recall']:.2f}, precision {bound['precision']:.2f}; "
+            f"{detection_line(bound['detection'])}"
         )
     header = f"  {'change size':>20}{'n':>6}{'recall':>9}{'delay':>8}"
     print(header + (f"{'bound':>9}{'delay':>8}{'ratio':>8}" if bound is not None else ""))
@@ -143,11 +153,18 @@ def main() -> None:
             if grid is not None:
                 evaluate.add_bound_map_length(env, episodes[-1])
         env.close()
-        results[label or item] = summarise(change_records(episodes, change_spec, args.tolerance))
+        returns = [float(episode["reward"].sum()) for episode in episodes]
+        results[label or item] = {
+            **summarise(change_records(episodes, change_spec, args.tolerance)),
+            "return_mean": float(np.mean(returns)),
+            "return_std": float(np.std(returns)),
+            "detection": evaluate.detection_of(episodes, args.tolerance, change_spec),
+        }
         if grid is not None:
-            results[label or item]["bound"] = summarise(
-                change_records(episodes, change_spec, args.tolerance, "bound_map_length")
-            )
+            results[label or item]["bound"] = {
+                **summarise(change_records(episodes, change_spec, args.tolerance, "bound_map_length")),
+                "detection": evaluate.detection_of(episodes, args.tolerance, change_spec, "bound_map_length"),
+            }
     for name, result in results.items():
         print_summary(name, result, result.get("bound"))
     if args.json:
