@@ -14,7 +14,7 @@ metrics (F1, delay, G*_t accuracy on effective changes) of the same episodes, an
 detection bound on the same episodes (``evaluate.py --detection-bound``: the exact filter that knows
 the reward function; privileged) with the ratio of the two recalls per quartile. A detector limited
 by what the transitions reveal misses the small changes first; the bound shows which ones they do
-reveal.
+reveal. ``--hold-margin M`` adds the same for the held G*_t of ``evaluate.py --hold-margin``.
 """
 
 import argparse
@@ -101,6 +101,14 @@ def detection_line(detection: Dict[str, Any]) -> str:
     )
 
 
+def scored(episodes: List[Dict[str, np.ndarray]], change_spec: Dict[str, Any], tolerance: int, estimate: str):
+    """:func:`summarise` and ``evaluate.py``'s detection metrics of one G*_t of the episodes."""
+    return {
+        **summarise(change_records(episodes, change_spec, tolerance, estimate)),
+        "detection": evaluate.detection_of(episodes, tolerance, change_spec, estimate),
+    }
+
+
 def print_summary(name: str, result: Dict[str, Any], bound: Optional[Dict[str, Any]]) -> None:
     print(
         f"{name}: return {result['return_mean']:.1f} +- {result['return_std']:.1f}; {result['n_changes']} effective "
@@ -136,6 +144,7 @@ def main() -> None:
     parser.add_argument(
         "--no-bound", action="store_true", help="skip the detection bound (for envs without a reward likelihood)"
     )
+    parser.add_argument("--hold-margin", type=float, help="also the held G*_t of evaluate.py --hold-margin")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     results = {}
@@ -161,12 +170,20 @@ def main() -> None:
             "detection": evaluate.detection_of(episodes, args.tolerance, change_spec),
         }
         if grid is not None:
-            results[label or item]["bound"] = {
-                **summarise(change_records(episodes, change_spec, args.tolerance, "bound_map_length")),
-                "detection": evaluate.detection_of(episodes, args.tolerance, change_spec, "bound_map_length"),
-            }
+            results[label or item]["bound"] = scored(episodes, change_spec, args.tolerance, "bound_map_length")
+        if args.hold_margin is not None:
+            for episode in episodes:
+                evaluate.add_held_map_length(episode, args.hold_margin)
+            results[label or item]["held"] = scored(episodes, change_spec, args.tolerance, "held_map_length")
+            if grid is not None:
+                results[label or item]["bound"]["held"] = scored(
+                    episodes, change_spec, args.tolerance, "held_bound_map_length"
+                )
     for name, result in results.items():
         print_summary(name, result, result.get("bound"))
+        if "held" in result:
+            bound = result.get("bound", {}).get("held")
+            print_summary(f"{name}, G* held at {args.hold_margin} nats", {**result, **result["held"]}, bound)
     if args.json:
         output = {"env": args.env, "seed": args.seed, "tolerance": args.tolerance, "load_kwargs": args.load_kwargs}
         pathlib.Path(args.json).write_text(json.dumps({**output, "results": results}, indent=2))
