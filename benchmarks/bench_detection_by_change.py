@@ -29,6 +29,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # evaluate
 from rl_zoo3.utils import StoreDict  # noqa: E402
 
 import evaluate  # noqa: E402
+from sb3_secbad.experiments.runner import checkout_commit  # noqa: E402
 from sb3_secbad.inference.metrics import context_change_size, detections_of, effective_segmentation, match_changes  # noqa: E402
 
 
@@ -185,7 +186,15 @@ def main() -> None:
             bound = result.get("bound", {}).get("held")
             print_summary(f"{name}, G* held at {args.hold_margin} nats", {**result, **result["held"]}, bound)
     if args.json:
-        output = {"env": args.env, "seed": args.seed, "tolerance": args.tolerance, "load_kwargs": args.load_kwargs}
+        output = {
+            "env": args.env,
+            "seed": args.seed,
+            "n_episodes": args.n_episodes,
+            "tolerance": args.tolerance,
+            "hold_margin": args.hold_margin,
+            "load_kwargs": args.load_kwargs,
+            "commit": checkout_commit(pathlib.Path(__file__).resolve().parents[1]),  # the code that evaluated
+        }
         pathlib.Path(args.json).write_text(json.dumps({**output, "results": results}, indent=2))
 
 

@@ -95,7 +95,7 @@ def _run_script(root: pathlib.Path, script: str, arguments: List[str], log: path
     return time.perf_counter() - start
 
 
-def _commit(root: pathlib.Path) -> str:
+def checkout_commit(root: pathlib.Path) -> str:
     """The checkout's commit, with ``-dirty`` when tracked files differ from it (``unknown`` outside git)."""
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True).stdout
@@ -210,7 +210,7 @@ def run_one(spec: Dict[str, Any], root: str, after: Any = None) -> Dict[str, Any
             return _summary_taken_from(run, root_path / run.summary_from)
         raise RuntimeError(f"model_from {run.model_from!r}: no trained model of {run.model_key} in {model_folder}")
     folder.mkdir(parents=True, exist_ok=True)
-    commit = _commit(root_path)  # the code the run starts with
+    commit = checkout_commit(root_path)  # the code the run starts with
     train_seconds = None
     if trained is None:  # a run whose model exists (its evaluation failed, or it was placed there) is not retrained
         arguments = train_arguments(run, folder, checkpoint=_latest_checkpoint(folder, run))
