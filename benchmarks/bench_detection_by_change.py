@@ -132,12 +132,48 @@ def print_summary(name: str, result: Dict[str, Any], bound: Optional[Dict[str, A
         print(line)
 
 
+def plot_recalls(saved: List[Dict[str, Any]], path: str) -> None:
+    """Recall within the tolerance per change-size quartile, one panel per saved JSON (an env): a bar
+    per model and for the bound on its episodes (and for their held G*_t where measured)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, len(saved), figsize=(4.2 * len(saved), 3.6), squeeze=False)
+    for axis, output in zip(axes[0], saved):
+        bars = []
+        for name, result in output["results"].items():
+            bars.append((name, result["quartiles"]))
+            if "held" in result:
+                bars.append((f"{name}, held", result["held"]["quartiles"]))
+        first_name, first = next(iter(output["results"].items()))
+        if "bound" in first:
+            bars.append((f"bound on {first_name}'s episodes (privileged)", first["bound"]["quartiles"]))
+        labels = [f"{row['size_low']:.2f}-{row['size_high']:.2f}" for row in bars[0][1]]
+        width = 0.8 / len(bars)
+        for index, (name, rows) in enumerate(bars):
+            positions = np.arange(len(rows)) + (index - (len(bars) - 1) / 2) * width
+            axis.bar(positions, [row["recall"] for row in rows], width, label=name, color="k" if "bound" in name else None)
+        axis.set_xticks(np.arange(len(labels)), labels, fontsize=7)
+        axis.set_ylim(0, 1.05)
+        count = f"{output['n_episodes']} " if "n_episodes" in output else ""
+        axis.set_title(f"{output['env']}, {count}episodes from seed {output['seed']}", fontsize=8)
+        axis.set_xlabel("change size (quartile)")
+        axis.set_ylabel(f"recall within {output['tolerance']} steps")
+        axis.legend(fontsize=6, loc="lower right")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", action="append", help="[LABEL=]ALGO:PATH of a SeCBAD-family model (repeatable)")
+    parser.add_argument("--env")
+    parser.add_argument("--plot", help="draw the recalls per quartile here (PNG)")
     parser.add_argument(
-        "--model", action="append", required=True, help="[LABEL=]ALGO:PATH of a SeCBAD-family model (repeatable)"
+        "--replot", nargs="+", help="draw --plot from these saved --json outputs (one panel each) instead of running"
     )
-    parser.add_argument("--env", required=True)
     parser.add_argument("--n-episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=100)
     parser.add_argument("--tolerance", type=int, default=5)
@@ -148,6 +184,13 @@ def main() -> None:
     parser.add_argument("--hold-margin", type=float, help="also the held G*_t of evaluate.py --hold-margin")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
+    if args.replot:
+        if not args.plot:
+            raise SystemExit("--replot: give --plot PATH for the figure")
+        plot_recalls([json.loads(pathlib.Path(path).read_text()) for path in args.replot], args.plot)
+        return
+    if not args.model or not args.env:
+        raise SystemExit("give --model ALGO:PATH (repeatable) and --env ENV, or --replot JSON... --plot PNG")
     results = {}
     for item in args.model:
         label, spec = evaluate.split_label(item)
@@ -185,17 +228,20 @@ def main() -> None:
         if "held" in result:
             bound = result.get("bound", {}).get("held")
             print_summary(f"{name}, G* held at {args.hold_margin} nats", {**result, **result["held"]}, bound)
+    output = {
+        "env": args.env,
+        "seed": args.seed,
+        "n_episodes": args.n_episodes,
+        "tolerance": args.tolerance,
+        "hold_margin": args.hold_margin,
+        "load_kwargs": args.load_kwargs,
+        "commit": checkout_commit(pathlib.Path(__file__).resolve().parents[1]),  # the code that evaluated
+        "results": results,
+    }
     if args.json:
-        output = {
-            "env": args.env,
-            "seed": args.seed,
-            "n_episodes": args.n_episodes,
-            "tolerance": args.tolerance,
-            "hold_margin": args.hold_margin,
-            "load_kwargs": args.load_kwargs,
-            "commit": checkout_commit(pathlib.Path(__file__).resolve().parents[1]),  # the code that evaluated
-        }
-        pathlib.Path(args.json).write_text(json.dumps({**output, "results": results}, indent=2))
+        pathlib.Path(args.json).write_text(json.dumps(output, indent=2))
+    if args.plot:
+        plot_recalls([output], args.plot)
 
 
 if __name__ == "__main__":
