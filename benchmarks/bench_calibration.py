@@ -50,6 +50,17 @@ def half_width(predictive: torch.distributions.Distribution, level: float) -> fl
 
 
 @torch.no_grad()
+def true_segment_estimator(vae, obs) -> OnlineBeliefEstimator:
+    """A one-env estimator of the same VAE segmented by the truth (``info["segment_start"]``, passed
+    to its later steps), started at an episode's first observation ``obs`` (a dict observation)."""
+    estimator = OnlineBeliefEstimator(vae, 1, 0.5, segment_source="oracle")
+    first = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32)
+    start = torch.tensor([True])
+    estimator.step(first, torch.zeros(1, vae.action_dim), torch.zeros(1), first, start, segment_start=start)
+    return estimator
+
+
+@torch.no_grad()
 def held_out_predictions(model, env, n_episodes: int, seed: int, floor_draws: int = 256) -> Dict[str, np.ndarray]:
     """Rewards, predicted means and stds, log-likelihoods and interval half-widths of every
     transition of ``n_episodes`` seeded episodes; the mean predicted under the belief formed from
@@ -67,11 +78,7 @@ def held_out_predictions(model, env, n_episodes: int, seed: int, floor_draws: in
     for episode in range(n_episodes):
         env.seed(seed + episode)
         obs = env.reset()
-        # the belief of the true segment: the same VAE, segmented by info["segment_start"]
-        oracle = OnlineBeliefEstimator(vae, 1, 0.5, segment_source="oracle")
-        first = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32)
-        start_flag = torch.tensor([True])
-        oracle.step(first, torch.zeros(1, vae.action_dim), torch.zeros(1), first, start_flag, segment_start=start_flag)
+        oracle = true_segment_estimator(vae, obs)
         state, start, done = None, True, False
         while not done:
             action, state = model.predict(obs, state=state, episode_start=np.array([start]), deterministic=True)

@@ -191,6 +191,7 @@ def main() -> None:
         return
     if not args.model or not args.env:
         raise SystemExit("give --model ALGO:PATH (repeatable) and --env ENV, or --replot JSON... --plot PNG")
+    commit = checkout_commit(pathlib.Path(__file__).resolve().parents[1])  # the code that evaluates, at the start
     results = {}
     for item in args.model:
         label, spec = evaluate.split_label(item)
@@ -235,7 +236,7 @@ def main() -> None:
         "tolerance": args.tolerance,
         "hold_margin": args.hold_margin,
         "load_kwargs": args.load_kwargs,
-        "commit": checkout_commit(pathlib.Path(__file__).resolve().parents[1]),  # the code that evaluated
+        "commit": commit,
         "results": results,
     }
     if args.json:

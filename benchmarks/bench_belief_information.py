@@ -1,0 +1,127 @@
+"""How much of the reward the encoder's belief holds: fresh regressions on a policy's transitions
+(prints; asserts nothing).
+
+    python benchmarks/bench_belief_information.py --model secbad_ppo:logs/.../SeCBAD-CheetahVel-v0.zip \\
+        --env SeCBAD-CheetahVel-v0 --n-episodes 40 --seed 1000
+
+A saved SeCBAD-family model runs its seeded episodes (stochastic actions, for varied transitions) in
+the env its run was trained on. Beside it the same VAE forms the belief of the *true* current segment
+(segmented by ``info["segment_start"]``: no detection error). Fresh MLPs (256, 256), fit on 80 % of
+the transitions and scored on the rest, predict the reward from ``(s_{t-1}, a_{t-1}, s_t)`` and
+
+- the true latent context: what a decoder can reach when the belief holds the context exactly;
+- the belief's mean for the true segment: what the belief holds of the context;
+
+and, on the MuJoCo tasks, the torso's x velocity over the step (``info["x_velocity"]``) from
+``(s_{t-1}, a_{t-1}, s_t)`` alone. Printed: each test RMS and that of the model's own reward
+decoder under the true segment's belief (the noise floor is ``bench_calibration.py``'s). A
+regression from the belief far above the one from the context says the encoder, not the decoder,
+loses the context.
+"""
+
+import argparse
+import json
+import pathlib
+import sys
+from typing import Dict, Tuple
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # evaluate.py, a script beside the package
+from bench_calibration import true_segment_estimator  # noqa: E402  (a script beside this one)
+
+import evaluate  # noqa: E402
+from sb3_secbad.ppo.policies import OBSERVATION_KEY, PREVIOUS_REWARD_KEY  # noqa: E402
+
+
+@torch.no_grad()
+def collect(model, env, n_episodes: int, seed: int) -> Dict[str, torch.Tensor]:
+    """Every transition of ``n_episodes`` seeded episodes with the true segment's belief mean."""
+    vae = model.policy.vae
+    columns = ("prev_obs", "action", "obs", "reward", "latent", "belief", "velocity", "decoded")
+    records: Dict[str, list] = {key: [] for key in columns}
+    for episode in range(n_episodes):
+        env.seed(seed + episode)
+        obs = env.reset()
+        oracle = true_segment_estimator(vae, obs)
+        state, start = None, True
+        while True:
+            action, state = model.predict(obs, state=state, episode_start=np.array([start]), deterministic=False)
+            belief, _ = oracle.belief("map")
+            previous = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32)
+            obs, _, dones, infos = env.step(action)
+            if dones[0]:  # the next observation is already the next episode's
+                break
+            start, info = False, infos[0]
+            arrived = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32)
+            reward = float(np.asarray(obs[PREVIOUS_REWARD_KEY]).reshape(-1)[0])
+            decoded = vae.reward_distribution(previous, state.previous_action, arrived, belief).mean
+            values = (previous[0], state.previous_action[0], arrived[0], reward, info["latent_context"], belief[0])
+            for key, value in zip(columns, values + (info.get("x_velocity", np.nan), float(decoded[0]))):
+                records[key].append(np.asarray(value, dtype=np.float32))
+            segment_start = torch.tensor([bool(info["segment_start"])])
+            oracle.step(previous, state.previous_action, torch.tensor([reward]), arrived, segment_start=segment_start)
+    return {key: torch.as_tensor(np.stack(values)) for key, values in records.items()}
+
+
+def fit_rms(inputs: torch.Tensor, target: torch.Tensor, split: Tuple[torch.Tensor, torch.Tensor], epochs: int) -> float:
+    """Test RMS of a fresh MLP (256, 256) fit by Adam on standardised inputs (seeded)."""
+    train, test = split
+    torch.manual_seed(0)
+    mean, std = inputs[train].mean(0), inputs[train].std(0) + 1e-6
+    scaled = (inputs - mean) / std
+    layers = [torch.nn.Linear(inputs.shape[1], 256), torch.nn.ReLU(), torch.nn.Linear(256, 256), torch.nn.ReLU()]
+    network = torch.nn.Sequential(*layers, torch.nn.Linear(256, 1))
+    optimizer = torch.optim.Adam(network.parameters(), 1e-3)
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(epochs):
+        order = train[torch.randperm(len(train), generator=generator)]
+        for begin in range(0, len(order), 256):
+            batch = order[begin : begin + 256]
+            loss = ((network(scaled[batch]).squeeze(-1) - target[batch]) ** 2).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    with torch.no_grad():
+        return float(((network(scaled[test]).squeeze(-1) - target[test]) ** 2).mean().sqrt())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", required=True, help="ALGO:PATH of a SeCBAD-family model")
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--n-episodes", type=int, default=40)
+    parser.add_argument("--seed", type=int, default=1000, help="first episode seed (apart from evaluation seeds)")
+    parser.add_argument("--epochs", type=int, default=300)
+    parser.add_argument("--json", help="write the results here")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    algo, path = args.model.split(":", 1)
+    run = evaluate.saved_hyperparams(algo, args.env, pathlib.Path(path))
+    env = evaluate.make_eval_env(args.env, *run)
+    model = evaluate.load_model(algo, pathlib.Path(path), env)
+    data = collect(model, env, args.n_episodes, args.seed)
+    env.close()
+    n = data["reward"].shape[0]
+    order = torch.randperm(n, generator=torch.Generator().manual_seed(0))
+    split = (order[: int(0.8 * n)], order[int(0.8 * n) :])
+    step = torch.cat([data["prev_obs"], data["action"], data["obs"]], dim=1)
+    reward = data["reward"]
+    results = {
+        "n_transitions": n,
+        "reward_std": float(reward.std()),
+        "from_true_context": fit_rms(torch.cat([step, data["latent"]], 1), reward, split, args.epochs),
+        "from_true_segment_belief": fit_rms(torch.cat([step, data["belief"]], 1), reward, split, args.epochs),
+        "model_decoder_true_segment": float(((data["decoded"] - reward)[split[1]] ** 2).mean().sqrt()),
+    }
+    if torch.isfinite(data["velocity"]).all():
+        results["velocity_from_step"] = fit_rms(step, data["velocity"], split, args.epochs)
+    for key, value in results.items():
+        print(f"{key:>28}: {value:.3f}" if isinstance(value, float) else f"{key:>28}: {value}")
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps({"env": args.env, "model": args.model, **results}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
