@@ -226,6 +226,8 @@ def check_bound_env(env: VecEnv) -> Tuple[np.ndarray, np.ndarray]:
         raise SystemExit(
             f"--detection-bound: {name} declares no reward likelihood; envs with one: {list(envs.REWARD_LIKELIHOOD_IDS)}"
         )
+    if getattr(base, "traces", None):
+        raise SystemExit("--detection-bound: a replayed RTC trace has no context process to bound; use sampled contexts")
     return base.context_grid()
 
 

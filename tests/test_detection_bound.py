@@ -2,6 +2,7 @@
 computation, the grid filter over (G_t, c) against brute force, and ``evaluate.py --detection-bound``."""
 
 import json
+import pathlib
 
 import gymnasium as gym
 import numpy as np
@@ -21,6 +22,7 @@ from sb3_secbad.inference import (
 )
 
 N_DRAWS = 200_000
+TRACE = pathlib.Path(envs.__file__).parent / "rtc" / "trace_files" / "staircase.json"
 
 
 def interval_probability(env, info, context, edges):
@@ -280,3 +282,7 @@ def test_bound_of_an_env_without_a_reward_likelihood_is_a_one_line_error():
     with pytest.raises(SystemExit, match="SeCBAD-GridWorld-v0 declares no reward likelihood; envs with one: "):
         evaluate.check_bound_env(env)
     env.close()
+    replay = evaluate.make_eval_env("SeCBAD-RTC-v0", {}, None, env_kwargs={"trace": str(TRACE)})
+    with pytest.raises(SystemExit, match="a replayed RTC trace has no context process to bound"):
+        evaluate.check_bound_env(replay)
+    replay.close()
