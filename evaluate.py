@@ -43,7 +43,14 @@ from stable_baselines3.common.vec_env import VecEnv
 import envs
 from envs.rtc.gcc import GCCPolicy
 from sb3_secbad import ALGOS
-from sb3_secbad.inference import categorical_length_posterior, detection_summary, hazard_from_spec, held_map_length
+from sb3_secbad.inference import (
+    Hazard,
+    categorical_length_posterior,
+    detection_summary,
+    effective_hazard,
+    hazard_from_spec,
+    held_map_length,
+)
 from sb3_secbad.ppo import SeCBADPolicy
 
 CONFIGS = pathlib.Path(__file__).resolve().parent / "zoo_configs"
@@ -172,23 +179,26 @@ def evaluate_model(
     tolerance: int,
     bound: bool = False,
     hold_margin: Optional[float] = None,
+    bound_prior: str = "env",
 ):
     """Returns (and QoE, detection) of ``n_episodes`` seeded episodes (episode ``i``: seed ``seed + i``).
 
     :param env: the one-env VecEnv of :func:`make_eval_env`
     :param bound: also the detection of the exact reward-likelihood filter on the same episodes
         (:func:`add_bound_map_length`), under ``result["bound"]``
+    :param bound_prior: the bound's segment-length prior (:func:`bound_hazard`)
     :param hold_margin: also the detection of the held G*_t with this margin (nats), under
         ``result["held"]`` (and ``result["bound"]["held"]``)
     """
     if algo == "gcc":
         model = GCCPolicy(env)
     grid = check_bound_env(env)[0] if bound else None
+    prior = bound_hazard(env, bound_prior) if bound else None
     episodes = []
     for index in range(n_episodes):
         episodes.append(run_episode(model, env, seed + index, deterministic, bound_grid=grid))
         if bound:
-            add_bound_map_length(env, episodes[-1])
+            add_bound_map_length(env, episodes[-1], prior)
     returns = np.array([e["reward"].sum() for e in episodes])
     result: Dict[str, Any] = {
         "return_mean": float(returns.mean()),
@@ -231,15 +241,37 @@ def check_bound_env(env: VecEnv) -> Tuple[np.ndarray, np.ndarray]:
     return base.context_grid()
 
 
-def add_bound_map_length(env: VecEnv, episode: Dict[str, np.ndarray]) -> None:
+#: the segment-length priors of the bound: the env's drawn segments, or its effective ones
+BOUND_HAZARDS = ("env", "effective")
+
+
+def bound_hazard(env: VecEnv, kind: str = "env") -> Hazard:
+    """The bound's segment-length prior: ``"env"``, the exact hazard of the segments the env draws
+    (its ``segment_spec``: the exact model of G_t); ``"effective"``, the Monte-Carlo hazard of its
+    *effective* segments (a segment that redraws its predecessor's context within ``change_spec``
+    merges into it: CheetahDir redraws its direction half of the time), the prior of the segments
+    the rewards can reveal and the detection metrics score."""
+    base = env.unwrapped.envs[0].unwrapped
+    if kind not in BOUND_HAZARDS:
+        raise SystemExit(f"--bound-hazard: expected one of {list(BOUND_HAZARDS)}, got {kind!r}")
+    if kind == "env":
+        return hazard_from_spec(base.segment_spec)
+    process, change_spec = base.process, base.change_spec
+    return effective_hazard(process.sample_duration, process.sample_context, change_spec["threshold"], change_spec["period"])
+
+
+def add_bound_map_length(env: VecEnv, episode: Dict[str, np.ndarray], hazard: Optional[Hazard] = None) -> None:
     """Run the exact filter over ``(G_t, c)`` on the env's context grid over the rewards of an episode
     recorded by :func:`run_episode` with ``bound_grid``: its G*_t becomes ``bound_map_length`` (the
     ``(T, K)`` likelihood is dropped). What an observer that knows the reward function and the
     segment-length distribution detects; privileged: it reads the env's reward function and ``info``
-    quantities (velocities, received rate) that the agent sees only through its observation."""
+    quantities (velocities, received rate) that the agent sees only through its observation.
+
+    :param hazard: the segment-length prior (default :func:`bound_hazard`'s ``"env"``)
+    """
     base = env.unwrapped.envs[0].unwrapped
     _, log_prior = base.context_grid()
-    hazard = hazard_from_spec(base.segment_spec)
+    hazard = bound_hazard(env) if hazard is None else hazard
     posterior = categorical_length_posterior(episode.pop("bound_log_likelihood"), hazard, log_prior)
     episode["bound_posterior"] = posterior
     episode["bound_map_length"] = posterior.argmax(axis=1) + 1
@@ -463,6 +495,13 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         "model's episodes (privileged: a ceiling, not an agent)",
     )
     parser.add_argument(
+        "--bound-hazard",
+        default="env",
+        choices=BOUND_HAZARDS,
+        help="the bound's segment-length prior: the env's drawn segments (exact for G_t) or its effective ones "
+        "(Monte Carlo; where a segment can redraw its predecessor's context, the prior of what the rewards reveal)",
+    )
+    parser.add_argument(
         "--hold-margin",
         type=float,
         help="also rows with a G*_t that holds the current start until another is more probable by this many nats",
@@ -500,6 +539,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             args.tolerance,
             args.detection_bound,
             args.hold_margin,
+            args.bound_hazard,
         )
         env.close()
         first_traces[name] = episodes[0]

@@ -182,6 +182,9 @@ def main() -> None:
         "--no-bound", action="store_true", help="skip the detection bound (for envs without a reward likelihood)"
     )
     parser.add_argument("--hold-margin", type=float, help="also the held G*_t of evaluate.py --hold-margin")
+    parser.add_argument(
+        "--bound-hazard", default="env", choices=evaluate.BOUND_HAZARDS, help="the bound's prior, as evaluate.py's"
+    )
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     if args.replot:
@@ -201,11 +204,12 @@ def main() -> None:
         model = evaluate.load_model(algo, pathlib.Path(path), env, args.load_kwargs)
         change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None) or {}
         grid = None if args.no_bound else evaluate.check_bound_env(env)[0]
+        prior = None if args.no_bound else evaluate.bound_hazard(env, args.bound_hazard)
         episodes = []
         for index in range(args.n_episodes):
             episodes.append(evaluate.run_episode(model, env, args.seed + index, deterministic=True, bound_grid=grid))
             if grid is not None:
-                evaluate.add_bound_map_length(env, episodes[-1])
+                evaluate.add_bound_map_length(env, episodes[-1], prior)
         env.close()
         returns = [float(episode["reward"].sum()) for episode in episodes]
         results[label or item] = {
@@ -235,6 +239,7 @@ def main() -> None:
         "n_episodes": args.n_episodes,
         "tolerance": args.tolerance,
         "hold_margin": args.hold_margin,
+        "bound_hazard": args.bound_hazard,
         "load_kwargs": args.load_kwargs,
         "commit": commit,
         "results": results,

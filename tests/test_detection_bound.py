@@ -275,6 +275,19 @@ def test_evaluate_prints_the_bound_beside_each_model(tmp_path, cli):
     assert "privileged" in output and "| `gcc: bound` | - | - |" in (tmp_path / "t.md").read_text()
 
 
+def test_bound_hazards_are_the_drawn_and_the_effective_segments():
+    import evaluate
+
+    env = evaluate.make_eval_env("SeCBAD-CheetahDir-v0", {}, None)
+    drawn, effective = evaluate.bound_hazard(env, "env"), evaluate.bound_hazard(env, "effective")
+    assert drawn == ClippedNormalHazard(80.0, 20.0, 10)
+    # half of CheetahDir's redraws keep the direction: effective segments last about twice as long
+    assert 1.8 < effective.mean_length() / drawn.mean_length() < 2.2
+    with pytest.raises(SystemExit, match="--bound-hazard: expected one of"):
+        evaluate.bound_hazard(env, "exact")
+    env.close()
+
+
 def test_bound_of_an_env_without_a_reward_likelihood_is_a_one_line_error():
     import evaluate
 
