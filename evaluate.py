@@ -192,13 +192,13 @@ def evaluate_model(
     """
     if algo == "gcc":
         model = GCCPolicy(env)
-    grid = check_bound_env(env)[0] if bound else None
+    grid, log_prior = check_bound_env(env) if bound else (None, None)
     prior = bound_hazard(env, bound_prior) if bound else None
     episodes = []
     for index in range(n_episodes):
         episodes.append(run_episode(model, env, seed + index, deterministic, bound_grid=grid))
         if bound:
-            add_bound_map_length(env, episodes[-1], prior)
+            add_bound_map_length(episodes[-1], log_prior, prior)
     returns = np.array([e["reward"].sum() for e in episodes])
     result: Dict[str, Any] = {
         "return_mean": float(returns.mean()),
@@ -260,18 +260,16 @@ def bound_hazard(env: VecEnv, kind: str = "env") -> Hazard:
     return effective_hazard(process.sample_duration, process.sample_context, change_spec["threshold"], change_spec["period"])
 
 
-def add_bound_map_length(env: VecEnv, episode: Dict[str, np.ndarray], hazard: Optional[Hazard] = None) -> None:
+def add_bound_map_length(episode: Dict[str, np.ndarray], log_prior: np.ndarray, hazard: Hazard) -> None:
     """Run the exact filter over ``(G_t, c)`` on the env's context grid over the rewards of an episode
     recorded by :func:`run_episode` with ``bound_grid``: its G*_t becomes ``bound_map_length`` (the
     ``(T, K)`` likelihood is dropped). What an observer that knows the reward function and the
     segment-length distribution detects; privileged: it reads the env's reward function and ``info``
     quantities (velocities, received rate) that the agent sees only through its observation.
 
-    :param hazard: the segment-length prior (default :func:`bound_hazard`'s ``"env"``)
+    :param log_prior: ``(K,)`` log prior of the env's context grid (:func:`check_bound_env`)
+    :param hazard: the segment-length prior (:func:`bound_hazard`)
     """
-    base = env.unwrapped.envs[0].unwrapped
-    _, log_prior = base.context_grid()
-    hazard = bound_hazard(env) if hazard is None else hazard
     posterior = categorical_length_posterior(episode.pop("bound_log_likelihood"), hazard, log_prior)
     episode["bound_posterior"] = posterior
     episode["bound_map_length"] = posterior.argmax(axis=1) + 1

@@ -203,13 +203,13 @@ def main() -> None:
         env = evaluate.make_eval_env(args.env, *run)
         model = evaluate.load_model(algo, pathlib.Path(path), env, args.load_kwargs)
         change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None) or {}
-        grid = None if args.no_bound else evaluate.check_bound_env(env)[0]
+        grid, log_prior = (None, None) if args.no_bound else evaluate.check_bound_env(env)
         prior = None if args.no_bound else evaluate.bound_hazard(env, args.bound_hazard)
         episodes = []
         for index in range(args.n_episodes):
             episodes.append(evaluate.run_episode(model, env, args.seed + index, deterministic=True, bound_grid=grid))
             if grid is not None:
-                evaluate.add_bound_map_length(env, episodes[-1], prior)
+                evaluate.add_bound_map_length(episodes[-1], log_prior, prior)
         env.close()
         returns = [float(episode["reward"].sum()) for episode in episodes]
         results[label or item] = {

@@ -9,7 +9,7 @@ An environment whose reward is a known function of the step's quantities and of 
   given the quantities in that step's ``info`` (velocities, received rate...; never the context) and
   each latent context, the per-step noise integrated out.
 
-With them ``sb3_secbad.inference.grid_segment_filter`` runs the exact Bayesian filter over
+With them ``sb3_secbad.inference.categorical_length_posterior`` runs the exact Bayesian filter over
 ``(G_t, c)`` that bounds what any detector can find from the rewards. The likelihood uses the
 reward function and ``info`` quantities the agent sees only through its observation (the torso
 velocity, the received rate): it is privileged, a ceiling and not an agent.

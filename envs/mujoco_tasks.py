@@ -29,6 +29,11 @@ from envs.segments import SegmentProcess, check_range
 _BASE_TERMS = ("reward_ctrl", "reward_contact", "reward_survive")
 
 
+def _base_terms(info: Dict[str, Any]) -> float:
+    """The sum of the base env's reward terms of a step other than the forward reward."""
+    return sum(float(info[key]) for key in _BASE_TERMS if key in info)
+
+
 def _check_base_kwargs(task: type, base: type, kwargs: Dict[str, Any]) -> None:
     """Unknown keyword arguments get a ValueError that lists what the task accepts."""
     own = set(inspect.signature(task.__init__).parameters)
@@ -95,7 +100,7 @@ class _PiecewiseContextMixin:
         """
         if not self.declares_reward_likelihood:
             raise NotImplementedError(f"{type(self).__name__} declares no reward likelihood")
-        task = float(reward) - sum(float(info[key]) for key in _BASE_TERMS if key in info)
+        task = float(reward) - _base_terms(info)
         return self._task_log_density(task, info, np.asarray(contexts, dtype=np.float64).reshape(len(contexts), -1))
 
     def _task_log_density(self, task: float, info: Dict[str, Any], contexts: np.ndarray) -> np.ndarray:
@@ -109,8 +114,7 @@ class _PiecewiseContextMixin:
         :param info: the step's info (velocities and reward terms)
         :param context: ``(d,)`` a value of ``x_t``
         """
-        base_terms = sum(float(info[key]) for key in _BASE_TERMS if key in info)
-        return base_terms + float(self._task_term(info, np.asarray(context, dtype=np.float64).reshape(-1)))
+        return _base_terms(info) + float(self._task_term(info, np.asarray(context, dtype=np.float64).reshape(-1)))
 
     def context_behaviour(self, info: Dict[str, Any]) -> float:
         """What the agent does that the context is about, on the context's scale (for case-study
