@@ -1,6 +1,13 @@
 """The SeCBAD belief model: VAE, online joint inference, segment-restricted ELBO (torch, no SB3)."""
 
-from sb3_secbad.belief.elbo import TrajectoryBatch, encode_segments, episode_segmentation, segment_elbo
+from sb3_secbad.belief.elbo import (
+    TrajectoryBatch,
+    change_loss,
+    encode_segment_states,
+    encode_segments,
+    episode_segmentation,
+    segment_elbo,
+)
 from sb3_secbad.belief.estimator import BELIEF_MODES, SEGMENT_SOURCES, OnlineBeliefEstimator
 from sb3_secbad.belief.vae import BeliefVAE, ConditionalMLP, gaussian_log_likelihood
 
@@ -11,6 +18,8 @@ __all__ = [
     "ConditionalMLP",
     "OnlineBeliefEstimator",
     "TrajectoryBatch",
+    "change_loss",
+    "encode_segment_states",
     "encode_segments",
     "episode_segmentation",
     "gaussian_log_likelihood",

@@ -63,15 +63,16 @@ def episode_segmentation(batch: TrajectoryBatch) -> torch.Tensor:
     return starts
 
 
-def encode_segments(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor):
-    """q for every prefix: the GRU over each segment's transitions from the initial state.
+def encode_segment_states(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor):
+    """The encoder state of every prefix: the GRU over each segment's transitions from the initial state.
 
     Segments are independent sequences once the hidden state is reset at their starts, so all the
     segments of the batch run as one padded batch through ``nn.GRU`` (one fused call instead of a
     Python loop over steps).
 
-    :return: ``mean, logvar`` ``(B, T, latent_dim)`` of q for every prefix and ``count`` ``(B, T)``,
-        the number of transitions of the prefix's segment so far (0 on the episode's first row)
+    :return: ``hidden`` ``(B, T, H)`` after each prefix (the initial state where it has no
+        transition) and ``count`` ``(B, T)``, the number of transitions of the prefix's segment so
+        far (0 on the episode's first row)
     """
     n_episodes, n_steps = batch.rewards.shape
     device = batch.rewards.device
@@ -93,8 +94,46 @@ def encode_segments(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch
     output = vae.encode_sequences(padded)
     hidden = vae.initial_hidden(n_episodes, n_steps).clone()
     hidden[has_input] = output[segment[has_input], position[has_input]]
+    return hidden, count
+
+
+def encode_segments(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor):
+    """q for every prefix (:func:`encode_segment_states`, then the latent heads).
+
+    :return: ``mean, logvar`` ``(B, T, latent_dim)`` of q for every prefix and ``count`` ``(B, T)``
+    """
+    hidden, count = encode_segment_states(vae, batch, segment_start)
     mean, logvar = vae.latent_params(hidden, count)
     return mean, logvar, count
+
+
+def change_loss(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor) -> Dict[str, torch.Tensor]:
+    """The change head's loss: binary cross-entropy of "row ``t`` starts a segment" for every row
+    with a transition, from the encoder state of the segment that holds row ``t - 1`` (under the
+    true segmentation ``segment_start``) and the transition that arrives at row ``t``.
+
+    :param vae: the belief model (with a change head)
+    :param batch: the episodes
+    :param segment_start: ``(B, T)`` bool, the true segment starts (``info["segment_start"]``)
+    :return: ``loss`` (the mean cross-entropy), ``rate`` (the fraction of starts among the scored
+        rows) and ``predicted_rate`` (the head's mean probability there)
+    """
+    hidden, count = encode_segment_states(vae, batch, segment_start)
+    n_steps = segment_start.shape[1]
+    rows = torch.arange(1, n_steps, device=segment_start.device)
+    valid = rows.unsqueeze(0) < batch.episode_length.unsqueeze(1)  # (B, T - 1): rows 1..T-1
+    logit = vae.change_logit(
+        batch.obs[:, :-1], batch.actions[:, :-1], batch.rewards[:, :-1], batch.obs[:, 1:], hidden[:, :-1], count[:, :-1]
+    )
+    label = segment_start[:, 1:].float()
+    weight = valid.float()
+    n_rows = weight.sum().clamp(min=1.0)
+    cross_entropy = torch.nn.functional.binary_cross_entropy_with_logits(logit, label, reduction="none")
+    return {
+        "loss": (cross_entropy * weight).sum() / n_rows,
+        "rate": (label * weight).sum() / n_rows,
+        "predicted_rate": (torch.sigmoid(logit.detach()) * weight).sum() / n_rows,
+    }
 
 
 def _segment_bounds(segment_start: torch.Tensor, episode_length: torch.Tensor):

@@ -17,6 +17,20 @@ Each step (transition ``e_t = (s_{t-1}, a_{t-1}, r_{t-1}, s_t)``):
 The step indexing matches the environments: an episode's first step (``episode_start``) carries no
 transition and has ``G = 1``; the segment of step ``t`` owns the transition that arrives at ``t``.
 
+With a change head (``BeliefVAE(change_head=True)``, not in the paper), step 2 of the trajectory
+source splits each candidate's mass by the head instead of by the prior hazard and Eq. 6's ratio:
+for slot ``j`` (segment length ``k``, log posterior ``pi_j``), with Eq. 6's scores ``L_new`` (the
+new segment) and ``L_j`` (slot ``j`` grown) and the head's ``q_j = p(e_t starts a segment | slot j's
+state, e_t)``,
+
+    M_j                    = H(k) L_new + (1 - H(k)) L_j          (how well slot j explains e_t)
+    p(G_t = 1,     ...)   ~ sum_j pi_j M_j q_j
+    p(G_t = k + 1, ...)   ~       pi_j M_j (1 - q_j).
+
+Where ``q_j`` equals Eq. 6's own change probability ``H(k) L_new / M_j`` this is the plain filter;
+the head replaces that ratio, whose new-segment term scores under the broad prior, by a prediction
+trained on the true segment starts (``change_evidence=False`` turns it off).
+
 Segment sources decide what drives step 2:
 
 - ``"trajectory"``: the VAE's predictive above, p(G_t | tau_1:t), as at test time;
@@ -37,6 +51,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 import torch
+from torch import nn
 
 from sb3_secbad.belief.vae import BeliefVAE
 from sb3_secbad.inference import GaussianSegmentModel, SegmentLengthFilter
@@ -63,6 +78,8 @@ class OnlineBeliefEstimator:
         ``p(G_t | tau_1:t) ~ prior x predictive^tau``: 1 is Eq. 6 itself; below 1 each step counts
         as less evidence (for residuals that are correlated across steps, which Eq. 6 takes as
         independent)
+    :param change_evidence: with a VAE that has a change head, the trajectory source splits each
+        candidate's mass by it (see the module docstring); False: Eq. 6 alone
     """
 
     def __init__(
@@ -76,6 +93,7 @@ class OnlineBeliefEstimator:
         segment_source: str = "trajectory",
         context_prior: Optional[Tuple] = None,
         likelihood_temperature: float = 1.0,
+        change_evidence: bool = True,
     ):
         if segment_source not in SEGMENT_SOURCES:
             raise ValueError(f"segment_source: expected one of {list(SEGMENT_SOURCES)}, got {segment_source!r}")
@@ -84,6 +102,7 @@ class OnlineBeliefEstimator:
         self.n_samples = check_positive_int("n_samples", n_samples)
         self.segment_source = segment_source
         self.likelihood_temperature = check_probability("likelihood_temperature", likelihood_temperature)
+        self.change_evidence = bool(change_evidence) and segment_source == "trajectory" and vae.change_decoder is not None
         device = vae.mean_head.weight.device
         if segment_source in ("oracle", "episode"):
             # the segmentation is given: one candidate is all there is, and the prior must not veto it
@@ -138,6 +157,31 @@ class OnlineBeliefEstimator:
         return torch.logsumexp(log_likelihood, dim=-1) - math.log(self.n_samples)
 
     @torch.no_grad()
+    def change_log_hazards(
+        self,
+        prev_obs: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        obs: torch.Tensor,
+        log_likelihood: torch.Tensor,
+    ) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The change head's split of each slot's mass (module docstring): ``log(M_j q_j)`` and
+        ``log(M_j (1 - q_j))``, ``(n_envs, C)`` each, for :meth:`SegmentLengthFilter.step`; the
+        prior's zeros (a cap on the length, a length that cannot end) are kept.
+
+        :param log_likelihood: ``(n_envs, C + 1)`` Eq. 6's scores of this step's candidates
+        """
+        log_hazard, log_survive = (value.expand(self.n_envs, -1) for value in self.filter.slot_log_hazards())
+        log_marginal = torch.logaddexp(log_hazard + log_likelihood[:, :1], log_survive + log_likelihood[:, 1:])
+        logit = self.vae.change_logit(prev_obs, action, reward, obs, self.hidden, self.count)
+        log_change = nn.functional.logsigmoid(logit) + log_marginal
+        log_grow = nn.functional.logsigmoid(-logit) + log_marginal
+        return (
+            torch.where(torch.isfinite(log_hazard), log_change, -torch.inf),
+            torch.where(torch.isfinite(log_survive), log_grow, -torch.inf),
+        )
+
+    @torch.no_grad()
     def step(
         self,
         prev_obs: torch.Tensor,
@@ -186,6 +230,9 @@ class OnlineBeliefEstimator:
             log_likelihood = None  # the segmentation is given: no candidate to score
         if log_likelihood is None:
             keep_index = self.filter.step_given(change, episode_start)
+        elif self.change_evidence:
+            slot_log_hazards = self.change_log_hazards(prev_obs, action, reward, obs, log_likelihood)
+            keep_index = self.filter.step(torch.zeros_like(log_likelihood), episode_start, slot_log_hazards)
         else:
             keep_index = self.filter.step(log_likelihood, episode_start)
         if self.context_model is not None:

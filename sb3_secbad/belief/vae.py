@@ -12,7 +12,15 @@ Decoders (MLPs [64, 32] with ReLU, diagonal Gaussians):
 - reward      ``p(r_{t-1} | s_{t-1}, a_{t-1}, s_t, c)``
 - context     ``p(x_t | c)`` (training only)
 
-Each can be switched off. Their noise (``decoder_noise``): ``"unit"``, identity covariance (paper
+Change head (``change_head=True``, off by default; not in the paper): an MLP [64, 32] that reads a
+candidate segment's encoder state (its GRU hidden state and ``log(1 + count)``) and the next
+transition ``(s_{t-1}, a_{t-1}, r_{t-1}, s_t)``, and returns the logit of "this transition starts a
+new segment". It is trained on the segment starts that training sees in ``info`` (DynaMITE-RL's
+session-termination prediction, Liang et al. 2024, here per candidate segment) and used by the
+trajectory posterior to split each candidate's mass between growing and restarting
+(:class:`~sb3_secbad.belief.OnlineBeliefEstimator`).
+
+Each decoder can be switched off. Their noise (``decoder_noise``): ``"unit"``, identity covariance (paper
 §3.3; VariBAD's MSE loss is this up to a constant); ``"learned"``, one learned log-std per output
 dimension; ``"heteroscedastic"``, a log-std head beside the mean, a function of the same inputs;
 ``"student_t"``, a Student-t with a learned log-scale and learned degrees of freedom per output
@@ -48,6 +56,8 @@ LOG_STD_BOUNDS = (-6.9, 2.0)
 LOG_DOF_BOUNDS = (-2.3, 4.6)
 #: degrees of freedom of the Student-t noise at the start of training
 INITIAL_DOF = 5.0
+#: the change head's probability of a segment start before training (the paper's hazard 1/80)
+INITIAL_CHANGE_PROBABILITY = 1.0 / 80.0
 #: the decoders' noise models
 DECODER_NOISE = ("unit", "learned", "heteroscedastic", "student_t")
 
@@ -135,6 +145,7 @@ class BeliefVAE(nn.Module):
     :param decode_state: use the transition decoder
     :param decode_reward: use the reward decoder
     :param decode_context: use the context decoder (training only)
+    :param change_head: add the change head (see the module docstring)
     :param decoder_noise: the decoders' Gaussian noise, one of :data:`DECODER_NOISE`: ``"unit"``
         (identity covariance, the paper), ``"learned"`` (a learned log-std per output dimension) or
         ``"heteroscedastic"`` (a log-std head, a function of the decoder's inputs and c) or
@@ -156,6 +167,7 @@ class BeliefVAE(nn.Module):
         decode_reward: bool = True,
         decode_context: bool = True,
         decoder_noise: str = "unit",
+        change_head: bool = False,
     ):
         super().__init__()
         for name, value in (
@@ -189,6 +201,15 @@ class BeliefVAE(nn.Module):
         )
         use_context = decode_context and context_dim > 0
         self.context_decoder = ConditionalMLP(0, latent_dim, heads * context_dim, decoder_sizes) if use_context else None
+        # the candidate's encoder state (hidden, log(1 + count)) plays the latent's part: the
+        # transition's projection is computed once per environment for all its candidates
+        self.change_decoder = (
+            ConditionalMLP(2 * obs_dim + action_dim + 1, hidden_size + 1, 1, decoder_sizes) if change_head else None
+        )
+        if self.change_decoder is not None:  # a change as likely as under the paper's constant hazard, at first
+            nn.init.constant_(
+                self.change_decoder.head[-1].bias, math.log(INITIAL_CHANGE_PROBABILITY / (1.0 - INITIAL_CHANGE_PROBABILITY))
+            )
         if decoder_noise in ("learned", "student_t"):  # std (scale) about 1 at the start (0.88 after the soft clamp)
             self.state_log_std = nn.Parameter(torch.zeros(obs_dim)) if decode_state else None
             self.reward_log_std = nn.Parameter(torch.zeros(1)) if decode_reward else None
@@ -371,6 +392,31 @@ class BeliefVAE(nn.Module):
         if self.state_decoder is not None:
             total = total + self.state_log_likelihood(prev_obs, action, obs, latent)
         return total
+
+    def change_logit(
+        self,
+        prev_obs: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        obs: torch.Tensor,
+        hidden: torch.Tensor,
+        count: torch.Tensor,
+    ) -> torch.Tensor:
+        """The change head's logit that the transition ``(s_{t-1}, a_{t-1}, r_{t-1}, s_t)`` starts a
+        new segment, given the encoder state of the segment it would otherwise continue.
+
+        :param prev_obs: ``(*batch, obs_dim)``
+        :param action: ``(*batch, action_dim)``
+        :param reward: ``(*batch,)``
+        :param obs: ``(*batch, obs_dim)``
+        :param hidden: ``(*batch, *extra, H)`` the candidate segments' GRU states (extra: candidates)
+        :param count: ``(*batch, *extra)`` their numbers of transitions
+        :return: ``(*batch, *extra)``
+        """
+        decoder = self._require(self.change_decoder, "change_logit")
+        inputs = torch.cat([prev_obs, action, reward.unsqueeze(-1), obs], dim=-1)
+        state = torch.cat([hidden, torch.log1p(count).unsqueeze(-1)], dim=-1)
+        return decoder(inputs, state).squeeze(-1)
 
     def context_log_likelihood(self, context: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
         """``log p(x_t | c)``; ``context (*batch, context_dim)``, ``latent (*batch, *extra, latent_dim)``."""

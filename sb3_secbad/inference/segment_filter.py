@@ -28,7 +28,7 @@ An environment's first observation is certainly a segment start (``G = 1``): pas
 ``episode_start`` to :meth:`step`, or call :meth:`reset` before the step.
 """
 
-from typing import Optional, Union
+from typing import Optional, Tuple, Union
 
 import numpy as np
 import torch
@@ -147,7 +147,22 @@ class SegmentLengthFilter:
         grown = lengths + (lengths > 0)
         return torch.cat([torch.ones_like(grown[:, :1]), grown], dim=1)
 
-    def step(self, log_likelihood: torch.Tensor, episode_start: Optional[torch.Tensor] = None) -> torch.Tensor:
+    def slot_log_hazards(self) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The prior's log probability that each slot's segment ends before the next observation,
+        and that it grows: ``log H(k)`` and ``log (1 - H(k))`` for the slot lengths ``k``
+        (``(n_envs, C)`` each, or ``(C,)`` for the exact filter, whose slots hold fixed lengths)."""
+        if self.top_k is None:
+            return self._log_hazard[: self.capacity], self._log_survive[: self.capacity]
+        index = (self._raw_lengths - 1).clamp_(0, self._table_size - 1)
+        log_hazard = torch.gather(self._log_hazard.expand(self.n_envs, -1), 1, index)
+        return log_hazard, torch.gather(self._log_survive.expand(self.n_envs, -1), 1, index)
+
+    def step(
+        self,
+        log_likelihood: torch.Tensor,
+        episode_start: Optional[torch.Tensor] = None,
+        slot_log_hazards: Optional[Tuple[torch.Tensor, torch.Tensor]] = None,
+    ) -> torch.Tensor:
         """Absorb one observation per environment.
 
         :param log_likelihood: ``(n_envs, C + 1)`` log predictive likelihood of the newest observation
@@ -155,6 +170,12 @@ class SegmentLengthFilter:
             ignored but must not be NaN or +inf. Where every candidate scores -inf, the posterior
             restarts at ``G_t = 1`` (probability 1) and the log evidence becomes -inf
         :param episode_start: bool ``(n_envs,)``, True where this observation is an episode's first
+        :param slot_log_hazards: ``(log_change, log_grow)``, ``(n_envs, C)`` each: this step's log
+            weights of ending and of growing each slot's segment, in place of the prior's
+            :meth:`slot_log_hazards` (they need not sum to one: a change-point model that splits
+            each slot's mass by its own evidence passes them here; see
+            :class:`~sb3_secbad.belief.OnlineBeliefEstimator`). Call this step's own
+            :meth:`slot_log_hazards` first: they are the prior's for the slots as they are now
         :return: ``keep_index``, long ``(n_envs, C)``: the candidate column each new slot came from
         """
         expected = (self.n_envs, self.capacity + 1)
@@ -162,14 +183,17 @@ class SegmentLengthFilter:
             shape = tuple(log_likelihood.shape) if isinstance(log_likelihood, torch.Tensor) else type(log_likelihood)
             raise ValueError(f"log_likelihood: expected a tensor of shape {expected}, got {shape}")
         starts = self._start_step(episode_start)
-
-        if self.top_k is None:
-            log_hazard = self._log_hazard[: self.capacity]
-            log_survive = self._log_survive[: self.capacity]
+        if slot_log_hazards is None:
+            log_hazard, log_survive = self.slot_log_hazards()
         else:
-            index = (self._raw_lengths - 1).clamp_(0, self._table_size - 1)
-            log_hazard = torch.gather(self._log_hazard.expand(self.n_envs, -1), 1, index)
-            log_survive = torch.gather(self._log_survive.expand(self.n_envs, -1), 1, index)
+            log_hazard, log_survive = slot_log_hazards
+            for name, value in (("slot_log_hazards[0]", log_hazard), ("slot_log_hazards[1]", log_survive)):
+                if tuple(value.shape) != (self.n_envs, self.capacity):
+                    raise ValueError(
+                        f"{name}: expected a tensor of shape {(self.n_envs, self.capacity)}, got {tuple(value.shape)}"
+                    )
+            log_hazard, log_survive = log_hazard.to(self.dtype), log_survive.to(self.dtype)
+
         log_change = _logsumexp(self.log_posterior + log_hazard, dim=1, keepdim=True)
         log_joint = torch.cat([log_change, self.log_posterior + log_survive], dim=1) + log_likelihood.to(self.dtype)
         if bool(starts.any()):

@@ -30,7 +30,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_secbad.belief import episode_segmentation, segment_elbo
+from sb3_secbad.belief import change_loss, episode_segmentation, segment_elbo
 from sb3_secbad.belief.estimator import BELIEF_MODES
 from sb3_secbad.belief.vae import DECODER_NOISE
 from sb3_secbad.inference import ConstantHazard, effective_hazard, hazard_from_sampler, memoryless_hazard
@@ -86,6 +86,14 @@ class SeCBADPPO(PPO):
         ``"unit"`` (identity covariance, the paper), ``"learned"`` (a learned std per dimension),
         ``"heteroscedastic"`` (a std head beside each decoder's mean) or ``"student_t"`` (a Student-t
         with a learned scale and degrees of freedom per dimension: heavy tails)
+    :param change_head: give the VAE a change head (not in the paper; DynaMITE-RL's
+        session-termination prediction): it learns from the true segment starts in
+        ``info["segment_start"]`` which transitions start a segment, and the trajectory posterior
+        splits each candidate's mass by it (:class:`~sb3_secbad.belief.OnlineBeliefEstimator`)
+    :param change_weight: weight of the change head's cross-entropy beside the ELBO (its gradient
+        reaches the encoder)
+    :param change_evidence: the trajectory posterior uses the change head (if the VAE has one);
+        False: Eq. 6 alone, for comparing the two on one model
     :param vae_kwargs: further ``BeliefVAE`` arguments (embedding, GRU and decoder sizes)
     :param vae_learning_rate: Adam learning rate of the VAE
     :param vae_buffer_size: episodes kept for the VAE
@@ -148,6 +156,9 @@ class SeCBADPPO(PPO):
         decode_reward: bool = True,
         decode_context: bool = True,
         decoder_noise: str = "unit",
+        change_head: bool = False,
+        change_weight: float = 1.0,
+        change_evidence: bool = True,
         vae_kwargs: Optional[Dict[str, Any]] = None,
         vae_learning_rate: float = 1e-3,
         vae_buffer_size: int = 10_000,
@@ -192,6 +203,11 @@ class SeCBADPPO(PPO):
         if decoder_noise not in DECODER_NOISE:
             raise ValueError(f"decoder_noise: expected one of {list(DECODER_NOISE)}, got {decoder_noise!r}")
         self.decoder_noise = decoder_noise
+        if change_head and (self.forced_segment_source or segment_source) == "episode":
+            raise ValueError("change_head: a one-segment-per-episode belief (VariBAD) has no segment to end; use False")
+        self.change_head = bool(change_head)
+        self.change_weight = check_non_negative("change_weight", change_weight)
+        self.change_evidence = bool(change_evidence)
         self.vae_kwargs = dict(vae_kwargs or {})
         self.vae_learning_rate, self.vae_buffer_size = vae_learning_rate, vae_buffer_size
         self.vae_batch_size, self.vae_updates = vae_batch_size, vae_updates
@@ -316,6 +332,7 @@ class SeCBADPPO(PPO):
                 decode_reward=self.decode_reward,
                 decode_context=self.decode_context,
                 decoder_noise=self.decoder_noise,
+                change_head=self.change_head,
                 **self.vae_kwargs,
             ),
             "context_dim": self.context_dim,
@@ -327,6 +344,7 @@ class SeCBADPPO(PPO):
                 n_samples=self.n_samples,
                 # checked here too: SB3's load(**kwargs) replaces attributes without __init__
                 likelihood_temperature=check_probability("likelihood_temperature", self.likelihood_temperature),
+                change_evidence=self.change_evidence,
             ),
             "predict_belief": self.predict_belief,
             "predict_source": "episode" if self.segment_source == "episode" else "trajectory",
@@ -526,8 +544,13 @@ class SeCBADPPO(PPO):
                 generator=self._vae_generator,
                 decode_current=self.decode_current_step,
             )
+            loss = terms["loss"]
+            if self.policy.vae.change_decoder is not None:
+                change = change_loss(self.policy.vae, batch, segment_start)
+                loss = loss + self.change_weight * change["loss"]
+                terms.update({f"change_{key}": value for key, value in change.items()})
             self.vae_optimizer.zero_grad(set_to_none=True)
-            terms["loss"].backward()
+            loss.backward()
             self.vae_optimizer.step()
             for key, value in terms.items():
                 totals[key] = totals.get(key, 0.0) + float(value.detach()) / self.vae_updates
