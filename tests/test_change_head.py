@@ -1,0 +1,265 @@
+"""The change head: the filter's per-slot hazards against enumeration, the estimator's split against a
+direct computation and against Eq. 6 itself, the head's loss against a from-scratch recomputation,
+and the option in SeCBADPPO."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from sb3_secbad import SeCBADPPO, VariBADPPO
+from sb3_secbad.belief import BeliefVAE, OnlineBeliefEstimator, TrajectoryBatch, change_loss, encode_segment_states
+from sb3_secbad.inference import SegmentLengthFilter
+from tests.test_belief_estimator import ACT, OBS, random_steps, reencode
+from tests.test_belief_training import synthetic_episodes
+from tests.test_secbad_ppo import grid_env, rollout_actions, small_model
+
+
+def enumerate_posterior(log_likelihood, log_change, log_grow):
+    """p(G_T | data) by summing every segmentation of T steps (step 0 always starts one).
+
+    :param log_likelihood: ``(T, T + 1)`` row t: column 0 scores a new segment at t, column k the
+        growth of a segment of length k
+    :param log_change: ``(T, T + 1)`` row t, column k: log weight of ending a segment of length k at t
+    :param log_grow: the same for growing it
+    """
+    n_steps = log_likelihood.shape[0]
+    total = np.zeros(n_steps + 1)
+    for starts in itertools.product([False, True], repeat=n_steps - 1):
+        length, log_weight = 1, log_likelihood[0, 0]
+        for t, start in enumerate(starts, start=1):
+            if start:
+                log_weight += log_change[t, length] + log_likelihood[t, 0]
+                length = 1
+            else:
+                log_weight += log_grow[t, length] + log_likelihood[t, length]
+                length += 1
+        total[length] += math.exp(log_weight)
+    return total[1:] / total.sum()
+
+
+def test_per_slot_hazards_equal_enumerating_every_segmentation():
+    n_steps, cap = 7, 10
+    rng = np.random.default_rng(0)
+    log_likelihood = rng.normal(0, 2, (n_steps, n_steps + 1))
+    # weights that depend on the step and the length and need not sum to one
+    log_change = np.log(rng.uniform(0.05, 0.9, (n_steps, n_steps + 1)))
+    log_grow = np.log(rng.uniform(0.05, 2.0, (n_steps, n_steps + 1)))
+    filt = SegmentLengthFilter(1, 0.3, max_segment_length=cap, dtype=torch.float64)
+    for t in range(n_steps):
+        # slot j holds length j + 1; column j + 1 of the likelihood grows it
+        columns = np.zeros(cap + 1)
+        columns[: n_steps + 1] = log_likelihood[t]
+        hazards = np.zeros((2, cap))
+        hazards[0, :n_steps] = log_change[t, 1:]
+        hazards[1, :n_steps] = log_grow[t, 1:]
+        slot_hazards = tuple(torch.as_tensor(h)[None] for h in hazards)
+        filt.step(torch.as_tensor(columns)[None], torch.tensor([t == 0]), slot_hazards)
+    expected = enumerate_posterior(log_likelihood, log_change, log_grow)
+    np.testing.assert_allclose(filt.as_numpy(n_steps)[0], expected, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("limits", [dict(max_segment_length=12), dict(top_k=4), dict(max_segment_length=6, top_k=4)])
+def test_the_priors_own_slot_hazards_give_the_plain_step(limits):
+    rng = np.random.default_rng(1)
+    plain = SegmentLengthFilter(3, {"name": "clipped_normal", "mean": 5, "std": 2, "min_length": 2}, **limits)
+    given = SegmentLengthFilter(3, {"name": "clipped_normal", "mean": 5, "std": 2, "min_length": 2}, **limits)
+    for t in range(15):
+        scores = torch.as_tensor(rng.normal(0, 1, (3, plain.capacity + 1)), dtype=torch.float32)
+        start = torch.tensor([t == 0, t == 0 or t == 9, t == 0])
+        hazards = tuple(h.expand(3, -1) for h in given.slot_log_hazards())
+        torch.testing.assert_close(given.step(scores, start, hazards), plain.step(scores, start))
+        torch.testing.assert_close(given.log_posterior, plain.log_posterior)
+        torch.testing.assert_close(given.lengths, plain.lengths)
+
+
+def test_slot_hazards_of_the_wrong_shape_are_refused():
+    filt = SegmentLengthFilter(2, 0.1, max_segment_length=5)
+    wrong = (torch.zeros(2, 4), torch.zeros(2, 5))
+    with pytest.raises(ValueError, match=r"slot_log_hazards\[0\]: expected a tensor of shape \(2, 5\), got \(2, 4\)"):
+        filt.step(torch.zeros(2, 6), None, wrong)
+
+
+def head_vae(seed=0):
+    torch.manual_seed(seed)
+    vae = BeliefVAE(OBS, ACT, latent_dim=3, hidden_size=16, change_head=True)
+    with torch.no_grad():  # a head that says something (its initial bias says 1/80 everywhere)
+        vae.change_decoder.head[-1].bias.fill_(-1.0)
+    return vae
+
+
+def test_estimator_splits_each_slot_by_the_head_and_keeps_eq6s_marginal():
+    vae = head_vae()
+    hazard, cap = 0.1, 20
+    estimator = OnlineBeliefEstimator(vae, 3, hazard, max_segment_length=cap, n_samples=3)
+    generator = torch.Generator().manual_seed(2)
+    steps = random_steps(9, 3, seed=1, reset_at=[(5, 1)])
+    for t, (prev_obs, action, reward, obs, start) in enumerate(steps):
+        log_posterior = estimator.filter.log_posterior.double()
+        state = generator.get_state()
+        scores = estimator.transition_log_predictive(prev_obs, action, reward, obs, generator).double()
+        generator.set_state(state)
+        logit = vae.change_logit(prev_obs, action, reward, obs, estimator.hidden, estimator.count).double()
+        estimator.step(prev_obs, action, reward, obs, start, generator=generator)
+        if t == 0:
+            continue
+        log_q, log_not_q = torch.nn.functional.logsigmoid(logit), torch.nn.functional.logsigmoid(-logit)
+        # M_j = H L_new + (1 - H) L_j, with the constant hazard written out
+        log_marginal = torch.logaddexp(math.log(hazard) + scores[:, :1], math.log(1 - hazard) + scores[:, 1:])
+        new = torch.logsumexp(log_posterior + log_marginal + log_q, dim=1, keepdim=True)
+        grown = log_posterior + log_marginal + log_not_q
+        expected = torch.cat([new, grown[:, :-1]], dim=1)
+        expected = expected - torch.logsumexp(expected, dim=1, keepdim=True)
+        for env in range(3):
+            if start[env]:
+                continue
+            live = torch.isfinite(expected[env])
+            torch.testing.assert_close(
+                estimator.filter.log_posterior[env, live].double(), expected[env, live], atol=1e-4, rtol=0
+            )
+
+
+def test_a_head_that_repeats_eq6s_change_probability_gives_the_plain_filter(monkeypatch):
+    vae = head_vae()
+    hazard = 0.2
+    with_head = OnlineBeliefEstimator(vae, 3, hazard, top_k=6, n_samples=3)
+    plain = OnlineBeliefEstimator(vae, 3, hazard, top_k=6, n_samples=3, change_evidence=False)
+    assert with_head.change_evidence and not plain.change_evidence
+    generators = [torch.Generator().manual_seed(4) for _ in range(2)]
+    replay = torch.Generator()
+
+    def eq6_change_logit(prev_obs, action, reward, obs, hidden, count):
+        # Eq. 6's own odds of a change for each slot, from the draws this step makes
+        scores = with_head.transition_log_predictive(prev_obs, action, reward, obs, replay)
+        return (math.log(hazard) + scores[:, :1]) - (math.log(1 - hazard) + scores[:, 1:])
+
+    monkeypatch.setattr(vae, "change_logit", eq6_change_logit)
+    for prev_obs, action, reward, obs, start in random_steps(25, 3, seed=3, reset_at=[(11, 2)]):
+        replay.set_state(generators[0].get_state())
+        with_head.step(prev_obs, action, reward, obs, start, generator=generators[0])
+        plain.step(prev_obs, action, reward, obs, start, generator=generators[1])
+        torch.testing.assert_close(with_head.filter.lengths, plain.filter.lengths)
+        torch.testing.assert_close(with_head.filter.log_posterior, plain.filter.log_posterior, atol=1e-4, rtol=0)
+
+
+@torch.no_grad()
+def test_change_loss_equals_a_recomputation_from_scratch():
+    vae = head_vae(seed=3)
+    generator = torch.Generator().manual_seed(5)
+    n_episodes, n_steps = 2, 11
+    batch = TrajectoryBatch(
+        obs=torch.randn(n_episodes, n_steps, OBS, generator=generator),
+        actions=torch.randn(n_episodes, n_steps, ACT, generator=generator),
+        rewards=torch.randn(n_episodes, n_steps, generator=generator),
+        contexts=None,
+        episode_length=torch.tensor([11, 8]),
+    )
+    starts = torch.zeros(n_episodes, n_steps, dtype=torch.bool)
+    starts[:, 0] = True
+    starts[0, [1, 4, 9]] = True
+    starts[1, [3, 7, 9]] = True  # row 9 lies past the second episode's end
+    terms = change_loss(vae, batch, starts)
+
+    losses, labels = [], []
+    for episode in range(n_episodes):
+        begin = 0
+        for t in range(1, int(batch.episode_length[episode])):
+            # the segment that holds row t - 1: its transitions arrive at rows max(begin, 1) .. t - 1
+            transitions = [
+                (batch.obs[episode, i], batch.actions[episode, i - 1], batch.rewards[episode, i - 1])
+                for i in range(max(begin, 1), t)
+            ]
+            hidden = reencode(vae, transitions) if transitions else vae.initial_hidden(1)[0]
+            logit = vae.change_logit(
+                batch.obs[episode, t - 1],
+                batch.actions[episode, t - 1],
+                batch.rewards[episode, t - 1],
+                batch.obs[episode, t],
+                hidden,
+                torch.tensor(float(len(transitions))),
+            )
+            label = float(starts[episode, t])
+            probability = 1.0 / (1.0 + math.exp(-float(logit)))
+            losses.append(-(label * math.log(probability) + (1 - label) * math.log(1 - probability)))
+            labels.append(label)
+            if starts[episode, t]:
+                begin = t
+    assert float(terms["loss"]) == pytest.approx(np.mean(losses), rel=1e-5)
+    assert float(terms["rate"]) == pytest.approx(np.mean(labels))
+
+
+def test_the_head_learns_where_segments_start():
+    torch.manual_seed(6)
+    vae = BeliefVAE(2, 1, context_dim=1, latent_dim=2, hidden_size=32, decoder_sizes=(32, 16), change_head=True)
+    batch, starts, _ = synthetic_episodes(32, 60, seed=7)
+    optimizer = torch.optim.Adam(vae.parameters(), lr=3e-3)
+    before = change_loss(vae, batch, starts)["loss"].item()
+    for _ in range(150):
+        loss = change_loss(vae, batch, starts)["loss"]
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    held_out, held_starts, _ = synthetic_episodes(16, 60, seed=8)
+    after = change_loss(
+        vae, TrajectoryBatch(held_out.obs, held_out.actions, held_out.rewards, None, held_out.episode_length), held_starts
+    )
+    assert after["loss"].item() < 0.5 * before
+    # on held-out episodes the head's probability at the true starts is far above elsewhere
+    with torch.no_grad():
+        hidden, count = encode_segment_states(vae, held_out, held_starts)
+        logit = vae.change_logit(
+            held_out.obs[:, :-1],
+            held_out.actions[:, :-1],
+            held_out.rewards[:, :-1],
+            held_out.obs[:, 1:],
+            hidden[:, :-1],
+            count[:, :-1],
+        )
+    probability, label = torch.sigmoid(logit), held_starts[:, 1:]
+    assert float(probability[label].mean()) > 0.5
+    assert float(probability[~label].mean()) < 0.05
+
+
+def test_change_logit_without_a_head_is_a_clear_error():
+    vae = BeliefVAE(OBS, ACT, latent_dim=3, hidden_size=16)
+    assert vae.change_decoder is None
+    with pytest.raises(ValueError, match="change_logit: this model has no change decoder"):
+        vae.change_logit(
+            torch.zeros(OBS), torch.zeros(ACT), torch.zeros(()), torch.zeros(OBS), torch.zeros(16), torch.zeros(())
+        )
+
+
+def test_secbad_ppo_trains_the_head_and_predict_uses_it(tmp_path):
+    model = small_model(env=grid_env(max_episode_steps=20), change_head=True, vae_updates=2)
+    head = model.policy.vae.change_decoder
+    before = [p.detach().clone() for p in head.parameters()]
+    model.learn(128)
+    assert any(not torch.equal(a, b.detach()) for a, b in zip(before, head.parameters()))
+    logged = model.logger.name_to_value
+    assert {"vae/change_loss", "vae/change_rate", "vae/change_predicted_rate"} <= set(logged)
+    assert model.policy.make_estimator(1).change_evidence
+    actions = rollout_actions(model, seed=5)[0]
+    model.save(tmp_path / "head")
+    loaded = SeCBADPPO.load(tmp_path / "head")
+    assert loaded.change_head and loaded.policy.vae.change_decoder is not None
+    np.testing.assert_array_equal(rollout_actions(loaded, seed=5)[0], actions)
+    # Eq. 6 alone on the same model, for comparing the two
+    plain = SeCBADPPO.load(tmp_path / "head", change_evidence=False)
+    assert not plain.policy.make_estimator(1).change_evidence
+
+
+def test_models_without_a_head_never_use_one():
+    model = small_model(env=grid_env(max_episode_steps=20))
+    assert model.policy.vae.change_decoder is None
+    assert not model.policy.make_estimator(1).change_evidence
+    model.learn(64)
+    assert "vae/change_loss" not in model.logger.name_to_value
+
+
+def test_change_head_arguments():
+    with pytest.raises(ValueError, match="change_head: a one-segment-per-episode belief"):
+        small_model(VariBADPPO, change_head=True)
+    with pytest.raises(ValueError, match="change_weight"):
+        small_model(change_head=True, change_weight=-1.0)
