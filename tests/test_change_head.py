@@ -263,3 +263,34 @@ def test_change_head_arguments():
         small_model(VariBADPPO, change_head=True)
     with pytest.raises(ValueError, match="change_weight"):
         small_model(change_head=True, change_weight=-1.0)
+
+
+def test_head_only_steps_move_the_head_and_nothing_else():
+    model = small_model(env=grid_env(max_episode_steps=20), change_head=True, vae_updates=0, change_updates=3)
+    model.learn(64)
+    vae = model.policy.vae
+    before = {name: p.detach().clone() for name, p in vae.named_parameters()}
+    terms = model.train_vae()
+    assert "change_head_loss" in terms and terms["change_head_loss"] > 0
+    for name, p in vae.named_parameters():
+        moved = not torch.equal(before[name], p.detach())
+        assert moved == name.startswith("change_decoder."), name
+
+
+def test_change_loss_without_encoder_gradient_is_the_same_loss():
+    batch, starts, _ = synthetic_episodes(3, 30, seed=2)
+    torch.manual_seed(4)
+    vae = BeliefVAE(2, 1, context_dim=1, latent_dim=2, hidden_size=8, change_head=True)
+    joint = change_loss(vae, batch, starts)["loss"]
+    head_only = change_loss(vae, batch, starts, train_encoder=False)["loss"]
+    assert float(joint) == pytest.approx(float(head_only))
+    head_only.backward()
+    assert all(p.grad is None for p in vae.gru.parameters())
+    assert all(p.grad is not None for p in vae.change_decoder.parameters())
+
+
+def test_change_updates_need_a_head():
+    with pytest.raises(ValueError, match="change_updates: training a change head needs change_head=True"):
+        small_model(change_updates=2)
+    with pytest.raises(ValueError, match="change_updates: expected an integer >= 0, got -1"):
+        small_model(change_head=True, change_updates=-1)

@@ -107,7 +107,9 @@ def encode_segments(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch
     return mean, logvar, count
 
 
-def change_loss(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor) -> Dict[str, torch.Tensor]:
+def change_loss(
+    vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor, train_encoder: bool = True
+) -> Dict[str, torch.Tensor]:
     """The change head's loss: binary cross-entropy of "row ``t`` starts a segment" for every row
     with a transition, from the encoder state of the segment that holds row ``t - 1`` (under the
     true segmentation ``segment_start``) and the transition that arrives at row ``t``.
@@ -115,10 +117,13 @@ def change_loss(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Ten
     :param vae: the belief model (with a change head)
     :param batch: the episodes
     :param segment_start: ``(B, T)`` bool, the true segment starts (``info["segment_start"]``)
+    :param train_encoder: let the gradient reach the encoder; False: the encoder runs without
+        gradient (a step that trains the head alone, at a fraction of the cost)
     :return: ``loss`` (the mean cross-entropy), ``rate`` (the fraction of starts among the scored
         rows) and ``predicted_rate`` (the head's mean probability there)
     """
-    hidden, count = encode_segment_states(vae, batch, segment_start)
+    with torch.set_grad_enabled(train_encoder and torch.is_grad_enabled()):
+        hidden, count = encode_segment_states(vae, batch, segment_start)
     n_steps = segment_start.shape[1]
     rows = torch.arange(1, n_steps, device=segment_start.device)
     valid = rows.unsqueeze(0) < batch.episode_length.unsqueeze(1)  # (B, T - 1): rows 1..T-1

@@ -90,8 +90,12 @@ class SeCBADPPO(PPO):
         session-termination prediction): it learns from the true segment starts in
         ``info["segment_start"]`` which transitions start a segment, and the trajectory posterior
         splits each candidate's mass by it (:class:`~sb3_secbad.belief.OnlineBeliefEstimator`)
-    :param change_weight: weight of the change head's cross-entropy beside the ELBO (its gradient
-        reaches the encoder)
+    :param change_weight: weight of the change head's cross-entropy beside the ELBO in the
+        ``vae_updates`` joint steps (its gradient reaches the encoder); 0: the head learns in the
+        ``change_updates`` steps alone
+    :param change_updates: further Adam steps per PPO update that train the change head alone
+        (the encoder runs without gradient, a few times cheaper than a VAE step), after the
+        ``vae_updates`` joint steps
     :param change_evidence: the trajectory posterior uses the change head (if the VAE has one);
         False: Eq. 6 alone, for comparing the two on one model
     :param vae_kwargs: further ``BeliefVAE`` arguments (embedding, GRU and decoder sizes)
@@ -158,6 +162,7 @@ class SeCBADPPO(PPO):
         decoder_noise: str = "unit",
         change_head: bool = False,
         change_weight: float = 1.0,
+        change_updates: int = 0,
         change_evidence: bool = True,
         vae_kwargs: Optional[Dict[str, Any]] = None,
         vae_learning_rate: float = 1e-3,
@@ -207,6 +212,13 @@ class SeCBADPPO(PPO):
             raise ValueError("change_head: a one-segment-per-episode belief (VariBAD) has no segment to end; use False")
         self.change_head = bool(change_head)
         self.change_weight = check_non_negative("change_weight", change_weight)
+        if not isinstance(change_updates, int) or change_updates < 0:
+            raise ValueError(f"change_updates: expected an integer >= 0, got {change_updates!r}")
+        if change_updates > 0 and not change_head:
+            raise ValueError(
+                f"change_updates: training a change head needs change_head=True, got change_updates={change_updates}"
+            )
+        self.change_updates = change_updates
         self.change_evidence = bool(change_evidence)
         self.vae_kwargs = dict(vae_kwargs or {})
         self.vae_learning_rate, self.vae_buffer_size = vae_learning_rate, vae_buffer_size
@@ -545,7 +557,7 @@ class SeCBADPPO(PPO):
                 decode_current=self.decode_current_step,
             )
             loss = terms["loss"]
-            if self.policy.vae.change_decoder is not None:
+            if self.policy.vae.change_decoder is not None and self.change_weight > 0:
                 change = change_loss(self.policy.vae, batch, segment_start)
                 loss = loss + self.change_weight * change["loss"]
                 terms.update({f"change_{key}": value for key, value in change.items()})
@@ -554,6 +566,14 @@ class SeCBADPPO(PPO):
             self.vae_optimizer.step()
             for key, value in terms.items():
                 totals[key] = totals.get(key, 0.0) + float(value.detach()) / self.vae_updates
+        for _ in range(self.change_updates if self.policy.vae.change_decoder is not None else 0):
+            # only the head's parameters get a gradient, so Adam moves only them
+            batch, segment_start, _ = self.vae_buffer.sample(self.vae_batch_size, self._vae_rng, self.device)
+            loss = change_loss(self.policy.vae, batch, segment_start, train_encoder=False)["loss"]
+            self.vae_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.vae_optimizer.step()
+            totals["change_head_loss"] = totals.get("change_head_loss", 0.0) + float(loss.detach()) / self.change_updates
         self.vae_optimizer.zero_grad(set_to_none=True)
         return totals
 
