@@ -132,6 +132,60 @@ def print_summary(name: str, result: Dict[str, Any], bound: Optional[Dict[str, A
         print(line)
 
 
+def measure_model(
+    algo: str,
+    path: pathlib.Path,
+    env_id: str,
+    n_episodes: int,
+    seed: int,
+    tolerance: int,
+    load_kwargs: Optional[Dict[str, Any]] = None,
+    bound: bool = True,
+    bound_hazard: str = "env",
+    hold_margin: Optional[float] = None,
+) -> Dict[str, Any]:
+    """One saved model on ``evaluate.py``'s seeded episodes: the return, the recalls per change-size
+    quartile and the detection metrics, with the bound's on the same episodes (``bound``) and those
+    of the held G*_t (``hold_margin``)."""
+    run = evaluate.saved_hyperparams(algo, env_id, path)
+    env = evaluate.make_eval_env(env_id, *run)
+    model = evaluate.load_model(algo, path, env, load_kwargs)
+    change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None) or {}
+    grid, log_prior = evaluate.check_bound_env(env) if bound else (None, None)
+    prior = evaluate.bound_hazard(env, bound_hazard) if bound else None
+    episodes = []
+    for index in range(n_episodes):
+        episodes.append(evaluate.run_episode(model, env, seed + index, deterministic=True, bound_grid=grid))
+        if grid is not None:
+            evaluate.add_bound_map_length(episodes[-1], log_prior, prior)
+    env.close()
+    returns = [float(episode["reward"].sum()) for episode in episodes]
+    result = {
+        **summarise(change_records(episodes, change_spec, tolerance)),
+        "return_mean": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
+        "detection": evaluate.detection_of(episodes, tolerance, change_spec),
+    }
+    if grid is not None:
+        result["bound"] = scored(episodes, change_spec, tolerance, "bound_map_length")
+    if hold_margin is not None:
+        for episode in episodes:
+            evaluate.add_held_map_length(episode, hold_margin)
+        result["held"] = scored(episodes, change_spec, tolerance, "held_map_length")
+        if grid is not None:
+            result["bound"]["held"] = scored(episodes, change_spec, tolerance, "held_bound_map_length")
+    return result
+
+
+def print_results(results: Dict[str, Dict[str, Any]], hold_margin: Optional[float]) -> None:
+    """:func:`print_summary` of every model, and of its held G*_t where measured."""
+    for name, result in results.items():
+        print_summary(name, result, result.get("bound"))
+        if "held" in result:
+            bound = result.get("bound", {}).get("held")
+            print_summary(f"{name}, G* held at {hold_margin} nats", {**result, **result["held"]}, bound)
+
+
 def plot_recalls(saved: List[Dict[str, Any]], path: str) -> None:
     """Recall within the tolerance per change-size quartile, one panel per saved JSON (an env): a bar
     per model and for the bound on its episodes (and for their held G*_t where measured)."""
@@ -199,40 +253,19 @@ def main() -> None:
     for item in args.model:
         label, spec = evaluate.split_label(item)
         algo, path = spec.split(":", 1)
-        run = evaluate.saved_hyperparams(algo, args.env, pathlib.Path(path))
-        env = evaluate.make_eval_env(args.env, *run)
-        model = evaluate.load_model(algo, pathlib.Path(path), env, args.load_kwargs)
-        change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None) or {}
-        grid, log_prior = (None, None) if args.no_bound else evaluate.check_bound_env(env)
-        prior = None if args.no_bound else evaluate.bound_hazard(env, args.bound_hazard)
-        episodes = []
-        for index in range(args.n_episodes):
-            episodes.append(evaluate.run_episode(model, env, args.seed + index, deterministic=True, bound_grid=grid))
-            if grid is not None:
-                evaluate.add_bound_map_length(episodes[-1], log_prior, prior)
-        env.close()
-        returns = [float(episode["reward"].sum()) for episode in episodes]
-        results[label or item] = {
-            **summarise(change_records(episodes, change_spec, args.tolerance)),
-            "return_mean": float(np.mean(returns)),
-            "return_std": float(np.std(returns)),
-            "detection": evaluate.detection_of(episodes, args.tolerance, change_spec),
-        }
-        if grid is not None:
-            results[label or item]["bound"] = scored(episodes, change_spec, args.tolerance, "bound_map_length")
-        if args.hold_margin is not None:
-            for episode in episodes:
-                evaluate.add_held_map_length(episode, args.hold_margin)
-            results[label or item]["held"] = scored(episodes, change_spec, args.tolerance, "held_map_length")
-            if grid is not None:
-                results[label or item]["bound"]["held"] = scored(
-                    episodes, change_spec, args.tolerance, "held_bound_map_length"
-                )
-    for name, result in results.items():
-        print_summary(name, result, result.get("bound"))
-        if "held" in result:
-            bound = result.get("bound", {}).get("held")
-            print_summary(f"{name}, G* held at {args.hold_margin} nats", {**result, **result["held"]}, bound)
+        results[label or item] = measure_model(
+            algo,
+            pathlib.Path(path),
+            args.env,
+            args.n_episodes,
+            args.seed,
+            args.tolerance,
+            args.load_kwargs,
+            bound=not args.no_bound,
+            bound_hazard=args.bound_hazard,
+            hold_margin=args.hold_margin,
+        )
+    print_results(results, args.hold_margin)
     output = {
         "env": args.env,
         "seed": args.seed,

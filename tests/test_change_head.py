@@ -294,3 +294,24 @@ def test_change_updates_need_a_head():
         small_model(change_updates=2)
     with pytest.raises(ValueError, match="change_updates: expected an integer >= 0, got -1"):
         small_model(change_head=True, change_updates=-1)
+
+
+def test_fit_change_head_adds_and_trains_a_head_and_nothing_else(tmp_path):
+    model = small_model(env=grid_env(max_episode_steps=20))
+    model.learn(64)
+    steps = model.num_timesteps
+    before = {name: p.detach().clone() for name, p in model.policy.named_parameters()}
+    terms = model.fit_change_head(total_timesteps=128, n_updates=5)
+    assert terms["change_head_loss"] > 0
+    assert model.change_head and model.policy.vae.change_decoder is not None
+    assert model.num_timesteps == steps
+    for name, p in model.policy.named_parameters():
+        if name in before:
+            assert torch.equal(before[name], p.detach()), name  # policy, encoder and decoders untouched
+    assert model.policy.make_estimator(1).change_evidence
+    actions = rollout_actions(model, seed=3)[0]
+    model.save(tmp_path / "fitted")
+    loaded = SeCBADPPO.load(tmp_path / "fitted")
+    np.testing.assert_array_equal(rollout_actions(loaded, seed=3)[0], actions)
+    with pytest.raises(ValueError, match="n_updates: expected an integer >= 1, got 0"):
+        model.fit_change_head(64, 0)

@@ -201,15 +201,10 @@ class BeliefVAE(nn.Module):
         )
         use_context = decode_context and context_dim > 0
         self.context_decoder = ConditionalMLP(0, latent_dim, heads * context_dim, decoder_sizes) if use_context else None
-        # the candidate's encoder state (hidden, log(1 + count)) plays the latent's part: the
-        # transition's projection is computed once per environment for all its candidates
-        self.change_decoder = (
-            ConditionalMLP(2 * obs_dim + action_dim + 1, hidden_size + 1, 1, decoder_sizes) if change_head else None
-        )
-        if self.change_decoder is not None:  # a change as likely as under the paper's constant hazard, at first
-            nn.init.constant_(
-                self.change_decoder.head[-1].bias, math.log(INITIAL_CHANGE_PROBABILITY / (1.0 - INITIAL_CHANGE_PROBABILITY))
-            )
+        self.decoder_sizes = tuple(decoder_sizes)
+        self.change_decoder: Optional[ConditionalMLP] = None
+        if change_head:
+            self.add_change_head()
         if decoder_noise in ("learned", "student_t"):  # std (scale) about 1 at the start (0.88 after the soft clamp)
             self.state_log_std = nn.Parameter(torch.zeros(obs_dim)) if decode_state else None
             self.reward_log_std = nn.Parameter(torch.zeros(1)) if decode_reward else None
@@ -219,6 +214,19 @@ class BeliefVAE(nn.Module):
             self.state_log_dof = nn.Parameter(torch.full((obs_dim,), initial)) if decode_state else None
             self.reward_log_dof = nn.Parameter(torch.full((1,), initial)) if decode_reward else None
             self.context_log_dof = nn.Parameter(torch.full((context_dim,), initial)) if use_context else None
+
+    def add_change_head(self) -> ConditionalMLP:
+        """Build the change head (module docstring) if the model has none, on the model's device,
+        and return it; a trained model gets one this way (:meth:`~sb3_secbad.SeCBADPPO.fit_change_head`)."""
+        if self.change_decoder is None:
+            # the candidate's encoder state (hidden, log(1 + count)) plays the latent's part: the
+            # transition's projection is computed once per environment for all its candidates
+            head = ConditionalMLP(2 * self.obs_dim + self.action_dim + 1, self.hidden_size + 1, 1, self.decoder_sizes)
+            # a change as likely as under the paper's constant hazard, at first
+            prior_logit = math.log(INITIAL_CHANGE_PROBABILITY / (1.0 - INITIAL_CHANGE_PROBABILITY))
+            nn.init.constant_(head.head[-1].bias, prior_logit)
+            self.change_decoder = head.to(self.mean_head.weight.device)
+        return self.change_decoder
 
     def initial_hidden(self, *batch: int) -> torch.Tensor:
         """Hidden state of a segment with no transition (zeros)."""

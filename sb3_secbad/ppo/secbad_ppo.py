@@ -577,6 +577,49 @@ class SeCBADPPO(PPO):
         self.vae_optimizer.zero_grad(set_to_none=True)
         return totals
 
+    def fit_change_head(self, total_timesteps: int, n_updates: int, progress_bar: bool = False) -> Dict[str, float]:
+        """Give a trained model a change head (if it has none) and train the head alone on the
+        model's own rollouts, without touching the policy or the rest of the VAE: collect
+        ``total_timesteps`` steps with the training env (as :meth:`learn` collects them, PPO's update
+        skipped), then ``n_updates`` head-only steps (``change_updates``) on the episodes collected.
+        The trajectory posterior uses the head from then on (``change_evidence``).
+
+        :param total_timesteps: env steps to collect (rounded up to whole rollouts)
+        :param n_updates: Adam steps of the head
+        :param progress_bar: show SB3's progress bar while collecting
+        :return: the mean loss terms of the head's steps (``change_head_loss``)
+        """
+        if self.env is None:
+            raise ValueError("env: fit_change_head collects rollouts; load the model with an env or call set_env first")
+        if self.segment_source == "episode":
+            raise ValueError("change_head: a one-segment-per-episode belief (VariBAD) has no segment to end")
+        n_updates = int(n_updates)
+        if n_updates < 1:
+            raise ValueError(f"n_updates: expected an integer >= 1, got {n_updates!r}")
+        if self.policy.vae.change_decoder is None:
+            self.policy.vae.add_change_head()
+            # one parameter group over the whole VAE, as _setup_model builds it (so that the saved
+            # optimizer state loads); Adam's moments restart
+            self.vae_optimizer = torch.optim.Adam(self.policy.vae.parameters(), lr=self.vae_learning_rate)
+        self.change_head = True
+        _, callback = self._setup_learn(total_timesteps, None, reset_num_timesteps=False, progress_bar=progress_bar)
+        callback.on_training_start(locals(), globals())
+        start = self.num_timesteps
+        while self.num_timesteps < start + total_timesteps:
+            if not self.collect_rollouts(self.env, callback, self.rollout_buffer, self.n_steps):
+                break
+        callback.on_training_end()
+        settings = self.vae_updates, self.change_updates
+        self.vae_updates, self.change_updates = 0, n_updates
+        try:
+            terms = self.train_vae() or {}
+        finally:
+            self.vae_updates, self.change_updates = settings
+        self.num_timesteps = start  # nothing was learned by the policy
+        for key, value in terms.items():
+            self.logger.record(f"vae/{key}", value)
+        return terms
+
     def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps: int) -> bool:
         if isinstance(env, BeliefVecEnv):
             # the schedules at this rollout's start (SB3 updates its own progress after each rollout)
