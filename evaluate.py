@@ -36,6 +36,7 @@ import sys
 from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
+import torch
 import yaml
 from rl_zoo3.utils import EnvironmentName, StoreDict, create_test_env, get_model_path, get_saved_hyperparams
 from stable_baselines3.common.vec_env import VecEnv
@@ -504,11 +505,20 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         type=float,
         help="also rows with a G*_t that holds the current start until another is more probable by this many nats",
     )
+    parser.add_argument(
+        "--num-threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1: the small networks gain nothing from more, and lose much beside other work; "
+        "-1: torch's default)",
+    )
     parser.add_argument("--json", help="write the results as JSON here")
     parser.add_argument("--markdown", help="write the table as Markdown here (for a results page)")
     parser.add_argument("--plot", help="write the case-study figure of the first episode here (PNG)")
     parser.add_argument("--video", help="write a video of the first episode of the first model here (MP4/GIF)")
     args = parser.parse_args(argv)
+    if args.num_threads > 0:
+        torch.set_num_threads(args.num_threads)
     for option in ("json", "markdown", "plot", "video"):
         target = getattr(args, option)
         if target and not pathlib.Path(target).resolve().parent.is_dir():

@@ -7,8 +7,9 @@
 
 Registers ``secbad_ppo``, ``varibad_ppo``, ``oracle_ppo`` (and rl-zoo3's own ``ppo``,
 ``recurrent_ppo``...) and the ``envs`` environments, adds our Optuna sampler, then runs
-``rl_zoo3.train.train()``. Defaults added unless given: ``--conf-file zoo_configs/<algo>.yml`` and
-``--gym-packages envs``. ``python -m rl_zoo3.train`` cannot do this: it parses its arguments before
+``rl_zoo3.train.train()``. Defaults added unless given: ``--conf-file zoo_configs/<algo>.yml``,
+``--gym-packages envs`` and ``--num-threads 1`` (one torch thread; ``--num-threads -1`` gives
+torch's default). ``python -m rl_zoo3.train`` cannot do this: it parses its arguments before
 any of our code is imported.
 
 One option of ours: ``--checkpoint-freq STEPS`` keeps a resumable checkpoint in the run folder
@@ -28,8 +29,9 @@ CONFIGS = pathlib.Path(__file__).resolve().parent / "zoo_configs"
 
 
 def zoo_arguments(argv: List[str], with_config: bool = True) -> List[str]:
-    """``argv`` with our defaults for ``--conf-file`` (unless ``with_config`` is False) and
-    ``--gym-packages`` when absent."""
+    """``argv`` with our defaults for ``--conf-file`` (unless ``with_config`` is False),
+    ``--gym-packages`` and ``--num-threads`` (1: the small networks gain nothing from a second
+    torch thread, and lose 3.6 x and more as soon as anything else uses a core) when absent."""
     arguments = list(argv)
     algo = "ppo"
     for flag in ("--algo",):
@@ -39,6 +41,8 @@ def zoo_arguments(argv: List[str], with_config: bool = True) -> List[str]:
         arguments += ["--conf-file", str(CONFIGS / f"{algo}.yml")]
     if "--gym-packages" not in arguments:
         arguments += ["--gym-packages", "envs"]
+    if "--num-threads" not in arguments:
+        arguments += ["--num-threads", "1"]
     return arguments
 
 

@@ -112,7 +112,7 @@ def main() -> None:
     parser.add_argument("--env", default="SeCBAD-CheetahDir-v0")
     parser.add_argument("--n-envs", type=int, default=8)
     parser.add_argument("--rounds", type=int, default=2, help="timed rounds per algorithm, interleaved; the best is kept")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
     args = parser.parse_args()
     if args.threads > 0:
         torch.set_num_threads(args.threads)

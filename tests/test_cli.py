@@ -56,8 +56,17 @@ def test_config_keys_are_zoo_keys_or_constructor_arguments():
 
 def test_default_arguments():
     arguments = zoo_arguments(["--algo", "secbad_ppo", "--env", "SeCBAD-AntDir-v0"])
-    assert arguments[-4:] == ["--conf-file", str(ROOT / "zoo_configs" / "secbad_ppo.yml"), "--gym-packages", "envs"]
+    assert arguments[-6:] == [
+        "--conf-file",
+        str(ROOT / "zoo_configs" / "secbad_ppo.yml"),
+        "--gym-packages",
+        "envs",
+        "--num-threads",
+        "1",
+    ]
     assert zoo_arguments(["--algo", "ppo", "--conf-file", "x.yml", "--gym-packages", "envs"]).count("--conf-file") == 1
+    given = zoo_arguments(["--algo", "ppo", "--num-threads", "2"])
+    assert given.count("--num-threads") == 1 and given[given.index("--num-threads") + 1] == "2"
 
 
 @pytest.fixture(scope="module")
@@ -422,6 +431,11 @@ def test_scripts_run_as_commands(tmp_path):
     grid = ["--env", "SeCBAD-GridWorld-v0", "-f", tmp_path]
     run_script(ROOT / "train.py", "--algo", "ppo", *grid, "-n", "128", "--eval-freq", "-1", *SMALL, cwd=tmp_path)
     assert (tmp_path / "ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip").exists()
+    # one torch thread unless told otherwise: rl-zoo3 records the setting it trained with and applies it
+    args = yaml.load(
+        (tmp_path / "ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0" / "args.yml").read_text(), yaml.Loader
+    )
+    assert dict(args)["num_threads"] == 1
     run_script(ROOT / "enjoy.py", "--algo", "ppo", *grid, "--exp-id", "1", "-n", "20", "--no-render", cwd=tmp_path)
     failed = subprocess.run(
         [sys.executable, str(ROOT / "train.py"), "--algo", "secbad_ppo", *map(str, grid), "-n", "64", "-params", "foo:1"],
