@@ -6,15 +6,17 @@
 For each saved SeCBAD-family model: :meth:`~sb3_secbad.SeCBADPPO.fit_change_head` gives it a change
 head trained alone on the model's own rollouts (``--timesteps`` env steps on 8 training envs seeded
 from 5000, the model's own wrappers and segment source; ``--updates`` Adam steps of the head; the
-policy, the encoder and the decoders are untouched), the copy is saved in ``--save-dir``, and both
-are measured as ``bench_detection_by_change.py`` measures a model, on the same seeded episodes: the
-trajectory posterior by Eq. 6 alone (``change_evidence=False``) and with the head, each beside the
-detection bound on its own episodes (the bound is privileged: the env's reward function).
+policy, the encoder and the decoders are untouched). The copy is saved as ``--save-dir``
+``LABEL/ENV.zip``, beside the run's config and statistics, and both are measured as
+``bench_detection_by_change.py`` measures a model, on the same seeded episodes: the trajectory
+posterior by Eq. 6 alone (``change_evidence=False``) and with the head, each beside the detection
+bound on its own episodes (the bound is privileged: the env's reward function).
 """
 
 import argparse
 import json
 import pathlib
+import shutil
 import sys
 import time
 
@@ -51,7 +53,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", action="append", required=True, help="[LABEL=]ALGO:PATH (repeatable)")
     parser.add_argument("--env", required=True)
-    parser.add_argument("--save-dir", required=True, help="the models with their heads go here (LABEL.zip)")
+    parser.add_argument("--save-dir", required=True, help="the models with their heads go here (LABEL/ENV.zip)")
     parser.add_argument("--timesteps", type=int, default=120_000, help="env steps of the model's own rollouts")
     parser.add_argument("--updates", type=int, default=3000, help="Adam steps of the head")
     parser.add_argument("--n-episodes", type=int, default=20)
@@ -70,7 +72,12 @@ def main() -> None:
         label, spec = evaluate.split_label(item)
         label = label or pathlib.Path(spec).stem
         algo, path = spec.split(":", 1)
-        saved = save_dir / f"{label}.zip"
+        # in rl-zoo3's layout, beside a copy of the run's config and statistics, so that it is
+        # evaluated in the env it was trained on
+        saved = save_dir / label / f"{args.env}.zip"
+        run_config = pathlib.Path(path).parent / args.env
+        if run_config.is_dir():
+            shutil.copytree(run_config, saved.parent / args.env, dirs_exist_ok=True)
         fits[label] = fit_head(algo, pathlib.Path(path), args.env, args.timesteps, args.updates, saved)
         print(
             f"{label}: head fitted on {fits[label]['n_episodes']} episodes in {fits[label]['seconds']:.0f} s, "
