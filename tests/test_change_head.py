@@ -300,14 +300,16 @@ def test_fit_change_head_adds_and_trains_a_head_and_nothing_else(tmp_path):
     model = small_model(env=grid_env(max_episode_steps=20))
     model.learn(64)
     steps = model.num_timesteps
-    before = {name: p.detach().clone() for name, p in model.policy.named_parameters()}
+    # parameters and buffers (the policy's input normalisers, which rollouts update)
+    before = {name: value.detach().clone() for name, value in model.policy.state_dict().items()}
     terms = model.fit_change_head(total_timesteps=128, n_updates=5)
     assert terms["change_head_loss"] > 0
     assert model.change_head and model.policy.vae.change_decoder is not None
     assert model.num_timesteps == steps
-    for name, p in model.policy.named_parameters():
-        if name in before:
-            assert torch.equal(before[name], p.detach()), name  # policy, encoder and decoders untouched
+    after = model.policy.state_dict()
+    assert set(after) - set(before) == {name for name in after if name.startswith("vae.change_decoder.")}
+    for name, value in before.items():
+        assert torch.equal(value, after[name]), name  # policy, normalisers, encoder and decoders untouched
     assert model.policy.make_estimator(1).change_evidence
     actions = rollout_actions(model, seed=3)[0]
     model.save(tmp_path / "fitted")

@@ -602,6 +602,9 @@ class SeCBADPPO(PPO):
             # optimizer state loads); Adam's moments restart
             self.vae_optimizer = torch.optim.Adam(self.policy.vae.parameters(), lr=self.vae_learning_rate)
         self.change_head = True
+        # the rollouts update the policy's input normalisers: kept as they were, so the policy acts as before
+        normalizers = [n for n in (self.policy.belief_normalizer, self.policy.state_normalizer) if n is not None]
+        saved = [{key: value.clone() for key, value in n.state_dict().items()} for n in normalizers]
         _, callback = self._setup_learn(total_timesteps, None, reset_num_timesteps=False, progress_bar=progress_bar)
         callback.on_training_start(locals(), globals())
         start = self.num_timesteps
@@ -609,6 +612,8 @@ class SeCBADPPO(PPO):
             if not self.collect_rollouts(self.env, callback, self.rollout_buffer, self.n_steps):
                 break
         callback.on_training_end()
+        for normalizer, state in zip(normalizers, saved):
+            normalizer.load_state_dict(state)
         settings = self.vae_updates, self.change_updates
         self.vae_updates, self.change_updates = 0, n_updates
         try:
