@@ -56,11 +56,7 @@ def main() -> None:
     parser.add_argument("--save-dir", required=True, help="the models with their heads go here (LABEL/ENV.zip)")
     parser.add_argument("--timesteps", type=int, default=120_000, help="env steps of the model's own rollouts")
     parser.add_argument("--updates", type=int, default=3000, help="Adam steps of the head")
-    parser.add_argument("--n-episodes", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=100)
-    parser.add_argument("--tolerance", type=int, default=5)
-    parser.add_argument("--hold-margin", type=float, help="also the held G*_t of evaluate.py --hold-margin")
-    parser.add_argument("--no-bound", action="store_true", help="skip the detection bound")
+    detection.add_measurement_arguments(parser)
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -84,25 +80,11 @@ def main() -> None:
             f"cross-entropy {fits[label]['change_head_loss']:.4f}"
         )
         for name, load_kwargs in ((f"{label}, Eq. 6 alone", {"change_evidence": False}), (f"{label} + head", {})):
-            results[name] = detection.measure_model(
-                algo,
-                saved,
-                args.env,
-                args.n_episodes,
-                args.seed,
-                args.tolerance,
-                load_kwargs,
-                bound=not args.no_bound,
-                hold_margin=args.hold_margin,
-            )
+            results[name] = detection.measure_with(args, algo, saved, load_kwargs)
     detection.print_results(results, args.hold_margin)
     if args.json:
         output = {
-            "env": args.env,
-            "seed": args.seed,
-            "n_episodes": args.n_episodes,
-            "tolerance": args.tolerance,
-            "hold_margin": args.hold_margin,
+            **detection.measurement_settings(args),
             "timesteps": args.timesteps,
             "updates": args.updates,
             "fit_seed": FIT_SEED,

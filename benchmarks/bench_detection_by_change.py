@@ -177,6 +177,48 @@ def measure_model(
     return result
 
 
+def add_measurement_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of :func:`measure_with`: the episodes, the tolerance, the bound and the held G*_t."""
+    parser.add_argument("--n-episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=100)
+    parser.add_argument("--tolerance", type=int, default=5)
+    parser.add_argument(
+        "--no-bound", action="store_true", help="skip the detection bound (for envs without a reward likelihood)"
+    )
+    parser.add_argument("--hold-margin", type=float, help="also the held G*_t of evaluate.py --hold-margin")
+    parser.add_argument(
+        "--bound-hazard", default="env", choices=evaluate.BOUND_HAZARDS, help="the bound's prior, as evaluate.py's"
+    )
+
+
+def measure_with(args: argparse.Namespace, algo: str, path: pathlib.Path, load_kwargs: Dict[str, Any]) -> Dict[str, Any]:
+    """:func:`measure_model` with the options of :func:`add_measurement_arguments` (and ``--env``)."""
+    return measure_model(
+        algo,
+        path,
+        args.env,
+        args.n_episodes,
+        args.seed,
+        args.tolerance,
+        load_kwargs,
+        bound=not args.no_bound,
+        bound_hazard=args.bound_hazard,
+        hold_margin=args.hold_margin,
+    )
+
+
+def measurement_settings(args: argparse.Namespace) -> Dict[str, Any]:
+    """The options of :func:`add_measurement_arguments` that a results JSON records."""
+    return {
+        "env": args.env,
+        "seed": args.seed,
+        "n_episodes": args.n_episodes,
+        "tolerance": args.tolerance,
+        "hold_margin": args.hold_margin,
+        "bound_hazard": args.bound_hazard,
+    }
+
+
 def print_results(results: Dict[str, Dict[str, Any]], hold_margin: Optional[float]) -> None:
     """:func:`print_summary` of every model, and of its held G*_t where measured."""
     for name, result in results.items():
@@ -228,17 +270,8 @@ def main() -> None:
     parser.add_argument(
         "--replot", nargs="+", help="draw --plot from these saved --json outputs (one panel each) instead of running"
     )
-    parser.add_argument("--n-episodes", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=100)
-    parser.add_argument("--tolerance", type=int, default=5)
+    add_measurement_arguments(parser)
     parser.add_argument("--load-kwargs", type=str, nargs="+", action=StoreDict, default={}, help="as evaluate.py's")
-    parser.add_argument(
-        "--no-bound", action="store_true", help="skip the detection bound (for envs without a reward likelihood)"
-    )
-    parser.add_argument("--hold-margin", type=float, help="also the held G*_t of evaluate.py --hold-margin")
-    parser.add_argument(
-        "--bound-hazard", default="env", choices=evaluate.BOUND_HAZARDS, help="the bound's prior, as evaluate.py's"
-    )
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     if args.replot:
@@ -253,26 +286,10 @@ def main() -> None:
     for item in args.model:
         label, spec = evaluate.split_label(item)
         algo, path = spec.split(":", 1)
-        results[label or item] = measure_model(
-            algo,
-            pathlib.Path(path),
-            args.env,
-            args.n_episodes,
-            args.seed,
-            args.tolerance,
-            args.load_kwargs,
-            bound=not args.no_bound,
-            bound_hazard=args.bound_hazard,
-            hold_margin=args.hold_margin,
-        )
+        results[label or item] = measure_with(args, algo, pathlib.Path(path), args.load_kwargs)
     print_results(results, args.hold_margin)
     output = {
-        "env": args.env,
-        "seed": args.seed,
-        "n_episodes": args.n_episodes,
-        "tolerance": args.tolerance,
-        "hold_margin": args.hold_margin,
-        "bound_hazard": args.bound_hazard,
+        **measurement_settings(args),
         "load_kwargs": args.load_kwargs,
         "commit": commit,
         "results": results,

@@ -37,7 +37,7 @@ from sb3_secbad.inference import ConstantHazard, effective_hazard, hazard_from_s
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, SeCBADPolicy, check_observation_space
-from sb3_secbad.validation import check_non_negative, check_probability
+from sb3_secbad.validation import check_non_negative, check_positive_int, check_probability
 
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
 #: the named priors of the trajectory posterior (besides what ``hazard`` takes)
@@ -566,22 +566,35 @@ class SeCBADPPO(PPO):
             self.vae_optimizer.step()
             for key, value in terms.items():
                 totals[key] = totals.get(key, 0.0) + float(value.detach()) / self.vae_updates
-        for _ in range(self.change_updates if self.policy.vae.change_decoder is not None else 0):
+        head_loss = self.train_change_head(self.change_updates)
+        if head_loss is not None:
+            totals["change_head_loss"] = head_loss
+        self.vae_optimizer.zero_grad(set_to_none=True)
+        return totals
+
+    def train_change_head(self, n_updates: int) -> Optional[float]:
+        """``n_updates`` Adam steps of the change head alone (the encoder runs without gradient);
+        returns their mean cross-entropy (``None`` without a head, updates or stored episodes)."""
+        if self.policy.vae.change_decoder is None or n_updates == 0 or len(self.vae_buffer) == 0:
+            return None
+        self.policy.vae.train()
+        total = 0.0
+        for _ in range(n_updates):
             # only the head's parameters get a gradient, so Adam moves only them
             batch, segment_start, _ = self.vae_buffer.sample(self.vae_batch_size, self._vae_rng, self.device)
             loss = change_loss(self.policy.vae, batch, segment_start, train_encoder=False)["loss"]
             self.vae_optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.vae_optimizer.step()
-            totals["change_head_loss"] = totals.get("change_head_loss", 0.0) + float(loss.detach()) / self.change_updates
+            total += float(loss.detach())
         self.vae_optimizer.zero_grad(set_to_none=True)
-        return totals
+        return total / n_updates
 
     def fit_change_head(self, total_timesteps: int, n_updates: int, progress_bar: bool = False) -> Dict[str, float]:
         """Give a trained model a change head (if it has none) and train the head alone on the
         model's own rollouts, without touching the policy or the rest of the VAE: collect
         ``total_timesteps`` steps with the training env (as :meth:`learn` collects them, PPO's update
-        skipped), then ``n_updates`` head-only steps (``change_updates``) on the episodes collected.
+        skipped), then ``n_updates`` head-only steps (:meth:`train_change_head`) on the episodes collected.
         The trajectory posterior uses the head from then on (``change_evidence``).
 
         :param total_timesteps: env steps to collect (rounded up to whole rollouts)
@@ -593,9 +606,7 @@ class SeCBADPPO(PPO):
             raise ValueError("env: fit_change_head collects rollouts; load the model with an env or call set_env first")
         if self.segment_source == "episode":
             raise ValueError("change_head: a one-segment-per-episode belief (VariBAD) has no segment to end")
-        n_updates = int(n_updates)
-        if n_updates < 1:
-            raise ValueError(f"n_updates: expected an integer >= 1, got {n_updates!r}")
+        n_updates = check_positive_int("n_updates", n_updates)
         if self.policy.vae.change_decoder is None:
             self.policy.vae.add_change_head()
             # one parameter group over the whole VAE, as _setup_model builds it (so that the saved
@@ -614,12 +625,8 @@ class SeCBADPPO(PPO):
         callback.on_training_end()
         for normalizer, state in zip(normalizers, saved):
             normalizer.load_state_dict(state)
-        settings = self.vae_updates, self.change_updates
-        self.vae_updates, self.change_updates = 0, n_updates
-        try:
-            terms = self.train_vae() or {}
-        finally:
-            self.vae_updates, self.change_updates = settings
+        head_loss = self.train_change_head(n_updates)
+        terms = {} if head_loss is None else {"change_head_loss": head_loss}
         self.num_timesteps = start  # nothing was learned by the policy
         for key, value in terms.items():
             self.logger.record(f"vae/{key}", value)
