@@ -26,7 +26,8 @@ holds the current segment's start until another is more probable by ``M`` nats
 (:func:`sb3_secbad.inference.held_map_length`; the policy still acts on the plain MAP). On
 SeCBAD-RTC-v0 the table adds the QoE (receive rate, one-way delay, loss, link utilisation:
 per-episode means of the steps, then means over episodes), and ``gcc`` (``--model gcc`` or
-``--algo gcc``, no file) runs Google Congestion Control on the same seeds.
+``--algo gcc``, no file) runs Google Congestion Control on the same seeds; ``zero`` (``--model
+zero``) sends zero actions, the do-nothing reference of a continuous-control task.
 """
 
 import argparse
@@ -56,7 +57,27 @@ from sb3_secbad.ppo import SeCBADPolicy
 
 CONFIGS = pathlib.Path(__file__).resolve().parent / "zoo_configs"
 #: heuristics that evaluate without a model file
-HEURISTICS = ("gcc",)
+HEURISTICS = ("gcc", "zero")
+
+
+class ZeroActionPolicy:
+    """The reference that sends a zero action at every step (``--model zero``): what a task gives
+    an agent that does nothing, on continuous action spaces whose box holds 0.
+
+    :param env: the VecEnv it acts in
+    """
+
+    def __init__(self, env) -> None:
+        space = env.action_space
+        if not hasattr(space, "low") or not np.all((space.low <= 0) & (space.high >= 0)):
+            raise SystemExit(f"--model zero: expected a Box action space holding 0, got {space}")
+        self.shape = space.shape
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        """Zeros, one action per env of ``observation``'s batch."""
+        return np.zeros((len(observation), *self.shape), dtype=np.float32), None
+
+
 RTC_ENV = "SeCBAD-RTC-v0"
 #: lengths of the recorded trajectory posterior p(G_t = 1..POSTERIOR_WIDTH | tau_1:t) (the episodes' 200 steps)
 POSTERIOR_WIDTH = 200
@@ -193,6 +214,8 @@ def evaluate_model(
     """
     if algo == "gcc":
         model = GCCPolicy(env)
+    elif algo == "zero":
+        model = ZeroActionPolicy(env)
     grid, log_prior = check_bound_env(env) if bound else (None, None)
     prior = bound_hazard(env, bound_prior) if bound else None
     episodes = []
@@ -432,7 +455,7 @@ def parse_models(args) -> List[Tuple[str, pathlib.Path]]:
     if not models:
         raise SystemExit("give --model ALGO:PATH (repeatable) or -f FOLDER --algo ALGO --env ENV")
     for algo, path in models:
-        if algo in HEURISTICS and args.env != RTC_ENV:
+        if algo == "gcc" and args.env != RTC_ENV:
             raise SystemExit(f"--model/--algo {algo}: GCC controls the bitrate of {RTC_ENV}, not {args.env}")
         if algo not in ALGOS and algo not in HEURISTICS:
             raise SystemExit(f"--model/--algo: expected one of {sorted(ALGOS) + list(HEURISTICS)}, got {algo!r}")

@@ -115,6 +115,7 @@ def run_zoo(entry_point, argv: Optional[List[str]] = None, with_config: bool = T
     from rl_zoo3.exp_manager import ExperimentManager
 
     from sb3_secbad.checkpoints import ResumableCheckpointCallback, checkpoint_progress, checkpoint_train_seconds
+    from sb3_secbad.provenance import record_train_commit
 
     program, given = sys.argv[0], sys.argv
     sys.argv = [program] + zoo_arguments(sys.argv[1:] if argv is None else argv, with_config)
@@ -128,6 +129,7 @@ def run_zoo(entry_point, argv: Optional[List[str]] = None, with_config: bool = T
                 f"-i {self.trained_agent}: the checkpoint has {done} steps, the budget -n only {self.n_timesteps}"
             )
         training.append(True)
+        record_train_commit(self.save_path, pathlib.Path(__file__).resolve().parent)
         if checkpoint_freq > 0:
             before = 0.0 if done is None else checkpoint_train_seconds(self.trained_agent)
             self.callbacks.append(

@@ -29,7 +29,7 @@ from rl_zoo3.utils import create_test_env  # noqa: E402
 
 import evaluate  # noqa: E402
 from sb3_secbad import ALGOS  # noqa: E402
-from sb3_secbad.experiments.runner import checkout_commit  # noqa: E402
+from sb3_secbad.provenance import checkout_commit  # noqa: E402
 
 #: the first seed of the envs the head's rollouts come from (apart from validation and test episodes)
 FIT_SEED = 5000

@@ -29,8 +29,8 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # evaluate
 from rl_zoo3.utils import StoreDict  # noqa: E402
 
 import evaluate  # noqa: E402
-from sb3_secbad.experiments.runner import checkout_commit  # noqa: E402
 from sb3_secbad.inference.metrics import context_change_size, detections_of, effective_segmentation, match_changes  # noqa: E402
+from sb3_secbad.provenance import checkout_commit  # noqa: E402
 
 
 def change_records(

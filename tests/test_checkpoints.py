@@ -109,7 +109,7 @@ def test_grid_run_killed_part_way_goes_on_from_its_checkpoint(tmp_path):
         logs=str(tmp_path / "logs"),
         checkpoint_freq=384,
     )
-    first = run_one(vars(run).copy(), str(ROOT))
+    first = run_one(vars(run).copy(), str(ROOT), allow_dirty=True)
     assert first["resumed_at_steps"] == [] and first["learning_curve"]["timesteps"] == [320, 640, 960]
     # as if killed after the checkpoint at 768: no final model; the next start continues from there
     folder = tmp_path / "logs" / run.key / "ppo" / "SeCBAD-GridWorld-v0_1"
@@ -118,7 +118,7 @@ def test_grid_run_killed_part_way_goes_on_from_its_checkpoint(tmp_path):
     data = dict(np.load(folder / "evaluations.npz"))
     data["results"][-1] = 1e6  # the evaluation after the checkpoint belongs to the lost branch
     np.savez(folder / "evaluations.npz", **data)
-    second = run_one(vars(run).copy(), str(ROOT))
+    second = run_one(vars(run).copy(), str(ROOT), allow_dirty=True)
     assert second["resumed_at_steps"] == [768]
     before = json.loads((folder / "checkpoint" / "progress.json").read_text())["train_seconds"]
     assert 0 < before < first["wall_time_s"]["train"]
@@ -135,3 +135,29 @@ def test_grid_run_killed_part_way_goes_on_from_its_checkpoint(tmp_path):
     commands = [line for line in (tmp_path / "logs" / run.key / "train.log").read_text().splitlines() if line.startswith("$ ")]
     assert len(commands) == 2 and "-i" not in commands[0].split()
     assert f"-i {folder / 'checkpoint' / 'model.zip'} " in commands[1]
+
+
+def test_checkout_commit_tells_a_clean_tree_from_a_dirty_one(tmp_path):
+    import subprocess
+
+    from sb3_secbad.provenance import checkout_commit, is_clean, record_train_commit, train_commits
+
+    assert checkout_commit(tmp_path) == "unknown" and not is_clean("unknown")
+    git = ["git", "-c", "user.email=t@example.com", "-c", "user.name=t"]
+    subprocess.run(git + ["init", "-q"], cwd=tmp_path, check=True)
+    (tmp_path / "a.txt").write_text("one")
+    subprocess.run(git + ["add", "a.txt"], cwd=tmp_path, check=True)
+    subprocess.run(git + ["commit", "-q", "-m", "one"], cwd=tmp_path, check=True)
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
+    assert checkout_commit(tmp_path) == head and is_clean(head)
+    (tmp_path / "untracked.txt").write_text("not part of the commit's code")
+    assert checkout_commit(tmp_path) == head  # untracked files do not make it dirty
+    (tmp_path / "a.txt").write_text("two")
+    assert checkout_commit(tmp_path) == head + "-dirty" and not is_clean(head + "-dirty")
+    # one line per training start
+    run_folder = tmp_path / "logs" / "ppo" / "Env_1"
+    record_train_commit(run_folder, tmp_path)
+    subprocess.run(git + ["commit", "-q", "-am", "two"], cwd=tmp_path, check=True)
+    second = record_train_commit(run_folder, tmp_path)
+    assert train_commits(run_folder) == [head + "-dirty", second] and is_clean(second)
+    assert train_commits(tmp_path / "nowhere") == []

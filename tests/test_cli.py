@@ -15,6 +15,7 @@ from stable_baselines3 import PPO
 
 import envs
 from sb3_secbad import ALGOS as SECBAD_ALGOS
+from sb3_secbad.provenance import checkout_commit
 from train import zoo_arguments
 
 ALGOS = ["secbad_ppo", "varibad_ppo", "fans_ppo", "oracle_ppo", "ppo", "recurrent_ppo"]
@@ -100,6 +101,7 @@ def test_train_writes_zoo_layout(trained):
         run_dir = trained / algo / "SeCBAD-GridWorld-v0_1"
         assert (run_dir / "SeCBAD-GridWorld-v0.zip").exists(), algo
         assert (run_dir / "SeCBAD-GridWorld-v0" / "config.yml").exists()
+        assert (run_dir / "train_commit.txt").read_text().split() == [checkout_commit(ROOT)]  # one training start
         assert list(run_dir.glob("rl_model_*_steps.zip")), algo
 
 
@@ -498,7 +500,7 @@ def test_video_of_a_mujoco_episode(tmp_path, cli):
         assert "MuJoCo needs an offscreen GL backend" in result.stderr.strip().splitlines()[-1]
 
 
-def test_errors_in_training_keep_their_traceback(monkeypatch, capsys):
+def test_errors_in_training_keep_their_traceback(monkeypatch, capsys, tmp_path):
     """A bad argument ends in one line (exit 2); an error raised once rl-zoo3's learn() has started
     is a bug or a failure of the run, and keeps its traceback."""
     from rl_zoo3.exp_manager import ExperimentManager
@@ -525,10 +527,13 @@ def test_errors_in_training_keep_their_traceback(monkeypatch, capsys):
     manager.n_timesteps, manager.callbacks, manager.verbose, manager.trained_agent = 10, [], 0, ""
     manager.device, manager.log_interval, manager.tensorboard_log, manager.algo = "cpu", -1, None, "ppo"
     manager.log_folder, manager.env_name, manager.progress, manager.continue_training = "logs", None, False, False
+    manager.save_path = str(tmp_path / "run")
 
     with pytest.raises(ValueError, match="expected finite values"):
         run_zoo(lambda: ExperimentManager.learn(manager, FailingModel()))
     assert ExperimentManager.learn.__name__ == "learn" and "run_zoo" not in ExperimentManager.learn.__qualname__
+    # the training recorded the commit it started at, before it failed
+    assert (tmp_path / "run" / "train_commit.txt").read_text().strip() == checkout_commit(ROOT)
 
 
 def test_evaluate_on_a_shifted_env_with_env_kwargs(trained):
@@ -580,3 +585,27 @@ def test_evaluate_load_kwargs_that_need_the_env_get_it(trained):
     env = evaluate.make_eval_env("SeCBAD-GridWorld-v0", *run)
     model = evaluate.load_model("secbad_ppo", path, env, {"trajectory_hazard": "effective"})
     assert isinstance(model.policy.make_estimator(1).hazard, LengthDistributionHazard)
+
+
+def test_zero_action_reference_against_a_direct_rollout(tmp_path, cli):
+    """``--model zero`` returns what the env gives to zero actions on the same seeded episodes."""
+    import gymnasium as gym
+
+    output = tmp_path / "zero.json"
+    cli.run(
+        "evaluate.py", "--model", "zero", "--env", "SeCBAD-CheetahVel-v0", "--n-episodes", "2", "--seed", "100",
+        "--json", output, cwd=tmp_path,
+    )  # fmt: skip
+    result = json.loads(output.read_text())["results"]["zero"]
+    direct = []
+    for seed in (100, 101):
+        env = gym.make("SeCBAD-CheetahVel-v0")
+        env.reset(seed=seed)
+        total, done = 0.0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+            total, done = total + reward, terminated or truncated
+        direct.append(total)
+    assert result["returns"] == pytest.approx(direct, rel=1e-5)
+    message = cli.fail("evaluate.py", "--model", "zero", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "1", cwd=tmp_path)
+    assert "--model zero: expected a Box action space holding 0, got Discrete" in message

@@ -11,8 +11,10 @@ import yaml
 
 from sb3_secbad.experiments import load_grid, read_summaries
 from sb3_secbad.experiments.__main__ import main, remaining_time
-from sb3_secbad.experiments.aggregate import aggregate, comparison, trend, verdict
+from sb3_secbad.experiments.aggregate import aggregate, comparison, trend
 from sb3_secbad.experiments.runner import evaluate_arguments, find_checkout, run_grid, run_one, train_arguments
+from sb3_secbad.experiments.significance import holm, mann_whitney_p, stratified_p
+from sb3_secbad.provenance import checkout_commit
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -188,7 +190,7 @@ def test_a_model_on_another_machine_is_evaluated_by_its_grids_summary(tmp_path):
     same, mismatch = load_grid(noise_grid(4))
     assert same.summary_from == str(tmp_path / "main_runs" / "E/default/ppo/seed0.json") and mismatch.summary_from is None
     with pytest.raises(RuntimeError, match="no trained model of E/default/ppo/seed0"):
-        run_one(dataclasses.asdict(same), str(ROOT))  # the other grid's summary is not there either
+        run_one(dataclasses.asdict(same), str(ROOT), allow_dirty=True)  # the other grid's summary is not there either
     source = {
         "key": "E/default/ppo/seed0",
         "variant": "default",
@@ -202,13 +204,13 @@ def test_a_model_on_another_machine_is_evaluated_by_its_grids_summary(tmp_path):
     }
     pathlib.Path(same.summary_from).parent.mkdir(parents=True)
     pathlib.Path(same.summary_from).write_text(json.dumps(source))
-    summary = run_one(dataclasses.asdict(same), str(ROOT))
+    summary = run_one(dataclasses.asdict(same), str(ROOT), allow_dirty=True)
     assert summary["key"] == same.key == "E/same/ppo/seed0" and (summary["variant"], summary["grid"]) == ("same", "noise")
     for name in ("commit", "host", "settings", "evaluation", "learning_curve"):
         assert summary[name] == source[name]
     assert summary["summary_from"] == same.summary_from and summary["wall_time_s"]["train"] is None
     with pytest.raises(RuntimeError, match="no trained model"):  # evaluated otherwise: must run here
-        run_one(dataclasses.asdict(mismatch), str(ROOT))
+        run_one(dataclasses.asdict(mismatch), str(ROOT), allow_dirty=True)
 
 
 @pytest.mark.parametrize(
@@ -306,7 +308,7 @@ def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
         },
     )
     runs = load_grid(grid)
-    report = run_grid(runs, ROOT, num_cpus=2, progress=False)
+    report = run_grid(runs, ROOT, num_cpus=2, progress=False, allow_dirty=True)
     good = [run.key for run in runs if run.variant in ("default", "same_hazard")]
     assert sorted(report["finished"]) == sorted(good) and report["skipped"] == []
     assert sorted(report["failed"]) == [
@@ -325,6 +327,9 @@ def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
         if summary["model_from"] is not None:
             continue
         assert summary["wall_time_s"]["train"] > 0
+        # the commit the model was trained at (train.py wrote it into the run folder) and evaluated at
+        assert summary["train_commits"] == [summary["evaluate_commit"]] == [checkout_commit(ROOT)]
+        assert summary["allow_dirty"] is True
         # the model stays in the logs folder, in rl-zoo3's layout; the summary names where
         assert (
             tmp_path / "logs" / summary["key"] / summary["algo"] / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
@@ -346,13 +351,13 @@ def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
     reused = next(run for run in runs if run.variant == "default")
     reused.summary_path(ROOT).unlink()
     (tmp_path / "logs" / reused.key / "evaluation.json").unlink()
-    assert run_grid([reused], ROOT, num_cpus=1, progress=False)["finished"] == [reused.key]
+    assert run_grid([reused], ROOT, num_cpus=1, progress=False, allow_dirty=True)["finished"] == [reused.key]
     summary = json.loads(reused.summary_path(ROOT).read_text())
     assert summary["wall_time_s"]["train"] is None and len(summary["evaluation"]["returns"]) == 2
 
     written = {path: path.stat().st_mtime_ns for path in (tmp_path / "results").rglob("*.json")}
     finished_only = [run for run in runs if run.variant in ("default", "same_hazard")]
-    again = run_grid(finished_only, ROOT, num_cpus=2, progress=False)
+    again = run_grid(finished_only, ROOT, num_cpus=2, progress=False, allow_dirty=True)
     assert again == {"finished": [], "skipped": good, "failed": {}}
     assert {path: path.stat().st_mtime_ns for path in written} == written
 
@@ -369,7 +374,8 @@ def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
         variants={"reused": {"models_from": {"grid": "tiny.yml", "variant": "default"}}},
     )
     (reused_elsewhere,) = load_grid(other)
-    assert run_grid([reused_elsewhere], ROOT, num_cpus=1, progress=False)["finished"] == [reused_elsewhere.key]
+    report = run_grid([reused_elsewhere], ROOT, num_cpus=1, progress=False, allow_dirty=True)
+    assert report["finished"] == [reused_elsewhere.key]
     summary = json.loads(reused_elsewhere.summary_path(ROOT).read_text())
     source = json.loads((tmp_path / "results" / "SeCBAD-GridWorld-v0/default/ppo/seed0.json").read_text())
     assert summary["wall_time_s"]["train"] is None and len(summary["evaluation"]["returns"]) == 3
@@ -425,16 +431,34 @@ def test_aggregate_matches_a_direct_numpy_computation(tmp_path):
     direct = np.mean(
         [(normalised[env]["secbad_ppo"][:, None] > normalised[env]["varibad_ppo"][None, :]).mean() for env in scores]
     )
-    assert result["probability_of_improvement"]["varibad_ppo"][0] == pytest.approx(direct)
-    # per env, on raw returns: the share of seed pairs, and the verdict its interval gives
+    assert result["probability_of_improvement"]["varibad_ppo"]["estimate"][0] == pytest.approx(direct)
+    # per env, on raw returns: the share of seed pairs, the difference of means, the exact p-values
     per_env = result["per_env_probability_of_improvement"]
     for env in scores:
-        share = (scores[env]["secbad_ppo"][:, None] > scores[env]["varibad_ppo"][None, :]).mean()
-        assert per_env[env]["varibad_ppo"]["estimate"][0] == pytest.approx(share)
-    assert per_env["B"]["ppo"] == {"estimate": [1.0, 1.0, 1.0], "verdict": "holds"}
-    assert per_env["A"]["oracle_ppo"]["verdict"] == "reversed"
-    assert [verdict(p) for p in ((0.6, 0.51, 0.7), (0.6, 0.3, 0.9), (0.4, 0.2, 0.49))] == ["holds", "not resolved", "reversed"]
-    assert verdict((1.0, 1.0, 1.0), n_seeds=1) == verdict((1.0, 1.0, 1.0), n_seeds=2) == "too few seeds"
+        focus = scores[env]["secbad_ppo"]
+        for other, entry in per_env[env].items():
+            share = (focus[:, None] > scores[env][other][None, :]).mean()
+            assert entry["estimate"][0] == pytest.approx(share)
+            assert entry["difference_of_means"][0] == pytest.approx(focus.mean() - scores[env][other].mean())
+            assert entry["p_greater"] == pytest.approx(mann_whitney_p(focus, scores[env][other], "greater"))
+            assert entry["p_less"] == pytest.approx(mann_whitney_p(focus, scores[env][other], "less"))
+            assert entry["n_seeds"] == [5, 5]
+    assert per_env["B"]["ppo"]["estimate"] == [1.0, 1.0, 1.0] and per_env["B"]["ppo"]["p_greater"] == pytest.approx(1 / 252)
+    # over envs: the stratified test on the normalised scores
+    over_envs = result["probability_of_improvement"]["varibad_ppo"]
+    strata = [(normalised[env]["secbad_ppo"], normalised[env]["varibad_ppo"]) for env in scores]
+    assert over_envs["p_greater"] == pytest.approx(stratified_p(strata, "greater"))
+    # Holm over the page's nine claims (3 others on each of 2 envs, 3 over envs), each direction apart
+    claims = [per_env[env][other] for env in sorted(scores) for other in sorted(per_env[env])]
+    claims += [result["probability_of_improvement"][other] for other in sorted(result["probability_of_improvement"])]
+    assert result["n_claims"] == len(claims) == 9
+    for direction in ("greater", "less"):
+        adjusted = holm([entry[f"p_{direction}"] for entry in claims])
+        assert [entry[f"holm_p_{direction}"] for entry in claims] == pytest.approx(adjusted.tolist())
+    for entry in claims:
+        expected = "holds" if entry["holm_p_greater"] < 0.05 else "reversed" if entry["holm_p_less"] < 0.05 else "not resolved"
+        assert entry["verdict"] == expected
+    assert per_env["B"]["ppo"]["verdict"] == "holds"  # 1/252 x at most 9 = 0.036
     # per env: the mean over seeds of the raw returns
     assert result["per_env"]["B"]["secbad_ppo"]["mean"][0] == pytest.approx(scores["B"]["secbad_ppo"].mean())
     assert {p.name for p in tmp_path.iterdir()} == {
@@ -445,7 +469,8 @@ def test_aggregate_matches_a_direct_numpy_computation(tmp_path):
     }
     table = (tmp_path / "aggregate.md").read_text()
     assert "| `secbad_ppo` | 5 | 1e+06 |" in table and "P(improvement)" in table
-    assert "| `ppo` | 1.00 [1.00, 1.00] | holds |" in table
+    assert "| `ppo` | 1.00 [1.00, 1.00] | " in table and "This page makes 9 claims" in table
+    assert "decided only from 5 seeds a side" in table
     assert json.loads((tmp_path / "aggregate.json").read_text())["normalised_envs"] == ["A", "B"]
 
 
@@ -470,13 +495,20 @@ def test_aggregate_intervals_depend_on_the_seed_and_the_scores_only(tmp_path):
     assert len(lows) == 3  # real intervals: the three algorithms' bounds differ
 
 
-def test_a_verdict_over_envs_counts_the_seeds_of_its_own_pair(tmp_path):
+def test_a_claim_over_envs_tests_the_seeds_of_its_own_pair(tmp_path):
     low, high = [0.0, 1.0, 2.0], [100.0, 101.0, 102.0]
     algos = {"ppo": low, "oracle_ppo": high, "secbad_ppo": [90.0, 91.0, 92.0], "varibad_ppo": low, "recurrent_ppo": low[:2]}
-    aggregate(synthetic_summaries({"A": algos, "B": algos}), tmp_path, reps=100, plots=False)
+    result = aggregate(synthetic_summaries({"A": algos, "B": algos}), tmp_path, reps=100, plots=False)
+    over_envs = result["probability_of_improvement"]
+    # 3 against 3 on each env: 1/20 per env, 1/400 over two; 3 against 2: 1/10, 1/100
+    assert over_envs["varibad_ppo"]["p_greater"] == pytest.approx(1 / 400)
+    assert over_envs["recurrent_ppo"]["p_greater"] == pytest.approx(1 / 100)
+    assert over_envs["recurrent_ppo"]["n_seeds"] == [3, 2]
     table = (tmp_path / "aggregate.md").read_text().split("on a random env")[1]
-    assert "| `varibad_ppo` | 1.00 [1.00, 1.00] | holds |" in table  # 3 seeds a side, whatever the others have
-    assert "| `recurrent_ppo` | 1.00 [1.00, 1.00] | too few seeds |" in table
+    # 12 claims: 1/400 x 12 = 0.03 holds (twice: ppo and varibad_ppo); 1/100 x 10 does not
+    assert result["n_claims"] == 12
+    assert "| `varibad_ppo` | 1.00 [1.00, 1.00] | " in table and "0.003 (0.03) / 1.000 (1.00) | holds |" in table
+    assert "0.010 (0.10) / 1.000 (1.00) | not resolved |" in table
 
 
 def test_aggregate_without_reference_algorithms_reports_raw_returns_only(tmp_path):
@@ -508,7 +540,10 @@ def test_a_shorter_budget_is_also_compared_at_its_own_step(tmp_path):
         assert result["A"]["algos"][algo]["mean"][0] == pytest.approx(np.mean(values))
     share = (np.array(at_300k["secbad_ppo"])[:, None] > np.array(at_300k["recurrent_ppo"])[None, :]).mean()
     assert result["A"]["probability_of_improvement"]["recurrent_ppo"]["estimate"][0] == pytest.approx(share)
-    assert result["A"]["probability_of_improvement"]["recurrent_ppo"]["verdict"] == "too few seeds"
+    assert result["A"]["probability_of_improvement"]["recurrent_ppo"]["verdict"] == "not resolved"
+    assert result["A"]["probability_of_improvement"]["recurrent_ppo"]["p_greater"] == pytest.approx(
+        mann_whitney_p(at_300k["secbad_ppo"], at_300k["recurrent_ppo"])
+    )
     table = (tmp_path / "aggregate.md").read_text()
     assert f"| `recurrent_ppo` | 2 | 300,000 | {np.mean(at_300k['recurrent_ppo']):.2f} [" in table
     assert "| `secbad_ppo` | 3 | 250,000-300,000 | " in table
@@ -560,12 +595,16 @@ def test_trend_over_variants_matches_a_direct_computation(tmp_path):
             assert per_env["normalised"][algo][variant][0] == pytest.approx((np.mean(values) - low) / (high - low))
         share = (np.asarray(algos["secbad_ppo"])[:, None] > np.asarray(algos["varibad_ppo"])[None, :]).mean()
         assert per_env["focus_above"]["varibad_ppo"][variant]["estimate"][0] == pytest.approx(share)
-    # varibad falls from mean200 to mean20 in every seed pair: its change is a reversal; ppo's
-    # identical seeds tie in every pair (1/2), which no interval can resolve
-    assert per_env["change_from_first"]["varibad_ppo"]["mean20"] == {"estimate": [0.0, 0.0, 0.0], "verdict": "reversed"}
+    # varibad falls from mean200 to mean20 in every seed pair: p = 1/20 of a fall, which 3 seeds a
+    # side cannot decide; ppo's identical seeds tie in every pair (1/2)
+    change = per_env["change_from_first"]["varibad_ppo"]["mean20"]
+    assert change["estimate"] == [0.0, 0.0, 0.0] and change["p_less"] == pytest.approx(0.05)
+    assert change["verdict"] == "not resolved"
     assert per_env["change_from_first"]["ppo"]["mean20"]["estimate"][0] == pytest.approx(0.5)
     assert per_env["change_from_first"]["ppo"]["mean20"]["verdict"] == "not resolved"
-    assert per_env["focus_above"]["varibad_ppo"]["mean20"]["verdict"] == "holds"
+    assert per_env["focus_above"]["varibad_ppo"]["mean20"]["p_greater"] == pytest.approx(0.05)
+    # claims: focus above 3 others at 2 variants, 4 algorithms' changes, 2 on the normalised scale
+    assert result["n_claims"] == 6 + 4 + 2
     # on each variant's own scale (its ppo and oracle_ppo): secbad's raw returns hold, but the
     # oracle doubles at mean20, so its normalised score falls in every seed pair
     normalised = {
@@ -575,12 +614,12 @@ def test_trend_over_variants_matches_a_direct_computation(tmp_path):
     }
     share = (normalised["mean20"][:, None] > normalised["mean200"][None, :]).mean()
     change = per_env["normalised_change_from_first"]["secbad_ppo"]["mean20"]
-    assert change["estimate"][0] == pytest.approx(share) == 0.0 and change["verdict"] == "reversed"
-    assert per_env["normalised_change_from_first"]["oracle_ppo"]["mean20"]["estimate"][0] == pytest.approx(0.5)
+    assert change["estimate"][0] == pytest.approx(share) == 0.0 and change["p_less"] == pytest.approx(0.05)
+    assert set(per_env["normalised_change_from_first"]) == {"secbad_ppo", "varibad_ppo"}  # not the references
     assert {path.name for path in tmp_path.iterdir()} == {"trend.md", "trend.json", "trend.png"}
     text = (tmp_path / "trend.md").read_text()
-    assert "| `varibad_ppo` | 0.00 [0.00, 0.00] reversed |" in text
-    assert "The same on the normalised scores (each variant's own `ppo` and `oracle_ppo`), claim" in text
+    assert "| `varibad_ppo` | 0.00 [0.00, 0.00] d " in text and "not resolved" in text and "This page makes 12 claims" in text
+    assert "The same on the normalised scores (each variant's own `ppo` and `oracle_ppo`, which make no claim" in text
     with pytest.raises(
         ValueError,
         match=re.escape(
@@ -620,7 +659,7 @@ def test_runs_of_two_grids_in_one_call_wait_for_the_model_they_evaluate(tmp_path
         ["to", "run", "SeCBAD-GridWorld-v0/default/ppo/seed0"],
     ]
     runs = load_grid(evaluates) + load_grid(trains)
-    report = run_grid(runs, ROOT, num_cpus=2, progress=False)
+    report = run_grid(runs, ROOT, num_cpus=2, progress=False, allow_dirty=True)
     assert report["failed"] == {} and sorted(report["finished"]) == sorted(run.key for run in runs)
     summary = json.loads(runs[0].summary_path(ROOT).read_text())
     assert summary["model_logs"] == str(tmp_path / "trains_logs") and summary["wall_time_s"]["train"] is None
@@ -646,3 +685,18 @@ def test_dry_run_estimates_the_training_left_from_finished_runs(tmp_path):
         "2 finished, 7 to run (4 train); 1 of those have a finished run of the same algorithm, env and budget: "
         "about 1.5 h of one core for them"
     )
+
+
+def test_a_grid_refuses_a_checkout_with_uncommitted_changes(tmp_path, monkeypatch, capsys):
+    from sb3_secbad.experiments import runner
+
+    grid = write_grid(tmp_path / "g.yml", algos=["ppo"], envs=["SeCBAD-GridWorld-v0"], seeds=[0], results=str(tmp_path / "r"))
+    monkeypatch.setattr("sb3_secbad.provenance.checkout_commit", lambda root: "abc123-dirty")
+    assert main(["run", str(grid)]) == 2
+    assert "is at abc123-dirty: commit its changes first, or pass --allow-dirty" in capsys.readouterr().err
+    # a worker checks its own checkout too, before it writes anything
+    monkeypatch.setattr(runner, "checkout_commit", lambda root: "abc123-dirty")
+    (run,) = load_grid(grid)
+    with pytest.raises(RuntimeError, match="is at abc123-dirty: commit its changes first, or pass --allow-dirty"):
+        run_one(dataclasses.asdict(run), str(ROOT))
+    assert not run.log_folder(ROOT).exists()

@@ -55,3 +55,28 @@ def test_readme_commands_name_existing_files_and_ids():
 
     for env_id in set(re.findall(r"SeCBAD-\w+-v0", text)):
         assert env_id in envs.ENV_IDS, env_id
+
+
+def test_readme_grid_sizes_and_times_match_the_committed_summaries():
+    """The README's run counts and CPU hours of the main and segments grids are those of their summaries."""
+    import json
+
+    text = README.read_text()
+
+    def summaries(page):
+        return [json.loads(path.read_text()) for path in (README.parent / "docs/results" / page / "runs").rglob("*.json")]
+
+    def hours(runs, **match):
+        chosen = [run for run in runs if all(run[key] == value for key, value in match.items())]
+        times = [run["wall_time_s"].get("train_total") or run["wall_time_s"]["train"] for run in chosen]
+        return [t for t in times if t], sum(t for t in times if t) / 3600
+
+    main = summaries("main")
+    trained, total = hours(main)
+    recurrent = hours(main, algo="recurrent_ppo")[1]
+    sentence = f"| {len(main)} runs of 2 min to 2 h: {total:.0f} h of one core for the {len(trained)} that trained in the grid"
+    assert sentence in text and f"(`recurrent_ppo`'s 12 are {recurrent:.0f} h of it)" in text
+    assert max(trained) / 3600 <= 2.05 and min(trained) >= 120
+    segments = summaries("segments")
+    trained, total = hours(segments)
+    assert f"| {len(trained)} trainings of 3-15 min (about {total:.0f} h of one core" in text

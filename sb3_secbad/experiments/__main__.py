@@ -64,6 +64,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     run.add_argument("--algos", nargs="+", help="only the runs of these algorithms (the others stay to run)")
     run.add_argument("--envs", nargs="+", help="only the runs on these envs")
     run.add_argument("--variants", nargs="+", help="only the runs of these variants")
+    run.add_argument(
+        "--allow-dirty",
+        action="store_true",
+        help="run from a checkout with uncommitted changes to tracked files (recorded in each summary, flagged on the pages)",
+    )
     summary = commands.add_parser("aggregate", help="rliable statistics of a results folder")
     summary.add_argument("results", type=pathlib.Path, help="the folder of run summaries")
     summary.add_argument("--out", type=pathlib.Path, required=True, help="where aggregate.md/.json and the figures go")
@@ -78,6 +83,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
 
     from sb3_secbad.experiments.runner import find_checkout, run_grid
+    from sb3_secbad.provenance import checkout_commit, is_clean
 
     try:
         if args.command == "aggregate":
@@ -112,7 +118,10 @@ def main(argv: Optional[List[str]] = None) -> int:
                 print(f"{'finished' if spec.summary_path(root).exists() else 'to run':<10}{spec.key}")
             print(remaining_time(runs, root))
             return 0
-        report = run_grid(runs, root, address=args.address, num_cpus=args.num_cpus)
+        commit = checkout_commit(root)
+        if not is_clean(commit) and not args.allow_dirty:
+            raise ValueError(f"the checkout {root} is at {commit}: commit its changes first, or pass --allow-dirty")
+        report = run_grid(runs, root, address=args.address, num_cpus=args.num_cpus, allow_dirty=args.allow_dirty)
     except ValueError as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)
         return 2

@@ -18,9 +18,11 @@ import contextlib
 import json
 import pathlib
 import warnings
-from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
+
+from sb3_secbad.experiments import significance
 
 #: the algorithms that fix 0 and 1 of the normalised score
 LOW_REFERENCE, HIGH_REFERENCE = "ppo", "oracle_ppo"
@@ -204,27 +206,100 @@ def improvement_probabilities(
     }
 
 
-#: the fewest seeds on each side for a verdict: with fewer, the bootstrap interval of a probability
-#: of improvement collapses (one seed each: a single pair, the interval a point)
-MIN_SEEDS_FOR_VERDICT = 3
+def difference_of_means(x: np.ndarray, y: np.ndarray, reps: int, seed: int) -> Tuple[float, float, float]:
+    """The mean of ``x`` minus the mean of ``y`` (rliable score matrices, ``(n_seeds, n_envs)``)
+    with its 95 % stratified bootstrap interval (each side resampled on its own, per env)."""
+    points, intervals = bootstrap_estimates(
+        {"difference": (x, y)}, lambda a, b: np.array([np.mean(a) - np.mean(b)]), reps, seed
+    )
+    return float(points["difference"][0]), float(intervals["difference"][0, 0]), float(intervals["difference"][1, 0])
 
 
-def verdict(probability: Tuple[float, float, float], n_seeds: int = MIN_SEEDS_FOR_VERDICT) -> str:
-    """What a probability of improvement with its 95 % interval says about ``focus > other``:
-    ``holds`` (the interval above 1/2), ``reversed`` (below 1/2) or ``not resolved`` (it holds 1/2);
-    ``too few seeds`` where either side has fewer than :data:`MIN_SEEDS_FOR_VERDICT`.
+class Page:
+    """The claims one results page makes ("``focus`` above ``other``" per env, over envs, at a
+    variant), collected while the page is computed and corrected together with Holm's method
+    (:mod:`~sb3_secbad.experiments.significance`) before any verdict is written. Lines of the
+    page's Markdown that show a verdict are callables, rendered once the page is corrected."""
 
-    :param probability: ``(point, low, high)``
-    :param n_seeds: the fewer seeds of the two sides
-    """
-    if n_seeds < MIN_SEEDS_FOR_VERDICT:
-        return "too few seeds"
-    _, low, high = probability
-    if low > 0.5:
-        return "holds"
-    if high < 0.5:
-        return "reversed"
-    return "not resolved"
+    def __init__(self) -> None:
+        self.claims: List[significance.Claim] = []
+        self.lines: List[Union[str, Callable[[], str]]] = []
+
+    def add(self, x: np.ndarray, y: np.ndarray, reps: int, seed: int, stratified: bool = False) -> Dict[str, Any]:
+        """The entry of the claim "x above y" (score matrices ``(n_seeds, n_envs)``): P(improvement)
+        and the difference of means with their intervals, and the claim's exact test (one env: the
+        Mann-Whitney permutation test; over envs with ``stratified``: the stratified one)."""
+        improvement = improvement_probabilities({"x": x, "y": y}, reps, seed, focus="x")["y"]
+        if stratified:
+            test = significance.stratified_claim([(x[:, env], y[:, env]) for env in range(x.shape[1])])
+        else:
+            test = significance.claim(x.ravel(), y.ravel())
+        self.claims.append(test)
+        return {
+            "estimate": list(improvement),
+            "difference_of_means": list(difference_of_means(x, y, reps, seed)),
+            "n_seeds": [int(x.shape[0]), int(y.shape[0])],
+            "test": test,
+        }
+
+    def correct(self) -> None:
+        significance.correct(self.claims)
+
+    def seeds_note(self) -> str:
+        """How many claims the page makes and the fewest seeds a side that could decide one."""
+        n_claims = len(self.claims)
+        if not n_claims:
+            return ""
+        return (
+            f"This page makes {n_claims} claims. A claim holds where the exact one-sided permutation test of the claimed"
+            f" direction gives p < {significance.ALPHA} after Holm's correction over the page's claims, is reversed where"
+            " that of the other direction does, and is not resolved otherwise. With this many claims a claim can be"
+            f" decided only from {significance.seeds_needed(n_claims)} seeds a side (p of a complete separation:"
+            " 1 / C(2n, n))."
+        )
+
+    def render(self) -> str:
+        return "\n".join(line() if callable(line) else line for line in self.lines) + "\n"
+
+
+def resolved(result: Any) -> Any:
+    """``result`` with each claim's test replaced by its p-values and verdict (for the JSON)."""
+    if isinstance(result, dict):
+        entry = {key: resolved(value) for key, value in result.items() if key != "test"}
+        if isinstance(result.get("test"), significance.Claim):
+            entry.update(result["test"].as_dict(), verdict=result["test"].verdict)
+        return entry
+    if isinstance(result, list):
+        return [resolved(value) for value in result]
+    return result
+
+
+def _claim_cells(entry: Dict[str, Any]) -> str:
+    """A claim's Markdown cells: P(improvement), the difference of means, the p-values (Holm's
+    in brackets) of the claimed and the other direction, and the verdict."""
+    test = entry["test"]
+    return (
+        f"{_format(entry['estimate'])} | {_format(entry['difference_of_means'])} | "
+        f"{test.p_greater:.3f} ({test.adjusted_greater:.2f}) / {test.p_less:.3f} ({test.adjusted_less:.2f}) | {test.verdict}"
+    )
+
+
+def _claim_text(entry: Dict[str, Any]) -> str:
+    """A claim in one cell of a grid: P(improvement), p of the claimed direction (Holm's), verdict."""
+    test = entry["test"]
+    return (
+        f"{_format(entry['estimate'])} d {entry['difference_of_means'][0]:.3g}"
+        f" p {test.p_greater:.3f} ({test.adjusted_greater:.2f}) {test.verdict}"
+    )
+
+
+def _claim_row(name: str, entry: Dict[str, Any]) -> Callable[[], str]:
+    """A table row of one claim against ``name``, rendered once the page is corrected."""
+    return lambda: f"| `{name}` | {_claim_cells(entry)} |"
+
+
+#: the header of a table of claims
+CLAIM_HEADER = "P(improvement) [95 % CI] | difference of means [95 % CI] | p above (Holm) / p below (Holm) | claim"
 
 
 def _one_env_matrix(seeds: Dict[int, float]) -> np.ndarray:
@@ -233,15 +308,17 @@ def _one_env_matrix(seeds: Dict[int, float]) -> np.ndarray:
 
 
 def _compare_on_one_env(
-    table: Dict[str, Dict[int, float]], reps: int, seed: int
-) -> Tuple[Dict[str, Dict[str, Tuple[float, float, float]]], Dict[str, Tuple[float, float, float]], Dict[str, str]]:
-    """One env's ``table[algo][seed]``: every algorithm's IQM and mean with intervals, P(``focus`` >
-    other) with its interval, and the verdict each gives (counting the seeds of its own pair)."""
+    table: Dict[str, Dict[int, float]], reps: int, seed: int, page: Page
+) -> Tuple[Dict[str, Dict[str, Tuple[float, float, float]]], Dict[str, Dict[str, Any]]]:
+    """One env's ``table[algo][seed]``: every algorithm's IQM and mean with intervals, and the
+    claim "``focus`` above other" for every other algorithm (added to ``page``)."""
     matrices = {algo: _one_env_matrix(seeds) for algo, seeds in table.items()}
     estimates = interval_estimates(matrices, reps, seed)
-    improvement = improvement_probabilities(matrices, reps, seed)
-    verdicts = {other: verdict(value, min(len(table[FOCUS]), len(table[other]))) for other, value in improvement.items()}
-    return estimates, improvement, verdicts
+    claims = {}
+    if FOCUS in matrices:
+        for other in (algo for algo in sorted(matrices) if algo != FOCUS):
+            claims[other] = page.add(matrices[FOCUS], matrices[other], reps, seed)
+    return estimates, claims
 
 
 def _format(estimate: Tuple[float, float, float]) -> str:
@@ -355,6 +432,56 @@ def comparison(summaries: List[Dict[str, Any]], out: pathlib.Path) -> Dict[str, 
     return rows
 
 
+def run_commits(summary: Dict[str, Any]) -> Tuple[List[str], str]:
+    """The commits a run's model was trained at (empty: not known) and the one it was evaluated at.
+    A summary from before ``train_commits`` was recorded that trained in its own call trained at
+    that call's ``commit``; one that did not (a model placed in the grid's folders, an
+    evaluation-only run) has no known training commit."""
+    evaluated = summary.get("evaluate_commit") or summary.get("commit") or "unknown"
+    if summary.get("train_commits"):
+        return list(summary["train_commits"]), evaluated
+    trained_here = (summary.get("wall_time_s") or {}).get("train") is not None
+    return ([summary["commit"]] if trained_here and summary.get("commit") else []), evaluated
+
+
+def provenance_lines(summaries: List[Dict[str, Any]]) -> List[str]:
+    """The Markdown of a page's provenance: how many runs were trained and evaluated at each
+    commit, the runs whose training commit is not known, and every run flagged ``-dirty``."""
+    from sb3_secbad.provenance import is_clean
+
+    trained: Dict[str, int] = {}
+    evaluated: Dict[str, int] = {}
+    unknown, dirty = [], []
+    for summary in summaries:
+        commits, evaluation = run_commits(summary)
+        for commit in set(commits):
+            trained[commit] = trained.get(commit, 0) + 1
+        evaluated[evaluation] = evaluated.get(evaluation, 0) + 1
+        if not commits:
+            unknown.append(summary["key"])
+        if not all(is_clean(commit) for commit in commits + [evaluation]) or summary.get("allow_dirty"):
+            dirty.append(summary["key"])
+
+    def counts(table: Dict[str, int]) -> str:
+        short = {commit: commit[:7] + ("-dirty" if commit.endswith("-dirty") else "") for commit in table}
+        return ", ".join(f"`{short[commit]}` ({n})" for commit, n in sorted(table.items()))
+
+    lines = [
+        "## Provenance",
+        "",
+        f"{len(summaries)} runs. Trained at: {counts(trained) or 'none recorded'}; "
+        f"evaluated at: {counts(evaluated)} (runs per commit; a run resumed at another commit counts at each).",
+    ]
+    if unknown:
+        lines.append(
+            f"Training commit not known ({len(unknown)}: models placed in the grid's folders or evaluated only):"
+            f" {', '.join(f'`{key}`' for key in unknown)}."
+        )
+    if dirty:
+        lines.append(f"**At a tree with uncommitted changes** ({len(dirty)}): {', '.join(f'`{key}`' for key in dirty)}.")
+    return lines + [""]
+
+
 @contextlib.contextmanager
 def _quiet_bootstrap():
     """rliable hands arch a RandomState, which arch deprecates with a FutureWarning per call: mute it."""
@@ -408,21 +535,23 @@ def _aggregate(
         "per_env_equal_budget": {},
         "normalised_envs": sorted(normalised),
     }
-    lines = [f"# Aggregate over seeds: variant `{variant}`", ""]
+    page = Page()
+    lines = page.lines
+    lines += [f"# Aggregate over seeds: variant `{variant}`", ""]
     lines += [
         "Score of a run: the mean return of its held-out evaluation episodes. Per env, the mean over seeds with a",
         "95 % bootstrap interval, the IQM over seeds, the number of seeds (n) and the training budget",
         f"(env steps); bootstrap with {reps} replications.",
         "",
+        page.seeds_note,
+        "",
     ]
     for env_id, algos in sorted(raw.items()):
-        estimates, improvement, verdicts = _compare_on_one_env(algos, reps, seed)
+        estimates, claims = _compare_on_one_env(algos, reps, seed, page)
         result["per_env"][env_id] = {
             algo: {**estimates[algo], "n_seeds": len(algos[algo]), "budget": budgets[env_id][algo]} for algo in algos
         }
-        result["per_env_probability_of_improvement"][env_id] = {
-            other: {"estimate": list(value), "verdict": verdicts[other]} for other, value in improvement.items()
-        }
+        result["per_env_probability_of_improvement"][env_id] = claims
         lines += [f"## {env_id}", "", "| algorithm | n | budget | mean return [95 % CI] | IQM [95 % CI] |"]
         lines.append("|---|---|---|---|---|")
         for algo in sorted(algos, key=lambda name: -estimates[name]["mean"][0]):
@@ -431,30 +560,32 @@ def _aggregate(
                 f"| {_format(estimates[algo]['iqm'])} |"
             )
         lines.append("")
-        if improvement:
+        if claims:
             lines += [
                 f"`{FOCUS}` above each other algorithm on this env: P(a seed of `{FOCUS}` scores above a seed",
-                "of the other) with its 95 % bootstrap interval; the claim holds where the whole interval is",
-                "above 1/2, is reversed where it is below, and is not resolved by these seeds otherwise (no verdict",
-                f"with fewer than {MIN_SEEDS_FOR_VERDICT} seeds on a side).",
+                "of the other) and the difference of the mean returns, each with its 95 % bootstrap interval, and",
+                "the exact one-sided permutation (Mann-Whitney) test of each direction, Holm's p in brackets.",
                 "",
-                "| other | P(improvement) [95 % CI] | claim |",
-                "|---|---|---|",
+                f"| other | {CLAIM_HEADER} |",
+                "|---|---|---|---|---|",
             ]
-            lines += [
-                f"| `{other}` | {_format(value)} | {result['per_env_probability_of_improvement'][env_id][other]['verdict']} |"
-                for other, value in sorted(improvement.items())
-            ]
+            lines += [_claim_row(other, entry) for other, entry in claims.items()]
             lines.append("")
         if env_id in equal_budget:
-            lines += _equal_budget_section(env_id, equal_budget[env_id], result, reps, seed)
+            lines += _equal_budget_section(env_id, equal_budget[env_id], result, reps, seed, page)
     if normalised:
         envs = sorted(normalised)
         matrices = score_matrices(normalised, envs)
         overall = interval_estimates(matrices, reps, seed)
-        improvement = improvement_probabilities(matrices, reps, seed)
         result["overall"] = {algo: {**overall[algo], "n_seeds": int(matrices[algo].shape[0])} for algo in matrices}
-        result["probability_of_improvement"] = {other: list(value) for other, value in improvement.items()}
+        claims = {}
+        if FOCUS in matrices:
+            claims = {
+                other: page.add(matrices[FOCUS], matrices[other], reps, seed, stratified=True)
+                for other in sorted(matrices)
+                if other != FOCUS
+            }
+        result["probability_of_improvement"] = claims
         lines += [
             f"## Over envs ({', '.join(envs)})",
             "",
@@ -470,13 +601,17 @@ def _aggregate(
                 f"| `{algo}` | {matrices[algo].shape[0]} | {_format(overall[algo]['iqm'])} "
                 f"| {_format(overall[algo]['mean'])} |"
             )
-        if improvement:
-            lines += ["", f"Probability that `{FOCUS}` scores above the other algorithm on a random env [95 % CI]:", ""]
-            lines += ["| other | P(improvement) | claim |", "|---|---|---|"]
+        if claims:
             lines += [
-                f"| `{other}` | {_format(value)} | {verdict(value, min(len(matrices[FOCUS]), len(matrices[other])))} |"
-                for other, value in sorted(improvement.items())
+                "",
+                f"`{FOCUS}` above the other algorithm on a random env: P(improvement) and the difference of the mean",
+                "normalised scores [95 % CI], and the exact stratified permutation test (labels permuted within each",
+                "env; the statistic the mean over envs of the share of seed pairs won), Holm's p in brackets:",
+                "",
+                f"| other | {CLAIM_HEADER} |",
+                "|---|---|---|---|---|",
             ]
+            lines += [_claim_row(other, entry) for other, entry in claims.items()]
         if plots:
             _plot_profiles(matrices, out / f"{stem}_profiles.png", reps, seed)
             lines += ["", f"![performance profiles]({stem}_profiles.png)"]
@@ -484,41 +619,48 @@ def _aggregate(
         _plot_curves(summaries, variant, out / f"{stem}_curves.png", reps, seed)
         if (out / f"{stem}_curves.png").exists():
             lines += ["", f"![learning curves]({stem}_curves.png)"]
-    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    lines += [""] + provenance_lines([summary for summary in summaries if summary["variant"] == variant])
+    page.correct()
+    result["n_claims"] = len(page.claims)
+    result = resolved(result)
+    (out / f"{stem}.md").write_text(page.render())
     (out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
     return result
 
 
-def _equal_budget_section(env_id: str, equal: EqualBudget, result: Dict[str, Any], reps: int, seed: int) -> List[str]:
+def _equal_budget_section(
+    env_id: str, equal: EqualBudget, result: Dict[str, Any], reps: int, seed: int, page: Page
+) -> List[Union[str, Callable[[], str]]]:
     """The Markdown of one env's comparison at its shortest budget; fills ``result["per_env_equal_budget"]``."""
     from sb3_secbad.experiments.runner import CURVE_EPISODES
 
     table = equal.scores
-    estimates, improvement, verdicts = _compare_on_one_env(table, reps, seed)
+    estimates, claims = _compare_on_one_env(table, reps, seed, page)
     result["per_env_equal_budget"][env_id] = {
         "budget": equal.budget,
         "algos": {
             algo: {"mean": list(estimates[algo]["mean"]), "n_seeds": len(table[algo]), "steps": equal.steps[algo]}
             for algo in table
         },
-        "probability_of_improvement": {
-            other: {"estimate": list(value), "verdict": verdicts[other]} for other, value in improvement.items()
-        },
+        "probability_of_improvement": claims,
     }
-    lines = [
+    lines: List[Union[str, Callable[[], str]]] = [
         f"At the shortest budget, {equal.budget:,} env steps: each run's last periodic evaluation at or before",
         f"it during training (its learning curve: {CURVE_EPISODES} episodes of the training's evaluation env, not",
-        "the held-out ones), the mean over seeds with its 95 % bootstrap interval, and P(a seed of",
-        f"`{FOCUS}` scores above a seed of the other) there.",
+        "the held-out ones), the mean over seeds with its 95 % bootstrap interval, and the claim",
+        f"`{FOCUS}` above it there.",
         "",
-        f"| algorithm | n | evaluated at (steps) | return [95 % CI] | P(`{FOCUS}` above it) [95 % CI] | claim |",
-        "|---|---|---|---|---|---|",
+        f"| algorithm | n | evaluated at (steps) | return [95 % CI] | {CLAIM_HEADER} |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for algo in sorted(table, key=lambda name: -estimates[name]["mean"][0]):
         steps = equal.steps[algo]
         at = f"{min(steps):,}" if min(steps) == max(steps) else f"{min(steps):,}-{max(steps):,}"
-        probability = f"{_format(improvement[algo])} | {verdicts[algo]}" if algo in improvement else "- | -"
-        lines.append(f"| `{algo}` | {len(table[algo])} | {at} | {_format(estimates[algo]['mean'])} | {probability} |")
+        head = f"| `{algo}` | {len(table[algo])} | {at} | {_format(estimates[algo]['mean'])} | "
+        if algo in claims:
+            lines.append(lambda head=head, entry=claims[algo]: head + _claim_cells(entry) + " |")
+        else:
+            lines.append(head + "- | - | - | - |")
     return lines + [""]
 
 
@@ -564,13 +706,17 @@ def _trend(
     normalised = {variant: normalise(table) for variant, table in tables.items()}
     envs = sorted(set.union(*(set(table) for table in tables.values())))
     result: Dict[str, Any] = {"variants": variants, "per_env": {}}
-    lines = [
+    page = Page()
+    lines = page.lines
+    lines += [
         f"# Trend over variants: {', '.join(f'`{v}`' for v in variants)}",
         "",
         "Score of a run: the mean return of its held-out evaluation episodes. Mean over seeds with a 95 %",
-        f"bootstrap interval and the number of seeds; bootstrap with {reps} replications. A claim holds where",
-        "the whole interval of its probability is above 1/2, is reversed where it is below, and is not",
-        f"resolved by these seeds otherwise (no verdict with fewer than {MIN_SEEDS_FOR_VERDICT} seeds on a side).",
+        f"bootstrap interval and the number of seeds; bootstrap with {reps} replications. A claim's cell: P(a seed",
+        "of the first scores above a seed of the second) [95 % CI], the difference of means (d), the exact one-sided",
+        "permutation p of the claimed direction with Holm's in brackets, and the verdict.",
+        "",
+        page.seeds_note,
         "",
     ]
     for env_id in envs:
@@ -614,35 +760,32 @@ def _trend(
                 lines.append(f"| `{algo}` | " + " | ".join(cells) + " |")
             lines.append("")
         if FOCUS in algos and len(algos) > 1:
-            lines += [f"P(a seed of `{FOCUS}` scores above a seed of the other) [95 % CI], claim:", "", header, rule]
+            lines += [f"`{FOCUS}` above the other, claim:", "", header, rule]
             for other in (algo for algo in algos if algo != FOCUS):
-                cells, entries = [], {}
+                entries = {}
                 for variant in variants:
                     table = tables[variant].get(env_id, {})
-                    if FOCUS not in table or other not in table:
-                        cells.append("-")
-                        continue
-                    matrices = {algo: _one_env_matrix(table[algo]) for algo in (FOCUS, other)}
-                    value = improvement_probabilities(matrices, reps, seed)[other]
-                    claim = verdict(value, min(len(table[FOCUS]), len(table[other])))
-                    entries[variant] = {"estimate": list(value), "verdict": claim}
-                    cells.append(f"{_format(value)} {claim}")
+                    if FOCUS in table and other in table:
+                        entries[variant] = page.add(_one_env_matrix(table[FOCUS]), _one_env_matrix(table[other]), reps, seed)
                 per_env["focus_above"][other] = entries
-                lines.append(f"| `{other}` | " + " | ".join(cells) + " |")
+                lines.append(_grid_row(other, variants, entries))
             lines.append("")
         first = variants[0]
-        lines.append(f"P(a seed at the variant scores above a seed at `{first}`), same algorithm [95 % CI], claim")
-        change_lines, per_env["change_from_first"] = _change_from_first(tables, env_id, algos, variants, reps, seed)
+        lines.append(f"The same algorithm at the variant above itself at `{first}`, claim")
+        change_lines, per_env["change_from_first"] = _change_from_first(tables, env_id, algos, variants, reps, seed, page)
         lines += change_lines
         if all(env_id in normalised[variant] for variant in variants):
             # the raw return of every algorithm may fall with the variant (shorter segments cost every
             # agent, the oracle too); on the scale of each variant's own references, a fall is the
-            # algorithm's own
+            # algorithm's own; the references themselves are 0 and 1 on average at every variant by
+            # construction, so they make no claim there
             lines.append(
-                f"The same on the normalised scores (each variant's own `{LOW_REFERENCE}` and `{HIGH_REFERENCE}`), claim"
+                f"The same on the normalised scores (each variant's own `{LOW_REFERENCE}` and `{HIGH_REFERENCE}`,"
+                " which make no claim on their own scale), claim"
             )
+            compared = [algo for algo in algos if algo not in (LOW_REFERENCE, HIGH_REFERENCE)]
             change_lines, per_env["normalised_change_from_first"] = _change_from_first(
-                normalised, env_id, algos, variants, reps, seed
+                normalised, env_id, compared, variants, reps, seed, page
             )
             lines += change_lines
         result["per_env"][env_id] = per_env
@@ -650,9 +793,22 @@ def _trend(
     if plots:
         _plot_trend(result, out / "trend.png")
         lines += ["![trend over variants](trend.png)", ""]
-    (out / "trend.md").write_text("\n".join(lines))
+    page.correct()
+    result["n_claims"] = len(page.claims)
+    result = resolved(result)
+    (out / "trend.md").write_text(page.render())
     (out / "trend.json").write_text(json.dumps(result, indent=1) + "\n")
     return result
+
+
+def _grid_row(name: str, variants: Sequence[str], entries: Dict[str, Dict[str, Any]]) -> Callable[[], str]:
+    """A row of claims over variants (``-`` where a variant has none), rendered once the page is corrected."""
+
+    def render() -> str:
+        cells = [_claim_text(entries[variant]) if variant in entries else "-" for variant in variants]
+        return f"| `{name}` | " + " | ".join(cells) + " |"
+
+    return render
 
 
 def _change_from_first(
@@ -662,14 +818,16 @@ def _change_from_first(
     variants: Sequence[str],
     reps: int,
     seed: int,
-) -> Tuple[List[str], Dict[str, Dict[str, Any]]]:
-    """Per algorithm and later variant, P(a seed at the variant scores above a seed at the first)
-    with its verdict (``reversed``: worse than at the first), as Markdown lines and as entries.
+    page: Page,
+) -> Tuple[List[Union[str, Callable[[], str]]], Dict[str, Dict[str, Any]]]:
+    """Per algorithm and later variant, the claim "its score at the variant is above its score at
+    the first" (``reversed``: worse than at the first), added to ``page``, as Markdown lines and
+    as entries.
 
     :param tables: per variant, the scores ``{env: {algo: {seed: score}}}`` (raw or normalised)
     """
     first = variants[0]
-    lines = [
+    lines: List[Union[str, Callable[[], str]]] = [
         "(`reversed`: worse than at the first variant):",
         "",
         "| algorithm | " + " | ".join(f"`{variant}`" for variant in variants[1:]) + " |",
@@ -678,22 +836,13 @@ def _change_from_first(
     result: Dict[str, Dict[str, Any]] = {}
     for algo in algos:
         reference = tables[first].get(env_id, {}).get(algo)
-        cells, entries = [], {}
+        entries = {}
         for variant in variants[1:]:
             seeds = tables[variant].get(env_id, {}).get(algo)
-            if not reference or not seeds:
-                cells.append("-")
-                continue
-            matrices = {
-                "later": _one_env_matrix(seeds),
-                "first": _one_env_matrix(reference),
-            }
-            value = improvement_probabilities(matrices, reps, seed, focus="later")["first"]
-            claim = verdict(value, min(len(seeds), len(reference)))
-            entries[variant] = {"estimate": list(value), "verdict": claim}
-            cells.append(f"{_format(value)} {claim}")
+            if reference and seeds:
+                entries[variant] = page.add(_one_env_matrix(seeds), _one_env_matrix(reference), reps, seed)
         result[algo] = entries
-        lines.append(f"| `{algo}` | " + " | ".join(cells) + " |")
+        lines.append(_grid_row(algo, variants[1:], entries))
     lines.append("")
     return lines, result
 

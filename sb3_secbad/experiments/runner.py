@@ -28,6 +28,7 @@ import numpy as np
 
 from sb3_secbad.checkpoints import RESUMED_FROM_FILE, find_checkpoint
 from sb3_secbad.experiments.grid import RunSpec
+from sb3_secbad.provenance import checkout_commit, is_clean, train_commits
 
 #: episodes of each of rl-zoo3's periodic evaluations (the learning curve's points)
 CURVE_EPISODES = 5
@@ -93,16 +94,6 @@ def _run_script(root: pathlib.Path, script: str, arguments: List[str], log: path
         tail = "".join(log.read_text().splitlines(keepends=True)[-_ERROR_TAIL_LINES:])
         raise RuntimeError(f"{script} exited with status {process.returncode} (log: {log}):\n{tail}")
     return time.perf_counter() - start
-
-
-def checkout_commit(root: pathlib.Path) -> str:
-    """The checkout's commit, with ``-dirty`` when tracked files differ from it (``unknown`` outside git)."""
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True).stdout
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD"], cwd=root).returncode != 0
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return commit.strip() + ("-dirty" if dirty else "")
 
 
 def run_parts(run_folder: pathlib.Path) -> List[Tuple[pathlib.Path, Optional[int]]]:
@@ -193,13 +184,15 @@ def _trained_model(folder: pathlib.Path, run: RunSpec) -> Optional[pathlib.Path]
     return model if model.is_file() else None
 
 
-def run_one(spec: Dict[str, Any], root: str, after: Any = None) -> Dict[str, Any]:
+def run_one(spec: Dict[str, Any], root: str, after: Any = None, allow_dirty: bool = False) -> Dict[str, Any]:
     """Train and evaluate one run; its summary (what :func:`run_grid` writes).
 
     :param spec: the :class:`RunSpec` as a dict (what crosses to a Ray worker)
     :param root: the checkout
     :param after: ignored: the result of the run that trains this run's model (``model_from``),
         which Ray waits for before it starts this one
+    :param allow_dirty: run from a checkout whose tracked files differ from its commit (recorded
+        in the summary); without it such a run raises before anything runs
     """
     run = RunSpec(**spec)
     root_path = pathlib.Path(root)
@@ -209,8 +202,13 @@ def run_one(spec: Dict[str, Any], root: str, after: Any = None) -> Dict[str, Any
         if run.summary_from is not None and (root_path / run.summary_from).is_file():
             return _summary_taken_from(run, root_path / run.summary_from)
         raise RuntimeError(f"model_from {run.model_from!r}: no trained model of {run.model_key} in {model_folder}")
-    folder.mkdir(parents=True, exist_ok=True)
     commit = checkout_commit(root_path)  # the code the run starts with
+    if not is_clean(commit) and not allow_dirty:
+        raise RuntimeError(
+            f"the checkout {root_path} is at {commit}: commit its changes first, or pass --allow-dirty"
+            " (recorded in the summary)"
+        )
+    folder.mkdir(parents=True, exist_ok=True)
     train_seconds = None
     if trained is None:  # a run whose model exists (its evaluation failed, or it was placed there) is not retrained
         arguments = train_arguments(run, folder, checkpoint=_latest_checkpoint(folder, run))
@@ -228,7 +226,13 @@ def run_one(spec: Dict[str, Any], root: str, after: Any = None) -> Dict[str, Any
     return {
         "key": run.key,
         **dataclasses.asdict(run),
+        # the commit of this call (kept under its old name: the summaries before train_commits)
         "commit": commit,
+        # the commit each training start of the model ran at, first to last (empty: not recorded,
+        # a model trained before train.py recorded it)
+        "train_commits": [c for part, _ in parts for c in train_commits(part)],
+        "evaluate_commit": commit,
+        "allow_dirty": allow_dirty,
         "host": platform.node(),
         "settings": settings,
         "evaluation": evaluation,
@@ -279,6 +283,7 @@ def run_grid(
     address: Optional[str] = None,
     num_cpus: Optional[int] = None,
     progress: bool = True,
+    allow_dirty: bool = False,
 ) -> Dict[str, Any]:
     """Run every unfinished run of a grid as a Ray task.
 
@@ -287,6 +292,7 @@ def run_grid(
     :param address: a running Ray cluster to join (``None``: a local instance)
     :param num_cpus: CPUs of the local instance (``None``: all the machine's; ignored with ``address``)
     :param progress: show a progress bar over the runs
+    :param allow_dirty: let runs start from a checkout with uncommitted changes (:func:`run_one`)
     :return: ``finished``, ``skipped`` (run keys) and ``failed`` (run key -> traceback)
     """
     import ray
@@ -321,14 +327,14 @@ def run_grid(
     training = {(run.logs, run.key) for run in pending if run.model_from is None}
     for run in pending:
         if run.model_from is not None and trainer_of(run) not in training:
-            futures[task.remote(dataclasses.asdict(run), str(root))] = run
+            futures[task.remote(dataclasses.asdict(run), str(root), None, allow_dirty)] = run
     for run in pending:
         if run.model_from is None:
-            trainers[(run.logs, run.key)] = task.remote(dataclasses.asdict(run), str(root))
+            trainers[(run.logs, run.key)] = task.remote(dataclasses.asdict(run), str(root), None, allow_dirty)
             futures[trainers[(run.logs, run.key)]] = run
     for run in pending:
         if run.model_from is not None and trainer_of(run) in training:
-            futures[task.remote(dataclasses.asdict(run), str(root), trainers[trainer_of(run)])] = run
+            futures[task.remote(dataclasses.asdict(run), str(root), trainers[trainer_of(run)], allow_dirty)] = run
     try:
         with tqdm(total=len(futures), desc="runs", unit="run", disable=not progress) as bar:
             while futures:
