@@ -18,6 +18,10 @@ SeCBAD-AntDir-v0:
   max_segment_length: 200
   hazard: env
   vae_updates: 8
+  # the change head (not the paper's; DynaMITE-RL's session ends, per candidate): docs/results/detection
+  change_head: true
+  change_weight: 0.0
+  change_updates: 16
   n_envs: 8
   learning_rate: !!float 3e-4
   n_steps: 256
@@ -82,7 +86,7 @@ SeCBAD-CheetahDir-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-CheetahVel-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+# SeCBAD-CheetahVel-v0: budget 1e+06 steps, 41 min measured beside other runs (vae_updates 32 and the change head; 7 min before); the paper's curves run to 1e8 frames.
 SeCBAD-CheetahVel-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
@@ -95,6 +99,11 @@ SeCBAD-CheetahVel-v0:
   top_k: 32
   max_segment_length: 200
   hazard: env
+  vae_updates: 32
+  # the change head (not the paper's; DynaMITE-RL's session ends, per candidate): docs/results/detection
+  change_head: true
+  change_weight: 0.0
+  change_updates: 16
   n_envs: 8
   learning_rate: !!float 7e-4
   n_steps: 256
@@ -209,7 +218,7 @@ SeCBAD-AntMaze-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 10 min measured on a 2-core CPU (two runs in parallel, one thread each); the paper trains in AlphaRTC, whose budget it does not state.
+# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 10-12 min measured on a 2-core CPU (two runs in parallel, one thread each; with the change head too); the paper trains in AlphaRTC, whose budget it does not state.
 SeCBAD-RTC-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
@@ -222,6 +231,10 @@ SeCBAD-RTC-v0:
   top_k: 32
   max_segment_length: 200
   hazard: env
+  # the change head (not the paper's; DynaMITE-RL's session ends, per candidate): docs/results/detection
+  change_head: true
+  change_weight: 0.0
+  change_updates: 16
   n_envs: 8
   learning_rate: !!float 7e-4
   n_steps: 256

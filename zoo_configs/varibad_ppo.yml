@@ -70,7 +70,7 @@ SeCBAD-CheetahDir-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-CheetahVel-v0: budget 1e+06 steps, about 7 min on a 2-core CPU; the paper's curves run to 1e8 frames.
+# SeCBAD-CheetahVel-v0: budget 1e+06 steps, about 7 min on a 2-core CPU at vae_updates 1 (32 now, the belief family's CheetahVel setting: longer, not yet measured); the paper's curves run to 1e8 frames.
 SeCBAD-CheetahVel-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
@@ -79,6 +79,7 @@ SeCBAD-CheetahVel-v0:
     - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
         eval_freq: 50000
   latent_dim: 5
+  vae_updates: 32
   n_envs: 8
   learning_rate: !!float 7e-4
   n_steps: 256
