@@ -54,6 +54,7 @@ from sb3_secbad.inference import (
     held_map_length,
 )
 from sb3_secbad.ppo import SeCBADPolicy
+from sb3_secbad.provenance import checkout_commit
 
 CONFIGS = pathlib.Path(__file__).resolve().parent / "zoo_configs"
 #: heuristics that evaluate without a model file
@@ -610,7 +611,10 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             lines += ["", BOUND_NOTE]
         pathlib.Path(args.markdown).write_text("\n".join(lines) + "\n")
     if args.json:
-        pathlib.Path(args.json).write_text(json.dumps({"env": args.env, "seed": args.seed, "results": results}, indent=2))
+        # the code that evaluated (the checkout of this script, ``-dirty`` where tracked files differ)
+        commit = checkout_commit(pathlib.Path(__file__).resolve().parent)
+        summary = {"env": args.env, "seed": args.seed, "commit": commit, "results": results}
+        pathlib.Path(args.json).write_text(json.dumps(summary, indent=2))
     if args.plot:
         case_study_plot(args.plot, first_traces)
         print(f"wrote {args.plot}")

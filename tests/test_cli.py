@@ -596,7 +596,9 @@ def test_zero_action_reference_against_a_direct_rollout(tmp_path, cli):
         "evaluate.py", "--model", "zero", "--env", "SeCBAD-CheetahVel-v0", "--n-episodes", "2", "--seed", "100",
         "--json", output, cwd=tmp_path,
     )  # fmt: skip
-    result = json.loads(output.read_text())["results"]["zero"]
+    written = json.loads(output.read_text())
+    assert written["commit"] == checkout_commit(ROOT)  # the code that evaluated
+    result = written["results"]["zero"]
     direct = []
     for seed in (100, 101):
         env = gym.make("SeCBAD-CheetahVel-v0")
