@@ -45,6 +45,7 @@ from stable_baselines3.common.vec_env import VecEnv
 import envs
 from envs.rtc.gcc import GCCPolicy
 from sb3_secbad import ALGOS
+from sb3_secbad.episodes import EPISODE_SETS, episode_set_name
 from sb3_secbad.inference import (
     Hazard,
     categorical_length_posterior,
@@ -507,8 +508,14 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         default={},
         help="algorithm attributes replaced when each model is loaded, e.g. likelihood_temperature:0.5",
     )
-    parser.add_argument("--n-episodes", type=int, default=10)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--n-episodes", type=int, help="episodes to run (default 10)")
+    parser.add_argument("--seed", type=int, help="seed of the first episode (default 0)")
+    parser.add_argument(
+        "--episodes",
+        choices=sorted(EPISODE_SETS),
+        help="a named episode set instead of --seed/--n-episodes: validation (seeds 100-119, where settings are "
+        "chosen) or test (seeds 10000-10049, for reports)",
+    )
     parser.add_argument("--deterministic", action="store_true", help="the mode of each action distribution")
     parser.add_argument("--tolerance", type=int, default=5, help="detection tolerance (steps)")
     parser.add_argument(
@@ -541,6 +548,12 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     parser.add_argument("--plot", help="write the case-study figure of the first episode here (PNG)")
     parser.add_argument("--video", help="write a video of the first episode of the first model here (MP4/GIF)")
     args = parser.parse_args(argv)
+    if args.episodes is not None:
+        if args.seed is not None or args.n_episodes is not None:
+            raise SystemExit(f"--episodes {args.episodes}: gives the seeds and the count; drop --seed and --n-episodes")
+        args.seed, args.n_episodes = EPISODE_SETS[args.episodes]
+    args.seed = 0 if args.seed is None else args.seed
+    args.n_episodes = 10 if args.n_episodes is None else args.n_episodes
     if args.num_threads > 0:
         torch.set_num_threads(args.num_threads)
     for option in ("json", "markdown", "plot", "video"):
@@ -613,7 +626,14 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
     if args.json:
         # the code that evaluated (the checkout of this script, ``-dirty`` where tracked files differ)
         commit = checkout_commit(pathlib.Path(__file__).resolve().parent)
-        summary = {"env": args.env, "seed": args.seed, "commit": commit, "results": results}
+        summary = {
+            "env": args.env,
+            "seed": args.seed,
+            "n_episodes": args.n_episodes,
+            "episodes": episode_set_name(args.seed, args.n_episodes),
+            "commit": commit,
+            "results": results,
+        }
         pathlib.Path(args.json).write_text(json.dumps(summary, indent=2))
     if args.plot:
         case_study_plot(args.plot, first_traces)

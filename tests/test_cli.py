@@ -611,3 +611,17 @@ def test_zero_action_reference_against_a_direct_rollout(tmp_path, cli):
     assert result["returns"] == pytest.approx(direct, rel=1e-5)
     message = cli.fail("evaluate.py", "--model", "zero", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "1", cwd=tmp_path)
     assert "--model zero: expected a Box action space holding 0, got Discrete" in message
+
+
+def test_evaluate_on_a_named_episode_set(trained, tmp_path, cli):
+    """``--episodes validation`` is seeds 100-119: the same returns as giving them, named in the JSON."""
+    model = f"ppo:{trained / 'ppo' / 'SeCBAD-GridWorld-v0_1' / 'SeCBAD-GridWorld-v0.zip'}"
+    common = ("--model", model, "--env", "SeCBAD-GridWorld-v0", "--deterministic")
+    cli.run("evaluate.py", *common, "--episodes", "validation", "--json", tmp_path / "named.json", cwd=tmp_path)
+    cli.run("evaluate.py", *common, "--seed", "100", "--n-episodes", "20", "--json", tmp_path / "given.json", cwd=tmp_path)
+    named, given = (json.loads((tmp_path / f"{name}.json").read_text()) for name in ("named", "given"))
+    assert (named["seed"], named["n_episodes"], named["episodes"]) == (100, 20, "validation")
+    assert given["episodes"] == "validation"  # the same episodes are the same set
+    assert named["results"]["ppo"]["returns"] == given["results"]["ppo"]["returns"]
+    message = cli.fail("evaluate.py", *common, "--episodes", "test", "--seed", "3", cwd=tmp_path)
+    assert "--episodes test: gives the seeds and the count; drop --seed and --n-episodes" in message

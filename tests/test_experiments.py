@@ -239,6 +239,11 @@ def test_a_model_on_another_machine_is_evaluated_by_its_grids_summary(tmp_path):
             dict(algos=["ppo", "sac"], envs=["E"], seeds=[0], variants={"a": {"algos": ["ppo"]}, "v": {"model_from": "a"}}),
             "variants.v.algos: expected algorithms that a trains, got ['sac']",
         ),
+        (dict(algos=["ppo"], envs=["E"], seeds=[0], episodes="holdout"), "episodes: expected one of ['test', 'validation']"),
+        (
+            dict(algos=["ppo"], envs=["E"], seeds=[0], episodes="test", eval_seed=3),
+            "episodes: expected no eval_seed or eval_episodes beside it (the set gives both), got {'eval_seed': 3}",
+        ),
     ],
 )
 def test_bad_grid_files_are_rejected_with_the_key(tmp_path, spec, message):
@@ -700,3 +705,16 @@ def test_a_grid_refuses_a_checkout_with_uncommitted_changes(tmp_path, monkeypatc
     with pytest.raises(RuntimeError, match="is at abc123-dirty: commit its changes first, or pass --allow-dirty"):
         run_one(dataclasses.asdict(run), str(ROOT))
     assert not run.log_folder(ROOT).exists()
+
+
+def test_a_grid_names_its_episode_set(tmp_path):
+    """``episodes: test`` gives every run the test set's seeds and count (validation stays the default)."""
+    from sb3_secbad.episodes import EPISODE_SETS
+
+    base = dict(algos=["ppo"], envs=["SeCBAD-GridWorld-v0"], seeds=[0])
+    (test_run,) = load_grid(write_grid(tmp_path / "t.yml", **base, episodes="test"))
+    (default_run,) = load_grid(write_grid(tmp_path / "d.yml", **base))
+    assert (test_run.eval_seed, test_run.eval_episodes) == EPISODE_SETS["test"] == (10000, 50)
+    assert (default_run.eval_seed, default_run.eval_episodes) == EPISODE_SETS["validation"] == (100, 20)
+    arguments = evaluate_arguments(test_run, tmp_path, tmp_path / "e.json")
+    assert arguments[arguments.index("--seed") + 1] == "10000" and arguments[arguments.index("--n-episodes") + 1] == "50"

@@ -12,6 +12,7 @@ hyperparameters by name::
     budgets: {recurrent_ppo: 200000}     # optional: per-algorithm budgets (a stated shorter one)
     eval_episodes: 20                    # held-out seeded episodes, deterministic actions
     eval_seed: 100                       # episode i has seed eval_seed + i
+    # or instead of those two: episodes: test   (a named set of sb3_secbad.episodes: validation, test)
     eval_freq: 50000                     # rl-zoo3's periodic evaluation (the learning curve)
     checkpoint_freq: 50000               # steps between resumable checkpoints (a killed run goes on)
     results: docs/results/segments/runs  # summaries (committed)
@@ -44,6 +45,8 @@ from typing import Any, Dict, List, NamedTuple, Optional, Tuple
 
 import yaml
 
+from sb3_secbad.episodes import episode_set
+
 #: keys a grid file may have
 GRID_KEYS = {
     "name",
@@ -54,6 +57,7 @@ GRID_KEYS = {
     "budgets",
     "eval_episodes",
     "eval_seed",
+    "episodes",
     "eval_freq",
     "checkpoint_freq",
     "results",
@@ -228,10 +232,22 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
                 sources,
             )
         )
+    eval_seed, eval_episodes = int(spec.get("eval_seed", 100)), int(spec.get("eval_episodes", 20))
+    if "episodes" in spec:
+        _expect(
+            "eval_seed" not in spec and "eval_episodes" not in spec,
+            f"{path}: episodes",
+            "no eval_seed or eval_episodes beside it (the set gives both)",
+            {key: spec[key] for key in ("eval_seed", "eval_episodes") if key in spec},
+        )
+        try:
+            eval_seed, eval_episodes = episode_set(spec["episodes"])
+        except ValueError as error:
+            raise ValueError(f"{path}: {error}") from None
     shared = dict(
         grid=name,
-        eval_episodes=int(spec.get("eval_episodes", 20)),
-        eval_seed=int(spec.get("eval_seed", 100)),
+        eval_episodes=eval_episodes,
+        eval_seed=eval_seed,
         eval_freq=int(spec.get("eval_freq", 50_000)),
         checkpoint_freq=int(spec.get("checkpoint_freq", 50_000)),
         results=str(spec.get("results", f"docs/results/{name}/runs")),
