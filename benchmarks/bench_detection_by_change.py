@@ -29,6 +29,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # evaluate
 from rl_zoo3.utils import StoreDict  # noqa: E402
 
 import evaluate  # noqa: E402
+from sb3_secbad.episodes import EPISODE_SETS  # noqa: E402
 from sb3_secbad.inference.metrics import context_change_size, detections_of, effective_segmentation, match_changes  # noqa: E402
 from sb3_secbad.provenance import checkout_commit  # noqa: E402
 
@@ -179,8 +180,9 @@ def measure_model(
 
 def add_measurement_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of :func:`measure_with`: the episodes, the tolerance, the bound and the held G*_t."""
-    parser.add_argument("--n-episodes", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=100)
+    validation = EPISODE_SETS["validation"]  # the default: settings are chosen on it
+    parser.add_argument("--n-episodes", type=int, default=validation.n_episodes)
+    parser.add_argument("--seed", type=int, default=validation.seed)
     parser.add_argument("--tolerance", type=int, default=5)
     parser.add_argument(
         "--no-bound", action="store_true", help="skip the detection bound (for envs without a reward likelihood)"

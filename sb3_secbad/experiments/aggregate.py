@@ -23,6 +23,7 @@ from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tu
 import numpy as np
 
 from sb3_secbad.experiments import significance
+from sb3_secbad.provenance import DIRTY_SUFFIX, is_clean
 
 #: the algorithms that fix 0 and 1 of the normalised score
 LOW_REFERENCE, HIGH_REFERENCE = "ppo", "oracle_ppo"
@@ -188,31 +189,22 @@ def interval_estimates(
     }
 
 
-def improvement_probabilities(
-    matrices: Dict[str, np.ndarray], reps: int, seed: int, focus: str = FOCUS
-) -> Dict[str, Tuple[float, float, float]]:
-    """P(``focus`` > other) on a random env with its 95 % interval, for every other algorithm:
-    ``{other: (point, low, high)}`` (empty without ``focus``)."""
+def claim_estimates(
+    x: np.ndarray, y: np.ndarray, reps: int, seed: int
+) -> Tuple[Tuple[float, float, float], Tuple[float, float, float]]:
+    """P(x > y) on a random env and the mean of ``x`` minus the mean of ``y`` (rliable score
+    matrices, ``(n_seeds, n_envs)``), each with its 95 % interval, from one stratified bootstrap
+    (each side resampled on its own, per env): ``((point, low, high), (point, low, high))``."""
     from rliable import metrics
 
-    if focus not in matrices:
-        return {}
-    pairs = {other: (matrices[focus], matrices[other]) for other in matrices if other != focus}
-    if not pairs:
-        return {}
-    points, intervals = bootstrap_estimates(pairs, metrics.probability_of_improvement, reps, seed)
-    return {
-        other: (float(np.squeeze(points[other])), *(float(np.squeeze(bound)) for bound in intervals[other])) for other in pairs
-    }
+    def estimates(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.array([metrics.probability_of_improvement(a, b), np.mean(a) - np.mean(b)])
 
-
-def difference_of_means(x: np.ndarray, y: np.ndarray, reps: int, seed: int) -> Tuple[float, float, float]:
-    """The mean of ``x`` minus the mean of ``y`` (rliable score matrices, ``(n_seeds, n_envs)``)
-    with its 95 % stratified bootstrap interval (each side resampled on its own, per env)."""
-    points, intervals = bootstrap_estimates(
-        {"difference": (x, y)}, lambda a, b: np.array([np.mean(a) - np.mean(b)]), reps, seed
-    )
-    return float(points["difference"][0]), float(intervals["difference"][0, 0]), float(intervals["difference"][1, 0])
+    points, intervals = bootstrap_estimates({"claim": (x, y)}, estimates, reps, seed)
+    point, (low, high) = points["claim"], intervals["claim"]
+    improvement = (float(point[0]), float(low[0]), float(high[0]))
+    difference = (float(point[1]), float(low[1]), float(high[1]))
+    return improvement, difference
 
 
 class Page:
@@ -229,7 +221,7 @@ class Page:
         """The entry of the claim "x above y" (score matrices ``(n_seeds, n_envs)``): P(improvement)
         and the difference of means with their intervals, and the claim's exact test (one env: the
         Mann-Whitney permutation test; over envs with ``stratified``: the stratified one)."""
-        improvement = improvement_probabilities({"x": x, "y": y}, reps, seed, focus="x")["y"]
+        improvement, difference = claim_estimates(x, y, reps, seed)
         if stratified:
             test = significance.stratified_claim([(x[:, env], y[:, env]) for env in range(x.shape[1])])
         else:
@@ -237,7 +229,7 @@ class Page:
         self.claims.append(test)
         return {
             "estimate": list(improvement),
-            "difference_of_means": list(difference_of_means(x, y, reps, seed)),
+            "difference_of_means": list(difference),
             "n_seeds": [int(x.shape[0]), int(y.shape[0])],
             "test": test,
         }
@@ -447,8 +439,6 @@ def run_commits(summary: Dict[str, Any]) -> Tuple[List[str], str]:
 def provenance_lines(summaries: List[Dict[str, Any]]) -> List[str]:
     """The Markdown of a page's provenance: how many runs were trained and evaluated at each
     commit, the runs whose training commit is not known, and every run flagged ``-dirty``."""
-    from sb3_secbad.provenance import is_clean
-
     trained: Dict[str, int] = {}
     evaluated: Dict[str, int] = {}
     unknown, dirty = [], []
@@ -463,7 +453,7 @@ def provenance_lines(summaries: List[Dict[str, Any]]) -> List[str]:
             dirty.append(summary["key"])
 
     def counts(table: Dict[str, int]) -> str:
-        short = {commit: commit[:7] + ("-dirty" if commit.endswith("-dirty") else "") for commit in table}
+        short = {commit: commit[:7] + (DIRTY_SUFFIX if commit.endswith(DIRTY_SUFFIX) else "") for commit in table}
         return ", ".join(f"`{short[commit]}` ({n})" for commit, n in sorted(table.items()))
 
     lines = [

@@ -45,7 +45,7 @@ from typing import Any, Dict, List, NamedTuple, Optional, Tuple
 
 import yaml
 
-from sb3_secbad.episodes import episode_set
+from sb3_secbad.episodes import EPISODE_SETS, episode_set
 
 #: keys a grid file may have
 GRID_KEYS = {
@@ -232,7 +232,9 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
                 sources,
             )
         )
-    eval_seed, eval_episodes = int(spec.get("eval_seed", 100)), int(spec.get("eval_episodes", 20))
+    validation = EPISODE_SETS["validation"]
+    eval_seed = int(spec.get("eval_seed", validation.seed))
+    eval_episodes = int(spec.get("eval_episodes", validation.n_episodes))
     if "episodes" in spec:
         _expect(
             "eval_seed" not in spec and "eval_episodes" not in spec,

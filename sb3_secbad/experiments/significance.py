@@ -80,10 +80,37 @@ def _tail(values: np.ndarray, probabilities: np.ndarray, observed: float, altern
     raise ValueError(f"alternative: expected 'greater' or 'less', got {alternative!r}")
 
 
+def _one_stratum(x: Sequence[float], y: Sequence[float]) -> Tuple[np.ndarray, np.ndarray, float]:
+    """The null distribution of ``U`` (values, probabilities) and the observed ``U``."""
+    values, probabilities = null_distribution(x, y)
+    return values, probabilities, pairwise_wins(x, y)
+
+
 def mann_whitney_p(x: Sequence[float], y: Sequence[float], alternative: str = "greater") -> float:
     """The exact one-sided permutation p-value of "x above y" (``greater``) or "x below y" (``less``)."""
-    values, probabilities = null_distribution(x, y)
-    return _tail(values, probabilities, pairwise_wins(x, y), alternative)
+    return _tail(*_one_stratum(x, y), alternative)
+
+
+def _stratified(strata: Sequence[Tuple[Sequence[float], Sequence[float]]]) -> Tuple[np.ndarray, np.ndarray, float]:
+    """The null distribution of the sum over strata of ``U / (n m)`` and its observed value, on a
+    grid of 1e-9 (shares are ratios of small integers: exact to far below that), as integers."""
+    if not strata:
+        raise ValueError("strata: expected at least one (x, y) pair, got none")
+    scale = 10**9
+    total: Dict[int, float] = {0: 1.0}
+    observed = 0
+    for x, y in strata:
+        pairs = len(x) * len(y)
+        values, probabilities, wins = _one_stratum(x, y)
+        keys = np.round(values / pairs * scale).astype(np.int64)
+        combined: Dict[int, float] = {}
+        for key, probability in total.items():
+            for value, mass in zip(keys.tolist(), probabilities.tolist()):
+                combined[key + value] = combined.get(key + value, 0.0) + probability * mass
+        total = combined
+        observed += int(round(wins / pairs * scale))
+    keys = np.array(sorted(total))
+    return keys.astype(float), np.array([total[key] for key in keys]), float(observed)
 
 
 def stratified_p(strata: Sequence[Tuple[Sequence[float], Sequence[float]]], alternative: str = "greater") -> float:
@@ -92,25 +119,7 @@ def stratified_p(strata: Sequence[Tuple[Sequence[float], Sequence[float]]], alte
 
     :param strata: per stratum, the two samples ``(x, y)``
     """
-    if not strata:
-        raise ValueError("strata: expected at least one (x, y) pair, got none")
-    # the null distribution of the sum of the strata's shares, one convolution at a time, on a
-    # grid of 1e-9 (shares are ratios of small integers: exact to far below that), compared as integers
-    scale = 10**9
-    total: Dict[int, float] = {0: 1.0}
-    observed = 0
-    for x, y in strata:
-        pairs = len(x) * len(y)
-        values, probabilities = null_distribution(x, y)
-        keys = np.round(values / pairs * scale).astype(np.int64)
-        combined: Dict[int, float] = {}
-        for key, probability in total.items():
-            for value, mass in zip(keys.tolist(), probabilities.tolist()):
-                combined[key + value] = combined.get(key + value, 0.0) + probability * mass
-        total = combined
-        observed += int(round(pairwise_wins(x, y) / pairs * scale))
-    keys = np.array(sorted(total))
-    return _tail(keys.astype(float), np.array([total[key] for key in keys]), float(observed), alternative)
+    return _tail(*_stratified(strata), alternative)
 
 
 def holm(p_values: Sequence[float]) -> np.ndarray:
@@ -166,14 +175,19 @@ class Claim:
         }
 
 
+def _claim_from(distribution: Tuple[np.ndarray, np.ndarray, float]) -> Claim:
+    """Both one-sided p-values from one null distribution and its observed statistic."""
+    return Claim(_tail(*distribution, "greater"), _tail(*distribution, "less"))
+
+
 def claim(x: Sequence[float], y: Sequence[float]) -> Claim:
     """The claim "x above y" on one env, with both exact one-sided p-values."""
-    return Claim(mann_whitney_p(x, y, "greater"), mann_whitney_p(x, y, "less"))
+    return _claim_from(_one_stratum(x, y))
 
 
 def stratified_claim(strata: Sequence[Tuple[Sequence[float], Sequence[float]]]) -> Claim:
     """The claim "x above y" over strata (envs), with both exact one-sided p-values."""
-    return Claim(stratified_p(strata, "greater"), stratified_p(strata, "less"))
+    return _claim_from(_stratified(strata))
 
 
 def correct(claims: List[Claim]) -> None:
