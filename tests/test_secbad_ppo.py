@@ -424,7 +424,7 @@ def test_fans_ppo_is_a_one_step_varibad(tmp_path):
     loads and evaluates as any SB3 model."""
     model = small_model(FANSPPO, env=grid_env(max_episode_steps=30), vae_updates=1)
     model.learn(128)
-    assert model.segment_source == "episode" and len(model.vae_buffer) > 0
+    assert model.segment_source == "one_step" and len(model.vae_buffer) > 0
     vae = model.policy.vae
     batch, _, _ = model.vae_buffer.sample(model.vae_batch_size, np.random.default_rng(1), model.device)
     options = dict(n_elbo=model.n_elbo, n_decode=model.n_decode, kl_weight=model.kl_weight)
@@ -452,7 +452,14 @@ def test_fans_ppo_is_a_one_step_varibad(tmp_path):
             rewards.append(float(obs["previous_reward"][0]))
     model.save(tmp_path / "fans")
     loaded = FANSPPO.load(tmp_path / "fans")
-    assert loaded.decode_current_step and loaded.segment_source == "episode"
+    assert loaded.source.decode_current_step and loaded.segment_source == "one_step"
+    # saved when FANS and VariBAD shared the source name "episode", a FANS model still loads as FANS
+    from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
+
+    data, params, variables = load_from_zip_file(tmp_path / "fans")
+    data["segment_source"] = "episode"
+    save_to_zip_file(tmp_path / "old_fans.zip", data=data, params=params, pytorch_variables=variables)
+    assert FANSPPO.load(tmp_path / "old_fans").source.name == "one_step"
     np.testing.assert_array_equal(rollout_actions(loaded, seed=5)[0], rollout_actions(model, seed=5)[0])
     mean, std = evaluate_policy(loaded, grid_env(seed=9), n_eval_episodes=2)
     assert np.isfinite(mean) and std >= 0

@@ -31,14 +31,10 @@ Where ``q_j`` equals Eq. 6's own change probability ``H(k) L_new / M_j`` this is
 the head replaces that ratio, whose new-segment term scores under the broad prior, by a prediction
 trained on the true segment starts (``change_evidence=False`` turns it off).
 
-Segment sources decide what drives step 2:
-
-- ``"trajectory"``: the VAE's predictive above, p(G_t | tau_1:t), as at test time;
-- ``"context"``: p(G_t | x_1:t) under a conjugate Gaussian model of the observable context x_t (the
-  paper's training choice); exact for that surrogate (a Gaussian with the context prior's mean and
-  std), not for the uniform or +-1 priors the tasks draw from; needs ``context`` at every step;
-- ``"oracle"``: the true segmentation (``segment_start`` from the env info), the authors' code;
-- ``"episode"``: one segment per episode (VariBAD).
+The segment source (:mod:`sb3_secbad.belief.segment_sources`) decides what drives step 2: the
+VAE's predictive above (``"trajectory"``, as at test time), a conjugate Gaussian model of the
+observable context (``"context"``), the true segmentation (``"oracle"``) or one segment per episode
+(``"episode"``, VariBAD; ``"one_step"``, FANS' stand-in, is the same in the rollouts).
 
 Beliefs (``belief(mode)``): ``"map"`` (the slot of the most probable G_t, G*; the paper's text uses
 G* for the belief the policy sees, and evaluation here uses it), ``"sample"`` (G_t drawn from the
@@ -47,18 +43,18 @@ variance of the mixture of Eq. 8, moment matched; what the paper's Algorithm 1 c
 """
 
 import math
-from typing import Optional, Tuple
+from typing import Optional, Tuple, Union
 
 import numpy as np
 import torch
 from torch import nn
 
+from sb3_secbad.belief.segment_sources import SegmentSource, get_segment_source
 from sb3_secbad.belief.vae import BeliefVAE
-from sb3_secbad.inference import GaussianSegmentModel, SegmentLengthFilter
+from sb3_secbad.inference import SegmentLengthFilter
 from sb3_secbad.inference.hazards import HazardLike
 from sb3_secbad.validation import check_positive_int, check_probability
 
-SEGMENT_SOURCES = ("trajectory", "context", "oracle", "episode")
 BELIEF_MODES = ("map", "sample", "mixture")
 
 
@@ -71,7 +67,8 @@ class OnlineBeliefEstimator:
     :param max_segment_length: candidates longer than this are dropped
     :param top_k: keep only the ``top_k`` most probable candidates
     :param n_samples: latent draws per candidate for scoring a transition
-    :param segment_source: ``"trajectory"``, ``"context"``, ``"oracle"`` or ``"episode"``
+    :param segment_source: a source of :data:`~sb3_secbad.belief.segment_sources.SEGMENT_SOURCES`, by
+        name or as the object
     :param context_prior: ``(prior_mean, prior_std, noise_std)`` of the ``"context"`` source's
         conjugate model (floats or per-dimension arrays)
     :param likelihood_temperature: power ``tau`` of the ``"trajectory"`` source's likelihood,
@@ -90,32 +87,21 @@ class OnlineBeliefEstimator:
         max_segment_length: Optional[int] = 200,
         top_k: Optional[int] = None,
         n_samples: int = 4,
-        segment_source: str = "trajectory",
+        segment_source: Union[str, SegmentSource] = "trajectory",
         context_prior: Optional[Tuple] = None,
         likelihood_temperature: float = 1.0,
         change_evidence: bool = True,
     ):
-        if segment_source not in SEGMENT_SOURCES:
-            raise ValueError(f"segment_source: expected one of {list(SEGMENT_SOURCES)}, got {segment_source!r}")
+        self.source = get_segment_source(segment_source)
         self.vae = vae
         self.n_envs = check_positive_int("n_envs", n_envs)
         self.n_samples = check_positive_int("n_samples", n_samples)
-        self.segment_source = segment_source
         self.likelihood_temperature = check_probability("likelihood_temperature", likelihood_temperature)
-        self.change_evidence = bool(change_evidence) and segment_source == "trajectory" and vae.change_decoder is not None
+        self.change_evidence = bool(change_evidence) and self.source.scores_transitions and vae.change_decoder is not None
         device = vae.mean_head.weight.device
-        if segment_source in ("oracle", "episode"):
-            # the segmentation is given: one candidate is all there is, and the prior must not veto it
-            max_segment_length, top_k, hazard = None, 1, 0.5
+        hazard, max_segment_length, top_k = self.source.filter_settings(hazard, max_segment_length, top_k)
         self.filter = SegmentLengthFilter(n_envs, hazard, max_segment_length, top_k, device=device, dtype=torch.float32)
-        self.context_model = None
-        if segment_source == "context":
-            if context_prior is None or vae.context_dim < 1:
-                raise ValueError(
-                    "context_prior: the 'context' source needs (prior_mean, prior_std, noise_std) and a model with "
-                    f"context_dim >= 1, got {context_prior!r} and context_dim={vae.context_dim}"
-                )
-            self.context_model = GaussianSegmentModel(self.filter, *context_prior, dim=vae.context_dim)
+        self.context_model = self.source.context_model(self.filter, context_prior, vae.context_dim)
         capacity = self.filter.capacity
         self.hidden = vae.initial_hidden(n_envs, capacity)
         self.count = torch.zeros(n_envs, capacity, device=device)
@@ -127,6 +113,11 @@ class OnlineBeliefEstimator:
     @property
     def device(self) -> torch.device:
         return self.hidden.device
+
+    @property
+    def segment_source(self) -> str:
+        """The name of the segment source."""
+        return self.source.name
 
     def _candidates(self) -> Tuple[torch.Tensor, torch.Tensor]:
         hidden = torch.cat([self.vae.initial_hidden(self.n_envs, 1), self.hidden], dim=1)
@@ -209,35 +200,9 @@ class OnlineBeliefEstimator:
         if episode_start is None:
             episode_start = torch.zeros(self.n_envs, dtype=torch.bool, device=self.device)
         episode_start = torch.as_tensor(episode_start, device=self.device).bool()
-        if self.segment_source == "trajectory":
-            log_likelihood = self.transition_log_predictive(prev_obs, action, reward, obs, generator, candidates)
-            if self.likelihood_temperature != 1.0:
-                log_likelihood = log_likelihood * self.likelihood_temperature
-            # an episode's first step carries no transition: nothing to score
-            log_likelihood = torch.where(episode_start.unsqueeze(1), 0.0, log_likelihood)
-        elif self.segment_source == "context":
-            if context is None:
-                raise ValueError("context: the 'context' segment source needs info['context'] at every step, got None")
-            context = torch.as_tensor(context, dtype=self.filter.dtype, device=self.device)
-            log_likelihood = self.context_model.log_predictive(context)
-        else:
-            if self.segment_source == "oracle":
-                if segment_start is None:
-                    raise ValueError("segment_start: the 'oracle' segment source needs info['segment_start'], got None")
-                change = torch.as_tensor(segment_start, device=self.device).bool() | episode_start
-            else:
-                change = episode_start
-            log_likelihood = None  # the segmentation is given: no candidate to score
-        if log_likelihood is None:
-            keep_index = self.filter.step_given(change, episode_start)
-        elif self.change_evidence:
-            slot_log_hazards = self.change_log_hazards(prev_obs, action, reward, obs, log_likelihood)
-            keep_index = self.filter.step(torch.zeros_like(log_likelihood), episode_start, slot_log_hazards)
-        else:
-            keep_index = self.filter.step(log_likelihood, episode_start)
-        if self.context_model is not None:
-            self.context_model.update(context, keep_index)
-
+        keep_index = self.source.update(
+            self, candidates, prev_obs, action, reward, obs, episode_start, context, segment_start, generator
+        )
         hidden, count = candidates
         gru_input = self.vae.embed(obs, action, reward).unsqueeze(1)
         hidden = self.vae.advance(hidden, gru_input)
@@ -269,14 +234,7 @@ class OnlineBeliefEstimator:
         rows = mask.unsqueeze(1)
         self.hidden = torch.where(rows.unsqueeze(-1), 0.0, self.hidden)
         self.count = torch.where(rows, 0.0, self.count)
-        if self.context_model is not None:
-            if context is None:
-                raise ValueError("context: the 'context' segment source needs info['context'] at every step, got None")
-            context = torch.as_tensor(context, dtype=self.filter.dtype, device=self.device)
-            first_slot = torch.arange(self.filter.capacity, device=self.device) == 0
-            model = self.context_model
-            model.count = torch.where(rows, first_slot.to(model.count.dtype), model.count)
-            model.total = torch.where(rows.unsqueeze(-1), first_slot.unsqueeze(-1) * context.unsqueeze(1), model.total)
+        self.source.restart(self, mask, context)
         self._slot_params = None
 
     def slot_params(self) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -302,7 +260,7 @@ class OnlineBeliefEstimator:
         if mode == "map":
             slot = self.filter.log_posterior.argmax(dim=1)
         elif mode == "sample":
-            if self.segment_source in ("oracle", "episode"):
+            if self.source.given:
                 # one slot, certain: no draw (the generator's stream is left to the other draws)
                 slot = torch.zeros(self.n_envs, dtype=torch.long, device=self.device)
             else:

@@ -34,7 +34,7 @@ The reward the VAE sees is ``previous_reward`` from the observation (the env's o
 ``VecNormalize(norm_reward=True)``).
 """
 
-from typing import Dict, List, NamedTuple, Optional
+from typing import Dict, List, NamedTuple, Optional, Union
 
 import numpy as np
 import torch
@@ -42,6 +42,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
+from sb3_secbad.belief import SegmentSource, get_segment_source
 from sb3_secbad.inference import detection_summary, sample_segmentation
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
 from sb3_secbad.ppo.policies import CONTEXT_HINT_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
@@ -77,7 +78,8 @@ class BeliefVecEnv(VecEnvWrapper):
 
     :param venv: the training env (observations from ``PreviousRewardObservation``)
     :param policy: the policy (VAE, normaliser, estimator settings)
-    :param segment_source: what drives the rollout segmentation
+    :param segment_source: what drives the rollout segmentation (a name or a
+        :class:`~sb3_secbad.belief.SegmentSource`)
     :param belief_mode: ``"sample"``, ``"map"`` or ``"mixture"``
     :param episode_buffer: where complete episodes go
     :param context_prior: the conjugate context model's ``(mean, std, noise_std)`` (``context`` source)
@@ -99,7 +101,7 @@ class BeliefVecEnv(VecEnvWrapper):
         self,
         venv: VecEnv,
         policy: SeCBADPolicy,
-        segment_source: str,
+        segment_source: Union[str, SegmentSource],
         belief_mode: str,
         episode_buffer: EpisodeBuffer,
         context_prior=None,
@@ -114,15 +116,15 @@ class BeliefVecEnv(VecEnvWrapper):
         super().__init__(venv, observation_space=policy.observation_space)
         self.change_spec = change_spec
         self.policy = policy
-        self.segment_source = segment_source
+        self.source = get_segment_source(segment_source)
         self.belief_mode = belief_mode
         self.episode_buffer = episode_buffer
         self.logger = logger
         self.generator = torch.Generator(device=policy.device).manual_seed(0 if seed is None else seed)
-        self.estimator = policy.make_estimator(venv.num_envs, segment_source=segment_source, context_prior=context_prior)
-        # both posterior sources draw the ELBO's segmentations from the rollout's own posteriors;
+        self.estimator = policy.make_estimator(venv.num_envs, segment_source=self.source, context_prior=context_prior)
+        # the sources that infer the segmentation draw the ELBO's from the rollout's own posteriors;
         # the recorded columns: the cap, else grown with the longest episode in progress
-        width = (self.estimator.max_segment_length or _UNCAPPED_WIDTH) if segment_source in ("context", "trajectory") else None
+        width = (self.estimator.max_segment_length or _UNCAPPED_WIDTH) if self.source.records_posterior else None
         self.recorder = EpisodeRecorder(venv.num_envs, policy.vae.obs_dim, policy.vae.action_dim, posterior_width=width)
         self._previous_obs = torch.zeros(venv.num_envs, policy.vae.obs_dim, device=policy.device)
         self._actions = torch.zeros(venv.num_envs, policy.vae.action_dim, device=policy.device)
@@ -357,7 +359,7 @@ class BeliefVecEnv(VecEnvWrapper):
             if self.policy.state_normalizer is not None:
                 self.policy.state_normalizer.update(arrived)
         self._record_mean(
-            f"rollout_{self.segment_source}_posterior/posterior_entropy", float(self.estimator.posterior_entropy().mean())
+            f"rollout_{self.source.name}_posterior/posterior_entropy", float(self.estimator.posterior_entropy().mean())
         )
         # the action and reward of the row of s_{t-1}, then the row of s_t
         self.recorder.complete_last_rows(self._actions.cpu().numpy(), previous_reward)

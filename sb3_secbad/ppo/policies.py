@@ -18,7 +18,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from sb3_secbad.belief import BeliefVAE, OnlineBeliefEstimator
+from sb3_secbad.belief import BeliefVAE, OnlineBeliefEstimator, get_segment_source
 from sb3_secbad.validation import check_finite_array
 
 OBSERVATION_KEY = "observation"
@@ -228,7 +228,10 @@ class SeCBADPolicy(ActorCriticPolicy):
         with the ``"trajectory"`` source uses ``trajectory_hazard`` where the settings give one."""
         settings = {**self.estimator_kwargs, **kwargs}
         trajectory_hazard = settings.pop("trajectory_hazard", None)
-        if trajectory_hazard is not None and settings.get("segment_source", "trajectory") == "trajectory":
+        if (
+            trajectory_hazard is not None
+            and get_segment_source(settings.get("segment_source", "trajectory")).scores_transitions
+        ):
             settings["hazard"] = trajectory_hazard
         return OnlineBeliefEstimator(self.vae, n_envs, **settings)
 

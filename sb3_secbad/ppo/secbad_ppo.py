@@ -7,13 +7,14 @@ buffer. ``train()``: ``vae_updates`` Adam steps on the segment ELBO (its own opt
 the VAE's gradients cleared (``set_to_none``) so that PPO's gradient clipping never counts them,
 then PPO's update.
 
-Segment sources (``segment_source``), for the rollout belief and the ELBO's segmentation:
-``context`` (default, the paper's training choice: p(G_t | x_1:t) from ``info["context"]``, exact for
-the conjugate Gaussian surrogate of the context prior: the prior's mean and std, the env's noise std
-with a floor of ``context_noise_floor``; uniform and +-1 priors are not Gaussian, so it is an
-approximation there),
+Segment sources (``segment_source``, objects of :mod:`sb3_secbad.belief.segment_sources` that own
+both the rollout belief's segmentation and the ELBO's): ``context`` (default, the paper's training
+choice: p(G_t | x_1:t) from ``info["context"]``, exact for the conjugate Gaussian surrogate of the
+context prior: the prior's mean and std, the env's noise std with a floor of
+``context_noise_floor``; uniform and +-1 priors are not Gaussian, so it is an approximation there),
 ``oracle`` (``info["segment_start"]``, the authors' code) and ``trajectory`` (p(G_t | tau_1:t), as at
-test time). Evaluation (``predict``) always uses the trajectory posterior.
+test time); VariBAD forces ``episode`` and FANS ``one_step``. Evaluation (``predict``) always uses
+the trajectory posterior (VariBAD's and FANS' the whole episode).
 """
 
 import os
@@ -30,7 +31,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_secbad.belief import change_loss, episode_segmentation, segment_elbo
+from sb3_secbad.belief import SegmentSource, change_loss, get_segment_source, segment_elbo
 from sb3_secbad.belief.estimator import BELIEF_MODES
 from sb3_secbad.belief.vae import DECODER_NOISE
 from sb3_secbad.inference import ConstantHazard, effective_hazard, hazard_from_sampler, memoryless_hazard
@@ -129,8 +130,6 @@ class SeCBADPPO(PPO):
     policy_aliases: ClassVar[Dict[str, Type[BasePolicy]]] = {"SeCBADPolicy": SeCBADPolicy}
     #: the segmentation used by the ELBO and the rollouts is fixed by the class in VariBAD mode
     forced_segment_source: ClassVar[Optional[str]] = None
-    #: the ELBO decodes only each prefix's own step (the one-step VariBAD of ``FANSPPO``)
-    decode_current_step: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -183,8 +182,8 @@ class SeCBADPPO(PPO):
         _init_setup_model: bool = True,
         **kwargs,
     ):
-        if self.forced_segment_source is None and segment_source not in TRAINING_SOURCES:
-            raise ValueError(f"segment_source: expected one of {list(TRAINING_SOURCES)}, got {segment_source!r}")
+        if self.forced_segment_source is None:
+            get_segment_source(segment_source, allowed=TRAINING_SOURCES)
         for name, value, allowed in (
             ("rollout_belief", rollout_belief, BELIEF_MODES),
             ("predict_belief", predict_belief, BELIEF_MODES),
@@ -208,7 +207,7 @@ class SeCBADPPO(PPO):
         if decoder_noise not in DECODER_NOISE:
             raise ValueError(f"decoder_noise: expected one of {list(DECODER_NOISE)}, got {decoder_noise!r}")
         self.decoder_noise = decoder_noise
-        if change_head and (self.forced_segment_source or segment_source) == "episode":
+        if change_head and not self.source.allows_change_head:
             raise ValueError("change_head: a one-segment-per-episode belief (VariBAD) has no segment to end; use False")
         self.change_head = bool(change_head)
         self.change_weight = check_non_negative("change_weight", change_weight)
@@ -254,6 +253,13 @@ class SeCBADPPO(PPO):
         )
         if _init_setup_model:
             self._setup_model()
+
+    @property
+    def source(self) -> SegmentSource:
+        """The segment source (:mod:`sb3_secbad.belief.segment_sources`) of the rollouts and the
+        ELBO: the class's own where it forces one (so a FANS model saved when it shared the name
+        ``"episode"`` with VariBAD loads as FANS), else ``segment_source``'s."""
+        return get_segment_source(self.forced_segment_source or self.segment_source)
 
     # ------------------------------------------------------------------ set-up
     def _env_attribute(self, name: str):
@@ -320,8 +326,10 @@ class SeCBADPPO(PPO):
             self.env.reset()  # fills reset_infos
         contexts = [info.get("context") for info in getattr(self.env.unwrapped, "reset_infos", [])]
         if not contexts or contexts[0] is None:
-            if self.segment_source == "context":
-                raise ValueError("segment_source='context' needs info['context'] from the env (the SeCBAD info contract)")
+            if self.source.needs_context:
+                raise ValueError(
+                    f"segment_source={self.source.name!r} needs info['context'] from the env (the SeCBAD info contract)"
+                )
             return 0
         return int(np.asarray(contexts[0]).size)
 
@@ -359,7 +367,7 @@ class SeCBADPPO(PPO):
                 change_evidence=self.change_evidence,
             ),
             "predict_belief": self.predict_belief,
-            "predict_source": "episode" if self.segment_source == "episode" else "trajectory",
+            "predict_source": self.source.predict_source,
             "normalize_states": self.normalize_states,
         }
 
@@ -435,7 +443,7 @@ class SeCBADPPO(PPO):
         self._vae_generator = torch.Generator(device=self.device).manual_seed(0 if self.seed is None else self.seed)
 
     def _rollout_context_prior(self):
-        if self.segment_source != "context":
+        if not self.source.needs_context:
             return None
         prior = self.context_prior
         if prior is None:
@@ -469,7 +477,7 @@ class SeCBADPPO(PPO):
             self.env = BeliefVecEnv(
                 self.env,
                 self.policy,
-                self.segment_source,
+                self.source,
                 self.rollout_belief,
                 self.vae_buffer,
                 context_prior=self._rollout_context_prior(),
@@ -526,16 +534,6 @@ class SeCBADPPO(PPO):
         return state_dicts + ["vae_optimizer"], variables
 
     # ------------------------------------------------------------------ training
-    def _elbo_segmentation(self, batch, segment_start, stored) -> torch.Tensor:
-        """The segmentation of each episode for the ELBO, from the training source: the true one
-        (``oracle``), the whole episode (VariBAD), or one drawn from the rollout's posteriors
-        p(G_t | x_1:t) / p(G_t | tau_1:t) (``context`` / ``trajectory``, backward sampling)."""
-        if self.segment_source == "episode":
-            return episode_segmentation(batch)
-        if self.segment_source == "oracle" or stored is None:
-            return segment_start
-        return stored
-
     def train_vae(self) -> Optional[Dict[str, float]]:
         """``vae_updates`` Adam steps on the segment ELBO; returns the mean loss terms."""
         if len(self.vae_buffer) == 0:
@@ -544,7 +542,7 @@ class SeCBADPPO(PPO):
         totals: Dict[str, float] = {}
         for _ in range(self.vae_updates):
             batch, segment_start, stored = self.vae_buffer.sample(self.vae_batch_size, self._vae_rng, self.device)
-            segmentation = self._elbo_segmentation(batch, segment_start, stored)
+            segmentation = self.source.training_segmentation(batch, segment_start, stored)
             terms = segment_elbo(
                 self.policy.vae,
                 batch,
@@ -554,7 +552,7 @@ class SeCBADPPO(PPO):
                 kl_weight=self.kl_weight,
                 decode_future=self.decode_future,
                 generator=self._vae_generator,
-                decode_current=self.decode_current_step,
+                decode_current=self.source.decode_current_step,
             )
             loss = terms["loss"]
             if self.policy.vae.change_decoder is not None and self.change_weight > 0:
@@ -604,7 +602,7 @@ class SeCBADPPO(PPO):
         """
         if self.env is None:
             raise ValueError("env: fit_change_head collects rollouts; load the model with an env or call set_env first")
-        if self.segment_source == "episode":
+        if not self.source.allows_change_head:
             raise ValueError("change_head: a one-segment-per-episode belief (VariBAD) has no segment to end")
         n_updates = check_positive_int("n_updates", n_updates)
         if self.policy.vae.change_decoder is None:
@@ -649,7 +647,7 @@ class SeCBADPPO(PPO):
                 # the posterior of the training segment source (privileged for "context" and
                 # "oracle"), not the trajectory posterior predict uses: see TrajectoryDetectionCallback
                 for key, value in detection.items():
-                    self.logger.record(f"rollout_{self.segment_source}_posterior/{key}", value)
+                    self.logger.record(f"rollout_{self.source.name}_posterior/{key}", value)
             if self.env.exploration_weight > 0:  # the mean bonus itself is recorded per step by the wrapper
                 self.logger.record("belief/exploration_weight", self.env.exploration_weight)
         super().train()
@@ -670,6 +668,6 @@ class FANSPPO(VariBADPPO):
     is pushed to explain what holds now, as a context that may change at every step would be
     (the paper's appendix, on related work). FANS-RL proper also factors the context into change
     factors with a learned transition between steps; that is not modelled here. Every line but the
-    decoded window is VariBADPPO's."""
+    decoded window (its segment source, ``one_step``) is VariBADPPO's."""
 
-    decode_current_step = True
+    forced_segment_source = "one_step"
