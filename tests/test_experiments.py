@@ -286,6 +286,40 @@ def test_cli_lists_runs_and_rejects_a_missing_grid(tmp_path, capsys, monkeypatch
     assert find_checkout(ROOT / "tests") == ROOT
 
 
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        (
+            dict(algos=["secbad_ppo", "nonsense_algo"], envs=["SeCBAD-GridWorld-v0"], seeds=[0]),
+            "grid: algos: expected algorithms with a zoo entry in",
+        ),
+        (dict(algos=["ppo"], envs=["SeCBAD-Nope-v0"], seeds=[0]), "grid: envs: expected registered gymnasium env ids"),
+        (
+            dict(algos=["ppo"], envs=["CartPole-v1"], seeds=[0]),
+            "grid: expected a zoo entry for every algorithm and env, got ['ppo on CartPole-v1']",
+        ),
+    ],
+)
+def test_a_grid_naming_what_cannot_run_is_one_line_before_any_run(tmp_path, capsys, monkeypatch, spec, message):
+    """Before the check, --dry-run listed such a grid as "to run, about 0.0 h of one core"."""
+    monkeypatch.chdir(ROOT)
+    assert main(["run", str(write_grid(tmp_path / "g.yml", **spec, results=str(tmp_path / "r"))), "--dry-run"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and message in captured.err and len(captured.err.splitlines()) == 1
+    if "nonsense" in str(spec):
+        assert "got ['nonsense_algo']" in captured.err
+
+
+def test_malformed_yaml_is_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    grid = tmp_path / "broken.yml"
+    grid.write_text("name: x\nalgos: [ppo\nenvs: [SeCBAD-GridWorld-v0]\n")
+    assert main(["run", str(grid), "--dry-run"]) == 2
+    error = capsys.readouterr().err
+    assert f"{grid}: expected a YAML file, got a parse error at line 3, column 5" in error
+    assert len(error.splitlines()) == 1
+
+
 def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
     """2 algorithms x 1 env x 2 seeds x 2,048 steps on a local Ray instance, plus a variant whose
     runs fail (a negative n_steps): the others finish, the failures come back with their

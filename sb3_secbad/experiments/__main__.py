@@ -19,7 +19,7 @@ import pathlib
 import sys
 from typing import List, Optional
 
-from sb3_secbad.experiments.grid import RunSpec, load_grid, read_summaries
+from sb3_secbad.experiments.grid import RunSpec, check_runs, load_grid, read_summaries
 
 
 def remaining_time(runs: List[RunSpec], root: pathlib.Path) -> str:
@@ -100,6 +100,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             return 0
         root = find_checkout()
         runs = [run for grid in args.grids for run in load_grid(grid)]
+        check_runs(runs, root / "zoo_configs")
         fields = {"algos": "algo", "envs": "env_id", "variants": "variant"}
         for option, field in fields.items():
             chosen = getattr(args, option)

@@ -34,6 +34,10 @@ A ``models_from`` run whose model is not on this machine (the other grid ran els
 other grid's summary of that model where it was evaluated the same way (env kwargs, episodes, seeds,
 load kwargs), so a grid resumed from committed summaries needs no models of the grids it builds on.
 
+Before any run starts, ``python -m sb3_secbad.experiments run`` checks (:func:`check_runs`) that
+every env id is registered and every algorithm has a zoo entry for it; a malformed file or a bad
+key is a one-line error too.
+
 Paths are relative to the checkout (the folder with ``train.py``), except ``models_from.grid``. A run's summary is
 ``<results>/<env>/<variant>/<algo>/seed<seed>.json``; a run whose summary exists is finished.
 """
@@ -164,7 +168,13 @@ def load_grid(path: pathlib.Path) -> List[RunSpec]:
     path = pathlib.Path(path)
     if not path.is_file():
         raise ValueError(f"grid: expected a YAML file, got {str(path)!r} (no such file)")
-    spec = yaml.safe_load(path.read_text())
+    try:
+        spec = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = "" if mark is None else f" at line {mark.line + 1}, column {mark.column + 1}"
+        problem = getattr(error, "problem", None) or type(error).__name__
+        raise ValueError(f"{path}: expected a YAML file, got a parse error{where}: {problem}") from None
     _expect(isinstance(spec, dict), f"{path}", "a mapping of grid keys", spec)
     unknown = set(spec) - GRID_KEYS
     _expect(not unknown, f"{path}", f"keys among {sorted(GRID_KEYS)}", sorted(unknown))
@@ -336,6 +346,34 @@ def _evaluating(run: RunSpec, other: _OtherGrid, where: str) -> RunSpec:
     if not same_evaluation:
         return run
     return dataclasses.replace(run, summary_from=str(pathlib.Path(source.results) / f"{source.key}.json"))
+
+
+def check_runs(runs: List[RunSpec], configs: pathlib.Path) -> None:
+    """Check, before any run starts, that every run names a registered env id and an algorithm with a
+    zoo entry for that env (what ``train.py`` would otherwise stop at, one run at a time).
+
+    :param runs: the runs of the grids
+    :param configs: the folder of the zoo entries (``<algo>.yml``)
+    """
+    import gymnasium
+
+    import envs  # noqa: F401  (registers the environment ids)
+
+    env_ids = sorted({run.env_id for run in runs})
+    unknown_envs = [env_id for env_id in env_ids if env_id not in gymnasium.registry]
+    _expect(not unknown_envs, "grid: envs", "registered gymnasium env ids (envs registers ours)", unknown_envs)
+    known_algos = sorted(path.stem for path in pathlib.Path(configs).glob("*.yml"))
+    unknown_algos = sorted({run.algo for run in runs} - set(known_algos))
+    _expect(not unknown_algos, "grid: algos", f"algorithms with a zoo entry in {configs}: {known_algos}", unknown_algos)
+    missing = []
+    for algo in sorted({run.algo for run in runs}):
+        entries = yaml.safe_load((pathlib.Path(configs) / f"{algo}.yml").read_text()) or {}
+        missing += [
+            f"{algo} on {env_id}"
+            for env_id in sorted({run.env_id for run in runs if run.algo == algo})
+            if env_id not in entries
+        ]
+    _expect(not missing, "grid", "a zoo entry for every algorithm and env", missing)
 
 
 def read_summaries(folder: pathlib.Path) -> List[Dict[str, Any]]:
