@@ -78,6 +78,18 @@ def check_positive_int(name: str, value: object, allow_none: bool = False) -> Op
     return int(value)
 
 
+def check_count(name: str, value: object) -> int:
+    """Check that ``value`` is an integer >= 0.
+
+    :param name: the argument's name, for the error message
+    :param value: the value to check
+    :return: the value as ``int``
+    """
+    if isinstance(value, bool) or not isinstance(value, Integral) or value < 0:
+        raise ValueError(f"{name}: expected an integer >= 0, got {_describe(value)}")
+    return int(value)
+
+
 def check_probability(name: str, value: object, low_open: bool = True) -> float:
     """Check that ``value`` is a real number in (0, 1] (or [0, 1] with ``low_open=False``).
 

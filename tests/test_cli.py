@@ -625,3 +625,26 @@ def test_evaluate_on_a_named_episode_set(trained, tmp_path, cli):
     assert named["results"]["ppo"]["returns"] == given["results"]["ppo"]["returns"]
     message = cli.fail("evaluate.py", *common, "--episodes", "test", "--seed", "3", cwd=tmp_path)
     assert "--episodes test: gives the seeds and the count; drop --seed and --n-episodes" in message
+
+
+@pytest.mark.parametrize(
+    "param, message",
+    [
+        ("top_k:0", "top_k: expected an integer >= 1 or None, got 0"),
+        ("max_segment_length:-5", "max_segment_length: expected an integer >= 1 or None, got -5"),
+        ("vae_updates:-1", "vae_updates: expected an integer >= 0, got -1"),
+        ("kl_weight:-0.5", "kl_weight: expected a finite number >= 0, got -0.5"),
+    ],
+)
+def test_belief_settings_are_checked_when_the_model_is_built(tmp_path, capsys, param, message):
+    """Checked by the estimator only, these ended in a traceback from the first rollout (or, for
+    ``vae_updates`` and ``kl_weight``, were never checked); now one line before training starts."""
+    import train
+
+    arguments = ["--algo", "secbad_ppo", "--env", "SeCBAD-GridWorld-v0", "-n", "64", "-f", str(tmp_path), "-params", param]
+    with pytest.raises(SystemExit) as exit_info:
+        train.main(arguments)
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert error[-1].endswith(f": error: {message}") and not any("Traceback" in line for line in error)
+    assert not list(tmp_path.rglob("train_commit.txt"))  # no training started

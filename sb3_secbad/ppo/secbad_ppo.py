@@ -38,7 +38,7 @@ from sb3_secbad.inference import ConstantHazard, effective_hazard, hazard_from_s
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, SeCBADPolicy, check_observation_space
-from sb3_secbad.validation import check_non_negative, check_positive_int, check_probability
+from sb3_secbad.validation import check_count, check_non_negative, check_positive_int, check_probability
 
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
 #: the named priors of the trajectory posterior (besides what ``hazard`` takes)
@@ -200,9 +200,12 @@ class SeCBADPPO(PPO):
         #: the ``trajectory_hazard`` that ``trajectory_segment_hazard`` was derived from
         self.trajectory_hazard_setting: Any = None
         self.context_dim: Optional[int] = None
-        self.max_segment_length, self.top_k, self.n_samples = max_segment_length, top_k, n_samples
+        # checked here, so that a bad value stops the set-up rather than the first rollout
+        self.max_segment_length = check_positive_int("max_segment_length", max_segment_length, allow_none=True)
+        self.top_k = check_positive_int("top_k", top_k, allow_none=True)
+        self.n_samples = check_positive_int("n_samples", n_samples)
         self.likelihood_temperature = check_probability("likelihood_temperature", likelihood_temperature)
-        self.latent_dim = latent_dim
+        self.latent_dim = check_positive_int("latent_dim", latent_dim)
         self.decode_state, self.decode_reward, self.decode_context = decode_state, decode_reward, decode_context
         if decoder_noise not in DECODER_NOISE:
             raise ValueError(f"decoder_noise: expected one of {list(DECODER_NOISE)}, got {decoder_noise!r}")
@@ -211,8 +214,7 @@ class SeCBADPPO(PPO):
             raise ValueError("change_head: a one-segment-per-episode belief (VariBAD) has no segment to end; use False")
         self.change_head = bool(change_head)
         self.change_weight = check_non_negative("change_weight", change_weight)
-        if not isinstance(change_updates, int) or change_updates < 0:
-            raise ValueError(f"change_updates: expected an integer >= 0, got {change_updates!r}")
+        change_updates = check_count("change_updates", change_updates)
         if change_updates > 0 and not change_head:
             raise ValueError(
                 f"change_updates: training a change head needs change_head=True, got change_updates={change_updates}"
@@ -220,9 +222,12 @@ class SeCBADPPO(PPO):
         self.change_updates = change_updates
         self.change_evidence = bool(change_evidence)
         self.vae_kwargs = dict(vae_kwargs or {})
-        self.vae_learning_rate, self.vae_buffer_size = vae_learning_rate, vae_buffer_size
-        self.vae_batch_size, self.vae_updates = vae_batch_size, vae_updates
-        self.n_elbo, self.n_decode, self.kl_weight = n_elbo, n_decode, kl_weight
+        self.vae_learning_rate = check_non_negative("vae_learning_rate", vae_learning_rate)
+        self.vae_buffer_size = check_positive_int("vae_buffer_size", vae_buffer_size)
+        self.vae_batch_size = check_positive_int("vae_batch_size", vae_batch_size)
+        self.vae_updates = check_count("vae_updates", vae_updates)
+        self.n_elbo, self.n_decode = check_positive_int("n_elbo", n_elbo), check_positive_int("n_decode", n_decode)
+        self.kl_weight = check_non_negative("kl_weight", kl_weight)
         self.decode_future = decode_future
         self.context_prior, self.context_noise_floor = context_prior, context_noise_floor
         self.normalize_states = normalize_states
