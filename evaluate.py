@@ -47,7 +47,9 @@ from envs.rtc.gcc import GCCPolicy
 from sb3_secbad import ALGOS
 from sb3_secbad.episodes import EPISODE_SETS, episode_set_name
 from sb3_secbad.inference import (
+    EpisodeTrace,
     Hazard,
+    TraceBuilder,
     categorical_length_posterior,
     detection_summary,
     effective_hazard,
@@ -146,9 +148,11 @@ def run_episode(
     deterministic: bool,
     frames: Optional[list] = None,
     bound_grid: Optional[np.ndarray] = None,
-) -> Dict[str, np.ndarray]:
-    """One seeded episode of a one-env VecEnv; per-step arrays of the rewards (the env's own), the
-    truth and the model's estimates.
+) -> EpisodeTrace:
+    """One seeded episode of a one-env VecEnv: its :class:`~sb3_secbad.inference.EpisodeTrace`
+    (the rewards are the env's own; ``create_test_env`` never normalises them), with the extras
+    ``posterior``, ``belief`` (a SeCBAD-family model's), ``behaviour`` (the env's
+    ``context_behaviour``), ``qoe`` (RTC) and, with ``bound_grid``, ``bound_log_likelihood``.
 
     :param bound_grid: ``(K, d)`` latent contexts: also record ``bound_log_likelihood``, ``(T, K)``,
         the env's reward likelihood of each step's observation (:mod:`envs.likelihood`; row 0, the
@@ -159,38 +163,37 @@ def run_episode(
     obs = env.reset()
     info = env.unwrapped.reset_infos[0]
     state, start = None, True
-    trace: Dict[str, list] = {
-        k: []
-        for k in ("reward", "segment_start", "true_length", "latent", "behaviour", "map_length", "posterior", "belief", "qoe")
-    }
+    trace = TraceBuilder()
+    for key in ("posterior", "belief", "behaviour", "qoe"):
+        trace.extras[key] = []
     if bound_grid is not None:
-        trace["bound_log_likelihood"] = [np.zeros(len(bound_grid))]
+        trace.add_extra("bound_log_likelihood", np.zeros(len(bound_grid)))
+    learned = isinstance(getattr(model, "policy", None), SeCBADPolicy)
     done = False
     while not done:
         action, state = model.predict(obs, state=state, episode_start=np.array([start]), deterministic=deterministic)
-        if isinstance(getattr(model, "policy", None), SeCBADPolicy):
-            trace["map_length"].append(int(state.estimator.map_length()[0]))
-            trace["posterior"].append(state.estimator.dense_posterior(POSTERIOR_WIDTH)[0])
-            trace["belief"].append(state.estimator.belief("map")[0][0].cpu().numpy())
-        trace["segment_start"].append(bool(info.get("segment_start", False)))
-        trace["true_length"].append(int(info.get("segment_length", 0)))
-        if "goal_index" in info:  # grid world: the goal cell vs the agent's cell
-            trace["latent"].append(np.array([info["goal_index"]], dtype=np.float64))
+        if learned:
+            trace.add_step(
+                info,
+                int(state.estimator.map_length()[0]),
+                posterior=state.estimator.dense_posterior(POSTERIOR_WIDTH)[0],
+                belief=state.estimator.belief("map")[0][0].cpu().numpy(),
+            )
         else:
-            trace["latent"].append(np.asarray(info.get("latent_context", [np.nan]), dtype=np.float64))
+            trace.add_step(info)
         if frames is not None:
             frames.append(env.get_images()[0])
         obs, rewards, dones, infos = env.step(action)
         info = infos[0]
-        trace["reward"].append(float(rewards[0]))  # create_test_env never normalises rewards
+        trace.add_reward(rewards[0])
         if bound_grid is not None and not dones[0]:  # the terminal step's reward follows the last G*_t
-            trace["bound_log_likelihood"].append(base.reward_log_likelihood(rewards[0], info, bound_grid))
+            trace.add_extra("bound_log_likelihood", base.reward_log_likelihood(rewards[0], info, bound_grid))
         report = getattr(base, "context_behaviour", None)  # what the agent does that the context is about
-        trace["behaviour"].append(float("nan") if report is None else report(info))
+        trace.add_extra("behaviour", float("nan") if report is None else report(info))
         if "receive_rate" in info:
-            trace["qoe"].append([info[key] for key, _, _ in QOE])
+            trace.add_extra("qoe", [info[key] for key, _, _ in QOE])
         start, done = False, bool(dones[0])
-    return {k: np.asarray(v) for k, v in trace.items()}
+    return trace.finish()
 
 
 def evaluate_model(
@@ -225,18 +228,19 @@ def evaluate_model(
         episodes.append(run_episode(model, env, seed + index, deterministic, bound_grid=grid))
         if bound:
             add_bound_map_length(episodes[-1], log_prior, prior)
-    returns = np.array([e["reward"].sum() for e in episodes])
+    returns = np.array([e.reward.sum() for e in episodes])
     result: Dict[str, Any] = {
         "return_mean": float(returns.mean()),
         "return_std": float(returns.std()),
         "returns": returns.tolist(),
     }
-    if episodes[0]["qoe"].size:
-        per_episode = np.array([e["qoe"].mean(axis=0) for e in episodes])
+    if episodes[0].extras["qoe"].size:
+        per_episode = np.array([e.extras["qoe"].mean(axis=0) for e in episodes])
         for column, (_, key, scale) in enumerate(QOE):
             result[key] = float(per_episode[:, column].mean() * scale)
     change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None)
-    learned = isinstance(getattr(model, "policy", None), SeCBADPolicy)
+    # detection needs the truth of the SeCBAD info contract (an env without it gets returns only)
+    learned = isinstance(getattr(model, "policy", None), SeCBADPolicy) and all(e.has_truth for e in episodes)
     if learned:
         # no episode had a detection: the mean delay is undefined (None, JSON null)
         result.update(detection_of(episodes, tolerance, change_spec))
@@ -286,38 +290,38 @@ def bound_hazard(env: VecEnv, kind: str = "env") -> Hazard:
     return effective_hazard(process.sample_duration, process.sample_context, change_spec["threshold"], change_spec["period"])
 
 
-def add_bound_map_length(episode: Dict[str, np.ndarray], log_prior: np.ndarray, hazard: Hazard) -> None:
+def add_bound_map_length(episode: EpisodeTrace, log_prior: np.ndarray, hazard: Hazard) -> None:
     """Run the exact filter over ``(G_t, c)`` on the env's context grid over the rewards of an episode
-    recorded by :func:`run_episode` with ``bound_grid``: its G*_t becomes ``bound_map_length`` (the
-    ``(T, K)`` likelihood is dropped). What an observer that knows the reward function and the
+    recorded by :func:`run_episode` with ``bound_grid``: its G*_t becomes the extra
+    ``bound_map_length`` (the ``(T, K)`` likelihood is dropped). What an observer that knows the reward function and the
     segment-length distribution detects; privileged: it reads the env's reward function and ``info``
     quantities (velocities, received rate) that the agent sees only through its observation.
 
     :param log_prior: ``(K,)`` log prior of the env's context grid (:func:`check_bound_env`)
     :param hazard: the segment-length prior (:func:`bound_hazard`)
     """
-    posterior = categorical_length_posterior(episode.pop("bound_log_likelihood"), hazard, log_prior)
-    episode["bound_posterior"] = posterior
-    episode["bound_map_length"] = posterior.argmax(axis=1) + 1
+    posterior = categorical_length_posterior(episode.extras.pop("bound_log_likelihood"), hazard, log_prior)
+    episode.extras["bound_posterior"] = posterior
+    episode.extras["bound_map_length"] = posterior.argmax(axis=1) + 1
 
 
-def detection_of(
-    episodes: List[Dict[str, np.ndarray]], tolerance: int, change_spec, estimate: str = "map_length"
-) -> Dict[str, Any]:
-    """Detection metrics of the episodes' G*_t under the key ``estimate`` (``map_length``: the model's
-    trajectory posterior; ``bound_map_length``: the bound of :func:`add_bound_map_length`; the
-    ``held_*`` of :func:`add_held_map_length`)."""
-    traces = [{**e, "map_length": e[estimate], "latent_context": e["latent"]} for e in episodes]
-    return detection_summary(traces, tolerance, change_spec)
+def detection_of(episodes: List[EpisodeTrace], tolerance: int, change_spec, estimate: str = "map_length") -> Dict[str, Any]:
+    """Detection metrics of the episodes' G*_t: ``map_length``, the model's trajectory posterior,
+    or the extra named ``estimate`` (``bound_map_length``: the bound of :func:`add_bound_map_length`;
+    the ``held_*`` of :func:`add_held_map_length`)."""
+    if estimate != "map_length":
+        episodes = [e.with_map_length(e.extras[estimate]) for e in episodes]
+    return detection_summary(episodes, tolerance, change_spec)
 
 
-def add_held_map_length(episode: Dict[str, np.ndarray], margin: float) -> None:
+def add_held_map_length(episode: EpisodeTrace, margin: float) -> None:
     """The held G*_t (:func:`sb3_secbad.inference.held_map_length`) of the episode's trajectory
-    posterior (``held_map_length``) and of its bound's (``held_bound_map_length``), where recorded."""
-    if len(episode["posterior"]):
-        episode["held_map_length"] = held_map_length(episode["posterior"], margin)
-    if "bound_posterior" in episode:
-        episode["held_bound_map_length"] = held_map_length(episode["bound_posterior"], margin)
+    posterior (extra ``held_map_length``) and of its bound's (``held_bound_map_length``), where recorded."""
+    extras = episode.extras
+    if len(extras["posterior"]):
+        extras["held_map_length"] = held_map_length(extras["posterior"], margin)
+    if "bound_posterior" in extras:
+        extras["held_bound_map_length"] = held_map_length(extras["bound_posterior"], margin)
 
 
 BOUND_NOTE = (
@@ -342,7 +346,7 @@ def table_rows(results: Dict[str, Dict[str, Any]]) -> Dict[str, Dict[str, Any]]:
     return rows
 
 
-def case_study_plot(path: str, traces: Dict[str, Dict[str, np.ndarray]]) -> None:
+def case_study_plot(path: str, traces: Dict[str, EpisodeTrace]) -> None:
     """The paper's case-study figure for one episode: context vs behaviour, belief, G*_t; on RTC a
     fourth row with the one-way delay each agent caused (the paper's latency row)."""
     import matplotlib
@@ -351,22 +355,22 @@ def case_study_plot(path: str, traces: Dict[str, Dict[str, np.ndarray]]) -> None
     import matplotlib.pyplot as plt
 
     first = next(iter(traces.values()))
-    with_delay = first["qoe"].size > 0
+    with_delay = first.extras["qoe"].size > 0
     figure, axes = plt.subplots(4 if with_delay else 3, 1, figsize=(10, 10.5 if with_delay else 8), sharex=True)
-    axes[0].plot(first["latent"][:, 0], color="k", lw=2, label="true context")
+    axes[0].plot(first.latent_context[:, 0], color="k", lw=2, label="true context")
     delay_column = [key for key, _, _ in QOE].index("delay")
     for index, (name, trace) in enumerate(traces.items()):
         color = f"C{index}"  # one colour per model in every row
-        axes[0].plot(trace["behaviour"], lw=1, color=color, label=f"{name}: behaviour")
-        if trace["belief"].size:
+        axes[0].plot(trace.extras["behaviour"], lw=1, color=color, label=f"{name}: behaviour")
+        if trace.extras["belief"].size:
             # every latent dimension in the model's colour, one legend entry per model
-            for dim in range(trace["belief"].shape[1]):
-                label = f"{name}: belief means ({trace['belief'].shape[1]} dims)" if dim == 0 else None
-                axes[1].plot(trace["belief"][:, dim], lw=1, color=color, alpha=0.7, label=label)
-            axes[2].plot(trace["map_length"], "--", lw=1, color=color, label=f"{name}: $G^*_t$")
+            for dim in range(trace.extras["belief"].shape[1]):
+                label = f"{name}: belief means ({trace.extras['belief'].shape[1]} dims)" if dim == 0 else None
+                axes[1].plot(trace.extras["belief"][:, dim], lw=1, color=color, alpha=0.7, label=label)
+            axes[2].plot(trace.map_length, "--", lw=1, color=color, label=f"{name}: $G^*_t$")
         if with_delay:
-            axes[3].plot(trace["qoe"][:, delay_column] * 1e3, lw=1, color=color, label=name)
-    axes[2].plot(first["true_length"], color="k", lw=1, label="true $G_t$")
+            axes[3].plot(trace.extras["qoe"][:, delay_column] * 1e3, lw=1, color=color, label=name)
+    axes[2].plot(first.true_length, color="k", lw=1, label="true $G_t$")
     axes[0].set_ylabel("context / behaviour")
     axes[1].set_ylabel("belief mean")
     axes[2].set_ylabel("segment length")

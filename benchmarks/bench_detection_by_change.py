@@ -31,29 +31,31 @@ from rl_zoo3.utils import StoreDict  # noqa: E402
 import evaluate  # noqa: E402
 from sb3_secbad.episodes import EPISODE_SETS  # noqa: E402
 from sb3_secbad.inference.metrics import context_change_size, detections_of, effective_segmentation, match_changes  # noqa: E402
+from sb3_secbad.inference.traces import EpisodeTrace  # noqa: E402
 from sb3_secbad.provenance import checkout_commit  # noqa: E402
 
 
 def change_records(
-    episodes: List[Dict[str, np.ndarray]], change_spec: Dict[str, Any], tolerance: int, estimate: str = "map_length"
+    episodes: List[EpisodeTrace], change_spec: Dict[str, Any], tolerance: int, estimate: str = "map_length"
 ) -> Dict[str, Any]:
     """The size and detection delay (None: missed) of every effective change of ``episodes``, and
     the counts of detections and steps.
 
     :param estimate: the episodes' G*_t to score: ``map_length`` (the model's trajectory
-        posterior) or ``bound_map_length`` (the detection bound)
+        posterior) or an extra of the traces such as ``bound_map_length`` (the detection bound)
     """
     sizes, delays, n_detections, n_steps = [], [], 0, 0
     threshold, period = change_spec.get("threshold", 0.0), change_spec.get("period")
     for episode in episodes:
-        latent = episode["latent"].reshape(len(episode["latent"]), -1)
-        starts, _ = effective_segmentation(episode["segment_start"], latent, threshold, period)
+        latent = episode.latent_context
+        starts, _ = effective_segmentation(episode.segment_start, latent, threshold, period)
         changes = np.flatnonzero(starts[1:]) + 1
-        detections = detections_of(episode[estimate])
+        map_length = episode.map_length if estimate == "map_length" else episode.extras[estimate]
+        detections = detections_of(map_length)
         sizes += context_change_size(latent[changes - 1], latent[changes], period).tolist()
         delays += match_changes(changes, detections, tolerance)
         n_detections += len(detections)
-        n_steps += len(episode[estimate])
+        n_steps += len(map_length)
     return {"sizes": sizes, "delays": delays, "n_detections": n_detections, "n_steps": n_steps}
 
 
@@ -160,7 +162,7 @@ def measure_model(
         if grid is not None:
             evaluate.add_bound_map_length(episodes[-1], log_prior, prior)
     env.close()
-    returns = [float(episode["reward"].sum()) for episode in episodes]
+    returns = [float(episode.reward.sum()) for episode in episodes]
     result = {
         **summarise(change_records(episodes, change_spec, tolerance)),
         "return_mean": float(np.mean(returns)),

@@ -14,6 +14,7 @@ from envs.likelihood import REWARD_RESOLUTION, uniform_context_grid
 from envs.rtc.traces import LinkTrace
 from sb3_secbad.inference import (
     ClippedNormalHazard,
+    EpisodeTrace,
     categorical_length_posterior,
     categorical_segment_posterior,
     detection_summary,
@@ -238,8 +239,14 @@ def test_bound_finds_the_changes_of_a_random_action_episode():
         lengths.append(info["segment_length"])
         latents.append(info["latent_context"])
     map_length = categorical_length_posterior(np.array(rows), hazard_from_spec(base.segment_spec), log_prior).argmax(1) + 1
-    episode = {"segment_start": np.array(starts), "map_length": map_length, "true_length": np.array(lengths)}
-    summary = detection_summary([{**episode, "latent_context": np.array(latents)}], 5, base.change_spec)
+    episode = EpisodeTrace(
+        segment_start=np.array(starts),
+        true_length=np.array(lengths),
+        latent_context=np.array(latents, dtype=np.float64).reshape(len(starts), -1),
+        map_length=map_length,
+        reward=np.zeros(len(starts)),
+    )
+    summary = detection_summary([episode], 5, base.change_spec)
     assert summary["n_changes_effective"] >= 3
     assert summary["recall_effective"] == 1.0 and summary["mean_delay_effective"] <= 2.0
     env.close()

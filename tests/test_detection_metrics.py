@@ -3,10 +3,29 @@
 import numpy as np
 import pytest
 
-from sb3_secbad.inference import detection_summary, effective_segmentation, segment_detection_metrics
+from sb3_secbad.inference import (
+    EpisodeTrace,
+    TraceBuilder,
+    detection_summary,
+    effective_segmentation,
+    segment_detection_metrics,
+)
 
 T = 10
 CHANGE = 4  # a true change point at step 4: true G = 1, 2, 3, 4, 1, 2, 3, 4, 5, 6
+
+
+def trace(segment_start, map_length, true_length, latent_context=None):
+    """An EpisodeTrace; without a latent context every true change is effective (a new value each)."""
+    if latent_context is None:
+        latent_context = np.cumsum(segment_start)[:, None]
+    return EpisodeTrace(
+        segment_start=np.asarray(segment_start),
+        true_length=np.asarray(true_length),
+        latent_context=np.asarray(latent_context, dtype=np.float64).reshape(len(segment_start), -1),
+        map_length=np.asarray(map_length),
+        reward=np.zeros(len(segment_start)),
+    )
 
 
 def truth(change=CHANGE):
@@ -94,15 +113,11 @@ def test_a_change_that_is_not_effective_is_no_miss():
     effective_starts, effective_lengths = effective_segmentation(starts, latent)
     assert effective_starts.tolist() == [True] + [False] * 9
     assert effective_lengths.tolist() == list(range(1, 11))
-    summary = detection_summary(
-        [{"segment_start": starts, "map_length": estimate, "true_length": lengths, "latent_context": latent}]
-    )
+    summary = detection_summary([trace(starts, estimate, lengths, latent)])
     assert (summary["f1_effective"], summary["map_accuracy_effective"], summary["n_changes_effective"]) == (1.0, 1.0, 0.0)
     assert (summary["f1"], summary["n_changes"]) == (0.0, 1.0)
     # a reset at the change that is not effective is a false alarm of the effective metrics
-    summary = detection_summary(
-        [{"segment_start": starts, "map_length": growing_from(4), "true_length": lengths, "latent_context": latent}]
-    )
+    summary = detection_summary([trace(starts, growing_from(4), lengths, latent)])
     assert (summary["f1"], summary["f1_effective"], summary["false_alarms_per_100_effective"]) == (1.0, 0.0, 10.0)
 
 
@@ -129,8 +144,8 @@ def test_effective_segmentation_thresholds_and_angles():
 def test_detection_summary_pools_the_counts_of_episodes():
     starts, lengths = truth()
     latent = np.concatenate([np.zeros((CHANGE, 1)), np.ones((T - CHANGE, 1))])
-    hit = {"segment_start": starts, "map_length": growing_from(4), "true_length": lengths, "latent_context": latent}
-    miss = {**hit, "map_length": growing_from()}
+    hit = trace(starts, growing_from(4), lengths, latent)
+    miss = hit.with_map_length(growing_from())
     summary = detection_summary([hit, miss])
     # 1 matched detection of 1, 1 of 2 changes found: precision 1, recall 1/2, F1 2/3
     assert (summary["precision"], summary["recall"]) == (1.0, 0.5)
@@ -144,14 +159,9 @@ def test_detection_summary_pools_the_counts_of_episodes():
 def test_a_detector_that_never_fires_scores_zero_even_with_changeless_episodes():
     """A per-episode mean would give each episode without a change recall 1 and precision 1 (F1 1)."""
     starts, lengths = truth()
-    never = {
-        "segment_start": starts,
-        "map_length": growing_from(),
-        "true_length": lengths,
-        "latent_context": np.arange(T)[:, None] >= CHANGE,
-    }
+    never = trace(starts, growing_from(), lengths, np.arange(T)[:, None] >= CHANGE)
     quiet_starts, quiet_lengths = truth(change=None)
-    changeless = {"segment_start": quiet_starts, "map_length": growing_from(), "true_length": quiet_lengths}
+    changeless = trace(quiet_starts, growing_from(), quiet_lengths)
     summary = detection_summary([never, changeless, changeless])
     assert (summary["f1"], summary["f1_effective"], summary["false_alarms_per_100"]) == (0.0, 0.0, 0.0)
     assert summary["mean_delay"] is None and summary["n_changes_effective"] == 1.0
@@ -173,3 +183,39 @@ def test_context_change_size_takes_the_largest_dimension_and_wraps_angles():
     np.testing.assert_allclose(context_change_size(np.array([[0.0, 1.0]]), np.array([[0.5, -1.0]])), [2.0])
     np.testing.assert_allclose(context_change_size(np.array([0.1]), np.array([2 * np.pi - 0.1]), period=2 * np.pi), 0.2)
     assert effective_changes(np.array([[0.0], [0.0]]), np.array([[0.3], [0.2]]), threshold=0.25).tolist() == [True, False]
+
+
+def test_trace_builder_reads_the_info_contract_one_way():
+    builder = TraceBuilder()
+    infos = [
+        {"segment_start": True, "segment_length": 1, "latent_context": np.array([0.5])},
+        {"segment_start": False, "segment_length": 2, "latent_context": np.array([0.5])},
+        {"segment_start": True, "segment_length": 1, "latent_context": np.array([2.0])},
+    ]
+    for step, info in enumerate(infos):
+        builder.add_step(info, map_length=step + 1, belief=[step, -step])
+        builder.add_reward(10.0 * step)
+    episode = builder.finish()
+    assert episode.segment_start.tolist() == [True, False, True] and episode.true_length.tolist() == [1, 2, 1]
+    assert episode.latent_context.tolist() == [[0.5], [0.5], [2.0]] and episode.map_length.tolist() == [1, 2, 3]
+    assert episode.reward.tolist() == [0.0, 10.0, 20.0] and episode.extras["belief"].shape == (3, 2)
+    assert episode.has_truth and episode.length == 3
+    summary = detection_summary([episode])
+    assert (summary["n_changes"], summary["n_detections"], summary["recall"]) == (1.0, 0.0, 0.0)
+    assert detection_summary([episode.with_map_length(np.array([1, 2, 1]))])["f1"] == 1.0
+    with pytest.raises(ValueError, match=r"map_length: expected shape \(3,\), got \(2,\)"):
+        episode.with_map_length(np.array([1, 2]))
+
+
+def test_an_env_without_the_contract_has_no_truth_and_a_partial_one_is_an_error():
+    builder = TraceBuilder()
+    builder.add_step({"other": 1}, map_length=1)
+    builder.add_reward(1.0)
+    episode = builder.finish()
+    assert not episode.has_truth and np.isnan(episode.latent_context).all()
+    with pytest.raises(ValueError, match="episodes: expected traces with the true segment lengths"):
+        detection_summary([episode])
+    with pytest.raises(ValueError, match=r"info: expected all of \['segment_start', 'segment_length', 'latent_context'\]"):
+        TraceBuilder().add_step({"segment_start": True, "segment_length": 1})
+    with pytest.raises(ValueError, match="episodes: expected EpisodeTrace objects, got dict"):
+        detection_summary([{"segment_start": np.ones(1, bool)}])

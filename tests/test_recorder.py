@@ -15,7 +15,7 @@ def append_step(recorder, envs, step, posterior=None):
         segment_start=np.full(n, step == 0),
         true_length=np.full(n, step + 1),
         map_length=np.full(n, step + 2),
-        latent=np.zeros((n, 1), np.float32),
+        latent_context=np.zeros((n, 1), np.float32),
         posterior=posterior,
     )
 

@@ -148,8 +148,8 @@ def evaluate_on(model, env_kwargs, seed):
 
     env = make_vec_env("SeCBAD-GridWorld-v0", n_envs=1, wrapper_class=envs.PreviousRewardObservation, env_kwargs=env_kwargs)
     episode = evaluate.run_episode(model, env, seed, deterministic=True)
-    result = detection_summary([{**episode, "latent_context": episode["latent"]}], 5, env.get_attr("change_spec")[0])
-    result["return_mean"] = float(episode["reward"].sum())
+    result = detection_summary([episode], 5, env.get_attr("change_spec")[0])
+    result["return_mean"] = float(episode.reward.sum())
     return result, episode
 
 

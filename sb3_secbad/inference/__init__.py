@@ -34,18 +34,22 @@ from sb3_secbad.inference.metrics import (
     segment_detection_metrics,
 )
 from sb3_secbad.inference.segment_filter import SegmentLengthFilter
+from sb3_secbad.inference.traces import TRUTH_KEYS, EpisodeTrace, TraceBuilder, truth_of
 
 __all__ = [
     "DETECTION_KEYS",
     "SEGMENT_DISTRIBUTIONS",
+    "TRUTH_KEYS",
     "CallableHazard",
     "CategoricalSegmentModel",
     "ClippedNormalHazard",
     "ConstantHazard",
+    "EpisodeTrace",
     "GaussianSegmentModel",
     "Hazard",
     "LengthDistributionHazard",
     "SegmentLengthFilter",
+    "TraceBuilder",
     "as_hazard",
     "categorical_length_posterior",
     "categorical_segment_posterior",
@@ -63,4 +67,5 @@ __all__ = [
     "memoryless_hazard",
     "sample_segmentation",
     "segment_detection_metrics",
+    "truth_of",
 ]

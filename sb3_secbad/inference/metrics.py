@@ -18,6 +18,8 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from sb3_secbad.inference.traces import EpisodeTrace
+
 #: the detection metrics of :func:`detection_summary` (each also with the suffix ``_effective``)
 DETECTION_KEYS = ("f1", "precision", "recall", "mean_delay", "false_alarms_per_100", "map_accuracy")
 
@@ -200,15 +202,16 @@ def _pooled(results: Sequence[Mapping[str, float]]) -> Dict[str, Optional[float]
 
 
 def detection_summary(
-    episodes: Sequence[Mapping[str, np.ndarray]], tolerance: int = 5, change_spec: Optional[Mapping[str, float]] = None
+    episodes: Sequence[EpisodeTrace], tolerance: int = 5, change_spec: Optional[Mapping[str, float]] = None
 ) -> Dict[str, Optional[float]]:
     """Detection metrics of G*_t over episodes, on all changes and on effective ones.
 
     The metrics pool the episodes' counts (matched detections, detections, changes, steps), so a
     detector that never fires gets F1 0 even where some episodes have no change to find.
 
-    :param episodes: one mapping per episode with ``segment_start``, ``map_length``, ``true_length``
-        and ``latent_context`` (``(T, d)``; without it the effective metrics equal the raw ones)
+    :param episodes: the :class:`~sb3_secbad.inference.traces.EpisodeTrace` of each episode (its
+        ``segment_start``, ``map_length``, ``true_length`` and ``latent_context``; the effective
+        changes are those of ``latent_context`` under ``change_spec``)
     :param tolerance: largest delay that still counts as a detection
     :param change_spec: the env's ``{"threshold", "period"}`` (default: any change of the context
         counts)
@@ -219,14 +222,20 @@ def detection_summary(
     spec = {"threshold": 0.0, "period": None, **(change_spec or {})}
     raw, effective = [], []
     for episode in episodes:
-        starts, map_length = episode["segment_start"], episode["map_length"]
-        raw.append(segment_detection_metrics(starts, map_length, episode["true_length"], tolerance))
-        latent = episode.get("latent_context")
-        if latent is None:
-            effective.append(raw[-1])
-        else:
-            effective_starts, effective_length = effective_segmentation(starts, latent, spec["threshold"], spec["period"])
-            effective.append(segment_detection_metrics(effective_starts, map_length, effective_length, tolerance))
+        if not isinstance(episode, EpisodeTrace):
+            raise ValueError(f"episodes: expected EpisodeTrace objects, got {type(episode).__name__}")
+        if not episode.has_truth or episode.map_length.shape != episode.segment_start.shape:
+            raise ValueError(
+                "episodes: expected traces with the true segment lengths (the SeCBAD info contract) and a G*_t at every "
+                f"step, got {episode.length} steps, {int((episode.true_length > 0).sum())} with a true length and "
+                f"{episode.map_length.size} estimates"
+            )
+        starts, map_length = episode.segment_start, episode.map_length
+        raw.append(segment_detection_metrics(starts, map_length, episode.true_length, tolerance))
+        effective_starts, effective_length = effective_segmentation(
+            starts, episode.latent_context, spec["threshold"], spec["period"]
+        )
+        effective.append(segment_detection_metrics(effective_starts, map_length, effective_length, tolerance))
     summary = _pooled(raw)
     pooled_effective = _pooled(effective)
     summary.update({f"{key}_effective": pooled_effective[key] for key in DETECTION_KEYS})

@@ -43,7 +43,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_secbad.belief import SegmentSource, get_segment_source
-from sb3_secbad.inference import detection_summary, sample_segmentation
+from sb3_secbad.inference import EpisodeTrace, detection_summary, sample_segmentation, truth_of
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
 from sb3_secbad.ppo.policies import CONTEXT_HINT_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
 from sb3_secbad.ppo.recorder import EpisodeRecorder
@@ -65,7 +65,7 @@ class StepInfo(NamedTuple):
     #: ``(n_envs,)`` ``info["segment_length"]`` (0: unknown)
     true_length: np.ndarray
     #: ``(n_envs, latent_dim)`` ``info["latent_context"]`` (0 where absent)
-    latent: np.ndarray
+    latent_context: np.ndarray
 
 
 def _never(progress_remaining: float) -> float:
@@ -128,7 +128,7 @@ class BeliefVecEnv(VecEnvWrapper):
         self.recorder = EpisodeRecorder(venv.num_envs, policy.vae.obs_dim, policy.vae.action_dim, posterior_width=width)
         self._previous_obs = torch.zeros(venv.num_envs, policy.vae.obs_dim, device=policy.device)
         self._actions = torch.zeros(venv.num_envs, policy.vae.action_dim, device=policy.device)
-        self.finished_metrics: List[Dict[str, np.ndarray]] = []
+        self.finished_traces: List[EpisodeTrace] = []
         # the belief mean each env's policy acted on (the bonus scores the next transition under it)
         self._acted_mean = torch.zeros(venv.num_envs, policy.vae.latent_dim, device=policy.device)
         self.with_hint = CONTEXT_HINT_KEY in policy.observation_space.spaces
@@ -170,9 +170,11 @@ class BeliefVecEnv(VecEnvWrapper):
         segment_start, true_length = np.empty(n_envs, dtype=bool), np.empty(n_envs, dtype=np.int64)
         contexts, latents = [], []
         for env, info in enumerate(infos):
-            segment_start[env] = bool(info.get("segment_start", default_start[env]))
-            true_length[env] = int(info.get("segment_length", 0))
-            latents.append(np.asarray(info.get("latent_context", 0.0), dtype=np.float32).reshape(-1))
+            truth = truth_of(info)  # the same reading of the info contract as every trace's
+            if truth is None:
+                truth = (default_start[env], 0, np.zeros(1, np.float32))
+            segment_start[env], true_length[env] = truth[0], truth[1]
+            latents.append(np.asarray(truth[2], dtype=np.float32))
             if "context" not in info:
                 contexts = None  # the context source needs every env's
             elif contexts is not None:
@@ -181,7 +183,7 @@ class BeliefVecEnv(VecEnvWrapper):
             contexts=None if contexts is None else torch.as_tensor(np.stack(contexts)),
             segment_start=segment_start,
             true_length=true_length,
-            latent=np.stack(latents),
+            latent_context=np.stack(latents),
         )
 
     def _policy_observation(
@@ -224,7 +226,7 @@ class BeliefVecEnv(VecEnvWrapper):
             segment_start=info.segment_start,
             true_length=info.true_length,
             map_length=self.estimator.map_length().cpu().numpy(),
-            latent=info.latent,
+            latent_context=info.latent_context,
             posterior=posterior,
         )
 
@@ -252,26 +254,26 @@ class BeliefVecEnv(VecEnvWrapper):
                     segmentation=segmentation,
                 )
             )
-        if (episode["true_length"] > 0).all():
-            self.finished_metrics.append(
-                {
-                    "segment_start": episode["segment_start"],
-                    "map_length": episode["map_length"],
-                    "true_length": episode["true_length"],
-                    "latent_context": episode["latent"],
-                }
-            )
+        trace = EpisodeTrace(
+            segment_start=episode["segment_start"],
+            true_length=episode["true_length"],
+            latent_context=episode["latent_context"],
+            map_length=episode["map_length"],
+            reward=episode["rewards"],
+        )
+        if trace.has_truth:
+            self.finished_traces.append(trace)
 
     def pop_detection_metrics(self, tolerance: int = 5) -> Optional[Dict[str, float]]:
         """Detection metrics of the *rollout* posterior (the one ``segment_source`` drives) over the
         episodes finished since the last call (``None`` if none), on all and on effective changes
         (:func:`~sb3_secbad.inference.detection_summary`, counts pooled over the episodes, so not
         a per-step mean for ``record_mean``; NaN where undefined)."""
-        if not self.finished_metrics:
+        if not self.finished_traces:
             return None
-        summary = detection_summary(self.finished_metrics, tolerance, self.change_spec)
+        summary = detection_summary(self.finished_traces, tolerance, self.change_spec)
         summary = {key: float("nan") if value is None else value for key, value in summary.items() if not key.startswith("n_")}
-        self.finished_metrics = []
+        self.finished_traces = []
         return summary
 
     def _record_mean(self, key: str, value: float) -> None:

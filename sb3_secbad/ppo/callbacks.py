@@ -17,7 +17,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_secbad.inference import detection_summary
+from sb3_secbad.inference import EpisodeTrace, TraceBuilder, detection_summary
 from sb3_secbad.validation import check_positive_int
 
 #: the TensorBoard group of the trajectory posterior's detection on held-out episodes
@@ -95,39 +95,33 @@ class TrajectoryDetectionCallback(BaseCallback):
             self.evaluate()
         return True
 
-    def run_episodes(self) -> List[Dict[str, np.ndarray]]:
-        """One episode per evaluation env, from the fixed seeds; per-step arrays of each."""
+    def run_episodes(self) -> List[EpisodeTrace]:
+        """One episode per evaluation env, from the fixed seeds: the trace of each."""
         env = self.eval_env
         env.seed(self.seed)
         obs = env.reset()
         infos = list(env.reset_infos)
-        traces = [
-            {key: [] for key in ("segment_start", "true_length", "latent_context", "map_length", "reward")} for _ in infos
-        ]
+        traces = [TraceBuilder() for _ in infos]
         running = np.ones(self.n_episodes, dtype=bool)
         state, starts = None, np.ones(self.n_episodes, dtype=bool)
         while running.any():
             actions, state = self.model.predict(obs, state=state, episode_start=starts, deterministic=self.deterministic)
             map_length = state.estimator.map_length().cpu().numpy()
             for index in np.flatnonzero(running):
-                trace, info = traces[index], infos[index]
-                trace["segment_start"].append(bool(info["segment_start"]))
-                trace["true_length"].append(int(info["segment_length"]))
-                trace["latent_context"].append(np.asarray(info["latent_context"], dtype=np.float64).reshape(-1))
-                trace["map_length"].append(int(map_length[index]))
+                traces[index].add_step(infos[index], int(map_length[index]))
             obs, rewards, dones, infos = env.step(actions)
             for index in np.flatnonzero(running):
-                traces[index]["reward"].append(float(rewards[index]))
+                traces[index].add_reward(rewards[index])
             running &= ~dones
             starts = dones
-        return [{key: np.asarray(values) for key, values in trace.items()} for trace in traces]
+        return [trace.finish() for trace in traces]
 
     def evaluate(self) -> Dict[str, Any]:
         """Run the held-out episodes now and log their detection; returns the summary."""
         started = time.perf_counter()
         episodes = self.run_episodes()
         summary: Dict[str, Any] = detection_summary(episodes, self.tolerance, self.change_spec)
-        summary["return"] = float(np.mean([episode["reward"].sum() for episode in episodes]))
+        summary["return"] = float(np.mean([episode.reward.sum() for episode in episodes]))
         summary["seconds"] = time.perf_counter() - started
         for key, value in summary.items():
             if value is not None:

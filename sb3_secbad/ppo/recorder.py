@@ -19,7 +19,7 @@ class EpisodeRecorder:
 
     Fields: ``obs``, ``actions``, ``rewards``, ``contexts`` (``info["context"]``), ``segment_start``,
     ``true_length`` (``info["segment_length"]``, 0 if absent), ``map_length`` (the estimator's G*),
-    ``latent`` (``info["latent_context"]``) and, when ``posterior_width`` is given, ``posterior``
+    ``latent_context`` (``info["latent_context"]``) and, when ``posterior_width`` is given, ``posterior``
     (the estimator's p(G_t | .) as a table over lengths 1..width). The posterior is recorded as the
     estimator keeps it, ``C`` slots of (length, probability) per row, and made a dense table only
     when the episode is handed back: writing ``C`` slots per step instead of ``width`` columns.
@@ -52,7 +52,7 @@ class EpisodeRecorder:
             "segment_start": ((), bool),
             "true_length": ((), np.int64),
             "map_length": ((), np.int64),
-            "latent": ((latent_dim,), np.float32),
+            "latent_context": ((latent_dim,), np.float32),
         }
         if self.records_posterior:
             shapes["posterior_lengths"] = ((self._posterior_slots,), np.int64)
@@ -81,7 +81,7 @@ class EpisodeRecorder:
         segment_start: np.ndarray,
         true_length: np.ndarray,
         map_length: np.ndarray,
-        latent: np.ndarray,
+        latent_context: np.ndarray,
         posterior: Optional[Tuple[np.ndarray, np.ndarray]] = None,
     ) -> None:
         """Append one row to the episodes of the envs ``envs``; every other argument has one row per
@@ -93,7 +93,7 @@ class EpisodeRecorder:
         :param segment_start: ``(n_envs,)`` bool
         :param true_length: ``(n_envs,)`` the true segment lengths (0: unknown)
         :param map_length: ``(n_envs,)`` the estimator's most probable segment length
-        :param latent: ``(n_envs, latent_dim)`` the env's latent context
+        :param latent_context: ``(n_envs, latent_dim)`` the env's latent context
         :param posterior: the estimator's posterior (when recorded): its slots' lengths (0: empty
             slot) and probabilities, ``(n_envs, C)`` each; no length above the width
             :meth:`fit_posterior_width` returned
@@ -101,10 +101,12 @@ class EpisodeRecorder:
         if not self.arrays:
             if self.records_posterior:
                 self._posterior_slots = posterior[0].shape[1]
-            self._allocate(_INITIAL_CAPACITY, 0 if contexts is None else contexts.shape[1], latent.shape[1])
+            self._allocate(_INITIAL_CAPACITY, 0 if contexts is None else contexts.shape[1], latent_context.shape[1])
         rows = self.steps[envs]
         if rows.size and rows.max() >= self.arrays["obs"].shape[1]:
-            self._allocate(2 * self.arrays["obs"].shape[1], self.arrays["contexts"].shape[-1], self.arrays["latent"].shape[-1])
+            self._allocate(
+                2 * self.arrays["obs"].shape[1], self.arrays["contexts"].shape[-1], self.arrays["latent_context"].shape[-1]
+            )
         arrays = self.arrays
         arrays["obs"][envs, rows] = obs[envs]
         if contexts is not None:
@@ -112,7 +114,7 @@ class EpisodeRecorder:
         arrays["segment_start"][envs, rows] = segment_start[envs]
         arrays["true_length"][envs, rows] = true_length[envs]
         arrays["map_length"][envs, rows] = map_length[envs]
-        arrays["latent"][envs, rows] = latent[envs]
+        arrays["latent_context"][envs, rows] = latent_context[envs]
         if self.records_posterior:
             arrays["posterior_lengths"][envs, rows] = posterior[0][envs]
             arrays["posterior_probs"][envs, rows] = posterior[1][envs]
