@@ -1,22 +1,10 @@
 """Watch or replay a trained agent with rl-zoo3's own ``enjoy`` (our algorithms and envs registered).
 
-    python enjoy.py --algo secbad_ppo --env SeCBAD-CheetahDir-v0 -f logs --exp-id 1 -n 1000 --no-render
-
-For tables of returns and segment-detection metrics use ``evaluate.py``.
+The command's code is :mod:`sb3_secbad.cli.enjoy` (also the console script ``secbad-enjoy``);
+this file keeps ``python enjoy.py ...`` working from the checkout, with the same options.
 """
 
-from typing import List, Optional
-
-from train import register, run_zoo
-
-
-def main(argv: Optional[List[str]] = None) -> None:
-    """:param argv: the command's arguments (default: ``sys.argv[1:]``)"""
-    register()
-    from rl_zoo3.enjoy import enjoy
-
-    run_zoo(enjoy, argv, with_config=False)
-
+from sb3_secbad.cli.enjoy import main
 
 if __name__ == "__main__":
     main()

@@ -22,16 +22,13 @@ loses the context.
 import argparse
 import json
 import pathlib
-import sys
 from typing import Dict, Tuple
 
 import numpy as np
 import torch
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # evaluate.py, a script beside the package
 from bench_calibration import true_segment_estimator  # noqa: E402  (a script beside this one)
 
-import evaluate  # noqa: E402
+from sb3_secbad.cli import evaluate  # noqa: E402
 from sb3_secbad.ppo.policies import OBSERVATION_KEY, PREVIOUS_REWARD_KEY  # noqa: E402
 
 

@@ -22,15 +22,13 @@ is the belief model's own error, which no segmentation can remove.
 import argparse
 import json
 import pathlib
-import sys
 from typing import Dict
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # evaluate.py, a script beside the package
-import evaluate  # noqa: E402
 from sb3_secbad.belief.estimator import OnlineBeliefEstimator  # noqa: E402
+from sb3_secbad.cli import evaluate  # noqa: E402
 from sb3_secbad.ppo import SeCBADPolicy  # noqa: E402
 from sb3_secbad.ppo.policies import OBSERVATION_KEY, PREVIOUS_REWARD_KEY  # noqa: E402
 

@@ -22,14 +22,13 @@ import time
 
 import torch
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # evaluate.py, a script beside the package
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import bench_detection_by_change as detection  # noqa: E402
 from rl_zoo3.utils import create_test_env  # noqa: E402
 
-import evaluate  # noqa: E402
 from sb3_secbad import ALGOS  # noqa: E402
-from sb3_secbad.provenance import checkout_commit  # noqa: E402
+from sb3_secbad.cli import evaluate  # noqa: E402
+from sb3_secbad.provenance import code_commit  # noqa: E402
 
 #: the first seed of the envs the head's rollouts come from (apart from validation and test episodes)
 FIT_SEED = 5000
@@ -60,7 +59,7 @@ def main() -> None:
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    commit = checkout_commit(pathlib.Path(__file__).resolve().parents[1])
+    commit = code_commit()
     save_dir = pathlib.Path(args.save_dir)
     save_dir.mkdir(parents=True, exist_ok=True)
     results, fits = {}, {}

@@ -20,19 +20,16 @@ reveal. ``--hold-margin M`` adds the same for the held G*_t of ``evaluate.py --h
 import argparse
 import json
 import pathlib
-import sys
 from typing import Any, Dict, List, Optional
 
 import numpy as np
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # evaluate.py, a script beside the package
 from rl_zoo3.utils import StoreDict  # noqa: E402
 
-import evaluate  # noqa: E402
+from sb3_secbad.cli import evaluate  # noqa: E402
 from sb3_secbad.episodes import EPISODE_SETS  # noqa: E402
 from sb3_secbad.inference.metrics import context_change_size, detections_of, effective_segmentation, match_changes  # noqa: E402
 from sb3_secbad.inference.traces import EpisodeTrace  # noqa: E402
-from sb3_secbad.provenance import checkout_commit  # noqa: E402
+from sb3_secbad.provenance import code_commit  # noqa: E402
 
 
 def change_records(
@@ -285,7 +282,7 @@ def main() -> None:
         return
     if not args.model or not args.env:
         raise SystemExit("give --model ALGO:PATH (repeatable) and --env ENV, or --replot JSON... --plot PNG")
-    commit = checkout_commit(pathlib.Path(__file__).resolve().parents[1])  # the code that evaluates, at the start
+    commit = code_commit()  # the code that evaluates, at the start
     results = {}
     for item in args.model:
         label, spec = evaluate.split_label(item)

@@ -58,13 +58,13 @@ def main() -> None:
 
         algo, path = args.model.split(":", 1)
         model = ALGOS[algo].load(path, device="cpu")
-        import yaml
         from rl_zoo3.utils import get_wrapper_class
+
+        from sb3_secbad.zoo import zoo_entries
 
         model_env = gym.make("SeCBAD-RTC-v0", trace=args.trace, max_episode_steps=n_steps + 1)
         # the observation wrapper the algorithm trains with: its zoo entry's env_wrapper
-        config = pathlib.Path(__file__).resolve().parents[1] / "zoo_configs" / f"{algo}.yml"
-        wrapper = get_wrapper_class(yaml.load(config.read_text(), Loader=yaml.UnsafeLoader)["SeCBAD-RTC-v0"])
+        wrapper = get_wrapper_class(zoo_entries(algo)["SeCBAD-RTC-v0"])
         if wrapper is not None:
             model_env = wrapper(model_env)
         runs[algo] = replay(model_env, model, n_steps)

@@ -8,6 +8,8 @@ from typing import List
 TRAIN_COMMIT_FILE = "train_commit.txt"
 #: the commit string of a checkout whose tracked files differ from its commit
 DIRTY_SUFFIX = "-dirty"
+#: the folder above the package: the checkout, where the package runs from one (an editable install)
+SOURCE_ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def checkout_commit(root: pathlib.Path) -> str:
@@ -20,15 +22,29 @@ def checkout_commit(root: pathlib.Path) -> str:
     return commit.strip() + (DIRTY_SUFFIX if dirty else "")
 
 
+def code_commit() -> str:
+    """The commit of the code running now: the checkout's (:func:`checkout_commit`) where the package
+    runs from the top of one, ``unknown`` where it runs installed (a package in a virtual
+    environment inside some checkout is not that checkout's code)."""
+    try:
+        top = subprocess.run(
+            ["git", "rev-parse", "--show-toplevel"], cwd=SOURCE_ROOT, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return checkout_commit(SOURCE_ROOT) if pathlib.Path(top).resolve() == SOURCE_ROOT else "unknown"
+
+
 def is_clean(commit: str) -> bool:
     """Whether a recorded commit names a clean tree (not ``-dirty``, not ``unknown``)."""
     return commit != "unknown" and not commit.endswith(DIRTY_SUFFIX)
 
 
-def record_train_commit(run_folder: pathlib.Path, root: pathlib.Path) -> str:
-    """Append the commit of ``root`` to the run folder's :data:`TRAIN_COMMIT_FILE` (one line per
-    training start: a run resumed from a checkpoint has one per part) and return it."""
-    commit = checkout_commit(root)
+def record_train_commit(run_folder: pathlib.Path) -> str:
+    """Append the commit of the code running (:func:`code_commit`) to the run folder's
+    :data:`TRAIN_COMMIT_FILE` (one line per training start: a run resumed from a checkpoint has one
+    per part) and return it."""
+    commit = code_commit()
     run_folder = pathlib.Path(run_folder)
     run_folder.mkdir(parents=True, exist_ok=True)
     with open(run_folder / TRAIN_COMMIT_FILE, "a") as file:

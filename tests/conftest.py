@@ -1,18 +1,15 @@
-"""Shared fixtures: the command-line scripts (train.py, evaluate.py, enjoy.py) run in-process."""
+"""Shared fixtures: the commands (train, evaluate, enjoy: :mod:`sb3_secbad.cli`) run in-process."""
 
 import contextlib
 import importlib
 import io
 import pathlib
-import sys
 from typing import Union
 
 import pytest
 import torch
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # the scripts live at the repository root, beside the package
-    sys.path.insert(0, str(ROOT))
 
 
 class CommandLine:
@@ -22,7 +19,7 @@ class CommandLine:
 
     @staticmethod
     def _call(script: str, arguments, cwd: Union[str, pathlib.Path]):
-        module = importlib.import_module(pathlib.Path(script).stem)
+        module = importlib.import_module(f"sb3_secbad.cli.{pathlib.Path(script).stem}")
         out, err = io.StringIO(), io.StringIO()
         exit_code = None
         with contextlib.chdir(cwd), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

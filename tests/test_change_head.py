@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 import torch
+from test_belief_estimator import ACT, OBS, random_steps, reencode
+from test_belief_training import synthetic_episodes
+from test_secbad_ppo import grid_env, rollout_actions, small_model
 
 from sb3_secbad import SeCBADPPO, VariBADPPO
 from sb3_secbad.belief import BeliefVAE, OnlineBeliefEstimator, TrajectoryBatch, change_loss, encode_segment_states
 from sb3_secbad.inference import SegmentLengthFilter
-from tests.test_belief_estimator import ACT, OBS, random_steps, reencode
-from tests.test_belief_training import synthetic_episodes
-from tests.test_secbad_ppo import grid_env, rollout_actions, small_model
 
 
 def enumerate_posterior(log_likelihood, log_change, log_grow):

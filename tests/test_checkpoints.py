@@ -137,10 +137,11 @@ def test_grid_run_killed_part_way_goes_on_from_its_checkpoint(tmp_path):
     assert f"-i {folder / 'checkpoint' / 'model.zip'} " in commands[1]
 
 
-def test_checkout_commit_tells_a_clean_tree_from_a_dirty_one(tmp_path):
+def test_checkout_commit_tells_a_clean_tree_from_a_dirty_one(tmp_path, monkeypatch):
     import subprocess
 
-    from sb3_secbad.provenance import checkout_commit, is_clean, record_train_commit, train_commits
+    from sb3_secbad import provenance
+    from sb3_secbad.provenance import checkout_commit, code_commit, is_clean, record_train_commit, train_commits
 
     assert checkout_commit(tmp_path) == "unknown" and not is_clean("unknown")
     git = ["git", "-c", "user.email=t@example.com", "-c", "user.name=t"]
@@ -154,10 +155,17 @@ def test_checkout_commit_tells_a_clean_tree_from_a_dirty_one(tmp_path):
     assert checkout_commit(tmp_path) == head  # untracked files do not make it dirty
     (tmp_path / "a.txt").write_text("two")
     assert checkout_commit(tmp_path) == head + "-dirty" and not is_clean(head + "-dirty")
+    # the code's commit: the checkout's where the package sits at its top, else unknown (a package
+    # installed in a virtual environment inside some checkout is not that checkout's code)
+    monkeypatch.setattr(provenance, "SOURCE_ROOT", (tmp_path / "venv" / "site-packages").resolve())
+    (tmp_path / "venv" / "site-packages").mkdir(parents=True)
+    assert code_commit() == "unknown"
+    monkeypatch.setattr(provenance, "SOURCE_ROOT", tmp_path.resolve())
+    assert code_commit() == head + "-dirty"
     # one line per training start
     run_folder = tmp_path / "logs" / "ppo" / "Env_1"
-    record_train_commit(run_folder, tmp_path)
+    record_train_commit(run_folder)
     subprocess.run(git + ["commit", "-q", "-am", "two"], cwd=tmp_path, check=True)
-    second = record_train_commit(run_folder, tmp_path)
+    second = record_train_commit(run_folder)
     assert train_commits(run_folder) == [head + "-dirty", second] and is_clean(second)
     assert train_commits(tmp_path / "nowhere") == []

@@ -15,8 +15,8 @@ from stable_baselines3 import PPO
 
 import envs
 from sb3_secbad import ALGOS as SECBAD_ALGOS
+from sb3_secbad.cli.train import zoo_arguments
 from sb3_secbad.provenance import checkout_commit
-from train import zoo_arguments
 
 ALGOS = ["secbad_ppo", "varibad_ppo", "fans_ppo", "oracle_ppo", "ppo", "recurrent_ppo"]
 BELIEF_FAMILY = ("secbad_ppo", "varibad_ppo", "fans_ppo")
@@ -59,7 +59,7 @@ def test_default_arguments():
     arguments = zoo_arguments(["--algo", "secbad_ppo", "--env", "SeCBAD-AntDir-v0"])
     assert arguments[-6:] == [
         "--conf-file",
-        str(ROOT / "zoo_configs" / "secbad_ppo.yml"),
+        str(ROOT / "sb3_secbad" / "zoo_configs" / "secbad_ppo.yml"),
         "--gym-packages",
         "envs",
         "--num-threads",
@@ -145,7 +145,7 @@ def test_evaluate_compares_models_on_the_same_seeds(trained, tmp_path, cli):
 
 
 def test_evaluate_names_every_model_apart():
-    from evaluate import model_names
+    from sb3_secbad.cli.evaluate import model_names
 
     a, b = pathlib.Path("runs/a/SeCBAD-AntDir-v0.zip"), pathlib.Path("runs/b/SeCBAD-AntDir-v0.zip")
     assert model_names([("secbad_ppo", a), ("ppo", b), ("gcc", None)]) == ["secbad_ppo", "ppo", "gcc"]
@@ -163,7 +163,7 @@ def test_evaluate_names_every_model_apart():
 
 
 def test_evaluate_labels_name_table_rows(trained, tmp_path, cli):
-    from evaluate import split_label
+    from sb3_secbad.cli.evaluate import split_label
 
     assert split_label("unit=secbad_ppo:a/b.zip") == ("unit", "secbad_ppo:a/b.zip")
     assert split_label("secbad_ppo:runs/x=1/b.zip") == (None, "secbad_ppo:runs/x=1/b.zip")
@@ -344,7 +344,7 @@ def test_evaluate_applies_saved_vec_normalize_statistics(tmp_path, cli):
 
     from stable_baselines3.common.vec_env import VecNormalize
 
-    import evaluate
+    from sb3_secbad.cli import evaluate
 
     run = evaluate.saved_hyperparams("ppo", "SeCBAD-GridWorld-v0", run_dir / "SeCBAD-GridWorld-v0.zip")
     env = evaluate.make_eval_env("SeCBAD-GridWorld-v0", *run)
@@ -505,7 +505,7 @@ def test_errors_in_training_keep_their_traceback(monkeypatch, capsys, tmp_path):
     is a bug or a failure of the run, and keeps its traceback."""
     from rl_zoo3.exp_manager import ExperimentManager
 
-    from train import run_zoo
+    from sb3_secbad.cli.train import run_zoo
 
     monkeypatch.setattr(sys, "argv", ["train.py", "--algo", "ppo"])
 
@@ -539,7 +539,7 @@ def test_errors_in_training_keep_their_traceback(monkeypatch, capsys, tmp_path):
 def test_evaluate_on_a_shifted_env_with_env_kwargs(trained):
     """--env-kwargs reaches the evaluation env (rl-zoo3's syntax): fixed 10-step segments give 19
     changes per 200-step episode."""
-    from evaluate import main
+    from sb3_secbad.cli.evaluate import main
 
     model = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
     arguments = ["--model", f"secbad_ppo:{model}", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "2", "--seed", "4"]
@@ -551,7 +551,7 @@ def test_evaluate_on_a_shifted_env_with_env_kwargs(trained):
 def test_evaluate_load_kwargs_replace_the_models_likelihood_temperature(trained, tmp_path, monkeypatch):
     """--load-kwargs replaces attributes at load: the tempered trajectory posterior acts on
     other beliefs (other detections on the same seeded episodes), and a bad value is an error."""
-    import evaluate
+    from sb3_secbad.cli import evaluate
 
     model = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
     arguments = ["--model", f"secbad_ppo:{model}", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "2", "--seed", "4"]
@@ -577,7 +577,7 @@ def test_evaluate_load_kwargs_replace_the_models_likelihood_temperature(trained,
 def test_evaluate_load_kwargs_that_need_the_env_get_it(trained):
     """``trajectory_hazard="effective"`` is derived from the env's segment process at load: the
     evaluation loads the model with the env it runs."""
-    import evaluate
+    from sb3_secbad.cli import evaluate
     from sb3_secbad.inference import LengthDistributionHazard
 
     path = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
@@ -639,7 +639,7 @@ def test_evaluate_on_a_named_episode_set(trained, tmp_path, cli):
 def test_belief_settings_are_checked_when_the_model_is_built(tmp_path, capsys, param, message):
     """Checked by the estimator only, these ended in a traceback from the first rollout (or, for
     ``vae_updates`` and ``kl_weight``, were never checked); now one line before training starts."""
-    import train
+    from sb3_secbad.cli import train
 
     arguments = ["--algo", "secbad_ppo", "--env", "SeCBAD-GridWorld-v0", "-n", "64", "-f", str(tmp_path), "-params", param]
     with pytest.raises(SystemExit) as exit_info:

@@ -283,7 +283,7 @@ def test_evaluate_prints_the_bound_beside_each_model(tmp_path, cli):
 
 
 def test_bound_hazards_are_the_drawn_and_the_effective_segments():
-    import evaluate
+    from sb3_secbad.cli import evaluate
 
     env = evaluate.make_eval_env("SeCBAD-CheetahDir-v0", {}, None)
     drawn, effective = evaluate.bound_hazard(env, "env"), evaluate.bound_hazard(env, "effective")
@@ -296,7 +296,7 @@ def test_bound_hazards_are_the_drawn_and_the_effective_segments():
 
 
 def test_bound_of_an_env_without_a_reward_likelihood_is_a_one_line_error():
-    import evaluate
+    from sb3_secbad.cli import evaluate
 
     env = evaluate.make_eval_env("SeCBAD-GridWorld-v0", {}, None)
     with pytest.raises(SystemExit, match="SeCBAD-GridWorld-v0 declares no reward likelihood; envs with one: "):

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import os
 import pathlib
 import re
 
@@ -283,7 +284,10 @@ def test_cli_lists_runs_and_rejects_a_missing_grid(tmp_path, capsys, monkeypatch
     assert "--variants: expected some of ['a', 'b'], got ['c']" in capsys.readouterr().err
     assert main(["run", str(tmp_path / "none.yml")]) == 2
     assert "grid: expected a YAML file" in capsys.readouterr().err
-    assert find_checkout(ROOT / "tests") == ROOT
+    # the runs' relative paths start from the working directory; the code is the package's, wherever that is
+    assert find_checkout(ROOT / "tests") == ROOT / "tests"
+    with pytest.raises(ValueError, match="checkout: expected a folder for the grid's relative paths"):
+        find_checkout(tmp_path / "none")
 
 
 @pytest.mark.parametrize(
@@ -356,7 +360,9 @@ def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
         "SeCBAD-GridWorld-v0/of_broken/ppo/seed0",
         "SeCBAD-GridWorld-v0/of_broken/ppo/seed1",
     ]
-    assert all("train.py exited with status" in text for text in report["failed"].values())  # of_broken: its trainer's
+    assert all(
+        "sb3_secbad.cli.train exited with status" in text for text in report["failed"].values()
+    )  # of_broken: its trainer's
 
     summaries = read_summaries(tmp_path / "results")
     assert [summary["key"] for summary in summaries] == sorted(good)
@@ -730,13 +736,13 @@ def test_a_grid_refuses_a_checkout_with_uncommitted_changes(tmp_path, monkeypatc
     from sb3_secbad.experiments import runner
 
     grid = write_grid(tmp_path / "g.yml", algos=["ppo"], envs=["SeCBAD-GridWorld-v0"], seeds=[0], results=str(tmp_path / "r"))
-    monkeypatch.setattr("sb3_secbad.provenance.checkout_commit", lambda root: "abc123-dirty")
+    monkeypatch.setattr("sb3_secbad.provenance.code_commit", lambda: "abc123-dirty")
     assert main(["run", str(grid)]) == 2
-    assert "is at abc123-dirty: commit its changes first, or pass --allow-dirty" in capsys.readouterr().err
-    # a worker checks its own checkout too, before it writes anything
-    monkeypatch.setattr(runner, "checkout_commit", lambda root: "abc123-dirty")
+    assert "the code runs at abc123-dirty (" in capsys.readouterr().err
+    # a worker checks its own code too, before it writes anything
+    monkeypatch.setattr(runner, "code_commit", lambda: "abc123-dirty")
     (run,) = load_grid(grid)
-    with pytest.raises(RuntimeError, match="is at abc123-dirty: commit its changes first, or pass --allow-dirty"):
+    with pytest.raises(RuntimeError, match="runs at abc123-dirty .*: commit its changes first, or pass --allow-dirty"):
         run_one(dataclasses.asdict(run), str(ROOT))
     assert not run.log_folder(ROOT).exists()
 
@@ -752,3 +758,49 @@ def test_a_grid_names_its_episode_set(tmp_path):
     assert (default_run.eval_seed, default_run.eval_episodes) == EPISODE_SETS["validation"] == (100, 20)
     arguments = evaluate_arguments(test_run, tmp_path, tmp_path / "e.json")
     assert arguments[arguments.index("--seed") + 1] == "10000" and arguments[arguments.index("--n-episodes") + 1] == "50"
+
+
+def test_an_installed_package_runs_a_one_run_grid_without_the_checkout(tmp_path):
+    """The package installed into a folder of its own (not the checkout, not an editable link) runs
+    a grid from a working directory that has no train.py, evaluate.py or zoo_configs/: the runs
+    execute the package's modules, and the zoo entries ship with it."""
+    import subprocess
+    import sys
+
+    target, work = tmp_path / "site", tmp_path / "work"
+    work.mkdir()
+    install = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation", "--target"]
+    subprocess.run(install + [str(target), str(ROOT)], check=True, capture_output=True, cwd=tmp_path)
+    assert (target / "sb3_secbad" / "zoo_configs" / "secbad_ppo.yml").is_file()
+    grid = write_grid(
+        work / "one.yml",
+        name="one",
+        algos=["secbad_ppo"],
+        envs=["SeCBAD-GridWorld-v0"],
+        seeds=[0],
+        n_timesteps=512,
+        eval_episodes=1,
+        eval_freq=100000,
+        checkpoint_freq=100000,
+        results="results",
+        logs="logs",
+    )
+    environment = {key: value for key, value in os.environ.items() if key != "PYTHONPATH"}
+    environment["PYTHONPATH"] = str(target)  # ahead of the editable install's link to the checkout
+    where = subprocess.run(
+        [sys.executable, "-c", "import sb3_secbad, envs; print(sb3_secbad.__file__); print(envs.__file__)"],
+        cwd=work,
+        env=environment,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
+    assert all(pathlib.Path(path).is_relative_to(target) for path in where), where
+    command = [sys.executable, "-m", "sb3_secbad.experiments", "run", str(grid), "--num-cpus", "1", "--allow-dirty"]
+    result = subprocess.run(command, cwd=work, env=environment, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = json.loads((work / "results" / "SeCBAD-GridWorld-v0" / "default" / "secbad_ppo" / "seed0.json").read_text())
+    assert summary["eval_episodes"] == 1 and np.isfinite(summary["evaluation"]["return_mean"])
+    # installed, the code has no commit: recorded as unknown (and run only with --allow-dirty)
+    assert summary["evaluate_commit"] == "unknown" and summary["train_commits"] == ["unknown"]
+    assert not (work / "train.py").exists() and not (work / "zoo_configs").exists()

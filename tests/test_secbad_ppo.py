@@ -143,7 +143,7 @@ def test_trajectory_detection_callback_logs_what_evaluate_measures(tmp_path):
 
 def evaluate_on(model, env_kwargs, seed):
     """evaluate.py's single-episode loop on a grid world with these keyword arguments."""
-    import evaluate
+    from sb3_secbad.cli import evaluate
     from sb3_secbad.inference import detection_summary
 
     env = make_vec_env("SeCBAD-GridWorld-v0", n_envs=1, wrapper_class=envs.PreviousRewardObservation, env_kwargs=env_kwargs)

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 import torch
+from test_secbad_ppo import grid_env, small_model
 
 from sb3_secbad import FANSPPO, SeCBADPPO, VariBADPPO
 from sb3_secbad.belief import SEGMENT_SOURCES, SegmentSource, TrajectoryBatch, get_segment_source
 from sb3_secbad.ppo.buffers import EpisodeRecord
-from tests.test_secbad_ppo import grid_env, small_model
 
 
 def batch_of(lengths, steps=6):

@@ -7,7 +7,6 @@ its default: SeCBADPPO's defaults (the paper's) differ from SB3 PPO's.
 """
 
 import inspect
-import pathlib
 
 import numpy as np
 import pytest
@@ -20,8 +19,9 @@ from torch import nn
 
 from sb3_secbad import FANSPPO, SeCBADPPO, VariBADPPO
 from sb3_secbad.ppo import SeCBADPolicy
+from sb3_secbad.zoo import ZOO_CONFIGS
 
-CONFIGS = pathlib.Path(__file__).resolve().parents[1] / "zoo_configs"
+CONFIGS = ZOO_CONFIGS
 CLASSES = {
     "secbad_ppo": SeCBADPPO,
     "varibad_ppo": VariBADPPO,

@@ -83,7 +83,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
 
     from sb3_secbad.experiments.runner import find_checkout, run_grid
-    from sb3_secbad.provenance import checkout_commit, is_clean
+    from sb3_secbad.provenance import SOURCE_ROOT, code_commit, is_clean
 
     try:
         if args.command == "aggregate":
@@ -100,7 +100,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             return 0
         root = find_checkout()
         runs = [run for grid in args.grids for run in load_grid(grid)]
-        check_runs(runs, root / "zoo_configs")
+        check_runs(runs)
         fields = {"algos": "algo", "envs": "env_id", "variants": "variant"}
         for option, field in fields.items():
             chosen = getattr(args, option)
@@ -119,9 +119,9 @@ def main(argv: Optional[List[str]] = None) -> int:
                 print(f"{'finished' if spec.summary_path(root).exists() else 'to run':<10}{spec.key}")
             print(remaining_time(runs, root))
             return 0
-        commit = checkout_commit(root)
+        commit = code_commit()
         if not is_clean(commit) and not args.allow_dirty:
-            raise ValueError(f"the checkout {root} is at {commit}: commit its changes first, or pass --allow-dirty")
+            raise ValueError(f"the code runs at {commit} ({SOURCE_ROOT}): commit its changes first, or pass --allow-dirty")
         report = run_grid(runs, root, address=args.address, num_cpus=args.num_cpus, allow_dirty=args.allow_dirty)
     except ValueError as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)

@@ -38,7 +38,9 @@ Before any run starts, ``python -m sb3_secbad.experiments run`` checks (:func:`c
 every env id is registered and every algorithm has a zoo entry for it; a malformed file or a bad
 key is a one-line error too.
 
-Paths are relative to the checkout (the folder with ``train.py``), except ``models_from.grid``. A run's summary is
+Paths are relative to the working directory the grid runs in (the checkout, usually), except
+``models_from.grid``; the runs execute the package's modules (``python -m sb3_secbad.cli.train``),
+so an installed package runs a grid without a checkout. A run's summary is
 ``<results>/<env>/<variant>/<algo>/seed<seed>.json``; a run whose summary exists is finished.
 """
 
@@ -348,26 +350,26 @@ def _evaluating(run: RunSpec, other: _OtherGrid, where: str) -> RunSpec:
     return dataclasses.replace(run, summary_from=str(pathlib.Path(source.results) / f"{source.key}.json"))
 
 
-def check_runs(runs: List[RunSpec], configs: pathlib.Path) -> None:
+def check_runs(runs: List[RunSpec]) -> None:
     """Check, before any run starts, that every run names a registered env id and an algorithm with a
     zoo entry for that env (what ``train.py`` would otherwise stop at, one run at a time).
 
     :param runs: the runs of the grids
-    :param configs: the folder of the zoo entries (``<algo>.yml``)
     """
     import gymnasium
 
     import envs  # noqa: F401  (registers the environment ids)
+    from sb3_secbad.zoo import ZOO_CONFIGS, zoo_algorithms, zoo_entries
 
     env_ids = sorted({run.env_id for run in runs})
     unknown_envs = [env_id for env_id in env_ids if env_id not in gymnasium.registry]
     _expect(not unknown_envs, "grid: envs", "registered gymnasium env ids (envs registers ours)", unknown_envs)
-    known_algos = sorted(path.stem for path in pathlib.Path(configs).glob("*.yml"))
+    known_algos = zoo_algorithms()
     unknown_algos = sorted({run.algo for run in runs} - set(known_algos))
-    _expect(not unknown_algos, "grid: algos", f"algorithms with a zoo entry in {configs}: {known_algos}", unknown_algos)
+    _expect(not unknown_algos, "grid: algos", f"algorithms with a zoo entry in {ZOO_CONFIGS}: {known_algos}", unknown_algos)
     missing = []
     for algo in sorted({run.algo for run in runs}):
-        entries = yaml.safe_load((pathlib.Path(configs) / f"{algo}.yml").read_text()) or {}
+        entries = zoo_entries(algo)
         missing += [
             f"{algo} on {env_id}"
             for env_id in sorted({run.env_id for run in runs if run.algo == algo})

@@ -28,7 +28,7 @@ import numpy as np
 
 from sb3_secbad.checkpoints import RESUMED_FROM_FILE, find_checkpoint
 from sb3_secbad.experiments.grid import RunSpec
-from sb3_secbad.provenance import checkout_commit, is_clean, train_commits
+from sb3_secbad.provenance import SOURCE_ROOT, code_commit, is_clean, train_commits
 
 #: episodes of each of rl-zoo3's periodic evaluations (the learning curve's points)
 CURVE_EPISODES = 5
@@ -37,13 +37,13 @@ _ERROR_TAIL_LINES = 40
 
 
 def find_checkout(start: Optional[pathlib.Path] = None) -> pathlib.Path:
-    """The checkout the grid runs in: ``start`` (default: the working directory) or the first of
-    its parents that has ``train.py``, ``evaluate.py`` and ``zoo_configs/``."""
+    """The folder a grid's relative paths (results, logs) start from: ``start`` (default: the
+    working directory), resolved. The code the runs execute is the package's (its modules, not the
+    files of a checkout), so this need not be one."""
     start = pathlib.Path.cwd() if start is None else pathlib.Path(start)
-    for folder in (start, *start.resolve().parents):
-        if (folder / "train.py").is_file() and (folder / "evaluate.py").is_file() and (folder / "zoo_configs").is_dir():
-            return folder.resolve()
-    raise ValueError(f"checkout: expected a folder with train.py, evaluate.py and zoo_configs/ at or above {str(start)!r}")
+    if not start.is_dir():
+        raise ValueError(f"checkout: expected a folder for the grid's relative paths, got {str(start)!r}")
+    return start.resolve()
 
 
 def _zoo_values(values: Dict[str, Any]) -> List[str]:
@@ -79,20 +79,25 @@ def evaluate_arguments(spec: RunSpec, folder: pathlib.Path, output: pathlib.Path
     return arguments
 
 
-def _run_script(root: pathlib.Path, script: str, arguments: List[str], log: pathlib.Path, append: bool = False) -> float:
-    """Run a checkout script at one thread, its output to ``log`` (after what it holds, with
-    ``append``); the wall time in seconds."""
+#: the command modules of the package a run executes
+TRAIN_MODULE, EVALUATE_MODULE = "sb3_secbad.cli.train", "sb3_secbad.cli.evaluate"
+
+
+def _run_module(root: pathlib.Path, module: str, arguments: List[str], log: pathlib.Path, append: bool = False) -> float:
+    """Run one of the package's commands (``python -m module``) at one thread in ``root``, its output
+    to ``log`` (after what it holds, with ``append``); the wall time in seconds. The package is the
+    one this process imports (a Ray worker's: the installed package, or Ray's ``runtime_env``)."""
     environment = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     start = time.perf_counter()
     with open(log, "a" if append else "w") as output:
-        output.write(f"$ {script} {' '.join(arguments)}\n")
+        output.write(f"$ python -m {module} {' '.join(arguments)}\n")
         output.flush()
         process = subprocess.run(
-            [sys.executable, script, *arguments], cwd=root, stdout=output, stderr=subprocess.STDOUT, env=environment
+            [sys.executable, "-m", module, *arguments], cwd=root, stdout=output, stderr=subprocess.STDOUT, env=environment
         )
     if process.returncode != 0:
         tail = "".join(log.read_text().splitlines(keepends=True)[-_ERROR_TAIL_LINES:])
-        raise RuntimeError(f"{script} exited with status {process.returncode} (log: {log}):\n{tail}")
+        raise RuntimeError(f"{module} exited with status {process.returncode} (log: {log}):\n{tail}")
     return time.perf_counter() - start
 
 
@@ -188,7 +193,7 @@ def run_one(spec: Dict[str, Any], root: str, after: Any = None, allow_dirty: boo
     """Train and evaluate one run; its summary (what :func:`run_grid` writes).
 
     :param spec: the :class:`RunSpec` as a dict (what crosses to a Ray worker)
-    :param root: the checkout
+    :param root: the folder the run's relative paths start from
     :param after: ignored: the result of the run that trains this run's model (``model_from``),
         which Ray waits for before it starts this one
     :param allow_dirty: run from a checkout whose tracked files differ from its commit (recorded
@@ -202,22 +207,22 @@ def run_one(spec: Dict[str, Any], root: str, after: Any = None, allow_dirty: boo
         if run.summary_from is not None and (root_path / run.summary_from).is_file():
             return _summary_taken_from(run, root_path / run.summary_from)
         raise RuntimeError(f"model_from {run.model_from!r}: no trained model of {run.model_key} in {model_folder}")
-    commit = checkout_commit(root_path)  # the code the run starts with
+    commit = code_commit()  # the code the run starts with
     if not is_clean(commit) and not allow_dirty:
         raise RuntimeError(
-            f"the checkout {root_path} is at {commit}: commit its changes first, or pass --allow-dirty"
+            f"the code runs at {commit} ({SOURCE_ROOT}): commit its changes first, or pass --allow-dirty"
             " (recorded in the summary)"
         )
     folder.mkdir(parents=True, exist_ok=True)
     train_seconds = None
     if trained is None:  # a run whose model exists (its evaluation failed, or it was placed there) is not retrained
         arguments = train_arguments(run, folder, checkpoint=_latest_checkpoint(folder, run))
-        train_seconds = round(_run_script(root_path, "train.py", arguments, folder / "train.log", append=True), 1)
+        train_seconds = round(_run_module(root_path, TRAIN_MODULE, arguments, folder / "train.log", append=True), 1)
     run_folder = latest_run_folder(model_folder, run.algo, run.env_id)
     parts = run_parts(run_folder)
     output = folder / "evaluation.json"
-    evaluate_seconds = _run_script(
-        root_path, "evaluate.py", evaluate_arguments(run, model_folder, output), folder / "evaluate.log"
+    evaluate_seconds = _run_module(
+        root_path, EVALUATE_MODULE, evaluate_arguments(run, model_folder, output), folder / "evaluate.log"
     )
     evaluation = next(iter(json.loads(output.read_text())["results"].values()))
     settings = _saved_settings(run_folder, run.env_id)
@@ -288,11 +293,12 @@ def run_grid(
     """Run every unfinished run of a grid as a Ray task.
 
     :param runs: the grid's runs (:func:`~sb3_secbad.experiments.grid.load_grid`)
-    :param root: the checkout
+    :param root: the folder the runs' relative paths start from
     :param address: a running Ray cluster to join (``None``: a local instance)
     :param num_cpus: CPUs of the local instance (``None``: all the machine's; ignored with ``address``)
     :param progress: show a progress bar over the runs
-    :param allow_dirty: let runs start from a checkout with uncommitted changes (:func:`run_one`)
+    :param allow_dirty: let runs start from code with uncommitted changes, or from an installed
+        package (no commit: :func:`run_one`)
     :return: ``finished``, ``skipped`` (run keys) and ``failed`` (run key -> traceback)
     """
     import ray
