@@ -4,8 +4,9 @@ Train with ``train.py`` itself (the same code path, settings and log layout as e
 evaluating every ``--eval-freq`` steps, then draw:
 
   python train.py --algo secbad_ppo --env SeCBAD-CheetahDir-v0 -f logs --eval-freq 50000 --eval-episodes 10 -tb logs/tb
-  python benchmarks/learning_curves.py plot --zoo logs --env SeCBAD-CheetahDir-v0 --out docs/results/cheetahdir_1M
-  python benchmarks/learning_curves.py detection --tb logs/tb --env SeCBAD-CheetahDir-v0 --out docs/results/cheetahdir_1M
+  python -m sb3_secbad.experiments.learning_curves plot --zoo logs --env SeCBAD-CheetahDir-v0 --out docs/results/cheetahdir_1M
+  python -m sb3_secbad.experiments.learning_curves detection --tb logs/tb --env SeCBAD-CheetahDir-v0 \\
+      --out docs/results/cheetahdir_1M
 
 ``plot`` draws the evaluations (mean and std over the evaluation episodes) of the latest run of each
 algorithm under ``--zoo`` (``FOLDER/<algo>/<env>_<id>/evaluations.npz``, written by SB3's

@@ -329,8 +329,10 @@ class BeliefVecEnv(VecEnvWrapper):
         states = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32, device=self.policy.device)
         previous_reward = np.asarray(obs[PREVIOUS_REWARD_KEY], dtype=np.float32).reshape(-1).copy()
         arrived = states.clone()
-        for env in np.flatnonzero(dones):
-            terminal = infos[env].get("terminal_observation")
+        # the last observation of each episode that ended (read once: the transition, then the
+        # policy's version of it for PPO's bootstrap)
+        terminals = {env: infos[env].get("terminal_observation") for env in np.flatnonzero(dones)}
+        for env, terminal in terminals.items():
             if terminal is not None:
                 arrived[env] = torch.as_tensor(terminal[OBSERVATION_KEY], dtype=torch.float32)
                 previous_reward[env] = float(np.asarray(terminal[PREVIOUS_REWARD_KEY]).reshape(-1)[0])
@@ -368,8 +370,7 @@ class BeliefVecEnv(VecEnvWrapper):
         self._record_rows(np.ones(self.num_envs, dtype=bool), arrived, step_info)
         done_mask = np.asarray(dones, dtype=bool)
         if done_mask.any():
-            for env in np.flatnonzero(done_mask):
-                terminal = infos[env].get("terminal_observation")
+            for env, terminal in terminals.items():
                 if terminal is not None:
                     single = {key: np.asarray(value)[None] for key, value in terminal.items()}
                     augmented = self._policy_observation(

@@ -56,6 +56,22 @@ class SeCBADPPO(PPO):
     PPO defaults follow the paper: learning rate 7e-4, clip 0.1, entropy 0.01, value 0.5, max grad
     norm 0.5, gamma 0.97, GAE 0.9, 2 epochs.
 
+    The parameters below, by concern (PPO's own, ``learning_rate`` to ``max_grad_norm`` and the
+    rest of ``kwargs``, are SB3's and not repeated):
+
+    - **segmentation** (what segments the belief): ``segment_source``, ``hazard``,
+      ``trajectory_hazard``, ``max_segment_length``, ``top_k``, ``n_samples``,
+      ``likelihood_temperature``, ``context_prior``, ``context_noise_floor``;
+    - **belief seen by the policy**: ``rollout_belief``, ``predict_belief``, ``normalize_states``;
+    - **belief model** (the VAE): ``latent_dim``, ``decode_state``, ``decode_reward``,
+      ``decode_context``, ``decoder_noise``, ``vae_kwargs``;
+    - **belief-model training**: ``vae_learning_rate``, ``vae_buffer_size``, ``vae_batch_size``,
+      ``vae_updates``, ``n_elbo``, ``n_decode``, ``kl_weight``, ``decode_future``;
+    - **change head** (not the paper's): ``change_head``, ``change_weight``, ``change_updates``,
+      ``change_evidence``;
+    - **training aids** (not the paper's, off by default): ``exploration_bonus``,
+      ``exploration_fraction``, ``context_guidance``, ``context_guidance_fraction``.
+
     :param policy: ``"SeCBADPolicy"`` or a subclass
     :param env: env with ``envs.PreviousRewardObservation`` observations and the SeCBAD info contract
     :param segment_source: ``"context"``, ``"oracle"`` or ``"trajectory"``
