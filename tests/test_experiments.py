@@ -769,7 +769,7 @@ def test_an_installed_package_runs_a_one_run_grid_without_the_checkout(tmp_path)
 
     target, work = tmp_path / "site", tmp_path / "work"
     work.mkdir()
-    install = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation", "--target"]
+    install = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target"]
     subprocess.run(install + [str(target), str(ROOT)], check=True, capture_output=True, cwd=tmp_path)
     assert (target / "sb3_secbad" / "zoo_configs" / "secbad_ppo.yml").is_file()
     grid = write_grid(
