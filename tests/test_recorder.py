@@ -77,3 +77,19 @@ def test_append_to_no_env_or_one(envs):
     recorder = EpisodeRecorder(n_envs=2, obs_dim=2, action_dim=1)
     append_step(recorder, envs, 0)
     assert list(recorder.steps) == [len(envs), 0]
+
+
+def test_finished_episodes_leave_their_traces_for_the_detection_statistics():
+    recorder = EpisodeRecorder(n_envs=2, obs_dim=2, action_dim=1)
+    for step in range(3):
+        append_step(recorder, [0, 1], step)
+        recorder.complete_last_rows(np.zeros((2, 1), np.float32), np.full(2, step, np.float32))
+    recorder.finish(1)
+    (trace,) = recorder.pop_traces()
+    assert trace.true_length.tolist() == [1, 2, 3] and trace.map_length.tolist() == [2, 3, 4]
+    assert trace.segment_start.tolist() == [True, False, False] and trace.reward.tolist() == [0.0, 1.0, 0.0]
+    assert recorder.pop_traces() == []  # taken once
+    # an episode without the truth (true length 0: the env wrote no info contract) gives none
+    recorder.arrays["true_length"][0] = 0
+    recorder.finish(0)
+    assert recorder.pop_traces() == []

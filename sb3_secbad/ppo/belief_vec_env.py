@@ -11,8 +11,10 @@ time-outs) already holds the normalised belief ``b_t``. On each step the wrapper
 2. records the episode (states, executed actions, rewards, contexts, true segment starts, and for
    the ``trajectory`` source a segmentation drawn from the estimator's posteriors) and hands
    complete episodes to the VAE buffer;
-3. keeps segment-detection statistics of finished episodes for logging (the per-step means, posterior
-   entropy, bonus and guided share, go straight to the SB3 logger's ``record_mean``);
+3. leaves each finished episode's trace with the recorder, whose detection statistics
+   :class:`~sb3_secbad.ppo.callbacks.RolloutBeliefCallback` logs at the end of each rollout (the
+   per-step means, posterior entropy, bonus and guided share, go straight to the SB3 logger's
+   ``record_mean``);
 4. optionally adds an exploration bonus to the reward PPO sees (``exploration_schedule``):
    ``w (r_{t-1} - r_hat)^2``, the squared error of the reward decoder's prediction of the
    transition's reward under the belief mean the policy acted on (HyperX's VAE-error bonus,
@@ -43,7 +45,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_secbad.belief import SegmentSource, get_segment_source
-from sb3_secbad.inference import EpisodeTrace, detection_summary, sample_segmentation, truth_of
+from sb3_secbad.inference import sample_segmentation, truth_of
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
 from sb3_secbad.ppo.policies import CONTEXT_HINT_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
 from sb3_secbad.ppo.recorder import EpisodeRecorder
@@ -86,8 +88,6 @@ class BeliefVecEnv(VecEnvWrapper):
     :param seed: seed of the estimator's random draws
     :param context_scale: ``(mean, std)`` that normalise the context of ``context_hint`` (needed when
         the policy's observation space has that key)
-    :param change_spec: the env's ``change_spec`` (which context changes count as effective in the
-        detection statistics; default: any change)
     :param exploration_schedule: weight of the reward-error exploration bonus against the remaining
         progress (``None``: no bonus)
     :param guidance_schedule: probability that a new episode is guided, against the remaining
@@ -107,14 +107,12 @@ class BeliefVecEnv(VecEnvWrapper):
         context_prior=None,
         seed: Optional[int] = None,
         context_scale=None,
-        change_spec=None,
         exploration_schedule: Optional[Schedule] = None,
         guidance_schedule: Optional[Schedule] = None,
         progress_remaining: float = 1.0,
         logger: Optional[Logger] = None,
     ):
         super().__init__(venv, observation_space=policy.observation_space)
-        self.change_spec = change_spec
         self.policy = policy
         self.source = get_segment_source(segment_source)
         self.belief_mode = belief_mode
@@ -128,7 +126,6 @@ class BeliefVecEnv(VecEnvWrapper):
         self.recorder = EpisodeRecorder(venv.num_envs, policy.vae.obs_dim, policy.vae.action_dim, posterior_width=width)
         self._previous_obs = torch.zeros(venv.num_envs, policy.vae.obs_dim, device=policy.device)
         self._actions = torch.zeros(venv.num_envs, policy.vae.action_dim, device=policy.device)
-        self.finished_traces: List[EpisodeTrace] = []
         # the belief mean each env's policy acted on (the bonus scores the next transition under it)
         self._acted_mean = torch.zeros(venv.num_envs, policy.vae.latent_dim, device=policy.device)
         self.with_hint = CONTEXT_HINT_KEY in policy.observation_space.spaces
@@ -231,8 +228,8 @@ class BeliefVecEnv(VecEnvWrapper):
         )
 
     def _finish_episode(self, env: int) -> None:
-        """Hand the finished episode of ``env`` to the VAE buffer (unless guided) and keep its
-        detection statistics."""
+        """Hand the finished episode of ``env`` to the VAE buffer (unless guided); its trace stays
+        with the recorder for the detection statistics (:class:`~sb3_secbad.ppo.callbacks.RolloutBeliefCallback`)."""
         episode = self.recorder.finish(env)
         if self.with_hint:
             self._record_mean("belief/guided_episodes", float(self.guided[env]))
@@ -254,27 +251,6 @@ class BeliefVecEnv(VecEnvWrapper):
                     segmentation=segmentation,
                 )
             )
-        trace = EpisodeTrace(
-            segment_start=episode["segment_start"],
-            true_length=episode["true_length"],
-            latent_context=episode["latent_context"],
-            map_length=episode["map_length"],
-            reward=episode["rewards"],
-        )
-        if trace.has_truth:
-            self.finished_traces.append(trace)
-
-    def pop_detection_metrics(self, tolerance: int = 5) -> Optional[Dict[str, float]]:
-        """Detection metrics of the *rollout* posterior (the one ``segment_source`` drives) over the
-        episodes finished since the last call (``None`` if none), on all and on effective changes
-        (:func:`~sb3_secbad.inference.detection_summary`, counts pooled over the episodes, so not
-        a per-step mean for ``record_mean``; NaN where undefined)."""
-        if not self.finished_traces:
-            return None
-        summary = detection_summary(self.finished_traces, tolerance, self.change_spec)
-        summary = {key: float("nan") if value is None else value for key, value in summary.items() if not key.startswith("n_")}
-        self.finished_traces = []
-        return summary
 
     def _record_mean(self, key: str, value: float) -> None:
         """Add ``value`` to the mean the SB3 logger keeps for ``key`` until its next dump."""

@@ -132,3 +132,41 @@ class TrajectoryDetectionCallback(BaseCallback):
     def _on_training_end(self) -> None:
         if self.eval_env is not None:
             self.eval_env.close()
+
+
+class RolloutBeliefCallback(BaseCallback):
+    """At the end of each rollout, log what the rollout's belief did: the detection statistics of
+    the training segment source's posterior over the episodes finished since the last rollout
+    (``rollout_<source>_posterior/``, read from the rollout wrapper's recorder; privileged for the
+    ``context`` and ``oracle`` sources, unlike :class:`TrajectoryDetectionCallback`'s) and the
+    weight of the exploration bonus (``belief/exploration_weight``, where there is one).
+    ``SeCBADPPO`` adds it to every ``learn``.
+
+    :param tolerance: largest delay (steps) that still counts as a detection
+    """
+
+    def __init__(self, tolerance: int = 5, verbose: int = 0):
+        super().__init__(verbose)
+        self.tolerance = check_positive_int("tolerance", tolerance)
+        self.change_spec: Optional[Dict[str, Any]] = None
+
+    def _init_callback(self) -> None:
+        self.change_spec = self.model._env_attribute("change_spec")
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        env = self.model.env  # the rollout wrapper (the model's get_env() hides it)
+        recorder = getattr(env, "recorder", None)
+        if recorder is None:
+            return
+        traces = recorder.pop_traces()
+        if traces:
+            summary = detection_summary(traces, self.tolerance, self.change_spec)
+            group = f"rollout_{self.model.source.name}_posterior"
+            for key, value in summary.items():
+                if not key.startswith("n_"):  # pooled counts, not per-step means
+                    self.logger.record(f"{group}/{key}", float("nan") if value is None else value)
+        if env.exploration_weight > 0:  # the mean bonus itself is recorded per step by the wrapper
+            self.logger.record("belief/exploration_weight", env.exploration_weight)

@@ -1,8 +1,10 @@
 """The episodes in progress of a batch of envs, recorded row by row for the VAE and the statistics."""
 
-from typing import Dict, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
+
+from sb3_secbad.inference.traces import EpisodeTrace
 
 #: rows allocated per env before the first doubling
 _INITIAL_CAPACITY = 256
@@ -37,6 +39,8 @@ class EpisodeRecorder:
         #: rows recorded so far of each env's episode in progress
         self.steps = np.zeros(n_envs, dtype=np.int64)
         self.arrays: Dict[str, np.ndarray] = {}
+        #: the traces of the finished episodes not yet taken (:meth:`pop_traces`)
+        self.finished_traces: List[EpisodeTrace] = []
         self._posterior_slots = 0
 
     @property
@@ -132,7 +136,8 @@ class EpisodeRecorder:
 
     def finish(self, env: int) -> Dict[str, np.ndarray]:
         """The recorded episode of ``env`` (copies, one row per step; the last row's action and reward
-        are 0: the last state has none), and the start of its next episode."""
+        are 0: the last state has none), and the start of its next episode. Its trace (the truth and
+        the estimator's G*_t) joins :attr:`finished_traces` where the env wrote the truth."""
         steps = int(self.steps[env])
         episode = {key: values[env, :steps].copy() for key, values in self.arrays.items() if not key.startswith("posterior_")}
         episode["actions"][-1], episode["rewards"][-1] = 0.0, 0.0
@@ -143,7 +148,21 @@ class EpisodeRecorder:
             np.put_along_axis(dense, lengths, self.arrays["posterior_probs"][env, :steps], axis=1)
             episode["posterior"] = dense[:, 1:]
         self.steps[env] = 0
+        trace = EpisodeTrace(
+            segment_start=episode["segment_start"],
+            true_length=episode["true_length"],
+            latent_context=episode["latent_context"],
+            map_length=episode["map_length"],
+            reward=episode["rewards"],
+        )
+        if trace.has_truth:
+            self.finished_traces.append(trace)
         return episode
+
+    def pop_traces(self) -> List[EpisodeTrace]:
+        """The traces of the episodes finished since the last call (the detection statistics' data)."""
+        traces, self.finished_traces = self.finished_traces, []
+        return traces
 
     def restart(self) -> None:
         """Drop every episode in progress (the envs were reset)."""

@@ -26,8 +26,9 @@ import torch
 from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import DictRolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback, ConvertCallback
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -37,6 +38,7 @@ from sb3_secbad.belief.vae import DECODER_NOISE
 from sb3_secbad.inference import ConstantHazard, effective_hazard, hazard_from_sampler, memoryless_hazard
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
+from sb3_secbad.ppo.callbacks import RolloutBeliefCallback
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, SeCBADPolicy, check_observation_space
 from sb3_secbad.validation import check_count, check_non_negative, check_positive_int, check_probability
 
@@ -504,7 +506,6 @@ class SeCBADPPO(PPO):
                 context_prior=self._rollout_context_prior(),
                 seed=self.seed,
                 context_scale=self._context_scale(),
-                change_spec=self._env_attribute("change_spec"),
                 exploration_schedule=self.exploration_schedule if self.exploration_bonus > 0 else None,
                 guidance_schedule=self.guidance_schedule if self.context_guidance > 0 else None,
                 progress_remaining=self._current_progress_remaining,  # the guidance of the first reset's episodes
@@ -662,16 +663,18 @@ class SeCBADPPO(PPO):
         if vae_terms is not None:
             for key, value in vae_terms.items():
                 self.logger.record(f"vae/{key}", value)
-        if isinstance(self.env, BeliefVecEnv):
-            detection = self.env.pop_detection_metrics()
-            if detection is not None:
-                # the posterior of the training segment source (privileged for "context" and
-                # "oracle"), not the trajectory posterior predict uses: see TrajectoryDetectionCallback
-                for key, value in detection.items():
-                    self.logger.record(f"rollout_{self.source.name}_posterior/{key}", value)
-            if self.env.exploration_weight > 0:  # the mean bonus itself is recorded per step by the wrapper
-                self.logger.record("belief/exploration_weight", self.env.exploration_weight)
         super().train()
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        """SB3's, with :class:`~sb3_secbad.ppo.callbacks.RolloutBeliefCallback` after the given
+        callbacks (the rollout posterior's detection statistics and the bonus weight)."""
+        if callback is None:
+            callbacks = []
+        elif isinstance(callback, list):
+            callbacks = list(callback)
+        else:
+            callbacks = [callback if isinstance(callback, BaseCallback) else ConvertCallback(callback)]
+        return super()._init_callback(callbacks + [RolloutBeliefCallback()], progress_bar)
 
 
 class VariBADPPO(SeCBADPPO):
