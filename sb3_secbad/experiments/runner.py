@@ -173,11 +173,13 @@ def run_folders(folder: pathlib.Path, algo: str, env_id: str) -> List[pathlib.Pa
 
 
 def latest_run_folder(folder: pathlib.Path, algo: str, env_id: str) -> pathlib.Path:
-    """The newest ``<folder>/<algo>/<env>_<id>`` run folder rl-zoo3 made."""
-    runs = run_folders(folder, algo, env_id)
-    if not runs:
+    """The newest ``<folder>/<algo>/<env>_<id>`` run folder rl-zoo3 made (its own ``get_latest_run_id``)."""
+    from rl_zoo3.utils import get_latest_run_id
+
+    run_id = get_latest_run_id(str(folder / algo), env_id)
+    if run_id == 0:
         raise RuntimeError(f"train.py left no run folder {folder / algo / (env_id + '_<id>')}")
-    return runs[-1]
+    return folder / algo / f"{env_id}_{run_id}"
 
 
 def _trained_model(folder: pathlib.Path, run: RunSpec) -> Optional[pathlib.Path]:
