@@ -23,6 +23,7 @@ from gymnasium.envs.registration import register, registry
 
 from envs.gridworld import GridWorldEnv
 from envs.mujoco_tasks import AntDirEnv, AntVelEnv, CheetahDirEnv, CheetahGoalEnv, CheetahVelEnv
+from envs.piecewise import PiecewiseContextWrapper
 from envs.rtc import RTCEnv
 from envs.segments import SEGMENT_DEFAULTS, SegmentProcess
 from envs.wrappers import OracleContextObservation, PreviousRewardObservation
@@ -78,6 +79,7 @@ __all__ = [
     "AntMazeSegmentEnv",
     "AntVelEnv",
     "CheetahDirEnv",
+    "PiecewiseContextWrapper",
     "CheetahGoalEnv",
     "CheetahVelEnv",
     "GridWorldEnv",

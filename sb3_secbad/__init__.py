@@ -10,6 +10,8 @@ from typing import Any
 from sb3_secbad.version import __version__
 
 _SB3_LAYER = ("FANSPPO", "SeCBADPPO", "SeCBADPolicy", "VariBADPPO")
+#: loaded on first access too: the env checker (gymnasium and the belief layer)
+_CHECKER = ("check_context_env", "check_context_env_or_raise")
 
 
 def _algorithms() -> dict:
@@ -35,10 +37,21 @@ def __getattr__(name: str) -> Any:
         value = _algorithms()
     elif name in _SB3_LAYER:
         value = getattr(importlib.import_module("sb3_secbad.ppo"), name)
+    elif name in _CHECKER:
+        value = getattr(importlib.import_module("sb3_secbad.env_checker"), name)
     else:
         raise AttributeError(f"module 'sb3_secbad' has no attribute {name!r}")
     globals()[name] = value  # loaded once
     return value
 
 
-__all__ = ["ALGOS", "FANSPPO", "SeCBADPPO", "SeCBADPolicy", "VariBADPPO", "__version__"]
+__all__ = [
+    "ALGOS",
+    "FANSPPO",
+    "SeCBADPPO",
+    "SeCBADPolicy",
+    "VariBADPPO",
+    "__version__",
+    "check_context_env",
+    "check_context_env_or_raise",
+]

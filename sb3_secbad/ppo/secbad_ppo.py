@@ -19,6 +19,7 @@ the trajectory posterior (VariBAD's and FANS' the whole episode).
 
 import os
 import pathlib
+import warnings
 from typing import Any, ClassVar, Dict, List, Optional, Tuple, Type, Union
 
 import numpy as np
@@ -314,7 +315,14 @@ class SeCBADPPO(PPO):
                 )
             return hazard_from_sampler(lambda rng, size: [process.sample_duration(rng) for _ in range(size)])
         spec = self._env_attribute("segment_spec")
-        return ConstantHazard(1 / 80) if spec is None else dict(spec)
+        if spec is None:
+            warnings.warn(
+                f"{name}='env': the env has no segment_spec (sb3_secbad.check_context_env lists what SeCBAD reads); "
+                "the prior is the paper's constant hazard 1/80",
+                stacklevel=2,
+            )
+            return ConstantHazard(1 / 80)
+        return dict(spec)
 
     def _resolve_trajectory_hazard(self) -> Any:
         """The trajectory posterior's hazard (see ``trajectory_hazard``), from the resolved
