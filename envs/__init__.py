@@ -11,6 +11,7 @@
 | ``SeCBAD-PointMaze-v0`` | a point mass in a U-maze chasing a hidden goal that moves |
 | ``SeCBAD-AntMaze-v0`` | the same with AntMaze's ant |
 | ``SeCBAD-RTC-v0`` | a video sender picks its bitrate over a link with hidden capacity and RTT |
+| ``SeCBAD-PendulumMass-v0`` | gymnasium's Pendulum with a mass that jumps (``PiecewiseContextWrapper``'s example) |
 
 Every id takes ``max_episode_steps`` (default 200) and the context-process keyword arguments of
 :mod:`envs.segments` through ``gymnasium.make``.
@@ -39,6 +40,7 @@ ENV_IDS = {
     "SeCBAD-PointMaze-v0": "envs.mazes:PointMazeSegmentEnv",
     "SeCBAD-AntMaze-v0": "envs.mazes:AntMazeSegmentEnv",
     "SeCBAD-RTC-v0": "envs.rtc.env:RTCEnv",
+    "SeCBAD-PendulumMass-v0": "envs.piecewise:pendulum_mass",
 }
 
 for _env_id, _entry_point in ENV_IDS.items():

@@ -111,3 +111,44 @@ class PiecewiseContextWrapper(gym.Wrapper):
         self.apply_context(self.env.unwrapped, self.process.context.copy())
         observation, reward, terminated, truncated, info = self.env.step(action)
         return observation, reward, terminated, truncated, self.process.write_info(dict(info))
+
+
+def _set_pendulum_mass(env: gym.Env, context: np.ndarray) -> None:
+    env.m = float(context[0])
+
+
+def pendulum_mass(
+    mass_range=(0.5, 2.5),
+    noise_std: float = 0.0,
+    segment_distribution: str = "clipped_normal",
+    segment_params: Optional[Mapping[str, Any]] = None,
+    **kwargs: Any,
+) -> PiecewiseContextWrapper:
+    """``SeCBAD-PendulumMass-v0``: gymnasium's Pendulum whose mass jumps between segments, made with
+    :class:`PiecewiseContextWrapper` (the example of ``docs/custom_envs.md``). The mass scales the
+    torque's effect (``3 u / (m l^2)``), so the swing-up and the balance a policy needs depend on it,
+    and only the dynamics reveal it (the reward does not depend on it).
+
+    :param mass_range: the masses a segment draws from, uniformly (Pendulum's own is 1)
+    :param noise_std: per-step noise of the mass around the segment's
+    :param segment_distribution: as :class:`PiecewiseContextWrapper`'s
+    :param segment_params: its parameters (default: mean 60, std 15, min_length 20: about three
+        segments in a 200-step episode)
+    :param kwargs: ``PendulumEnv``'s own (``g``, ``render_mode``)
+    """
+    from gymnasium.envs.classic_control.pendulum import PendulumEnv
+
+    from envs.segments import check_range
+
+    low, high = check_range("mass_range", mass_range, lowest=1e-3)
+    if segment_params is None and segment_distribution == "clipped_normal":
+        segment_params = {"mean": 60, "std": 15, "min_length": 20}
+    return PiecewiseContextWrapper(
+        PendulumEnv(**kwargs),
+        spaces.Box(np.float32(low), np.float32(high), (1,), np.float32),
+        _set_pendulum_mass,
+        noise_std=noise_std,
+        segment_distribution=segment_distribution,
+        segment_params=segment_params,
+        change_threshold=0.1 * (high - low),
+    )

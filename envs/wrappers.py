@@ -19,10 +19,13 @@ class OracleContextObservation(gym.Wrapper):
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
-        context_space = getattr(env.unwrapped, "latent_context_space", None)
+        try:  # on the unwrapped env, or on a wrapper that adds the context (envs.PiecewiseContextWrapper)
+            context_space = env.get_wrapper_attr("latent_context_space")
+        except AttributeError:
+            context_space = None
         if not isinstance(env.observation_space, spaces.Box) or not isinstance(context_space, spaces.Box):
             raise ValueError(
-                "env: expected a Box observation space and a Box `latent_context_space` on the unwrapped env, "
+                "env: expected a Box observation space and a Box `latent_context_space` on the env or a wrapper, "
                 f"got {env.observation_space!r} and {context_space!r}"
             )
         observation_space = env.observation_space

@@ -1,5 +1,7 @@
 """Custom envs: the piecewise-context wrapper and the checker of what SeCBAD reads from an env."""
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -201,3 +203,38 @@ def test_secbad_trains_on_a_wrapped_env_with_its_exact_hazard():
     plain = make_vec_env(lambda: InfoEnv(good, context_prior=PRIOR), wrapper_class=envs.PreviousRewardObservation)
     with pytest.warns(UserWarning, match="hazard='env': the env has no segment_spec"):
         SeCBADPPO("SeCBADPolicy", plain, n_steps=32, batch_size=32, latent_dim=2, top_k=8).learn(32)
+
+
+@pytest.mark.parametrize("algo", ["secbad_ppo", "varibad_ppo", "fans_ppo", "ppo", "oracle_ppo", "recurrent_ppo"])
+def test_the_example_env_trains_with_every_algorithms_zoo_entry(tmp_path, cli, algo):
+    """The fast version of the example's learning check: each zoo entry of SeCBAD-PendulumMass-v0
+    trains (one rollout, two envs) and evaluates; the learning check itself is slow-marked."""
+    small = ["-params", "n_envs:2", "n_steps:64", "batch_size:64", "n_epochs:1"]
+    if algo in ("secbad_ppo", "varibad_ppo", "fans_ppo"):
+        small += ["n_elbo:8", "n_decode:8", "vae_batch_size:2"]
+    arguments = ["--algo", algo, "--env", "SeCBAD-PendulumMass-v0", "-n", "128", "-f", tmp_path, "--eval-freq", "-1"]
+    cli.run("train.py", *arguments, *small, cwd=tmp_path)
+    model = tmp_path / algo / "SeCBAD-PendulumMass-v0_1" / "SeCBAD-PendulumMass-v0.zip"
+    assert model.is_file()
+    output = tmp_path / "evaluation.json"
+    evaluation = ["--model", f"{algo}:{model}", "--env", "SeCBAD-PendulumMass-v0", "--n-episodes", "1", "--json", output]
+    cli.run("evaluate.py", *evaluation, cwd=tmp_path)
+    (result,) = json.loads(output.read_text())["results"].values()
+    assert np.isfinite(result["return_mean"])
+    if algo == "secbad_ppo":  # the wrapper writes the truth: detection metrics on effective mass changes
+        assert result["n_changes_effective"] >= 1
+
+
+def test_the_custom_env_example_runs():
+    import pathlib
+    import subprocess
+    import sys
+
+    script = pathlib.Path(__file__).resolve().parents[1] / "examples" / "custom_env.py"
+    result = subprocess.run(
+        [sys.executable, str(script), "--steps", "1024"], capture_output=True, text=True, timeout=300, check=False
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    lines = result.stdout.splitlines()
+    assert lines[0] == "check_context_env: no problems" and "'name': 'clipped_normal', 'mean': 60.0" in lines[1]
+    assert lines[2].startswith("return ") and "detection of effective length changes: F1" in lines[2]

@@ -14,7 +14,8 @@ import envs
 from envs import OracleContextObservation
 from sb3_secbad.inference import hazard_from_spec
 
-MUJOCO_IDS = [env_id for env_id in envs.ENV_IDS if "GridWorld" not in env_id and "RTC" not in env_id]
+#: the MuJoCo tasks (the wrapped classic-control example, SeCBAD-PendulumMass-v0, has tests of its own)
+MUJOCO_IDS = [env_id for env_id in envs.ENV_IDS if not any(name in env_id for name in ("GridWorld", "RTC", "Pendulum"))]
 #: the paper's five locomotion tasks (the mazes have their own tests)
 TASK_IDS = [env_id for env_id in MUJOCO_IDS if "Maze" not in env_id]
 
@@ -22,9 +23,13 @@ TASK_IDS = [env_id for env_id in MUJOCO_IDS if "Maze" not in env_id]
 @pytest.mark.parametrize("env_id", list(envs.ENV_IDS))
 def test_checkers(env_id):
     env = gym.make(env_id)
-    # MuJoCo's "human" render mode needs a display, which CI lacks
-    gymnasium_check_env(env.unwrapped, skip_render_check=env_id in MUJOCO_IDS)
-    sb3_check_env(env.unwrapped)
+    # MuJoCo's "human" render mode needs a display, which CI lacks, and Pendulum's needs pygame
+    checked = env
+    while not isinstance(checked, envs.PiecewiseContextWrapper) and checked is not checked.unwrapped:
+        checked = checked.env  # a wrapped env (the example of envs.piecewise): the wrapper itself
+    checked = checked if isinstance(checked, envs.PiecewiseContextWrapper) else env.unwrapped
+    gymnasium_check_env(checked, skip_render_check=env_id in MUJOCO_IDS or "Pendulum" in env_id)
+    sb3_check_env(checked)
     assert env.spec.max_episode_steps == 200
 
 
@@ -65,7 +70,7 @@ def test_info_contract_and_seeded_determinism(env_id):
         assert info["segment_length"] == t % 7 + 1
         assert info["segment_start"] is (t % 7 == 0)
     assert first[2][0]["context"] is not first[2][1]["context"]
-    assert env.unwrapped.segment_spec == {"name": "fixed", "length": 7}
+    assert env.get_wrapper_attr("segment_spec") == {"name": "fixed", "length": 7}
 
 
 @pytest.mark.parametrize(
@@ -92,7 +97,7 @@ def test_segment_statistics(distribution, params):
         assert info["segment_start"] == (info["segment_length"] == 1)
         lengths.append(info["segment_length"])
         previous = info
-    spec = env.unwrapped.segment_spec
+    spec = env.get_wrapper_attr("segment_spec")
     expected = {
         "clipped_normal": lambda: hazard_from_spec(spec).mean_length(),
         "geometric": lambda: 1 / spec["rate"],
@@ -105,8 +110,8 @@ def test_segment_statistics(distribution, params):
 
 def test_clipped_normal_default_is_the_reference_process():
     env = gym.make("SeCBAD-AntDir-v0")
-    assert env.unwrapped.segment_spec == {"name": "clipped_normal", "mean": 80.0, "std": 20.0, "min_length": 10}
-    assert abs(hazard_from_spec(env.unwrapped.segment_spec).mean_length() - 79.5) < 0.01
+    assert env.get_wrapper_attr("segment_spec") == {"name": "clipped_normal", "mean": 80.0, "std": 20.0, "min_length": 10}
+    assert abs(hazard_from_spec(env.get_wrapper_attr("segment_spec")).mean_length() - 79.5) < 0.01
 
 
 def planar(info, direction):
@@ -277,7 +282,7 @@ def test_every_env_reports_the_behaviour_its_context_is_about():
         "SeCBAD-PointMaze-v0": lambda env, info: info["position"][0],
         "SeCBAD-AntMaze-v0": lambda env, info: info["position"][0],
     }
-    for env_id in sorted(envs.ENV_IDS):
+    for env_id in sorted(set(envs.ENV_IDS) - {"SeCBAD-PendulumMass-v0"}):  # a wrapped env reports none
         env = gym.make(env_id)
         env.reset(seed=0)
         env.action_space.seed(0)

@@ -86,7 +86,10 @@ class TrajectoryDetectionCallback(BaseCallback):
 
     def _init_callback(self) -> None:
         self.eval_env = DummyVecEnv([self.env_factory or self._default_factory()] * self.n_episodes)
-        self.change_spec = getattr(self.eval_env.envs[0].unwrapped, "change_spec", None)
+        try:  # through the env's wrappers (envs.PiecewiseContextWrapper declares it on itself)
+            self.change_spec = self.eval_env.envs[0].get_wrapper_attr("change_spec")
+        except AttributeError:
+            self.change_spec = None
         self._next_evaluation = self.num_timesteps + self.eval_freq
 
     def _on_step(self) -> bool:

@@ -198,3 +198,27 @@ SeCBAD-RTC-v0:
   ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
+
+# SeCBAD-PendulumMass-v0: budget 3e+05 steps (CPU time not yet measured); the example env of docs/custom_envs.md, made with envs.PiecewiseContextWrapper: Pendulum's mass jumps between segments and only the dynamics reveal it (so the belief family decodes states).
+SeCBAD-PendulumMass-v0:
+  n_timesteps: !!float 3e5
+  normalize_states: true
+  policy: SeCBADPolicy
+  env_wrapper: envs.PreviousRewardObservation
+  callback:
+    - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
+        eval_freq: 50000
+  latent_dim: 5
+  decode_state: true
+  normalize: "dict(norm_obs=False, norm_reward=True)"
+  n_envs: 8
+  learning_rate: !!float 1e-3
+  n_steps: 256
+  batch_size: 512
+  n_epochs: 10
+  gamma: 0.95
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
