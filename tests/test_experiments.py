@@ -804,3 +804,62 @@ def test_an_installed_package_runs_a_one_run_grid_without_the_checkout(tmp_path)
     # installed, the code has no commit: recorded as unknown (and run only with --allow-dirty)
     assert summary["evaluate_commit"] == "unknown" and summary["train_commits"] == ["unknown"]
     assert not (work / "train.py").exists() and not (work / "zoo_configs").exists()
+
+
+def test_a_grid_on_two_nodes_survives_losing_one(tmp_path):
+    """A simulated two-node Ray cluster (Ray's own ``Cluster``, one CPU a node) runs a grid of four
+    short trainings; the second node is removed while its run trains. No finished summary is lost
+    (the driver writes a summary only for a run that came back), the lost run is reported as
+    failed, and running the grid again on what is left finishes it (the README's recipe: the
+    runner joins a running cluster with ``address``)."""
+    import threading
+
+    import ray
+    from ray.cluster_utils import Cluster
+
+    grid = write_grid(
+        tmp_path / "two.yml",
+        name="two",
+        algos=["ppo"],
+        envs=["SeCBAD-GridWorld-v0"],
+        seeds=[0, 1, 2, 3],
+        n_timesteps=30000,
+        eval_episodes=1,
+        eval_freq=100000,
+        checkpoint_freq=100000,
+        results=str(tmp_path / "results"),
+        logs=str(tmp_path / "logs"),
+    )
+    runs = load_grid(grid)
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    try:
+        second = cluster.add_node(num_cpus=1)
+        cluster.wait_for_nodes()
+        ray.init(address=cluster.address, logging_level="ERROR")
+        lost = threading.Event()
+
+        def remove_when_both_train():
+            # both nodes train once two run folders exist; then the second node goes
+            while len(list((tmp_path / "logs").glob("*/*/*/seed*/train.log"))) < 2:
+                if lost.wait(0.2):
+                    return
+            cluster.remove_node(second, allow_graceful=False)
+            lost.set()
+
+        remover = threading.Thread(target=remove_when_both_train, daemon=True)
+        remover.start()
+        first = run_grid(runs, ROOT, progress=False, allow_dirty=True)
+        lost.set()
+        remover.join()
+        written = {run.key: run.summary_path(ROOT).read_text() for run in runs if run.summary_path(ROOT).exists()}
+        assert sorted(first["finished"]) == sorted(written) and len(first["failed"]) >= 1
+        assert len(first["finished"]) + len(first["failed"]) == len(runs)
+        again = run_grid(runs, ROOT, progress=False, allow_dirty=True)
+        assert sorted(again["skipped"]) == sorted(written) and again["failed"] == {}
+        assert sorted(first["finished"] + again["finished"]) == sorted(run.key for run in runs)
+        for key, text in written.items():  # what was finished stays as it was
+            (run,) = [run for run in runs if run.key == key]
+            assert run.summary_path(ROOT).read_text() == text
+    finally:
+        ray.shutdown()
+        cluster.shutdown()

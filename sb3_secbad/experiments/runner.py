@@ -83,6 +83,17 @@ def evaluate_arguments(spec: RunSpec, folder: pathlib.Path, output: pathlib.Path
 TRAIN_MODULE, EVALUATE_MODULE = "sb3_secbad.cli.train", "sb3_secbad.cli.evaluate"
 
 
+def _die_with_parent() -> None:
+    """Run in the child before it starts: on Linux, have the kernel kill it when the process that
+    started it dies (a Ray worker lost with its node), so that no orphaned training goes on writing
+    into the run's folder while the grid, resumed, runs it again; elsewhere nothing."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+
+
 def _run_module(root: pathlib.Path, module: str, arguments: List[str], log: pathlib.Path, append: bool = False) -> float:
     """Run one of the package's commands (``python -m module``) at one thread in ``root``, its output
     to ``log`` (after what it holds, with ``append``); the wall time in seconds. The package is the
@@ -93,7 +104,12 @@ def _run_module(root: pathlib.Path, module: str, arguments: List[str], log: path
         output.write(f"$ python -m {module} {' '.join(arguments)}\n")
         output.flush()
         process = subprocess.run(
-            [sys.executable, "-m", module, *arguments], cwd=root, stdout=output, stderr=subprocess.STDOUT, env=environment
+            [sys.executable, "-m", module, *arguments],
+            cwd=root,
+            stdout=output,
+            stderr=subprocess.STDOUT,
+            env=environment,
+            preexec_fn=_die_with_parent,
         )
     if process.returncode != 0:
         tail = "".join(log.read_text().splitlines(keepends=True)[-_ERROR_TAIL_LINES:])
