@@ -863,3 +863,19 @@ def test_a_grid_on_two_nodes_survives_losing_one(tmp_path):
     finally:
         ray.shutdown()
         cluster.shutdown()
+
+
+def test_a_page_names_the_episodes_its_numbers_come_from():
+    from sb3_secbad.experiments.aggregate import episodes_line
+
+    summaries = [
+        {"eval_seed": 10000, "eval_episodes": 50},
+        {"eval_seed": 10000, "eval_episodes": 50},
+        {"eval_seed": 100, "eval_episodes": 20},
+        {"eval_seed": 7, "eval_episodes": 3},
+        {},
+    ]
+    assert episodes_line(summaries) == (
+        "Evaluation episodes: not recorded: 1 runs, seeds 7-9 (no named set): 1 runs, "
+        "test (seeds 10000-10049): 2 runs, validation (seeds 100-119): 1 runs."
+    )

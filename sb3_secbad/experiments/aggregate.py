@@ -22,6 +22,7 @@ from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tu
 
 import numpy as np
 
+from sb3_secbad.episodes import episode_set_name
 from sb3_secbad.experiments import significance
 from sb3_secbad.provenance import DIRTY_SUFFIX, is_clean
 
@@ -436,6 +437,23 @@ def run_commits(summary: Dict[str, Any]) -> Tuple[List[str], str]:
     return ([summary["commit"]] if trained_here and summary.get("commit") else []), evaluated
 
 
+def episodes_line(summaries: List[Dict[str, Any]]) -> str:
+    """Which evaluation episodes the page's numbers come from: the named sets of
+    :mod:`sb3_secbad.episodes` (validation, where settings are chosen; test, never used for a
+    choice) with their run counts, or the seeds of episodes outside them."""
+    sets: Dict[str, int] = {}
+    for summary in summaries:
+        if summary.get("eval_seed") is None or summary.get("eval_episodes") is None:
+            label = "not recorded"
+        else:
+            seed, count = int(summary["eval_seed"]), int(summary["eval_episodes"])
+            name = episode_set_name(seed, count)
+            seeds = f"seeds {seed}-{seed + count - 1}"
+            label = f"{name} ({seeds})" if name else f"{seeds} (no named set)"
+        sets[label] = sets.get(label, 0) + 1
+    return "Evaluation episodes: " + ", ".join(f"{label}: {n} runs" for label, n in sorted(sets.items())) + "."
+
+
 def provenance_lines(summaries: List[Dict[str, Any]]) -> List[str]:
     """The Markdown of a page's provenance: how many runs were trained and evaluated at each
     commit, the runs whose training commit is not known, and every run flagged ``-dirty``."""
@@ -461,6 +479,7 @@ def provenance_lines(summaries: List[Dict[str, Any]]) -> List[str]:
         "",
         f"{len(summaries)} runs. Trained at: {counts(trained) or 'none recorded'}; "
         f"evaluated at: {counts(evaluated)} (runs per commit; a run resumed at another commit counts at each).",
+        episodes_line(summaries),
     ]
     if unknown:
         lines.append(
