@@ -754,3 +754,18 @@ def test_optuna_samplers_give_constructor_arguments():
         params = sampler(study.ask(), n_actions=2, n_envs=8, additional_args={})
         accepted = set(inspect.signature(ALGOS[algo].__init__).parameters) | set(inspect.signature(PPO.__init__).parameters)
         assert "decoder_noise" in params and set(params) <= accepted, (algo, set(params) - accepted)
+
+
+def test_the_exploration_bonus_is_a_layer_of_its_own():
+    from sb3_secbad.ppo.exploration import ExplorationBonusVecEnv
+
+    train_env = grid_env()
+    model = small_model(env=train_env, exploration_bonus=0.5)
+    model.learn(64)
+    assert isinstance(model.env, ExplorationBonusVecEnv) and isinstance(model.env.venv, BeliefVecEnv)
+    assert model.get_env() is train_env and model._rollout_layers() == [model.env, model.env.venv]
+    assert isinstance(small_model(env=grid_env()).learn(64).env, BeliefVecEnv)  # no bonus, no layer
+    with pytest.raises(
+        ValueError, match="venv: expected the BeliefVecEnv whose transitions the bonus scores, got DummyVecEnv"
+    ):
+        ExplorationBonusVecEnv(grid_env(), lambda progress: 1.0)

@@ -15,12 +15,9 @@ time-outs) already holds the normalised belief ``b_t``. On each step the wrapper
    :class:`~sb3_secbad.ppo.callbacks.RolloutBeliefCallback` logs at the end of each rollout (the
    per-step means, posterior entropy, bonus and guided share, go straight to the SB3 logger's
    ``record_mean``);
-4. optionally adds an exploration bonus to the reward PPO sees (``exploration_schedule``):
-   ``w (r_{t-1} - r_hat)^2``, the squared error of the reward decoder's prediction of the
-   transition's reward under the belief mean the policy acted on (HyperX's VAE-error bonus,
-   Zintgraf et al. 2021). Where the belief cannot yet explain the reward (an agent that moves while
-   the direction is unknown) the bonus pays for gathering the data the VAE learns from; the
-   recorded episodes, the VAE and the Monitor keep the env's own rewards;
+4. publishes the transition it absorbed (:attr:`BeliefVecEnv.last_transition`), which the
+   exploration bonus (:class:`~sb3_secbad.ppo.exploration.ExplorationBonusVecEnv`, a layer of its
+   own above this one) scores;
 5. optionally guides episodes with the true context (``guidance_schedule``): each episode is
    guided with the schedule's probability, and its policy observations carry ``context_hint`` = (the
    normalised ``info["context"]``, 1) instead of zeros. The policy can then learn to act on the
@@ -28,9 +25,9 @@ time-outs) already holds the normalised belief ``b_t``. On each step the wrapper
    VAE, whose data must show how the unguided agent's own behaviour reveals the context (a guided
    agent's motion would itself give the context away). The algorithm anneals the probability to 0.
 
-The schedules are SB3 schedules (callables of the remaining progress, 1 at the start of training);
-the algorithm calls :meth:`BeliefVecEnv.start_rollout` with the progress at the start of each
-rollout, and the weight and probability hold for the whole rollout.
+The guidance schedule is an SB3 schedule (a callable of the remaining progress, 1 at the start of
+training); the algorithm calls :meth:`BeliefVecEnv.start_rollout` with the progress at the start of
+each rollout, and the probability holds for the whole rollout.
 
 The reward the VAE sees is ``previous_reward`` from the observation (the env's own reward, also under
 ``VecNormalize(norm_reward=True)``).
@@ -70,6 +67,21 @@ class StepInfo(NamedTuple):
     latent_context: np.ndarray
 
 
+class Transition(NamedTuple):
+    """One step's transition of every env, as the belief absorbed it (all on the policy's device)."""
+
+    #: ``(n_envs, obs_dim)`` raw s_{t-1}
+    previous_obs: torch.Tensor
+    #: ``(n_envs, action_dim)`` a_{t-1} as the VAE sees it
+    actions: torch.Tensor
+    #: ``(n_envs,)`` the env's own r_{t-1}
+    rewards: torch.Tensor
+    #: ``(n_envs, obs_dim)`` raw s_t (the terminal observation where an episode ended)
+    arrived: torch.Tensor
+    #: ``(n_envs, latent_dim)`` the belief mean the policy acted on at t - 1
+    acted_mean: torch.Tensor
+
+
 def _never(progress_remaining: float) -> float:
     """The schedule of a disabled option: 0 throughout."""
     return 0.0
@@ -88,8 +100,6 @@ class BeliefVecEnv(VecEnvWrapper):
     :param seed: seed of the estimator's random draws
     :param context_scale: ``(mean, std)`` that normalise the context of ``context_hint`` (needed when
         the policy's observation space has that key)
-    :param exploration_schedule: weight of the reward-error exploration bonus against the remaining
-        progress (``None``: no bonus)
     :param guidance_schedule: probability that a new episode is guided, against the remaining
         progress (``None``: never; needs the ``context_hint`` key otherwise)
     :param progress_remaining: the remaining progress until the first :meth:`start_rollout` (it sets
@@ -107,7 +117,6 @@ class BeliefVecEnv(VecEnvWrapper):
         context_prior=None,
         seed: Optional[int] = None,
         context_scale=None,
-        exploration_schedule: Optional[Schedule] = None,
         guidance_schedule: Optional[Schedule] = None,
         progress_remaining: float = 1.0,
         logger: Optional[Logger] = None,
@@ -127,6 +136,7 @@ class BeliefVecEnv(VecEnvWrapper):
         self._previous_obs = torch.zeros(venv.num_envs, policy.vae.obs_dim, device=policy.device)
         self._actions = torch.zeros(venv.num_envs, policy.vae.action_dim, device=policy.device)
         # the belief mean each env's policy acted on (the bonus scores the next transition under it)
+        self.last_transition: Optional[Transition] = None
         self._acted_mean = torch.zeros(venv.num_envs, policy.vae.latent_dim, device=policy.device)
         self.with_hint = CONTEXT_HINT_KEY in policy.observation_space.spaces
         if self.with_hint and context_scale is None:
@@ -136,19 +146,16 @@ class BeliefVecEnv(VecEnvWrapper):
         self.context_scale = (
             None if context_scale is None else tuple(np.asarray(x, dtype=np.float32).reshape(-1) for x in context_scale)
         )
-        self.exploration_schedule = exploration_schedule or _never
         self.guidance_schedule = guidance_schedule or _never
         self.guided = np.zeros(venv.num_envs, dtype=bool)
         self._guidance_rng = np.random.default_rng(seed)
         self.start_rollout(progress_remaining)
 
     def start_rollout(self, progress_remaining: float) -> None:
-        """Fix the bonus weight and the guidance probability of the rollout that starts now.
+        """Fix the guidance probability of the rollout that starts now.
 
         :param progress_remaining: 1 at the start of training, 0 at its end (SB3's convention)
         """
-        #: weight of the reward-error exploration bonus in this rollout (0: none)
-        self.exploration_weight = float(self.exploration_schedule(progress_remaining))
         #: probability that an episode starting in this rollout is guided by the true context
         self.guidance_probability = float(self.guidance_schedule(progress_remaining))
 
@@ -262,25 +269,6 @@ class BeliefVecEnv(VecEnvWrapper):
         if self.with_hint:
             self.guided[mask] = self._guidance_rng.random(int(mask.sum())) < self.guidance_probability
 
-    @torch.no_grad()
-    def exploration_bonus(
-        self, previous_obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, arrived: torch.Tensor
-    ) -> np.ndarray:
-        """``exploration_weight * (r - r_hat)^2`` per env: ``r_hat`` the reward decoder's mean for the
-        transition ``(s_{t-1}, a_{t-1}, s_t)`` under the belief mean the policy acted on at ``t - 1``.
-
-        :param previous_obs: ``(n_envs, obs_dim)`` raw s_{t-1}
-        :param actions: ``(n_envs, action_dim)`` a_{t-1} as the VAE sees it
-        :param rewards: ``(n_envs,)`` the env's r_{t-1}
-        :param arrived: ``(n_envs, obs_dim)`` raw s_t (the terminal observation where an episode ended)
-        """
-        if self.policy.vae.reward_decoder is None:
-            raise ValueError("exploration_weight: the reward-error bonus needs the reward decoder (decode_reward=True)")
-        predicted = self.policy.vae.reward_mean(previous_obs, actions, arrived, self._acted_mean)
-        bonus = (self.exploration_weight * (rewards - predicted) ** 2).cpu().numpy()
-        self._record_mean("belief/exploration_bonus", float(bonus.mean()))
-        return bonus
-
     def reset(self) -> Dict[str, np.ndarray]:
         obs = self.venv.reset()
         states = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32, device=self.policy.device)
@@ -319,11 +307,14 @@ class BeliefVecEnv(VecEnvWrapper):
             check_finite_array("rollout terminal_observation", arrived.cpu())
         step_info = self._read_infos(infos, default_start=self.recorder.steps == 0)
         contexts = step_info.contexts
-        if self.exploration_weight > 0:
-            bonus = self.exploration_bonus(
-                self._previous_obs, self._actions, torch.as_tensor(previous_reward, device=self.policy.device), arrived
-            )
-            rewards = np.asarray(rewards, dtype=np.float32) + bonus.astype(np.float32)
+        #: the transition this step absorbs, with the belief mean the policy acted on before it
+        self.last_transition = Transition(
+            self._previous_obs,
+            self._actions,
+            torch.as_tensor(previous_reward, device=self.policy.device),
+            arrived,
+            self._acted_mean,
+        )
         with torch.no_grad():
             self.estimator.step(
                 self._previous_obs,

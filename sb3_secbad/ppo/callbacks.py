@@ -160,16 +160,17 @@ class RolloutBeliefCallback(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
-        env = self.model.env  # the rollout wrapper (the model's get_env() hides it)
-        recorder = getattr(env, "recorder", None)
-        if recorder is None:
+        layers = self.model._rollout_layers()  # the model's get_env() hides them
+        belief = next((layer for layer in layers if hasattr(layer, "recorder")), None)
+        if belief is None:
             return
-        traces = recorder.pop_traces()
+        traces = belief.recorder.pop_traces()
         if traces:
             summary = detection_summary(traces, self.tolerance, self.change_spec)
             group = f"rollout_{self.model.source.name}_posterior"
             for key, value in summary.items():
                 if not key.startswith("n_"):  # pooled counts, not per-step means
                     self.logger.record(f"{group}/{key}", float("nan") if value is None else value)
-        if env.exploration_weight > 0:  # the mean bonus itself is recorded per step by the wrapper
-            self.logger.record("belief/exploration_weight", env.exploration_weight)
+        weight = getattr(layers[0], "exploration_weight", 0.0)  # the bonus layer, where there is one
+        if weight > 0:  # the mean bonus itself is recorded per step by that layer
+            self.logger.record("belief/exploration_weight", weight)

@@ -40,10 +40,13 @@ from sb3_secbad.inference import ConstantHazard, effective_hazard, hazard_from_s
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
 from sb3_secbad.ppo.callbacks import RolloutBeliefCallback
+from sb3_secbad.ppo.exploration import ExplorationBonusVecEnv
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, SeCBADPolicy, check_observation_space
 from sb3_secbad.validation import check_count, check_non_negative, check_positive_int, check_probability
 
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
+#: the layers the algorithm puts over the training env for its rollouts (innermost last)
+ROLLOUT_LAYERS = (BeliefVecEnv, ExplorationBonusVecEnv)
 #: the named priors of the trajectory posterior (besides what ``hazard`` takes)
 TRAJECTORY_HAZARDS = ("constant", "same", "effective")
 #: the ``hazard`` settings that read the env (its ``segment_spec``, or its segment process)
@@ -504,7 +507,7 @@ class SeCBADPPO(PPO):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ):
-        if not isinstance(self.env, BeliefVecEnv):
+        if not isinstance(self.env, ROLLOUT_LAYERS):
             self.env = BeliefVecEnv(
                 self.env,
                 self.policy,
@@ -514,24 +517,36 @@ class SeCBADPPO(PPO):
                 context_prior=self._rollout_context_prior(),
                 seed=self.seed,
                 context_scale=self._context_scale(),
-                exploration_schedule=self.exploration_schedule if self.exploration_bonus > 0 else None,
                 guidance_schedule=self.guidance_schedule if self.context_guidance > 0 else None,
                 progress_remaining=self._current_progress_remaining,  # the guidance of the first reset's episodes
             )
+            if self.exploration_bonus > 0:
+                self.env = ExplorationBonusVecEnv(self.env, self.exploration_schedule)
             self._last_obs = None  # the wrapped env's first observation carries the belief
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        self.env.logger = self.logger  # the wrapper's per-step means (record_mean) go to this run's logger
+        for layer in self._rollout_layers():  # their per-step means (record_mean) go to this run's logger
+            layer.logger = self.logger
         return result
+
+    def _rollout_layers(self) -> List[Union[BeliefVecEnv, ExplorationBonusVecEnv]]:
+        """The rollout's layers over the training env, outermost first (empty before ``learn``)."""
+        layers, env = [], self.env
+        while isinstance(env, ROLLOUT_LAYERS):
+            layers.append(env)
+            env = env.venv
+        return layers
 
     def get_env(self):
         """The training env as it was given, without the rollout's :class:`BeliefVecEnv` layer, so
         that callbacks mirroring it see the wrappers their own env has (``EvalCallback`` syncs
         ``VecNormalize`` statistics layer by layer)."""
         env = super().get_env()
-        return env.venv if isinstance(env, BeliefVecEnv) else env
+        while isinstance(env, ROLLOUT_LAYERS):
+            env = env.venv
+        return env
 
     def set_env(self, env, force_reset: bool = True) -> None:
-        if isinstance(env, BeliefVecEnv):
+        while isinstance(env, ROLLOUT_LAYERS):
             env = env.venv
         super().set_env(env, force_reset=force_reset)
 
@@ -661,7 +676,7 @@ class SeCBADPPO(PPO):
         return terms
 
     def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps: int) -> bool:
-        if isinstance(env, BeliefVecEnv):
+        if isinstance(env, ROLLOUT_LAYERS):
             # the schedules at this rollout's start (SB3 updates its own progress after each rollout)
             env.start_rollout(1.0 - float(self.num_timesteps) / float(self._total_timesteps))
         return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
