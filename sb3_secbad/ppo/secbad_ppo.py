@@ -139,7 +139,7 @@ class SeCBADPPO(PPO):
     :param exploration_bonus: initial weight ``w`` of the reward-error exploration bonus
         ``w (r - r_hat)^2`` added to the reward PPO learns from (``r_hat``: the reward decoder's
         prediction under the belief the policy acted on; see
-        :class:`~sb3_secbad.ppo.belief_vec_env.BeliefVecEnv`); 0 disables it
+        :class:`~sb3_secbad.ppo.exploration.ExplorationBonusVecEnv`); 0 disables it
     :param exploration_fraction: fraction of the training run over which ``w`` falls linearly to 0
     :param context_guidance: initial probability that a training episode is guided: its policy
         observations carry the true context (``info["context"]``, normalised with the env's
