@@ -344,12 +344,14 @@ def _plot_profiles(matrices: Dict[str, np.ndarray], path: pathlib.Path, reps: in
 
 def _plot_curves(summaries: List[Dict[str, Any]], variant: str, path: pathlib.Path, reps: int, seed: int) -> None:
     """Per env, the IQM over seeds of the periodic evaluation return against steps, with 95 %
-    bootstrap intervals (runs share their evaluation steps; a run's curve is cut to the shortest)."""
+    bootstrap intervals (runs share their evaluation steps; a run's curve is cut to the shortest),
+    drawn by rliable's ``plot_sample_efficiency_curve`` (one call per algorithm: their evaluation
+    steps differ where a budget does)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from rliable import metrics
+    from rliable import metrics, plot_utils
 
     curves: Dict[str, Dict[str, List[Dict[str, List[float]]]]] = {}
     for summary in summaries:
@@ -358,6 +360,8 @@ def _plot_curves(summaries: List[Dict[str, Any]], variant: str, path: pathlib.Pa
     if not curves:
         return
     figure, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.6), squeeze=False)
+    names = sorted({algo for algos in curves.values() for algo in algos})
+    colors = dict(zip(names, plt.get_cmap("tab10").colors))  # an algorithm keeps its colour on every env
     for axis, (env_id, algos) in zip(axes[0], sorted(curves.items())):
         for algo, runs in sorted(algos.items()):
             length = min(len(run["returns"]) for run in runs)
@@ -369,9 +373,22 @@ def _plot_curves(summaries: List[Dict[str, Any]], variant: str, path: pathlib.Pa
                 reps,
                 seed,
             )
-            axis.plot(steps, point_dict[algo], label=f"{algo} ({len(runs)} seeds)")
-            axis.fill_between(steps, interval_dict[algo][0], interval_dict[algo][1], alpha=0.2)
-        axis.set(title=env_id, xlabel="env steps", ylabel="return (IQM over seeds)")
+            label = f"{algo} ({len(runs)} seeds)"
+            plot_utils.plot_sample_efficiency_curve(
+                steps,
+                {label: point_dict[algo]},
+                {label: interval_dict[algo]},
+                algorithms=[label],
+                colors={label: colors[algo]},
+                xlabel="env steps",
+                ylabel="return (IQM over seeds)",
+                ax=axis,
+                labelsize="small",
+                ticklabelsize="small",
+                marker="",
+                linewidth=1.5,
+            )
+        axis.set_title(env_id)
         axis.legend(fontsize=7)
     figure.tight_layout()
     figure.savefig(path, dpi=120)
