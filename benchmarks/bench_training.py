@@ -1,10 +1,12 @@
 """Training throughput (env-steps/s) of secbad_ppo, varibad_ppo, ppo and recurrent_ppo on
-SeCBAD-CheetahDir-v0 with 8 envs, in one run, as ratios to ppo (prints; asserts nothing). Every
-algorithm gets the same PPO settings (:data:`PPO_SETTINGS`: n_steps 256, batch 256, 4 epochs).
+SeCBAD-CheetahDir-v0 at 8, 16 and 32 envs (``--n-envs``), in one run, as ratios to ppo at each count
+(prints; asserts nothing). Every algorithm gets the same PPO settings (:data:`PPO_SETTINGS`: n_steps
+256, batch 256, 4 epochs) at every count; the fixed cost per vector step is shared by more envs as
+the count grows.
 
 Goal: secbad_ppo >= 0.5 x ppo, varibad_ppo >= 0.6 x ppo, secbad_ppo >= 4 x recurrent_ppo.
 
-Usage: ``python benchmarks/bench_training.py [--steps 16384] [--env SeCBAD-CheetahDir-v0] [--threads 1]``
+Usage: ``python benchmarks/bench_training.py [--steps 16384] [--n-envs 8 16 32] [--env SeCBAD-CheetahDir-v0] [--threads 1]``
 
 Where the time goes: a cProfile of 16,384 steps of ``secbad_ppo`` and of ``ppo`` (``--threads 1``,
 2026-12-15, beside two training runs; the profiler and the shared cores make the totals 9.8 s and
@@ -106,27 +108,21 @@ def time_parts(model, seconds: Dict[str, float]) -> None:
         setattr(model, name, timed)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=16_384, help="timed env steps per algorithm (after one warm-up update)")
-    parser.add_argument("--env", default="SeCBAD-CheetahDir-v0")
-    parser.add_argument("--n-envs", type=int, default=8)
-    parser.add_argument("--rounds", type=int, default=2, help="timed rounds per algorithm, interleaved; the best is kept")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
-    args = parser.parse_args()
-    if args.threads > 0:
-        torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.env}, {args.n_envs} envs, n_steps 256")
+def measure(args, n_envs: int) -> Dict[str, float]:
+    """Every algorithm's best rate at ``n_envs`` envs (the same PPO settings), with its printed split;
+    returns env-steps/s by algorithm."""
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.env}, {n_envs} envs, n_steps 256")
     algos = ("ppo", "secbad_ppo", "varibad_ppo", "recurrent_ppo")
-    models = {algo: make_model(algo, args.env, args.n_envs) for algo in algos}
+    models = {algo: make_model(algo, args.env, n_envs) for algo in algos}
     rates = {algo: 0.0 for algo in algos}
     #: per algorithm, the seconds per timed step of each part in its fastest round
     parts: Dict[str, Dict[str, float]] = {}
     for model in models.values():
-        model.learn(256 * args.n_envs)  # warm-up: one rollout and update
+        model.learn(256 * n_envs)  # warm-up: one rollout and update
     for round_index in range(args.rounds):
         for algo, model in models.items():
-            steps = args.steps if algo != "recurrent_ppo" else max(args.steps // 4, 256 * args.n_envs)
+            # whole rollouts: at least two per timed round, however many envs
+            steps = max(args.steps if algo != "recurrent_ppo" else args.steps // 4, 2 * 256 * n_envs)
             seconds: Dict[str, float] = defaultdict(float)
             time_parts(model, seconds)
             start = time.perf_counter()
@@ -138,6 +134,8 @@ def main() -> None:
             for name in ("collect_rollouts", "train_vae", "train"):
                 model.__dict__.pop(name, None)  # the class's own methods again
             print(f"round {round_index + 1}: {algo:<15}{rate:>10.0f} env-steps/s", flush=True)
+    for model in models.values():
+        model.env.close()
     print()
     for algo in algos:
         print(f"{algo:<15}{rates[algo]:>10.0f} env-steps/s (best of {args.rounds})")
@@ -162,6 +160,29 @@ def main() -> None:
             f"{algo}: / ppo with rollouts as cheap as ppo's = {ppo_total / (ppo_total + fixed):.2f}; "
             f"rollout time beyond ppo's per env step: {1e6 * now / per:.0f} us, the goal {goal} leaves "
             f"{1e6 * max(allowed, 0.0) / per:.0f} us"
+        )
+    print()
+    return rates
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=16_384, help="timed env steps per algorithm (after one warm-up update)")
+    parser.add_argument("--env", default="SeCBAD-CheetahDir-v0")
+    parser.add_argument("--n-envs", type=int, nargs="+", default=[8, 16, 32], help="env counts, each measured alike")
+    parser.add_argument("--rounds", type=int, default=2, help="timed rounds per algorithm, interleaved; the best is kept")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
+    args = parser.parse_args()
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    table = {n_envs: measure(args, n_envs) for n_envs in args.n_envs}
+    print("env-steps/s and ratios to ppo by env count (the same PPO settings at each):")
+    print(f"{'n_envs':>6} {'ppo':>8} {'secbad_ppo':>11} {'varibad_ppo':>12} {'recurrent_ppo':>14}  secbad/ppo  varibad/ppo")
+    for n_envs, rates in table.items():
+        print(
+            f"{n_envs:>6} {rates['ppo']:>8.0f} {rates['secbad_ppo']:>11.0f} {rates['varibad_ppo']:>12.0f} "
+            f"{rates['recurrent_ppo']:>14.0f}  {rates['secbad_ppo'] / rates['ppo']:>10.2f}  "
+            f"{rates['varibad_ppo'] / rates['ppo']:>11.2f}"
         )
 
 
