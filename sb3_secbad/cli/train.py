@@ -120,6 +120,11 @@ def run_zoo(entry_point, argv: Optional[List[str]] = None, with_config: bool = T
 
     program, given = sys.argv[0], sys.argv
     sys.argv = [program] + zoo_arguments(sys.argv[1:] if argv is None else argv, with_config)
+    # The one patch of rl-zoo3 (undone below): its extension points take our algorithms (ALGOS),
+    # samplers (HYPERPARAMS_SAMPLER), envs (--gym-packages) and callbacks from a zoo entry, but none
+    # runs code at the start of a training with the run folder known (the commit record), adds a
+    # callback from a command-line option (--checkpoint-freq), or continues a checkpoint's step count
+    # and schedules (rl-zoo3's -i starts a new budget): ExperimentManager.learn does all three here.
     original_learn = ExperimentManager.learn
     training = []
 
