@@ -199,7 +199,7 @@ SeCBAD-RTC-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-PendulumMass-v0: budget 3e+05 steps (CPU time not yet measured); the example env of docs/custom_envs.md, made with envs.PiecewiseContextWrapper: Pendulum's mass jumps between segments and only the dynamics reveal it (so the belief family decodes states).
+# SeCBAD-PendulumMass-v0: budget 3e+05 steps, CPU time not yet measured; the example env of docs/custom_envs.md, made with envs.PiecewiseContextWrapper: Pendulum's mass jumps between segments and only the dynamics reveal it (so the belief family decodes states).
 SeCBAD-PendulumMass-v0:
   n_timesteps: !!float 3e5
   normalize_states: true
