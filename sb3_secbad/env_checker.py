@@ -30,7 +30,10 @@ from sb3_secbad.inference.traces import TRUTH_KEYS
 NOISE_STDS = 6.0
 
 
-def _env_attribute(env: gym.Env, name: str) -> Any:
+def env_attribute(env: gym.Env, name: str) -> Any:
+    """The attribute ``name`` of ``env`` or of any wrapper of it (gymnasium's ``get_wrapper_attr``:
+    ``envs.PiecewiseContextWrapper`` declares the contract's attributes on itself), ``None`` where
+    none has it."""
     try:
         return env.get_wrapper_attr(name)
     except AttributeError:
@@ -41,19 +44,19 @@ def _check_attributes(env: gym.Env, source_name: str, hazard: Any, trajectory_ha
     problems = []
     source = get_segment_source(source_name)
     if source.needs_context:
-        prior = _env_attribute(env, "context_prior")
+        prior = env_attribute(env, "context_prior")
         if not isinstance(prior, Mapping) or not {"mean", "std", "noise_std"} <= set(prior):
             problems.append(
                 f"context_prior: segment_source={source_name!r} needs the env's context_prior with 'mean', 'std' and "
                 f"'noise_std' (or the algorithm's context_prior argument), got {prior!r}"
             )
-    process = _env_attribute(env, "process")
+    process = env_attribute(env, "process")
     if hazard == "empirical" and not hasattr(process, "sample_duration"):
         problems.append("process: hazard='empirical' draws segment lengths from env.process.sample_duration, which is missing")
     if trajectory_hazard == "effective" and (
         not hasattr(process, "sample_duration")
         or not hasattr(process, "sample_context")
-        or _env_attribute(env, "change_spec") is None
+        or env_attribute(env, "change_spec") is None
     ):
         problems.append(
             "process: trajectory_hazard='effective' simulates env.process.sample_duration and sample_context "
@@ -194,7 +197,7 @@ def check_context_env(
             f"got {env.observation_space!r}"
         )
     problems += _check_attributes(env, segment_source, hazard, trajectory_hazard)
-    prior = _env_attribute(env, "context_prior")
+    prior = env_attribute(env, "context_prior")
     noise = None
     if isinstance(prior, Mapping) and "noise_std" in prior:
         noise = np.asarray(prior["noise_std"], dtype=np.float64).reshape(-1)
@@ -213,7 +216,7 @@ def check_context_env(
             checks(info, step, reset=True)
     problems += list(checks.problems.values())
     if warn:
-        if hazard == "env" and _env_attribute(env, "segment_spec") is None:
+        if hazard == "env" and env_attribute(env, "segment_spec") is None:
             warnings.warn("hazard='env': the env has no segment_spec; the prior is a constant hazard 1/80", stacklevel=2)
         if checks.truth is False:
             warnings.warn(

@@ -44,6 +44,7 @@ from stable_baselines3.common.vec_env import VecEnv
 import envs
 from envs.rtc.gcc import GCCPolicy
 from sb3_secbad import ALGOS
+from sb3_secbad.env_checker import env_attribute
 from sb3_secbad.episodes import EPISODE_SETS, episode_set_name
 from sb3_secbad.inference import (
     EpisodeTrace,
@@ -236,8 +237,7 @@ def evaluate_model(
         per_episode = np.array([e.extras["qoe"].mean(axis=0) for e in episodes])
         for column, (_, key, scale) in enumerate(QOE):
             result[key] = float(per_episode[:, column].mean() * scale)
-    # through the env's wrappers (envs.PiecewiseContextWrapper declares it on itself)
-    change_spec = env.unwrapped.envs[0].get_wrapper_attr("change_spec") if _has_attribute(env, "change_spec") else None
+    change_spec = env_attribute(env.unwrapped.envs[0], "change_spec")
     # detection needs the truth of the SeCBAD info contract (an env without it gets returns only)
     learned = isinstance(getattr(model, "policy", None), SeCBADPolicy) and all(e.has_truth for e in episodes)
     if learned:
@@ -254,15 +254,6 @@ def evaluate_model(
             held_bound = detection_of(episodes, tolerance, change_spec, "held_bound_map_length")
             result["bound"]["held"] = {"margin": hold_margin, **held_bound}
     return result, episodes
-
-
-def _has_attribute(env: VecEnv, name: str) -> bool:
-    """Whether the one env of ``env`` or one of its wrappers has the attribute ``name``."""
-    try:
-        env.unwrapped.envs[0].get_wrapper_attr(name)
-    except AttributeError:
-        return False
-    return True
 
 
 def check_bound_env(env: VecEnv) -> Tuple[np.ndarray, np.ndarray]:

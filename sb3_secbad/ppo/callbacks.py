@@ -17,6 +17,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from sb3_secbad.env_checker import env_attribute
 from sb3_secbad.inference import EpisodeTrace, TraceBuilder, detection_summary
 from sb3_secbad.validation import check_positive_int
 
@@ -86,10 +87,7 @@ class TrajectoryDetectionCallback(BaseCallback):
 
     def _init_callback(self) -> None:
         self.eval_env = DummyVecEnv([self.env_factory or self._default_factory()] * self.n_episodes)
-        try:  # through the env's wrappers (envs.PiecewiseContextWrapper declares it on itself)
-            self.change_spec = self.eval_env.envs[0].get_wrapper_attr("change_spec")
-        except AttributeError:
-            self.change_spec = None
+        self.change_spec = env_attribute(self.eval_env.envs[0], "change_spec")
         self._next_evaluation = self.num_timesteps + self.eval_freq
 
     def _on_step(self) -> bool:
