@@ -32,7 +32,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
-from envs.segments import SegmentProcess
+from envs.segments import SegmentProcess, check_range
 
 #: ``apply_context(env, context)``: set a context (a float64 array of the context space's shape) on
 #: the unwrapped env
@@ -137,8 +137,6 @@ def pendulum_mass(
     :param kwargs: ``PendulumEnv``'s own (``g``, ``render_mode``)
     """
     from gymnasium.envs.classic_control.pendulum import PendulumEnv
-
-    from envs.segments import check_range
 
     low, high = check_range("mass_range", mass_range, lowest=1e-3)
     if segment_params is None and segment_distribution == "clipped_normal":

@@ -18,6 +18,7 @@ What SeCBAD reads from an env (the contract, ``docs/custom_envs.md``):
 (empty: none); :func:`check_context_env_or_raise` raises with them.
 """
 
+import warnings
 from typing import Any, Dict, List, Mapping, Optional
 
 import gymnasium as gym
@@ -187,8 +188,6 @@ def check_context_env(
         truth for the detection metrics)
     :return: the problems (empty: none)
     """
-    import warnings
-
     get_segment_source(segment_source, allowed=("context", "oracle", "trajectory"))
     problems = []
     if not isinstance(env.observation_space, gym.spaces.Box):

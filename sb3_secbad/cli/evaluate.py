@@ -162,9 +162,7 @@ def run_episode(
     obs = env.reset()
     info = env.unwrapped.reset_infos[0]
     state, start = None, True
-    trace = TraceBuilder()
-    for key in ("posterior", "belief", "behaviour", "qoe"):
-        trace.extras[key] = []
+    trace = TraceBuilder(extras=("posterior", "belief", "behaviour", "qoe"))
     if bound_grid is not None:
         trace.add_extra("bound_log_likelihood", np.zeros(len(bound_grid)))
     learned = isinstance(getattr(model, "policy", None), SeCBADPolicy)

@@ -9,7 +9,7 @@ detection metrics); one that writes only some is an error naming the missing key
 """
 
 import dataclasses
-from typing import Any, Dict, List, Mapping, Optional
+from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -70,15 +70,19 @@ def truth_of(info: Mapping[str, Any]) -> Optional[tuple]:
 class TraceBuilder:
     """Builds one :class:`EpisodeTrace` step by step: :meth:`add_step` with the info of the
     observation the agent acts on (and the estimator's G*_t), then :meth:`add_reward` with what the
-    action earned, and :meth:`finish` at the episode's end."""
+    action earned, and :meth:`finish` at the episode's end.
 
-    def __init__(self) -> None:
+    :param extras: names of per-step extras the trace has even where no value was recorded (an
+        empty array then)
+    """
+
+    def __init__(self, extras: Sequence[str] = ()) -> None:
         self.segment_start: List[bool] = []
         self.true_length: List[int] = []
         self.latent_context: List[np.ndarray] = []
         self.map_length: List[int] = []
         self.reward: List[float] = []
-        self.extras: Dict[str, list] = {}
+        self.extras: Dict[str, list] = {key: [] for key in extras}
 
     def add_step(self, info: Mapping[str, Any], map_length: Optional[int] = None, **extras: Any) -> None:
         """Record the truth of the observation's info, the estimator's G*_t and any extra values.
