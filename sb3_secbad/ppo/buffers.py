@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from sb3_secbad.belief import TrajectoryBatch
+from sb3_secbad.validation import check_positive_int
 
 
 @dataclass
@@ -41,9 +42,7 @@ class EpisodeBuffer:
     """
 
     def __init__(self, capacity: int):
-        if not isinstance(capacity, int) or capacity < 1:
-            raise ValueError(f"vae_buffer_size: expected an integer >= 1, got {capacity!r}")
-        self.capacity = capacity
+        self.capacity = check_positive_int("vae_buffer_size", capacity)
         self.episodes: Deque[EpisodeRecord] = deque(maxlen=capacity)
 
     def __len__(self) -> int:
