@@ -5,6 +5,7 @@ import json
 import os
 import pathlib
 import re
+from typing import Optional
 
 import numpy as np
 import pytest
@@ -428,6 +429,20 @@ def test_tiny_grid_on_ray_resumes_and_survives_a_failing_run(tmp_path):
     assert not (tmp_path / "other_logs" / reused_elsewhere.key / "ppo").exists()
 
 
+def has_row(markdown: str, *cells: Optional[str]) -> bool:
+    """Whether a table of the Markdown has a row whose first cells are ``cells`` (``None``: any;
+    the last one a prefix), whatever the padding of its columns."""
+    for line in markdown.splitlines():
+        if line.startswith("|"):
+            row = [cell.strip() for cell in line.strip().strip("|").split("|")]
+            if len(row) >= len(cells) and all(
+                cell is None or found == cell or (index == len(cells) - 1 and found.startswith(cell))
+                for index, (cell, found) in enumerate(zip(cells, row))
+            ):
+                return True
+    return False
+
+
 def synthetic_summaries(scores):
     """Summaries holding only what the aggregate reads: ``scores[env][algo]`` = returns per seed."""
     return [
@@ -513,8 +528,9 @@ def test_aggregate_matches_a_direct_numpy_computation(tmp_path):
         "aggregate_curves.png",
     }
     table = (tmp_path / "aggregate.md").read_text()
-    assert "| `secbad_ppo` | 5 | 1e+06 |" in table and "P(improvement)" in table
-    assert "| `ppo` | 1.00 [1.00, 1.00] | " in table and "This page makes 9 claims" in table
+    assert has_row(table, "`secbad_ppo`", "5", "1e+06") and "P(improvement)" in table
+    assert has_row(table, "`ppo`", "1.00 [1.00, 1.00]") and "This page makes 9 claims" in table
+    assert not has_row(table, "`ppo`", "0.00 [0.00, 0.00]")
     assert "decided only from 5 seeds a side" in table
     assert json.loads((tmp_path / "aggregate.json").read_text())["normalised_envs"] == ["A", "B"]
 
@@ -552,8 +568,9 @@ def test_a_claim_over_envs_tests_the_seeds_of_its_own_pair(tmp_path):
     table = (tmp_path / "aggregate.md").read_text().split("on a random env")[1]
     # 12 claims: 1/400 x 12 = 0.03 holds (twice: ppo and varibad_ppo); 1/100 x 10 does not
     assert result["n_claims"] == 12
-    assert "| `varibad_ppo` | 1.00 [1.00, 1.00] | " in table and "0.003 (0.03) / 1.000 (1.00) | holds |" in table
-    assert "0.010 (0.10) / 1.000 (1.00) | not resolved |" in table
+    assert has_row(table, "`varibad_ppo`", "1.00 [1.00, 1.00]")
+    assert has_row(table, "`ppo`", "1.00 [1.00, 1.00]", None, "0.003 (0.03) / 1.000 (1.00)", "holds")
+    assert has_row(table, "`recurrent_ppo`", "1.00 [1.00, 1.00]", None, "0.010 (0.10) / 1.000 (1.00)", "not resolved")
 
 
 def test_aggregate_without_reference_algorithms_reports_raw_returns_only(tmp_path):
@@ -590,8 +607,8 @@ def test_a_shorter_budget_is_also_compared_at_its_own_step(tmp_path):
         mann_whitney_p(at_300k["secbad_ppo"], at_300k["recurrent_ppo"])
     )
     table = (tmp_path / "aggregate.md").read_text()
-    assert f"| `recurrent_ppo` | 2 | 300,000 | {np.mean(at_300k['recurrent_ppo']):.2f} [" in table
-    assert "| `secbad_ppo` | 3 | 250,000-300,000 | " in table
+    assert has_row(table, "`recurrent_ppo`", "2", "300,000", f"{np.mean(at_300k['recurrent_ppo']):.2f} [")
+    assert has_row(table, "`secbad_ppo`", "3", "250,000-300,000", "")
 
 
 def test_comparison_gives_mean_and_std_over_seeds_per_variant(tmp_path):
@@ -607,7 +624,7 @@ def test_comparison_gives_mean_and_std_over_seeds_per_variant(tmp_path):
     assert rows["A/default/secbad_ppo"]["mean_delay_effective"] == {"mean": 2.0, "std": 0.0}
     assert rows["A/learned/secbad_ppo"]["n_seeds"] == 1 and rows["A/learned/secbad_ppo"]["f1_effective"] is None
     table = (tmp_path / "comparison.md").read_text()
-    assert "| A | `default` | `secbad_ppo` | 2 | 2.00 ± 1.00 | 0.60 ± 0.10 | 2.00 ± 0.00 | - | - |" in table
+    assert has_row(table, "A", "`default`", "`secbad_ppo`", "2", "2.00 ± 1.00", "0.60 ± 0.10", "2.00 ± 0.00", "-", "-")
 
 
 def test_trend_over_variants_matches_a_direct_computation(tmp_path):
@@ -663,7 +680,11 @@ def test_trend_over_variants_matches_a_direct_computation(tmp_path):
     assert set(per_env["normalised_change_from_first"]) == {"secbad_ppo", "varibad_ppo"}  # not the references
     assert {path.name for path in tmp_path.iterdir()} == {"trend.md", "trend.json", "trend.png"}
     text = (tmp_path / "trend.md").read_text()
-    assert "| `varibad_ppo` | 0.00 [0.00, 0.00] d " in text and "not resolved" in text and "This page makes 12 claims" in text
+    assert (
+        has_row(text, "`varibad_ppo`", "0.00 [0.00, 0.00] d ")
+        and "not resolved" in text
+        and "This page makes 12 claims" in text
+    )
     assert "The same on the normalised scores (each variant's own `ppo` and `oracle_ppo`, which make no claim" in text
     with pytest.raises(
         ValueError,
@@ -866,7 +887,7 @@ def test_a_grid_on_two_nodes_survives_losing_one(tmp_path):
 
 
 def test_a_page_names_the_episodes_its_numbers_come_from():
-    from sb3_secbad.experiments.aggregate import episodes_line
+    from sb3_secbad.experiments.pages import episodes_line
 
     summaries = [
         {"eval_seed": 10000, "eval_episodes": 50},

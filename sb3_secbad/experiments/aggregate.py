@@ -12,19 +12,20 @@ runs were trained for different budgets (an algorithm given a stated shorter one
 comparison is repeated at the shortest budget on the periodic evaluations at that step, so that a
 shorter budget is not read as a worse algorithm. Without both reference algorithms on an env the
 raw returns are reported and nothing is normalised.
+
+This module computes; :mod:`~sb3_secbad.experiments.pages` writes the Markdown from what it
+computed (the JSON beside each page), once every claim of the page is corrected.
 """
 
 import contextlib
 import json
 import pathlib
 import warnings
-from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
-from sb3_secbad.episodes import episode_set_name
-from sb3_secbad.experiments import significance
-from sb3_secbad.provenance import DIRTY_SUFFIX, is_clean
+from sb3_secbad.experiments import pages, significance
 
 #: the algorithms that fix 0 and 1 of the normalised score
 LOW_REFERENCE, HIGH_REFERENCE = "ppo", "oracle_ppo"
@@ -208,15 +209,16 @@ def claim_estimates(
     return improvement, difference
 
 
-class Page:
+class Claims:
     """The claims one results page makes ("``focus`` above ``other``" per env, over envs, at a
-    variant), collected while the page is computed and corrected together with Holm's method
-    (:mod:`~sb3_secbad.experiments.significance`) before any verdict is written. Lines of the
-    page's Markdown that show a verdict are callables, rendered once the page is corrected."""
+    variant), collected while the page's statistics are computed and corrected together with
+    Holm's method (:mod:`~sb3_secbad.experiments.significance`) before any verdict is read."""
 
     def __init__(self) -> None:
-        self.claims: List[significance.Claim] = []
-        self.lines: List[Union[str, Callable[[], str]]] = []
+        self.tests: List[significance.Claim] = []
+
+    def __len__(self) -> int:
+        return len(self.tests)
 
     def add(self, x: np.ndarray, y: np.ndarray, reps: int, seed: int, stratified: bool = False) -> Dict[str, Any]:
         """The entry of the claim "x above y" (score matrices ``(n_seeds, n_envs)``): P(improvement)
@@ -227,7 +229,7 @@ class Page:
             test = significance.stratified_claim([(x[:, env], y[:, env]) for env in range(x.shape[1])])
         else:
             test = significance.claim(x.ravel(), y.ravel())
-        self.claims.append(test)
+        self.tests.append(test)
         return {
             "estimate": list(improvement),
             "difference_of_means": list(difference),
@@ -236,23 +238,7 @@ class Page:
         }
 
     def correct(self) -> None:
-        significance.correct(self.claims)
-
-    def seeds_note(self) -> str:
-        """How many claims the page makes and the fewest seeds a side that could decide one."""
-        n_claims = len(self.claims)
-        if not n_claims:
-            return ""
-        return (
-            f"This page makes {n_claims} claims. A claim holds where the exact one-sided permutation test of the claimed"
-            f" direction gives p < {significance.ALPHA} after Holm's correction over the page's claims, is reversed where"
-            " that of the other direction does, and is not resolved otherwise. With this many claims a claim can be"
-            f" decided only from {significance.seeds_needed(n_claims)} seeds a side (p of a complete separation:"
-            " 1 / C(2n, n))."
-        )
-
-    def render(self) -> str:
-        return "\n".join(line() if callable(line) else line for line in self.lines) + "\n"
+        significance.correct(self.tests)
 
 
 def resolved(result: Any) -> Any:
@@ -267,56 +253,23 @@ def resolved(result: Any) -> Any:
     return result
 
 
-def _claim_cells(entry: Dict[str, Any]) -> str:
-    """A claim's Markdown cells: P(improvement), the difference of means, the p-values (Holm's
-    in brackets) of the claimed and the other direction, and the verdict."""
-    test = entry["test"]
-    return (
-        f"{_format(entry['estimate'])} | {_format(entry['difference_of_means'])} | "
-        f"{test.p_greater:.3f} ({test.adjusted_greater:.2f}) / {test.p_less:.3f} ({test.adjusted_less:.2f}) | {test.verdict}"
-    )
-
-
-def _claim_text(entry: Dict[str, Any]) -> str:
-    """A claim in one cell of a grid: P(improvement), p of the claimed direction (Holm's), verdict."""
-    test = entry["test"]
-    return (
-        f"{_format(entry['estimate'])} d {entry['difference_of_means'][0]:.3g}"
-        f" p {test.p_greater:.3f} ({test.adjusted_greater:.2f}) {test.verdict}"
-    )
-
-
-def _claim_row(name: str, entry: Dict[str, Any]) -> Callable[[], str]:
-    """A table row of one claim against ``name``, rendered once the page is corrected."""
-    return lambda: f"| `{name}` | {_claim_cells(entry)} |"
-
-
-#: the header of a table of claims
-CLAIM_HEADER = "P(improvement) [95 % CI] | difference of means [95 % CI] | p above (Holm) / p below (Holm) | claim"
-
-
 def _one_env_matrix(seeds: Dict[int, float]) -> np.ndarray:
     """rliable's ``(n_seeds, 1)`` layout of one algorithm's scores on one env."""
     return np.array(list(seeds.values()))[:, None]
 
 
 def _compare_on_one_env(
-    table: Dict[str, Dict[int, float]], reps: int, seed: int, page: Page
+    table: Dict[str, Dict[int, float]], reps: int, seed: int, claims_made: Claims
 ) -> Tuple[Dict[str, Dict[str, Tuple[float, float, float]]], Dict[str, Dict[str, Any]]]:
     """One env's ``table[algo][seed]``: every algorithm's IQM and mean with intervals, and the
-    claim "``focus`` above other" for every other algorithm (added to ``page``)."""
+    claim "``focus`` above other" for every other algorithm (added to ``claims_made``)."""
     matrices = {algo: _one_env_matrix(seeds) for algo, seeds in table.items()}
     estimates = interval_estimates(matrices, reps, seed)
     claims = {}
     if FOCUS in matrices:
         for other in (algo for algo in sorted(matrices) if algo != FOCUS):
-            claims[other] = page.add(matrices[FOCUS], matrices[other], reps, seed)
+            claims[other] = claims_made.add(matrices[FOCUS], matrices[other], reps, seed)
     return estimates, claims
-
-
-def _format(estimate: Tuple[float, float, float]) -> str:
-    point, low, high = estimate
-    return f"{point:.2f} [{low:.2f}, {high:.2f}]"
 
 
 def _plot_profiles(matrices: Dict[str, np.ndarray], path: pathlib.Path, reps: int, seed: int) -> None:
@@ -417,95 +370,16 @@ def comparison(summaries: List[Dict[str, Any]], out: pathlib.Path) -> Dict[str, 
     for summary in summaries:
         groups.setdefault((summary["env_id"], summary["variant"], summary["algo"]), []).append(summary["evaluation"])
     rows = {}
-    lines = [
-        "# Comparison over seeds",
-        "",
-        "Per env, variant and algorithm: the mean and std over seeds of each run's mean return on its held-out",
-        "episodes, and of its detection by the trajectory posterior that `predict` acts on (effective changes,",
-        "within 5 steps: F1, mean delay in steps, false alarms per 100 steps, share of steps with the true G).",
-        "",
-        "| env | variant | algorithm | seeds | return | " + " | ".join(header for _, header in DETECTION_COLUMNS) + " |",
-        "|---" * (4 + len(DETECTION_COLUMNS)) + "|---|",
-    ]
     for (env_id, variant, algo), evaluations in sorted(groups.items()):
         row: Dict[str, Any] = {"n_seeds": len(evaluations)}
-        cells = []
         for key in ("return_mean",) + tuple(key for key, _ in DETECTION_COLUMNS):
             values = np.array([e[key] for e in evaluations if e.get(key) is not None], dtype=float)
             row[key] = None if values.size == 0 else {"mean": float(values.mean()), "std": float(values.std())}
-            cells.append("-" if values.size == 0 else f"{values.mean():.2f} ± {values.std():.2f}")
         rows[f"{env_id}/{variant}/{algo}"] = row
-        lines.append(f"| {env_id} | `{variant}` | `{algo}` | {len(evaluations)} | " + " | ".join(cells) + " |")
     out.mkdir(parents=True, exist_ok=True)
-    (out / "comparison.md").write_text("\n".join(lines) + "\n")
+    (out / "comparison.md").write_text(pages.comparison_page(rows, DETECTION_COLUMNS))
     (out / "comparison.json").write_text(json.dumps(rows, indent=1) + "\n")
     return rows
-
-
-def run_commits(summary: Dict[str, Any]) -> Tuple[List[str], str]:
-    """The commits a run's model was trained at (empty: not known) and the one it was evaluated at.
-    A summary from before ``train_commits`` was recorded that trained in its own call trained at
-    that call's ``commit``; one that did not (a model placed in the grid's folders, an
-    evaluation-only run) has no known training commit."""
-    evaluated = summary.get("evaluate_commit") or summary.get("commit") or "unknown"
-    if summary.get("train_commits"):
-        return list(summary["train_commits"]), evaluated
-    trained_here = (summary.get("wall_time_s") or {}).get("train") is not None
-    return ([summary["commit"]] if trained_here and summary.get("commit") else []), evaluated
-
-
-def episodes_line(summaries: List[Dict[str, Any]]) -> str:
-    """Which evaluation episodes the page's numbers come from: the named sets of
-    :mod:`sb3_secbad.episodes` (validation, where settings are chosen; test, never used for a
-    choice) with their run counts, or the seeds of episodes outside them."""
-    sets: Dict[str, int] = {}
-    for summary in summaries:
-        if summary.get("eval_seed") is None or summary.get("eval_episodes") is None:
-            label = "not recorded"
-        else:
-            seed, count = int(summary["eval_seed"]), int(summary["eval_episodes"])
-            name = episode_set_name(seed, count)
-            seeds = f"seeds {seed}-{seed + count - 1}"
-            label = f"{name} ({seeds})" if name else f"{seeds} (no named set)"
-        sets[label] = sets.get(label, 0) + 1
-    return "Evaluation episodes: " + ", ".join(f"{label}: {n} runs" for label, n in sorted(sets.items())) + "."
-
-
-def provenance_lines(summaries: List[Dict[str, Any]]) -> List[str]:
-    """The Markdown of a page's provenance: how many runs were trained and evaluated at each
-    commit, the runs whose training commit is not known, and every run flagged ``-dirty``."""
-    trained: Dict[str, int] = {}
-    evaluated: Dict[str, int] = {}
-    unknown, dirty = [], []
-    for summary in summaries:
-        commits, evaluation = run_commits(summary)
-        for commit in set(commits):
-            trained[commit] = trained.get(commit, 0) + 1
-        evaluated[evaluation] = evaluated.get(evaluation, 0) + 1
-        if not commits:
-            unknown.append(summary["key"])
-        if not all(is_clean(commit) for commit in commits + [evaluation]) or summary.get("allow_dirty"):
-            dirty.append(summary["key"])
-
-    def counts(table: Dict[str, int]) -> str:
-        short = {commit: commit[:7] + (DIRTY_SUFFIX if commit.endswith(DIRTY_SUFFIX) else "") for commit in table}
-        return ", ".join(f"`{short[commit]}` ({n})" for commit, n in sorted(table.items()))
-
-    lines = [
-        "## Provenance",
-        "",
-        f"{len(summaries)} runs. Trained at: {counts(trained) or 'none recorded'}; "
-        f"evaluated at: {counts(evaluated)} (runs per commit; a run resumed at another commit counts at each).",
-        episodes_line(summaries),
-    ]
-    if unknown:
-        lines.append(
-            f"Training commit not known ({len(unknown)}: models placed in the grid's folders or evaluated only):"
-            f" {', '.join(f'`{key}`' for key in unknown)}."
-        )
-    if dirty:
-        lines.append(f"**At a tree with uncommitted changes** ({len(dirty)}): {', '.join(f'`{key}`' for key in dirty)}.")
-    return lines + [""]
 
 
 @contextlib.contextmanager
@@ -561,44 +435,16 @@ def _aggregate(
         "per_env_equal_budget": {},
         "normalised_envs": sorted(normalised),
     }
-    page = Page()
-    lines = page.lines
-    lines += [f"# Aggregate over seeds: variant `{variant}`", ""]
-    lines += [
-        "Score of a run: the mean return of its held-out evaluation episodes. Per env, the mean over seeds with a",
-        "95 % bootstrap interval, the IQM over seeds, the number of seeds (n) and the training budget",
-        f"(env steps); bootstrap with {reps} replications.",
-        "",
-        page.seeds_note,
-        "",
-    ]
+    claims_made = Claims()
     for env_id, algos in sorted(raw.items()):
-        estimates, claims = _compare_on_one_env(algos, reps, seed, page)
+        estimates, claims = _compare_on_one_env(algos, reps, seed, claims_made)
         result["per_env"][env_id] = {
             algo: {**estimates[algo], "n_seeds": len(algos[algo]), "budget": budgets[env_id][algo]} for algo in algos
         }
         result["per_env_probability_of_improvement"][env_id] = claims
-        lines += [f"## {env_id}", "", "| algorithm | n | budget | mean return [95 % CI] | IQM [95 % CI] |"]
-        lines.append("|---|---|---|---|---|")
-        for algo in sorted(algos, key=lambda name: -estimates[name]["mean"][0]):
-            lines.append(
-                f"| `{algo}` | {len(algos[algo])} | {budgets[env_id][algo]} | {_format(estimates[algo]['mean'])} "
-                f"| {_format(estimates[algo]['iqm'])} |"
-            )
-        lines.append("")
-        if claims:
-            lines += [
-                f"`{FOCUS}` above each other algorithm on this env: P(a seed of `{FOCUS}` scores above a seed",
-                "of the other) and the difference of the mean returns, each with its 95 % bootstrap interval, and",
-                "the exact one-sided permutation (Mann-Whitney) test of each direction, Holm's p in brackets.",
-                "",
-                f"| other | {CLAIM_HEADER} |",
-                "|---|---|---|---|---|",
-            ]
-            lines += [_claim_row(other, entry) for other, entry in claims.items()]
-            lines.append("")
         if env_id in equal_budget:
-            lines += _equal_budget_section(env_id, equal_budget[env_id], result, reps, seed, page)
+            result["per_env_equal_budget"][env_id] = _at_equal_budget(equal_budget[env_id], reps, seed, claims_made)
+    figures = []
     if normalised:
         envs = sorted(normalised)
         matrices = score_matrices(normalised, envs)
@@ -607,62 +453,36 @@ def _aggregate(
         claims = {}
         if FOCUS in matrices:
             claims = {
-                other: page.add(matrices[FOCUS], matrices[other], reps, seed, stratified=True)
+                other: claims_made.add(matrices[FOCUS], matrices[other], reps, seed, stratified=True)
                 for other in sorted(matrices)
                 if other != FOCUS
             }
         result["probability_of_improvement"] = claims
-        lines += [
-            f"## Over envs ({', '.join(envs)})",
-            "",
-            f"Returns normalised per env between `{LOW_REFERENCE}` (0) and `{HIGH_REFERENCE}` (1),",
-            "the means over their seeds on that env;",
-            "IQM and mean over seeds x envs with 95 % stratified bootstrap intervals (rliable).",
-            "",
-            "| algorithm | seeds | IQM [95 % CI] | mean [95 % CI] |",
-            "|---|---|---|---|",
-        ]
-        for algo in sorted(matrices, key=lambda name: -overall[name]["iqm"][0]):
-            lines.append(
-                f"| `{algo}` | {matrices[algo].shape[0]} | {_format(overall[algo]['iqm'])} "
-                f"| {_format(overall[algo]['mean'])} |"
-            )
-        if claims:
-            lines += [
-                "",
-                f"`{FOCUS}` above the other algorithm on a random env: P(improvement) and the difference of the mean",
-                "normalised scores [95 % CI], and the exact stratified permutation test (labels permuted within each",
-                "env; the statistic the mean over envs of the share of seed pairs won), Holm's p in brackets:",
-                "",
-                f"| other | {CLAIM_HEADER} |",
-                "|---|---|---|---|---|",
-            ]
-            lines += [_claim_row(other, entry) for other, entry in claims.items()]
         if plots:
             _plot_profiles(matrices, out / f"{stem}_profiles.png", reps, seed)
-            lines += ["", f"![performance profiles]({stem}_profiles.png)"]
+            figures.append(("performance profiles", f"{stem}_profiles.png"))
     if plots:
         _plot_curves(summaries, variant, out / f"{stem}_curves.png", reps, seed)
         if (out / f"{stem}_curves.png").exists():
-            lines += ["", f"![learning curves]({stem}_curves.png)"]
-    lines += [""] + provenance_lines([summary for summary in summaries if summary["variant"] == variant])
-    page.correct()
-    result["n_claims"] = len(page.claims)
+            figures.append(("learning curves", f"{stem}_curves.png"))
+    claims_made.correct()
+    result["n_claims"] = len(claims_made)
     result = resolved(result)
-    (out / f"{stem}.md").write_text(page.render())
+    from sb3_secbad.experiments.runner import CURVE_EPISODES
+
+    provenance = pages.provenance_lines([summary for summary in summaries if summary["variant"] == variant])
+    page = pages.aggregate_page(result, FOCUS, (LOW_REFERENCE, HIGH_REFERENCE), reps, CURVE_EPISODES, figures, provenance)
+    (out / f"{stem}.md").write_text(page)
     (out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
     return result
 
 
-def _equal_budget_section(
-    env_id: str, equal: EqualBudget, result: Dict[str, Any], reps: int, seed: int, page: Page
-) -> List[Union[str, Callable[[], str]]]:
-    """The Markdown of one env's comparison at its shortest budget; fills ``result["per_env_equal_budget"]``."""
-    from sb3_secbad.experiments.runner import CURVE_EPISODES
-
+def _at_equal_budget(equal: EqualBudget, reps: int, seed: int, claims_made: Claims) -> Dict[str, Any]:
+    """One env's comparison at its shortest budget: each algorithm's mean with its interval, the
+    steps its scores come from, and the claims of the focus above the others there."""
     table = equal.scores
-    estimates, claims = _compare_on_one_env(table, reps, seed, page)
-    result["per_env_equal_budget"][env_id] = {
+    estimates, claims = _compare_on_one_env(table, reps, seed, claims_made)
+    return {
         "budget": equal.budget,
         "algos": {
             algo: {"mean": list(estimates[algo]["mean"]), "n_seeds": len(table[algo]), "steps": equal.steps[algo]}
@@ -670,24 +490,6 @@ def _equal_budget_section(
         },
         "probability_of_improvement": claims,
     }
-    lines: List[Union[str, Callable[[], str]]] = [
-        f"At the shortest budget, {equal.budget:,} env steps: each run's last periodic evaluation at or before",
-        f"it during training (its learning curve: {CURVE_EPISODES} episodes of the training's evaluation env, not",
-        "the held-out ones), the mean over seeds with its 95 % bootstrap interval, and the claim",
-        f"`{FOCUS}` above it there.",
-        "",
-        f"| algorithm | n | evaluated at (steps) | return [95 % CI] | {CLAIM_HEADER} |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for algo in sorted(table, key=lambda name: -estimates[name]["mean"][0]):
-        steps = equal.steps[algo]
-        at = f"{min(steps):,}" if min(steps) == max(steps) else f"{min(steps):,}-{max(steps):,}"
-        head = f"| `{algo}` | {len(table[algo])} | {at} | {_format(estimates[algo]['mean'])} | "
-        if algo in claims:
-            lines.append(lambda head=head, entry=claims[algo]: head + _claim_cells(entry) + " |")
-        else:
-            lines.append(head + "- | - | - | - |")
-    return lines + [""]
 
 
 def trend(
@@ -732,109 +534,57 @@ def _trend(
     normalised = {variant: normalise(table) for variant, table in tables.items()}
     envs = sorted(set.union(*(set(table) for table in tables.values())))
     result: Dict[str, Any] = {"variants": variants, "per_env": {}}
-    page = Page()
-    lines = page.lines
-    lines += [
-        f"# Trend over variants: {', '.join(f'`{v}`' for v in variants)}",
-        "",
-        "Score of a run: the mean return of its held-out evaluation episodes. Mean over seeds with a 95 %",
-        f"bootstrap interval and the number of seeds; bootstrap with {reps} replications. A claim's cell: P(a seed",
-        "of the first scores above a seed of the second) [95 % CI], the difference of means (d), the exact one-sided",
-        "permutation p of the claimed direction with Holm's in brackets, and the verdict.",
-        "",
-        page.seeds_note,
-        "",
-    ]
+    claims_made = Claims()
     for env_id in envs:
         algos = sorted(set.union(*(set(tables[variant].get(env_id, {})) for variant in variants)))
         per_env: Dict[str, Any] = {"returns": {}, "normalised": {}, "focus_above": {}, "change_from_first": {}}
-        header = "| algorithm | " + " | ".join(f"`{variant}`" for variant in variants) + " |"
-        rule = "|---" * (len(variants) + 1) + "|"
-        lines += [f"## {env_id}", "", "Mean return [95 % CI] (seeds):", "", header, rule]
         for algo in algos:
-            cells, entries = [], {}
+            entries = {}
             for variant in variants:
                 seeds = tables[variant].get(env_id, {}).get(algo)
-                if not seeds:
-                    cells.append("-")
-                    continue
-                estimate = interval_estimates({algo: _one_env_matrix(seeds)}, reps, seed)[algo]["mean"]
-                entries[variant] = {"mean": list(estimate), "n_seeds": len(seeds)}
-                cells.append(f"{_format(estimate)} ({len(seeds)})")
+                if seeds:
+                    estimate = interval_estimates({algo: _one_env_matrix(seeds)}, reps, seed)[algo]["mean"]
+                    entries[variant] = {"mean": list(estimate), "n_seeds": len(seeds)}
             per_env["returns"][algo] = entries
-            lines.append(f"| `{algo}` | " + " | ".join(cells) + " |")
-        lines.append("")
         if any(env_id in normalised[variant] for variant in variants):
-            lines += [
-                f"Normalised between each variant's own `{LOW_REFERENCE}` (0) and `{HIGH_REFERENCE}` (1), mean [95 % CI]:",
-                "",
-                header,
-                rule,
-            ]
             for algo in algos:
-                cells, entries = [], {}
+                entries = {}
                 for variant in variants:
                     seeds = normalised[variant].get(env_id, {}).get(algo)
-                    if not seeds:
-                        cells.append("-")
-                        continue
-                    matrix = {algo: _one_env_matrix(seeds)}
-                    estimate = interval_estimates(matrix, reps, seed)[algo]["mean"]
-                    entries[variant] = list(estimate)
-                    cells.append(_format(estimate))
+                    if seeds:
+                        entries[variant] = list(interval_estimates({algo: _one_env_matrix(seeds)}, reps, seed)[algo]["mean"])
                 per_env["normalised"][algo] = entries
-                lines.append(f"| `{algo}` | " + " | ".join(cells) + " |")
-            lines.append("")
         if FOCUS in algos and len(algos) > 1:
-            lines += [f"`{FOCUS}` above the other, claim:", "", header, rule]
             for other in (algo for algo in algos if algo != FOCUS):
                 entries = {}
                 for variant in variants:
                     table = tables[variant].get(env_id, {})
                     if FOCUS in table and other in table:
-                        entries[variant] = page.add(_one_env_matrix(table[FOCUS]), _one_env_matrix(table[other]), reps, seed)
+                        entries[variant] = claims_made.add(
+                            _one_env_matrix(table[FOCUS]), _one_env_matrix(table[other]), reps, seed
+                        )
                 per_env["focus_above"][other] = entries
-                lines.append(_grid_row(other, variants, entries))
-            lines.append("")
-        first = variants[0]
-        lines.append(f"The same algorithm at the variant above itself at `{first}`, claim")
-        change_lines, per_env["change_from_first"] = _change_from_first(tables, env_id, algos, variants, reps, seed, page)
-        lines += change_lines
+        per_env["change_from_first"] = _change_from_first(tables, env_id, algos, variants, reps, seed, claims_made)
         if all(env_id in normalised[variant] for variant in variants):
             # the raw return of every algorithm may fall with the variant (shorter segments cost every
             # agent, the oracle too); on the scale of each variant's own references, a fall is the
             # algorithm's own; the references themselves are 0 and 1 on average at every variant by
             # construction, so they make no claim there
-            lines.append(
-                f"The same on the normalised scores (each variant's own `{LOW_REFERENCE}` and `{HIGH_REFERENCE}`,"
-                " which make no claim on their own scale), claim"
-            )
             compared = [algo for algo in algos if algo not in (LOW_REFERENCE, HIGH_REFERENCE)]
-            change_lines, per_env["normalised_change_from_first"] = _change_from_first(
-                normalised, env_id, compared, variants, reps, seed, page
+            per_env["normalised_change_from_first"] = _change_from_first(
+                normalised, env_id, compared, variants, reps, seed, claims_made
             )
-            lines += change_lines
         result["per_env"][env_id] = per_env
     out.mkdir(parents=True, exist_ok=True)
     if plots:
         _plot_trend(result, out / "trend.png")
-        lines += ["![trend over variants](trend.png)", ""]
-    page.correct()
-    result["n_claims"] = len(page.claims)
+    claims_made.correct()
+    result["n_claims"] = len(claims_made)
     result = resolved(result)
-    (out / "trend.md").write_text(page.render())
+    page = pages.trend_page(result, FOCUS, (LOW_REFERENCE, HIGH_REFERENCE), reps, "trend.png" if plots else None)
+    (out / "trend.md").write_text(page)
     (out / "trend.json").write_text(json.dumps(result, indent=1) + "\n")
     return result
-
-
-def _grid_row(name: str, variants: Sequence[str], entries: Dict[str, Dict[str, Any]]) -> Callable[[], str]:
-    """A row of claims over variants (``-`` where a variant has none), rendered once the page is corrected."""
-
-    def render() -> str:
-        cells = [_claim_text(entries[variant]) if variant in entries else "-" for variant in variants]
-        return f"| `{name}` | " + " | ".join(cells) + " |"
-
-    return render
 
 
 def _change_from_first(
@@ -844,21 +594,14 @@ def _change_from_first(
     variants: Sequence[str],
     reps: int,
     seed: int,
-    page: Page,
-) -> Tuple[List[Union[str, Callable[[], str]]], Dict[str, Dict[str, Any]]]:
+    claims_made: Claims,
+) -> Dict[str, Dict[str, Any]]:
     """Per algorithm and later variant, the claim "its score at the variant is above its score at
-    the first" (``reversed``: worse than at the first), added to ``page``, as Markdown lines and
-    as entries.
+    the first" (``reversed``: worse than at the first), added to ``claims_made``.
 
     :param tables: per variant, the scores ``{env: {algo: {seed: score}}}`` (raw or normalised)
     """
     first = variants[0]
-    lines: List[Union[str, Callable[[], str]]] = [
-        "(`reversed`: worse than at the first variant):",
-        "",
-        "| algorithm | " + " | ".join(f"`{variant}`" for variant in variants[1:]) + " |",
-        "|---" * len(variants) + "|",
-    ]
     result: Dict[str, Dict[str, Any]] = {}
     for algo in algos:
         reference = tables[first].get(env_id, {}).get(algo)
@@ -866,11 +609,9 @@ def _change_from_first(
         for variant in variants[1:]:
             seeds = tables[variant].get(env_id, {}).get(algo)
             if reference and seeds:
-                entries[variant] = page.add(_one_env_matrix(seeds), _one_env_matrix(reference), reps, seed)
+                entries[variant] = claims_made.add(_one_env_matrix(seeds), _one_env_matrix(reference), reps, seed)
         result[algo] = entries
-        lines.append(_grid_row(algo, variants[1:], entries))
-    lines.append("")
-    return lines, result
+    return result
 
 
 def _plot_trend(result: Dict[str, Any], path: pathlib.Path) -> None:
