@@ -312,21 +312,20 @@ def test_trajectory_hazard_is_the_prior_of_predict_only(tmp_path):
         small_model(trajectory_hazard="exact")
 
 
-def test_models_saved_with_settings_in_policy_kwargs_still_load(tmp_path):
-    """Before the settings were stored once, the derived ones were saved in ``policy_kwargs`` and the
-    hazard and context size only there: such a file loads with the same actions."""
+def test_belief_settings_in_policy_kwargs_are_a_clear_error(tmp_path):
+    """The belief settings are options of the algorithm; a file of a version that kept them in
+    ``policy_kwargs`` is refused by name, not with a state-dict mismatch."""
     from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
 
     model = small_model(hazard=0.05)
-    model.learn(64)
     model.save(tmp_path / "new")
     data, params, variables = load_from_zip_file(tmp_path / "new")
     data["policy_kwargs"] = {**data["policy_kwargs"], **model.belief_policy_kwargs()}
-    del data["segment_hazard"], data["context_dim"]
     save_to_zip_file(tmp_path / "old.zip", data=data, params=params, pytorch_variables=variables)
-    loaded = SeCBADPPO.load(tmp_path / "old")
-    assert loaded.policy_kwargs == {} and loaded.segment_hazard == 0.05 and loaded.context_dim == 2
-    np.testing.assert_array_equal(rollout_actions(loaded, seed=5)[0], rollout_actions(model, seed=5)[0])
+    with pytest.raises(ValueError, match=r"policy_kwargs: .*got \['vae_kwargs', 'estimator_kwargs', .*retrain it"):
+        SeCBADPPO.load(tmp_path / "old")
+    with pytest.raises(ValueError, match=r"policy_kwargs: .*got \['predict_belief'\]"):
+        small_model(policy_kwargs={"predict_belief": "mean"})
 
 
 @pytest.mark.parametrize("noise", ["learned", "heteroscedastic", "student_t"])

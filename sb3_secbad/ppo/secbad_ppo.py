@@ -47,13 +47,13 @@ from sb3_secbad.validation import check_count, check_non_negative, check_positiv
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
 #: the layers the algorithm puts over the training env for its rollouts (innermost last)
 ROLLOUT_LAYERS = (BeliefVecEnv, ExplorationBonusVecEnv)
+#: ``policy_kwargs`` keys only models saved before the settings were stored once (on the algorithm)
+#: carry; such files are no longer read
+_UNSTORED_POLICY_KEYS = ("vae_kwargs", "estimator_kwargs", "predict_belief", "predict_source", "normalize_states")
 #: the named priors of the trajectory posterior (besides what ``hazard`` takes)
 TRAJECTORY_HAZARDS = ("constant", "same", "effective")
 #: the ``hazard`` settings that read the env (its ``segment_spec``, or its segment process)
 ENV_HAZARDS = ("env", "empirical")
-#: ``policy_kwargs`` keys that models saved before the settings were stored once (on the algorithm)
-#: carry; read back on load and dropped
-_LEGACY_POLICY_KEYS = ("vae_kwargs", "context_dim", "estimator_kwargs", "predict_belief", "predict_source", "normalize_states")
 
 
 class SeCBADPPO(PPO):
@@ -371,15 +371,6 @@ class SeCBADPPO(PPO):
             return 0
         return int(np.asarray(contexts[0]).size)
 
-    def _read_legacy_policy_kwargs(self) -> None:
-        """Models saved before the settings were stored once kept the derived settings in
-        ``policy_kwargs``: take the two read from the env from there, drop the rest."""
-        legacy = {key: self.policy_kwargs.pop(key) for key in _LEGACY_POLICY_KEYS if key in self.policy_kwargs}
-        if "estimator_kwargs" in legacy and self.segment_hazard is None:
-            self.segment_hazard = legacy["estimator_kwargs"].get("hazard")
-        if "context_dim" in legacy and self.context_dim is None:
-            self.context_dim = legacy["context_dim"]
-
     def belief_policy_kwargs(self) -> Dict[str, Any]:
         """The policy's belief settings, derived from this algorithm's options (which alone are
         stored) and the two read from the env when the model was first set up."""
@@ -434,7 +425,12 @@ class SeCBADPPO(PPO):
                 "env: VecNormalize(norm_obs=True) would hide the raw states from the belief model; use "
                 "norm_obs=False (reward normalisation is fine) and normalize_states=True"
             )
-        self._read_legacy_policy_kwargs()
+        old_keys = [key for key in _UNSTORED_POLICY_KEYS if key in self.policy_kwargs]
+        if old_keys:
+            raise ValueError(
+                f"policy_kwargs: the belief settings are the algorithm's own options, got {old_keys} (a model saved by"
+                " a version of sb3-secbad before they were stored once cannot be loaded: retrain it)"
+            )
         # read from the env once, then stored with the model (loading needs no env)
         if self.segment_hazard is None:
             self.segment_hazard = self._resolve_hazard(self.hazard)
