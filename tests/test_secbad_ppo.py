@@ -702,6 +702,33 @@ def test_context_guidance_probability_mixes_whole_episodes():
     assert len(model.vae_buffer) == int((per_episode[..., 0] == 0).sum())
 
 
+def test_guidance_layer_marks_episodes_and_hints_their_terminal_observations():
+    """The guidance layer alone: a guided episode's hint is its normalised context and 1, also in
+    its terminal observation (PPO's bootstrap); its last step says it was guided; with probability
+    0 every hint is zero; the belief layer refuses an env without the hint its policy expects."""
+    from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
+    from sb3_secbad.ppo.buffers import EpisodeBuffer
+    from sb3_secbad.ppo.guidance import ContextGuidanceVecEnv
+
+    mean, std = np.array([1.0, -1.0]), np.array([2.0, 4.0])
+    for probability in (1.0, 0.0):
+        env = ContextGuidanceVecEnv(grid_env(max_episode_steps=5), (mean, std), lambda _: probability, seed=0)
+        obs = env.reset()
+        contexts = np.stack([info["context"] for info in env.venv.reset_infos])
+        expected = np.concatenate([(contexts - mean) / std, np.ones((2, 1))], axis=1) * probability
+        np.testing.assert_allclose(obs["context_hint"], expected, rtol=1e-6)
+        for step in range(5):
+            obs, _, dones, infos = env.step(np.array([env.action_space.sample() for _ in range(2)]))
+        assert dones.all() and all(info["guided_episode"] == bool(probability) for info in infos)
+        for info in infos:
+            hint = info["terminal_observation"]["context_hint"]
+            normalised = (np.asarray(info["context"], dtype=np.float32) - mean) / std
+            np.testing.assert_allclose(hint, np.append(normalised, 1.0) * probability, rtol=1e-6)
+    policy = small_model(context_guidance=1.0).policy
+    with pytest.raises(ValueError, match="venv: the policy's observations have 'context_hint' and the env's do not"):
+        BeliefVecEnv(grid_env(), policy, "context", "map", EpisodeBuffer(4))
+
+
 def test_guided_model_predicts_without_the_context(tmp_path):
     model = small_model(env=logged_grid_env(), context_guidance=1.0)
     model.learn(64)

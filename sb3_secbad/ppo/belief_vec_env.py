@@ -17,17 +17,12 @@ time-outs) already holds the normalised belief ``b_t``. On each step the wrapper
    ``record_mean``);
 4. publishes the transition it absorbed (:attr:`BeliefVecEnv.last_transition`), which the
    exploration bonus (:class:`~sb3_secbad.ppo.exploration.ExplorationBonusVecEnv`, a layer of its
-   own above this one) scores;
-5. optionally guides episodes with the true context (``guidance_schedule``): each episode is
-   guided with the schedule's probability, and its policy observations carry ``context_hint`` = (the
-   normalised ``info["context"]``, 1) instead of zeros. The policy can then learn to act on the
-   context (to walk in the direction) before its belief knows it; guided episodes never reach the
-   VAE, whose data must show how the unguided agent's own behaviour reveals the context (a guided
-   agent's motion would itself give the context away). The algorithm anneals the probability to 0.
+   own above this one) scores.
 
-The guidance schedule is an SB3 schedule (a callable of the remaining progress, 1 at the start of
-training); :class:`~sb3_secbad.ppo.callbacks.RolloutBeliefCallback` calls :meth:`BeliefVecEnv.start_rollout`
-with the progress at the start of each rollout, and the probability holds for the whole rollout.
+The context guidance is a layer of its own below this one
+(:class:`~sb3_secbad.ppo.guidance.ContextGuidanceVecEnv`): its ``context_hint`` observation passes
+through to the policy's, and the episodes it marks as guided (``info["guided_episode"]``) are kept
+from the VAE.
 
 The reward the VAE sees is ``previous_reward`` from the observation (the env's own reward, also under
 ``VecNormalize(norm_reward=True)``).
@@ -38,12 +33,12 @@ from typing import Dict, List, NamedTuple, Optional, Union
 import numpy as np
 import torch
 from stable_baselines3.common.logger import Logger
-from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from sb3_secbad.belief import SegmentSource, get_segment_source
 from sb3_secbad.inference import sample_segmentation, truth_of
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
+from sb3_secbad.ppo.guidance import GUIDED_EPISODE_KEY
 from sb3_secbad.ppo.policies import CONTEXT_HINT_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
 from sb3_secbad.ppo.recorder import EpisodeRecorder
 from sb3_secbad.validation import check_finite_array
@@ -82,15 +77,11 @@ class Transition(NamedTuple):
     acted_mean: torch.Tensor
 
 
-def _never(progress_remaining: float) -> float:
-    """The schedule of a disabled option: 0 throughout."""
-    return 0.0
-
-
 class BeliefVecEnv(VecEnvWrapper):
     """Adds the rollout estimator's belief to every observation and records episodes.
 
-    :param venv: the training env (observations from ``PreviousRewardObservation``)
+    :param venv: the training env (observations from ``PreviousRewardObservation``; with the
+        ``context_hint`` key where the policy's observations have it, from the guidance layer)
     :param policy: the policy (VAE, normaliser, estimator settings)
     :param segment_source: what drives the rollout segmentation (a name or a
         :class:`~sb3_secbad.belief.SegmentSource`)
@@ -98,12 +89,6 @@ class BeliefVecEnv(VecEnvWrapper):
     :param episode_buffer: where complete episodes go
     :param context_prior: the conjugate context model's ``(mean, std, noise_std)`` (``context`` source)
     :param seed: seed of the estimator's random draws
-    :param context_scale: ``(mean, std)`` that normalise the context of ``context_hint`` (needed when
-        the policy's observation space has that key)
-    :param guidance_schedule: probability that a new episode is guided, against the remaining
-        progress (``None``: never; needs the ``context_hint`` key otherwise)
-    :param progress_remaining: the remaining progress until the first :meth:`start_rollout` (it sets
-        the guidance of the episodes that the first ``reset`` starts)
     :param logger: the SB3 logger the per-step means go to (``record_mean``; ``None``: not logged)
     """
 
@@ -116,11 +101,14 @@ class BeliefVecEnv(VecEnvWrapper):
         episode_buffer: EpisodeBuffer,
         context_prior=None,
         seed: Optional[int] = None,
-        context_scale=None,
-        guidance_schedule: Optional[Schedule] = None,
-        progress_remaining: float = 1.0,
         logger: Optional[Logger] = None,
     ):
+        self.with_hint = CONTEXT_HINT_KEY in policy.observation_space.spaces
+        if self.with_hint != (CONTEXT_HINT_KEY in getattr(venv.observation_space, "spaces", {})):
+            raise ValueError(
+                f"venv: the policy's observations {'have' if self.with_hint else 'have no'} '{CONTEXT_HINT_KEY}' and the"
+                f" env's {'do not' if self.with_hint else 'do'} (the guidance layer, ContextGuidanceVecEnv, adds it)"
+            )
         super().__init__(venv, observation_space=policy.observation_space)
         self.policy = policy
         self.source = get_segment_source(segment_source)
@@ -138,26 +126,6 @@ class BeliefVecEnv(VecEnvWrapper):
         # the belief mean each env's policy acted on (the bonus scores the next transition under it)
         self.last_transition: Optional[Transition] = None
         self._acted_mean = torch.zeros(venv.num_envs, policy.vae.latent_dim, device=policy.device)
-        self.with_hint = CONTEXT_HINT_KEY in policy.observation_space.spaces
-        if self.with_hint and context_scale is None:
-            raise ValueError("context_scale: the policy's observations have 'context_hint'; pass the context's (mean, std)")
-        if guidance_schedule is not None and not self.with_hint:
-            raise ValueError("guidance_schedule: guided episodes need the 'context_hint' key in the policy's observations")
-        self.context_scale = (
-            None if context_scale is None else tuple(np.asarray(x, dtype=np.float32).reshape(-1) for x in context_scale)
-        )
-        self.guidance_schedule = guidance_schedule or _never
-        self.guided = np.zeros(venv.num_envs, dtype=bool)
-        self._guidance_rng = np.random.default_rng(seed)
-        self.start_rollout(progress_remaining)
-
-    def start_rollout(self, progress_remaining: float) -> None:
-        """Fix the guidance probability of the rollout that starts now.
-
-        :param progress_remaining: 1 at the start of training, 0 at its end (SB3's convention)
-        """
-        #: probability that an episode starting in this rollout is guided by the true context
-        self.guidance_probability = float(self.guidance_schedule(progress_remaining))
 
     def _reset_infos(self) -> List[dict]:
         """The reset info of every env's current episode (kept by the base VecEnv)."""
@@ -191,24 +159,11 @@ class BeliefVecEnv(VecEnvWrapper):
         )
 
     def _policy_observation(
-        self,
-        obs: Dict[str, np.ndarray],
-        mean: torch.Tensor,
-        logvar: torch.Tensor,
-        contexts: Optional[torch.Tensor],
-        guided: np.ndarray,
+        self, obs: Dict[str, np.ndarray], mean: torch.Tensor, logvar: torch.Tensor
     ) -> Dict[str, np.ndarray]:
         """The policy's observation (:meth:`SeCBADPolicy.policy_observation`) as numpy, with the
-        context hint: the normalised contexts where ``guided``, zeros elsewhere."""
-        hint = None
-        if self.with_hint:
-            if contexts is None:
-                raise ValueError(
-                    "context_hint: guiding episodes needs info['context'] from the env (the SeCBAD info contract)"
-                )
-            center, scale = self.context_scale
-            hint = np.concatenate([(contexts.numpy() - center) / scale, np.ones((len(guided), 1), np.float32)], axis=1)
-            hint = torch.as_tensor((hint * guided[:, None]).astype(np.float32), device=self.policy.device)
+        guidance layer's context hint where there is one."""
+        hint = torch.as_tensor(np.asarray(obs[CONTEXT_HINT_KEY]), device=self.policy.device) if self.with_hint else None
         # the env's own dtypes are kept (the rollout buffer stores what the env gives)
         states = torch.as_tensor(np.asarray(obs[OBSERVATION_KEY]), device=self.policy.device)
         previous_reward = torch.as_tensor(np.asarray(obs[PREVIOUS_REWARD_KEY]), device=self.policy.device)
@@ -234,13 +189,11 @@ class BeliefVecEnv(VecEnvWrapper):
             posterior=posterior,
         )
 
-    def _finish_episode(self, env: int) -> None:
-        """Hand the finished episode of ``env`` to the VAE buffer (unless guided); its trace stays
+    def _finish_episode(self, env: int, guided: bool) -> None:
+        """Hand the finished episode of ``env`` to the VAE buffer (unless ``guided``); its trace stays
         with the recorder for the detection statistics (:class:`~sb3_secbad.ppo.callbacks.RolloutBeliefCallback`)."""
         episode = self.recorder.finish(env)
-        if self.with_hint:
-            self._record_mean("belief/guided_episodes", float(self.guided[env]))
-        if not self.guided[env]:  # the guided agent's behaviour gives the context away: not VAE data
+        if not guided:  # the guided agent's behaviour gives the context away: not VAE data
             segmentation = None
             if self.recorder.records_posterior:
                 # on the generator's device (the policy's): a CUDA generator cannot draw from CPU tensors
@@ -264,11 +217,6 @@ class BeliefVecEnv(VecEnvWrapper):
         if self.logger is not None:
             self.logger.record_mean(key, value)
 
-    def _draw_guidance(self, mask: np.ndarray) -> None:
-        """Decide for the masked envs' new episodes whether they are guided."""
-        if self.with_hint:
-            self.guided[mask] = self._guidance_rng.random(int(mask.sum())) < self.guidance_probability
-
     def reset(self) -> Dict[str, np.ndarray]:
         obs = self.venv.reset()
         states = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32, device=self.policy.device)
@@ -279,10 +227,9 @@ class BeliefVecEnv(VecEnvWrapper):
         self.recorder.restart()
         self._record_rows(everyone, states, info)
         self._previous_obs = states
-        self._draw_guidance(everyone)
         mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
         self._acted_mean = mean  # the bonus of the next transition scores it under this belief
-        return self._policy_observation(obs, mean, logvar, contexts, self.guided)
+        return self._policy_observation(obs, mean, logvar)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = self.policy.action_features(actions)
@@ -340,23 +287,14 @@ class BeliefVecEnv(VecEnvWrapper):
             for env, terminal in terminals.items():
                 if terminal is not None:
                     single = {key: np.asarray(value)[None] for key, value in terminal.items()}
-                    augmented = self._policy_observation(
-                        single,
-                        mean[env : env + 1],
-                        logvar[env : env + 1],
-                        None if contexts is None else contexts[env : env + 1],
-                        self.guided[env : env + 1],
-                    )
+                    augmented = self._policy_observation(single, mean[env : env + 1], logvar[env : env + 1])
                     infos[env]["terminal_observation"] = {key: value[0] for key, value in augmented.items()}
-                self._finish_episode(env)
+                self._finish_episode(env, guided=bool(infos[env].get(GUIDED_EPISODE_KEY, False)))
             reset_info = self._read_infos(self._reset_infos(), default_start=self.recorder.steps == 0)
             reset_contexts = reset_info.contexts
             self.estimator.restart(torch.as_tensor(done_mask, device=self.estimator.device), context=reset_contexts)
             self._record_rows(done_mask, states, reset_info)
             mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
-            self._draw_guidance(done_mask)
-            if contexts is not None and reset_contexts is not None:
-                contexts = torch.where(torch.as_tensor(done_mask).unsqueeze(1), reset_contexts, contexts)
         self._previous_obs = states
         self._acted_mean = mean  # the bonus of the next transition scores it under this belief
-        return self._policy_observation(obs, mean, logvar, contexts, self.guided), rewards, dones, infos
+        return self._policy_observation(obs, mean, logvar), rewards, dones, infos

@@ -160,9 +160,11 @@ class RolloutBeliefCallback(BaseCallback):
             layer.logger = self.logger
 
     def _on_rollout_start(self) -> None:
-        layers = self.model._rollout_layers()
-        if layers:  # the outermost passes it down; SB3 updates its own progress only after the rollout
-            layers[0].start_rollout(1.0 - float(self.model.num_timesteps) / float(self.model._total_timesteps))
+        # SB3 updates its own progress only after the rollout
+        progress_remaining = 1.0 - float(self.model.num_timesteps) / float(self.model._total_timesteps)
+        for layer in self.model._rollout_layers():
+            if hasattr(layer, "start_rollout"):  # the layers with a schedule (guidance, bonus)
+                layer.start_rollout(progress_remaining)
 
     def _on_step(self) -> bool:
         return True
@@ -179,6 +181,6 @@ class RolloutBeliefCallback(BaseCallback):
             for key, value in summary.items():
                 if not key.startswith("n_"):  # pooled counts, not per-step means
                     self.logger.record(f"{group}/{key}", float("nan") if value is None else value)
-        weight = getattr(layers[0], "exploration_weight", 0.0)  # the bonus layer, where there is one
+        weight = getattr(layers[0], "exploration_weight", 0.0)  # the bonus layer (outermost), where there is one
         if weight > 0:  # the mean bonus itself is recorded per step by that layer
             self.logger.record("belief/exploration_weight", weight)

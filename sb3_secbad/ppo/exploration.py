@@ -40,12 +40,11 @@ class ExplorationBonusVecEnv(VecEnvWrapper):
         self.exploration_weight = float(schedule(1.0))
 
     def start_rollout(self, progress_remaining: float) -> None:
-        """Fix the weight of the rollout that starts now (and the layers' below).
+        """Fix the weight of the rollout that starts now.
 
         :param progress_remaining: 1 at the start of training, 0 at its end
         """
         self.exploration_weight = float(self.schedule(progress_remaining))
-        self.venv.start_rollout(progress_remaining)
 
     def reset(self):
         return self.venv.reset()

@@ -3,7 +3,9 @@ VariBADPPO, the same code with one segment per episode.
 
 Rollouts: the training env is wrapped in :class:`~sb3_secbad.ppo.belief_vec_env.BeliefVecEnv`
 (the estimator runs under no_grad; the policy acts on (s_t, b_t)); complete episodes go to a FIFO
-buffer. ``train()``: ``vae_updates`` Adam steps on the segment ELBO (its own optimizer, lr 1e-3),
+buffer. The training aids are layers of their own: the exploration bonus above it
+(:mod:`~sb3_secbad.ppo.exploration`), the context guidance below it (:mod:`~sb3_secbad.ppo.guidance`).
+``train()``: ``vae_updates`` Adam steps on the segment ELBO (its own optimizer, lr 1e-3),
 the VAE's gradients cleared (``set_to_none``) so that PPO's gradient clipping never counts them,
 then PPO's update.
 
@@ -41,12 +43,14 @@ from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
 from sb3_secbad.ppo.callbacks import RolloutBeliefCallback
 from sb3_secbad.ppo.exploration import ExplorationBonusVecEnv
+from sb3_secbad.ppo.guidance import ContextGuidanceVecEnv
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, SeCBADPolicy, check_observation_space
 from sb3_secbad.validation import check_count, check_non_negative, check_positive_int, check_probability
 
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
-#: the layers the algorithm puts over the training env for its rollouts (innermost last)
-ROLLOUT_LAYERS = (BeliefVecEnv, ExplorationBonusVecEnv)
+#: the layers the algorithm puts over the training env for its rollouts (outermost first)
+ROLLOUT_LAYERS = (ExplorationBonusVecEnv, BeliefVecEnv, ContextGuidanceVecEnv)
+RolloutLayer = Union[ExplorationBonusVecEnv, BeliefVecEnv, ContextGuidanceVecEnv]
 #: ``policy_kwargs`` keys only models saved before the settings were stored once (on the algorithm)
 #: carry; such files are no longer read
 _UNSTORED_POLICY_KEYS = ("vae_kwargs", "estimator_kwargs", "predict_belief", "predict_source", "normalize_states")
@@ -490,9 +494,7 @@ class SeCBADPPO(PPO):
         return (mean, std, np.maximum(np.asarray(noise, dtype=np.float64), self.context_noise_floor))
 
     def _context_scale(self):
-        """``(mean, std)`` of the context for the guidance hint (``None`` without guidance)."""
-        if self.context_guidance == 0:
-            return None
+        """``(mean, std)`` of the context for the guidance hint."""
         described = self._env_attribute("context_prior")
         if described is None:
             raise ValueError(
@@ -509,24 +511,30 @@ class SeCBADPPO(PPO):
         progress_bar: bool = False,
     ):
         if not isinstance(self.env, ROLLOUT_LAYERS):
+            env = self.env
+            if self.context_guidance > 0:
+                env = ContextGuidanceVecEnv(
+                    env,
+                    self._context_scale(),
+                    self.guidance_schedule,
+                    seed=self.seed,
+                    progress_remaining=self._current_progress_remaining,  # the guidance of the first reset's episodes
+                )
             self.env = BeliefVecEnv(
-                self.env,
+                env,
                 self.policy,
                 self.source,
                 self.rollout_belief,
                 self.vae_buffer,
                 context_prior=self._rollout_context_prior(),
                 seed=self.seed,
-                context_scale=self._context_scale(),
-                guidance_schedule=self.guidance_schedule if self.context_guidance > 0 else None,
-                progress_remaining=self._current_progress_remaining,  # the guidance of the first reset's episodes
             )
             if self.exploration_bonus > 0:
                 self.env = ExplorationBonusVecEnv(self.env, self.exploration_schedule)
             self._last_obs = None  # the wrapped env's first observation carries the belief
         return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
 
-    def _rollout_layers(self) -> List[Union[BeliefVecEnv, ExplorationBonusVecEnv]]:
+    def _rollout_layers(self) -> List[RolloutLayer]:
         """The rollout's layers over the training env, outermost first (empty before ``learn``)."""
         layers, env = [], self.env
         while isinstance(env, ROLLOUT_LAYERS):
