@@ -82,16 +82,17 @@ def test_slot_hazards_of_the_wrong_shape_are_refused():
         filt.step(torch.zeros(2, 6), None, wrong)
 
 
-def head_vae(seed=0):
+def head_vae(seed=0, surprise=False):
     torch.manual_seed(seed)
-    vae = BeliefVAE(OBS, ACT, latent_dim=3, hidden_size=16, change_head=True)
+    vae = BeliefVAE(OBS, ACT, latent_dim=3, hidden_size=16, change_head=True, change_surprise=surprise)
     with torch.no_grad():  # a head that says something (its initial bias says 1/80 everywhere)
         vae.change_decoder.head[-1].bias.fill_(-1.0)
     return vae
 
 
-def test_estimator_splits_each_slot_by_the_head_and_keeps_eq6s_marginal():
-    vae = head_vae()
+@pytest.mark.parametrize("surprise", [False, True])
+def test_estimator_splits_each_slot_by_the_head_and_keeps_eq6s_marginal(surprise):
+    vae = head_vae(surprise=surprise)
     hazard, cap = 0.1, 20
     estimator = OnlineBeliefEstimator(vae, 3, hazard, max_segment_length=cap, n_samples=3)
     generator = torch.Generator().manual_seed(2)
@@ -157,12 +158,12 @@ def random_batch(seed=5, n_steps=11, lengths=(11, 8)):
     )
 
 
-@pytest.mark.parametrize("reset_encoder", [True, False])
+@pytest.mark.parametrize("reset_encoder,surprise", [(True, False), (False, False), (True, True)])
 @torch.no_grad()
-def test_change_loss_equals_a_recomputation_from_scratch(reset_encoder):
+def test_change_loss_equals_a_recomputation_from_scratch(reset_encoder, surprise):
     """From the encoder state of the true segment that holds row t - 1 or, without the reset
     (DynaMITE-RL's session-termination prediction), of the whole episode so far."""
-    vae = head_vae(seed=3)
+    vae = head_vae(seed=3, surprise=surprise)
     batch = random_batch()
     n_episodes, n_steps = batch.rewards.shape
     starts = torch.zeros(n_episodes, n_steps, dtype=torch.bool)
@@ -243,6 +244,38 @@ def test_change_logit_without_a_head_is_a_clear_error():
         )
 
 
+def test_the_surprise_input_is_the_decoders_log_ratio_at_the_belief_mean():
+    """With ``change_surprise`` the head reads asinh(log p(e | mean) - log p(e | 0)) beside the
+    encoder state, recomputed here from the reward decoder's Gaussian; 0 for an empty segment;
+    no gradient reaches the decoders through it."""
+    vae = head_vae(seed=4, surprise=True)
+    generator = torch.Generator().manual_seed(0)
+    prev_obs, obs = torch.randn(2, OBS, generator=generator), torch.randn(2, OBS, generator=generator)
+    action, reward = torch.randn(2, ACT, generator=generator), torch.randn(2, generator=generator)
+    hidden, count = torch.randn(2, 3, 16, generator=generator), torch.tensor([[0.0, 2.0, 5.0], [1.0, 3.0, 0.0]])
+    logit = vae.change_logit(prev_obs, action, reward, obs, hidden, count)
+
+    def reward_log_density(latent):  # unit noise: log N(r; mu(s, a, s', c), 1)
+        inputs = torch.cat([prev_obs, action, obs], dim=-1).unsqueeze(1).expand(-1, 3, -1)
+        predicted = vae.reward_decoder.head(
+            torch.relu(vae.reward_decoder.input_layer(inputs) + vae.reward_decoder.latent_layer(latent))
+        )[..., 0]
+        return -0.5 * (reward.unsqueeze(1) - predicted) ** 2 - 0.5 * math.log(2 * math.pi)
+
+    mean = torch.where(count.unsqueeze(-1) > 0, vae.mean_head(hidden), 0.0)
+    surprise = torch.asinh(reward_log_density(mean) - reward_log_density(torch.zeros_like(mean)))
+    assert torch.all(surprise[count == 0] == 0.0) and torch.all(surprise[count > 0] != 0.0)
+    state = torch.cat([hidden, torch.log1p(count).unsqueeze(-1), surprise.unsqueeze(-1)], dim=-1)
+    direct = vae.change_decoder(torch.cat([prev_obs, action, reward.unsqueeze(-1), obs], dim=-1), state)[..., 0]
+    torch.testing.assert_close(logit, direct, atol=1e-5, rtol=1e-5)
+    logit.sum().backward()
+    assert all(p.grad is None for p in vae.reward_decoder.parameters())
+    assert all(p.grad is not None for p in vae.change_decoder.parameters())
+    # the head has one input more than without the option
+    plain = head_vae(seed=4)
+    assert plain.change_decoder.latent_layer.in_features == vae.change_decoder.latent_layer.in_features - 1
+
+
 def test_secbad_ppo_trains_the_head_and_predict_uses_it(tmp_path):
     model = small_model(env=grid_env(max_episode_steps=20), change_head=True, vae_updates=2)
     head = model.policy.vae.change_decoder
@@ -262,6 +295,17 @@ def test_secbad_ppo_trains_the_head_and_predict_uses_it(tmp_path):
     assert not plain.policy.make_estimator(1).change_evidence
 
 
+def test_secbad_ppo_with_the_surprise_input_trains_saves_and_loads(tmp_path):
+    model = small_model(env=grid_env(max_episode_steps=20), change_head=True, change_surprise=True, vae_updates=2)
+    assert model.policy.vae.change_surprise
+    model.learn(128)
+    actions = rollout_actions(model, seed=5)[0]
+    model.save(tmp_path / "surprise")
+    loaded = SeCBADPPO.load(tmp_path / "surprise")
+    assert loaded.change_surprise and loaded.policy.vae.change_surprise
+    np.testing.assert_array_equal(rollout_actions(loaded, seed=5)[0], actions)
+
+
 def test_models_without_a_head_never_use_one():
     model = small_model(env=grid_env(max_episode_steps=20))
     assert model.policy.vae.change_decoder is None
@@ -273,6 +317,8 @@ def test_models_without_a_head_never_use_one():
 def test_change_head_arguments():
     with pytest.raises(ValueError, match="change_head: a one-segment-per-episode belief"):
         small_model(VariBADPPO, change_head=True)
+    with pytest.raises(ValueError, match="change_surprise: the surprise is an input of the change head; it needs change_head"):
+        small_model(change_surprise=True)
     with pytest.raises(ValueError, match="change_weight"):
         small_model(change_head=True, change_weight=-1.0)
 

@@ -18,7 +18,10 @@ transition ``(s_{t-1}, a_{t-1}, r_{t-1}, s_t)``, and returns the logit of "this 
 new segment". It is trained on the segment starts that training sees in ``info`` (DynaMITE-RL's
 session-termination prediction, Liang et al. 2024, here per candidate segment) and used by the
 trajectory posterior to split each candidate's mass between growing and restarting
-(:class:`~sb3_secbad.belief.OnlineBeliefEstimator`).
+(:class:`~sb3_secbad.belief.OnlineBeliefEstimator`). With ``change_surprise=True`` it also reads how
+much better the candidate's belief explains the transition than the prior does: ``asinh`` of the
+decoders' log-likelihood of the transition at the belief's mean minus at the prior's mean (0), a
+fixed feature (no gradient reaches the decoders through it), the same in training and online.
 
 Session prior (``session_prior=True``, DynaMITE-RL's prior latent conditioning): an MLP [64, 32]
 from the previous session's final belief ``(mean, logvar)`` to the mean and log-variance of the next
@@ -151,6 +154,8 @@ class BeliefVAE(nn.Module):
     :param decode_reward: use the reward decoder
     :param decode_context: use the context decoder (training only)
     :param change_head: add the change head (see the module docstring)
+    :param change_surprise: the change head also reads the transition's surprise under the
+        candidate's belief (the module docstring)
     :param session_prior: add the session prior (DynaMITE-RL's, see the module docstring)
     :param decoder_noise: the decoders' Gaussian noise, one of :data:`DECODER_NOISE`: ``"unit"``
         (identity covariance, the paper), ``"learned"`` (a learned log-std per output dimension) or
@@ -175,6 +180,7 @@ class BeliefVAE(nn.Module):
         decoder_noise: str = "unit",
         change_head: bool = False,
         session_prior: bool = False,
+        change_surprise: bool = False,
     ):
         super().__init__()
         for name, value in (
@@ -210,6 +216,7 @@ class BeliefVAE(nn.Module):
         self.context_decoder = ConditionalMLP(0, latent_dim, heads * context_dim, decoder_sizes) if use_context else None
         self.decoder_sizes = tuple(decoder_sizes)
         self.change_decoder: Optional[ConditionalMLP] = None
+        self.change_surprise = bool(change_surprise)
         if change_head:
             self.add_change_head()
         self.session_prior_decoder = (
@@ -231,7 +238,8 @@ class BeliefVAE(nn.Module):
         if self.change_decoder is None:
             # the candidate's encoder state (hidden, log(1 + count)) plays the latent's part: the
             # transition's projection is computed once per environment for all its candidates
-            head = ConditionalMLP(2 * self.obs_dim + self.action_dim + 1, self.hidden_size + 1, 1, self.decoder_sizes)
+            state_size = self.hidden_size + 1 + int(self.change_surprise)  # (+ the surprise)
+            head = ConditionalMLP(2 * self.obs_dim + self.action_dim + 1, state_size, 1, self.decoder_sizes)
             # a change as likely as under the paper's constant hazard, at first
             prior_logit = math.log(INITIAL_CHANGE_PROBABILITY / (1.0 - INITIAL_CHANGE_PROBABILITY))
             nn.init.constant_(head.head[-1].bias, prior_logit)
@@ -444,8 +452,25 @@ class BeliefVAE(nn.Module):
         """
         decoder = self._require(self.change_decoder, "change_logit")
         inputs = torch.cat([prev_obs, action, reward.unsqueeze(-1), obs], dim=-1)
-        state = torch.cat([hidden, torch.log1p(count).unsqueeze(-1)], dim=-1)
-        return decoder(inputs, state).squeeze(-1)
+        state = [hidden, torch.log1p(count).unsqueeze(-1)]
+        if self.change_surprise:
+            state.append(self.transition_surprise(prev_obs, action, reward, obs, self.latent_params(hidden, count)[0]))
+        return decoder(inputs, torch.cat(state, dim=-1)).squeeze(-1)
+
+    def transition_surprise(
+        self, prev_obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, obs: torch.Tensor, mean: torch.Tensor
+    ) -> torch.Tensor:
+        """The change head's surprise feature: ``asinh(log p(e_t | mean) - log p(e_t | 0))``, the
+        decoders' log-likelihood of the transition at a belief's mean against the prior's, computed
+        without gradient (a feature of the decoders, not a way to train them).
+
+        :param mean: ``(*batch, *extra, latent_dim)`` the candidates' belief means
+        :return: ``(*batch, *extra, 1)``
+        """
+        with torch.no_grad():
+            at_mean = self.transition_log_likelihood(prev_obs, action, reward, obs, mean)
+            at_prior = self.transition_log_likelihood(prev_obs, action, reward, obs, torch.zeros_like(mean))
+            return torch.asinh(at_mean - at_prior).unsqueeze(-1)
 
     def context_log_likelihood(self, context: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
         """``log p(x_t | c)``; ``context (*batch, context_dim)``, ``latent (*batch, *extra, latent_dim)``."""

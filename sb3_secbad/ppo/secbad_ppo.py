@@ -78,7 +78,7 @@ class SeCBADPPO(PPO):
     - **belief-model training**: ``vae_learning_rate``, ``vae_buffer_size``, ``vae_batch_size``,
       ``vae_updates``, ``n_elbo``, ``n_decode``, ``kl_weight``, ``decode_future``;
     - **change head** (not the paper's): ``change_head``, ``change_weight``, ``change_updates``,
-      ``change_evidence``;
+      ``change_evidence``, ``change_surprise``;
     - **training aids** (not the paper's, off by default): ``exploration_bonus``,
       ``exploration_fraction``, ``context_guidance``, ``context_guidance_fraction``.
 
@@ -125,6 +125,10 @@ class SeCBADPPO(PPO):
         ``vae_updates`` joint steps
     :param change_evidence: the trajectory posterior uses the change head (if the VAE has one);
         False: Eq. 6 alone, for comparing the two on one model
+    :param change_surprise: the change head also reads how much better each candidate's belief
+        explains the transition than the prior does (``asinh`` of the decoders' log-likelihood
+        ratio at the belief's mean, :meth:`~sb3_secbad.belief.BeliefVAE.transition_surprise`), the
+        reward's own surprise that a head of the encoder state alone has to learn to compute
     :param vae_kwargs: further ``BeliefVAE`` arguments (embedding, GRU and decoder sizes)
     :param vae_learning_rate: Adam learning rate of the VAE
     :param vae_buffer_size: episodes kept for the VAE
@@ -193,6 +197,7 @@ class SeCBADPPO(PPO):
         change_weight: float = 1.0,
         change_updates: int = 0,
         change_evidence: bool = True,
+        change_surprise: bool = False,
         vae_kwargs: Optional[Dict[str, Any]] = None,
         vae_learning_rate: float = 1e-3,
         vae_buffer_size: int = 10_000,
@@ -251,6 +256,9 @@ class SeCBADPPO(PPO):
             )
         self.change_updates = change_updates
         self.change_evidence = bool(change_evidence)
+        if change_surprise and not change_head:
+            raise ValueError("change_surprise: the surprise is an input of the change head; it needs change_head=True")
+        self.change_surprise = bool(change_surprise)
         self.vae_kwargs = dict(vae_kwargs or {})
         self.vae_learning_rate = check_non_negative("vae_learning_rate", vae_learning_rate)
         self.vae_buffer_size = check_positive_int("vae_buffer_size", vae_buffer_size)
@@ -387,6 +395,7 @@ class SeCBADPPO(PPO):
                 decoder_noise=self.decoder_noise,
                 change_head=self.change_head,
                 **({"session_prior": True} if self.uses_session_prior else {}),
+                **({"change_surprise": True} if self.change_surprise else {}),
                 **self.vae_kwargs,
             ),
             "context_dim": self.context_dim,
@@ -662,6 +671,7 @@ class SeCBADPPO(PPO):
             raise ValueError("change_head: a one-segment-per-episode belief (VariBAD) has no segment to end")
         n_updates = check_positive_int("n_updates", n_updates)
         if self.policy.vae.change_decoder is None:
+            self.policy.vae.change_surprise = self.change_surprise
             self.policy.vae.add_change_head()
             # one parameter group over the whole VAE, as _setup_model builds it (so that the saved
             # optimizer state loads); Adam's moments restart
