@@ -1,8 +1,8 @@
 """Speed of the online belief estimator and of the VAE update (prints; asserts nothing).
 
 1. Estimator env-steps/s for 8 envs with Ant-sized spaces (obs 27, action 8, latent 10): dense 200
-   candidates, top_k 32, and VariBAD mode, against a plain GRU encoder with one hidden state per env
-   (the VariBAD cost), as ratios.
+   candidates, top_k 32 (also with a change head, and with its surprise input), and VariBAD mode,
+   against a plain GRU encoder with one hidden state per env (the VariBAD cost), as ratios.
 2. One VAE update (segment ELBO forward, backward, Adam step) on 10 episodes of 200 steps with
    50 prefixes x 50 decoded steps.
 
@@ -52,6 +52,18 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     vae = BeliefVAE(OBS, ACT, context_dim=1, latent_dim=LATENT, decode_state=args.decode_state)
+    with_head = {
+        surprise: BeliefVAE(
+            OBS,
+            ACT,
+            context_dim=1,
+            latent_dim=LATENT,
+            decode_state=args.decode_state,
+            change_head=True,
+            change_surprise=surprise,
+        )
+        for surprise in (False, True)
+    }
     warmup = 210  # fill all 200 slots before timing
     n_steps = warmup + args.steps
     obs = torch.randn(n_steps + 1, N_ENVS, OBS)
@@ -68,14 +80,17 @@ def main() -> None:
     baseline = time_plain_gru(vae, data, warmup)
     print(f"\n{'estimator':<44}{'ms/step':>9}{'env-steps/s':>13}{'x plain GRU':>13}")
     print(f"{'plain GRU encoder, one state per env':<44}{baseline * 1e3:>9.3f}{N_ENVS / baseline:>13.0f}{1.0:>13.1f}")
+    top_k = dict(max_segment_length=200, top_k=32, n_samples=4)
     configurations = [
-        ("SeCBAD dense, 200 candidates, 4 samples", dict(max_segment_length=200, n_samples=4)),
-        ("SeCBAD top_k 32 (cap 200), 4 samples", dict(max_segment_length=200, top_k=32, n_samples=4)),
-        ("SeCBAD top_k 32 (cap 200), 16 samples", dict(max_segment_length=200, top_k=32, n_samples=16)),
-        ("VariBAD mode (segment_source='episode')", dict(segment_source="episode")),
+        ("SeCBAD dense, 200 candidates, 4 samples", vae, dict(max_segment_length=200, n_samples=4)),
+        ("SeCBAD top_k 32 (cap 200), 4 samples", vae, top_k),
+        ("  + change head", with_head[False], top_k),
+        ("  + change head with its surprise input", with_head[True], top_k),
+        ("SeCBAD top_k 32 (cap 200), 16 samples", vae, dict(max_segment_length=200, top_k=32, n_samples=16)),
+        ("VariBAD mode (segment_source='episode')", vae, dict(segment_source="episode")),
     ]
-    for name, kwargs in configurations:
-        seconds = time_estimator(OnlineBeliefEstimator(vae, N_ENVS, hazard, **kwargs), data, warmup)
+    for name, model, kwargs in configurations:
+        seconds = time_estimator(OnlineBeliefEstimator(model, N_ENVS, hazard, **kwargs), data, warmup)
         print(f"{name:<44}{seconds * 1e3:>9.3f}{N_ENVS / seconds:>13.0f}{seconds / baseline:>13.1f}")
 
     episodes, length = 10, 200
