@@ -371,6 +371,11 @@ def test_fit_change_head_adds_and_trains_a_head_and_nothing_else(tmp_path):
     assert model.policy.make_estimator(1).change_evidence
     actions = rollout_actions(model, seed=3)[0]
     model.save(tmp_path / "fitted")
+    # the freeze ends with the fit: a later training's rollouts update the normalisers again
+    frozen = {name: value.clone() for name, value in model.policy.belief_normalizer.state_dict().items()}
+    model.learn(32, reset_num_timesteps=False)
+    moved = model.policy.belief_normalizer.state_dict()
+    assert any(not torch.equal(frozen[name], moved[name]) for name in frozen)
     loaded = SeCBADPPO.load(tmp_path / "fitted")
     np.testing.assert_array_equal(rollout_actions(loaded, seed=3)[0], actions)
     with pytest.raises(ValueError, match="n_updates: expected an integer >= 1, got 0"):

@@ -7,7 +7,9 @@ time-outs) already holds the normalised belief ``b_t``. On each step the wrapper
 1. feeds the transition ``(s_{t-1}, a_{t-1}, r_{t-1}, s_t)`` of every env to the estimator (for a
    finished episode: its terminal observation, whose belief is written back into
    ``info["terminal_observation"]``), with ``info["context"]`` / ``info["segment_start"]`` for the
-   ``context`` / ``oracle`` segment sources, then restarts the estimator where an episode ended;
+   ``context`` / ``oracle`` segment sources, hands the new belief to ``on_belief`` (where the
+   algorithm updates its policy's input normalisers), then restarts the estimator where an episode
+   ended;
 2. records the episode (states, executed actions, rewards, contexts, true segment starts, and for
    the ``trajectory`` source a segmentation drawn from the estimator's posteriors) and hands
    complete episodes to the VAE buffer;
@@ -28,7 +30,7 @@ The reward the VAE sees is ``previous_reward`` from the observation (the env's o
 ``VecNormalize(norm_reward=True)``).
 """
 
-from typing import Dict, List, NamedTuple, Optional, Union
+from typing import Callable, Dict, List, NamedTuple, Optional, Union
 
 import numpy as np
 import torch
@@ -82,7 +84,7 @@ class BeliefVecEnv(VecEnvWrapper):
 
     :param venv: the training env (observations from ``PreviousRewardObservation``; with the
         ``context_hint`` key where the policy's observations have it, from the guidance layer)
-    :param policy: the policy (VAE, normaliser, estimator settings)
+    :param policy: the policy (VAE, estimator settings, how its observations are built)
     :param segment_source: what drives the rollout segmentation (a name or a
         :class:`~sb3_secbad.belief.SegmentSource`)
     :param belief_mode: ``"sample"``, ``"map"`` or ``"mixture"``
@@ -90,6 +92,9 @@ class BeliefVecEnv(VecEnvWrapper):
     :param context_prior: the conjugate context model's ``(mean, std, noise_std)`` (``context`` source)
     :param seed: seed of the estimator's random draws
     :param logger: the SB3 logger the per-step means go to (``record_mean``; ``None``: not logged)
+    :param on_belief: called on every step with the new belief ``(mean, logvar)`` and the arrived
+        states, before the policy's observations are built from them: the algorithm updates its
+        policy's input normalisers there (``None``: nothing is updated)
     """
 
     def __init__(
@@ -102,6 +107,7 @@ class BeliefVecEnv(VecEnvWrapper):
         context_prior=None,
         seed: Optional[int] = None,
         logger: Optional[Logger] = None,
+        on_belief: Optional[Callable[[torch.Tensor, torch.Tensor, torch.Tensor], None]] = None,
     ):
         self.with_hint = CONTEXT_HINT_KEY in policy.observation_space.spaces
         if self.with_hint != (CONTEXT_HINT_KEY in getattr(venv.observation_space, "spaces", {})):
@@ -115,6 +121,7 @@ class BeliefVecEnv(VecEnvWrapper):
         self.belief_mode = belief_mode
         self.episode_buffer = episode_buffer
         self.logger = logger
+        self.on_belief = on_belief
         self.generator = torch.Generator(device=policy.device).manual_seed(0 if seed is None else seed)
         self.estimator = policy.make_estimator(venv.num_envs, segment_source=self.source, context_prior=context_prior)
         # the sources that infer the segmentation draw the ELBO's from the rollout's own posteriors;
@@ -273,9 +280,8 @@ class BeliefVecEnv(VecEnvWrapper):
                 generator=self.generator,
             )
             mean, logvar = self.estimator.belief(self.belief_mode, self.generator)
-            self.policy.belief_normalizer.update(torch.cat([mean, logvar], dim=-1))
-            if self.policy.state_normalizer is not None:
-                self.policy.state_normalizer.update(arrived)
+            if self.on_belief is not None:
+                self.on_belief(mean, logvar, arrived)
         self._record_mean(
             f"rollout_{self.source.name}_posterior/posterior_entropy", float(self.estimator.posterior_entropy().mean())
         )

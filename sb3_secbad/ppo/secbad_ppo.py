@@ -164,6 +164,8 @@ class SeCBADPPO(PPO):
     uses_session_prior: ClassVar[bool] = False
     #: weight of DynaMITE-RL's consistency term in the ELBO (``segment_elbo``); 0: none
     consistency_weight: float = 0.0
+    #: the rollouts leave the policy's input normalisers as they are (:meth:`fit_change_head`)
+    _frozen_normalizers: bool = False
 
     def __init__(
         self,
@@ -537,11 +539,22 @@ class SeCBADPPO(PPO):
                 self.vae_buffer,
                 context_prior=self._rollout_context_prior(),
                 seed=self.seed,
+                on_belief=self._update_input_normalizers,
             )
             if self.exploration_bonus > 0:
                 self.env = ExplorationBonusVecEnv(self.env, self.exploration_schedule)
             self._last_obs = None  # the wrapped env's first observation carries the belief
         return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+
+    def _update_input_normalizers(self, mean: torch.Tensor, logvar: torch.Tensor, states: torch.Tensor) -> None:
+        """Update the policy's running normalisers of its belief and state inputs with a rollout
+        step (the belief layer calls it before building the observations of that step), unless
+        they are frozen (:meth:`fit_change_head`)."""
+        if self._frozen_normalizers:
+            return
+        self.policy.belief_normalizer.update(torch.cat([mean, logvar], dim=-1))
+        if self.policy.state_normalizer is not None:
+            self.policy.state_normalizer.update(states)
 
     def _rollout_layers(self) -> List[RolloutLayer]:
         """The rollout's layers over the training env, outermost first (empty before ``learn``)."""
@@ -677,18 +690,18 @@ class SeCBADPPO(PPO):
             # optimizer state loads); Adam's moments restart
             self.vae_optimizer = torch.optim.Adam(self.policy.vae.parameters(), lr=self.vae_learning_rate)
         self.change_head = True
-        # the rollouts update the policy's input normalisers: kept as they were, so the policy acts as before
-        normalizers = [n for n in (self.policy.belief_normalizer, self.policy.state_normalizer) if n is not None]
-        saved = [{key: value.clone() for key, value in n.state_dict().items()} for n in normalizers]
-        _, callback = self._setup_learn(total_timesteps, None, reset_num_timesteps=False, progress_bar=progress_bar)
-        callback.on_training_start(locals(), globals())
-        start = self.num_timesteps
-        while self.num_timesteps < start + total_timesteps:
-            if not self.collect_rollouts(self.env, callback, self.rollout_buffer, self.n_steps):
-                break
-        callback.on_training_end()
-        for normalizer, state in zip(normalizers, saved):
-            normalizer.load_state_dict(state)
+        # the policy's input normalisers stay as they were while it collects, so it acts as before
+        self._frozen_normalizers = True
+        try:
+            _, callback = self._setup_learn(total_timesteps, None, reset_num_timesteps=False, progress_bar=progress_bar)
+            callback.on_training_start(locals(), globals())
+            start = self.num_timesteps
+            while self.num_timesteps < start + total_timesteps:
+                if not self.collect_rollouts(self.env, callback, self.rollout_buffer, self.n_steps):
+                    break
+            callback.on_training_end()
+        finally:
+            del self._frozen_normalizers  # back to the class's False (not an attribute saved with the model)
         head_loss = self.train_change_head(n_updates)
         terms = {} if head_loss is None else {"change_head_loss": head_loss}
         self.num_timesteps = start  # nothing was learned by the policy
