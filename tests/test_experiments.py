@@ -573,6 +573,31 @@ def test_a_claim_over_envs_tests_the_seeds_of_its_own_pair(tmp_path):
     assert has_row(table, "`recurrent_ppo`", "1.00 [1.00, 1.00]", None, "0.010 (0.10) / 1.000 (1.00)", "not resolved")
 
 
+def test_an_env_left_out_of_the_over_env_aggregate_keeps_its_own_table(tmp_path):
+    rng = np.random.default_rng(3)
+    scores = {env: {algo: rng.normal(0, 10, 3) for algo in ("ppo", "oracle_ppo", "secbad_ppo")} for env in "ABC"}
+    for env in scores:
+        scores[env]["oracle_ppo"] += 30.0
+    summaries = synthetic_summaries(scores)
+    left = aggregate(summaries, tmp_path / "left", reps=200, plots=False, leave_out=["C"])
+    two = aggregate([s for s in summaries if s["env_id"] != "C"], tmp_path / "two", reps=200, plots=False)
+    # the over-env numbers are those of A and B alone; C's own table and claims stay (and count for Holm)
+    assert left["normalised_envs"] == ["A", "B"] and left["left_out_of_overall"] == ["C"]
+    assert left["overall"] == two["overall"]
+    for other, entry in left["probability_of_improvement"].items():
+        assert entry["estimate"] == two["probability_of_improvement"][other]["estimate"]
+        assert entry["p_greater"] == two["probability_of_improvement"][other]["p_greater"]
+    assert "C" in left["per_env"] and left["n_claims"] == two["n_claims"] + 2
+    assert (
+        "Left out of this aggregate and its claims (their tables above stay): `C`."
+        in (tmp_path / "left" / "aggregate.md").read_text()
+    )
+    with pytest.raises(
+        ValueError, match=r"leave_out: expected env ids of the variant's runs \(\['A', 'B', 'C'\]\), got \['D'\]"
+    ):
+        aggregate(summaries, tmp_path, plots=False, leave_out=["D"])
+
+
 def test_aggregate_without_reference_algorithms_reports_raw_returns_only(tmp_path):
     result = aggregate(synthetic_summaries({"A": {"secbad_ppo": [1.0, 2.0, 3.0]}}), tmp_path, reps=100, plots=False)
     assert "overall" not in result and result["per_env"]["A"]["secbad_ppo"]["n_seeds"] == 3

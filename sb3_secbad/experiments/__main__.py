@@ -9,6 +9,8 @@
     python -m sb3_secbad.experiments aggregate docs/results/main/runs --out docs/results/main
     python -m sb3_secbad.experiments aggregate docs/results/segments/runs --out docs/results/segments \
         --trend mean200 mean80 mean40 mean20    # also how each algorithm moves along the variants
+    python -m sb3_secbad.experiments aggregate docs/results/main/runs --out OUT \
+        --leave-out SeCBAD-CheetahVel-v0        # a task kept out of the over-env aggregate
 
 Run from the checkout (the folder with ``train.py``); finished runs (their summary exists) are
 skipped, so a grid resumes where it stopped, on this machine or another one.
@@ -75,6 +77,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     summary.add_argument("--variant", help="the variant to aggregate (default: each, and a comparison table of all)")
     summary.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
     summary.add_argument(
+        "--leave-out",
+        nargs="+",
+        default=[],
+        metavar="ENV",
+        help="env ids kept out of the over-env aggregate and its claims (their per-env tables stay)",
+    )
+    summary.add_argument(
         "--trend",
         nargs="+",
         metavar="VARIANT",
@@ -92,7 +101,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             summaries = read_summaries(args.results)
             variants = [args.variant] if args.variant else sorted({summary["variant"] for summary in summaries})
             for variant in variants:
-                aggregate(summaries, args.out, variant=variant, reps=args.reps)
+                aggregate(summaries, args.out, variant=variant, reps=args.reps, leave_out=args.leave_out)
             comparison(summaries, args.out)
             if args.trend:
                 trend(summaries, args.out, args.trend, reps=args.reps)

@@ -397,6 +397,7 @@ def aggregate(
     reps: int = 2000,
     seed: int = 0,
     plots: bool = True,
+    leave_out: Sequence[str] = (),
 ) -> Dict[str, Any]:
     """Write ``aggregate.md``, ``aggregate.json`` and the figures of one variant's runs to ``out``.
 
@@ -406,14 +407,23 @@ def aggregate(
     :param reps: bootstrap replications
     :param seed: seed of the bootstrap
     :param plots: write the PNG figures
+    :param leave_out: env ids kept out of the over-env aggregate and its claims (a task that no
+        algorithm learns at the budget, whose normalised scores carry no information); their
+        per-env tables and claims stay
     :return: what ``aggregate.json`` holds
     """
     with _quiet_bootstrap():
-        return _aggregate(summaries, pathlib.Path(out), variant, reps, seed, plots)
+        return _aggregate(summaries, pathlib.Path(out), variant, reps, seed, plots, tuple(leave_out))
 
 
 def _aggregate(
-    summaries: List[Dict[str, Any]], out: pathlib.Path, variant: Optional[str], reps: int, seed: int, plots: bool
+    summaries: List[Dict[str, Any]],
+    out: pathlib.Path,
+    variant: Optional[str],
+    reps: int,
+    seed: int,
+    plots: bool,
+    leave_out: Tuple[str, ...],
 ) -> Dict[str, Any]:
     if not summaries:
         raise ValueError("summaries: expected at least one run summary, got none")
@@ -425,8 +435,11 @@ def _aggregate(
     out.mkdir(parents=True, exist_ok=True)
     stem = "aggregate" if len(variants) == 1 else f"aggregate_{variant}"
     raw = score_table(summaries, variant)
+    unknown = [env_id for env_id in leave_out if env_id not in raw]
+    if unknown:
+        raise ValueError(f"leave_out: expected env ids of the variant's runs ({sorted(raw)}), got {unknown}")
     budgets = budget_table(summaries, variant)
-    normalised = normalise(raw)
+    normalised = {env_id: table for env_id, table in normalise(raw).items() if env_id not in leave_out}
     equal_budget = equal_budget_table(summaries, variant)
     result: Dict[str, Any] = {
         "variant": variant,
@@ -435,6 +448,8 @@ def _aggregate(
         "per_env_equal_budget": {},
         "normalised_envs": sorted(normalised),
     }
+    if leave_out:
+        result["left_out_of_overall"] = sorted(leave_out)
     claims_made = Claims()
     for env_id, algos in sorted(raw.items()):
         estimates, claims = _compare_on_one_env(algos, reps, seed, claims_made)

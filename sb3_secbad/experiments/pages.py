@@ -215,6 +215,7 @@ def aggregate_page(
             f"Returns normalised per env between `{low_reference}` (0) and `{high_reference}` (1),",
             "the means over their seeds on that env;",
             "IQM and mean over seeds x envs with 95 % stratified bootstrap intervals (rliable).",
+            *_left_out_lines(result),
             "",
             markdown_table(rows, ("algorithm", "seeds", "IQM [95 % CI]", "mean [95 % CI]")),
         ]
@@ -230,6 +231,14 @@ def aggregate_page(
     for alt, file_name in figures:
         lines += ["", f"![{alt}]({file_name})"]
     return _join(lines + [""] + provenance)
+
+
+def _left_out_lines(result: Dict[str, Any]) -> List[str]:
+    """The sentence that names the envs kept out of the over-env aggregate, if any."""
+    left_out = result.get("left_out_of_overall")
+    if not left_out:
+        return []
+    return [f"Left out of this aggregate and its claims (their tables above stay): {', '.join(f'`{e}`' for e in left_out)}."]
 
 
 def _equal_budget_lines(equal: Dict[str, Any], focus: str, curve_episodes: int) -> List[str]:
