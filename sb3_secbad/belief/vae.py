@@ -68,6 +68,8 @@ INITIAL_DOF = 5.0
 INITIAL_CHANGE_PROBABILITY = 1.0 / 80.0
 #: the decoders' noise models
 DECODER_NOISE = ("unit", "learned", "heteroscedastic", "student_t")
+#: how the transition decoders' first layer combines the step's quantities and the latent context
+DECODER_INTERACTIONS = ("additive", "multiplicative")
 
 
 def soft_clamp(values: torch.Tensor, low: float, high: float) -> torch.Tensor:
@@ -105,19 +107,37 @@ class ConditionalMLP(nn.Module):
     """MLP ``f([inputs, latent])`` whose first layer is ``W_x inputs + W_c latent``, so that the
     ``inputs`` part is computed once and broadcast over any number of latents.
 
+    With ``multiplicative`` the first layer also has a product term,
+    ``W_x inputs + W_c latent + (U_x inputs + u) * (U_c latent + v)`` (elementwise): a reward that is
+    a product of the step's quantities and the context (AntDir's velocity along a direction,
+    ``v . d(c)``) is then one unit of the first layer, where the additive layer needs the ReLU
+    layers to approximate the product. Still computed once per input and broadcast over latents.
+
     :param input_dim: size of the observed inputs (0: the MLP sees only the latent)
     :param latent_dim: size of the latent
     :param output_dim: size of the output (the Gaussian mean)
     :param hidden_sizes: hidden layer sizes, ReLU
+    :param multiplicative: add the product term to the first layer (needs ``input_dim`` > 0)
     """
 
-    def __init__(self, input_dim: int, latent_dim: int, output_dim: int, hidden_sizes: Sequence[int] = (64, 32)):
+    def __init__(
+        self,
+        input_dim: int,
+        latent_dim: int,
+        output_dim: int,
+        hidden_sizes: Sequence[int] = (64, 32),
+        multiplicative: bool = False,
+    ):
         super().__init__()
         if len(hidden_sizes) == 0:
             raise ValueError("hidden_sizes: expected at least one hidden layer, got ()")
+        if multiplicative and input_dim == 0:
+            raise ValueError("multiplicative: the product term multiplies inputs and latent; got input_dim=0")
         first = hidden_sizes[0]
         self.input_layer = nn.Linear(input_dim, first) if input_dim > 0 else None
         self.latent_layer = nn.Linear(latent_dim, first, bias=self.input_layer is None)
+        self.input_gate = nn.Linear(input_dim, first) if multiplicative else None
+        self.latent_gate = nn.Linear(latent_dim, first) if multiplicative else None
         layers = []
         for size_in, size_out in zip(hidden_sizes[:-1], hidden_sizes[1:]):
             layers += [nn.Linear(size_in, size_out), nn.ReLU()]
@@ -133,9 +153,15 @@ class ConditionalMLP(nn.Module):
         """
         pre = self.latent_layer(latent)
         if self.input_layer is not None:
-            observed = self.input_layer(inputs)
-            pre = pre + observed.reshape(observed.shape[:-1] + (1,) * (pre.ndim - observed.ndim) + observed.shape[-1:])
+            pre = pre + self._broadcast(self.input_layer(inputs), pre)
+        if self.input_gate is not None:
+            pre = pre + self._broadcast(self.input_gate(inputs), pre) * self.latent_gate(latent)
         return self.head(torch.relu(pre))
+
+    @staticmethod
+    def _broadcast(observed: torch.Tensor, pre: torch.Tensor) -> torch.Tensor:
+        """``observed (*batch, F)`` viewed as ``(*batch, 1, ..., 1, F)`` against ``pre (*batch, *extra, F)``."""
+        return observed.reshape(observed.shape[:-1] + (1,) * (pre.ndim - observed.ndim) + observed.shape[-1:])
 
 
 class BeliefVAE(nn.Module):
@@ -156,6 +182,9 @@ class BeliefVAE(nn.Module):
     :param change_head: add the change head (see the module docstring)
     :param change_surprise: the change head also reads the transition's surprise under the
         candidate's belief (the module docstring)
+    :param decoder_interaction: how the transition and reward decoders' first layer combines the
+        step's quantities with the latent: ``"additive"`` (the paper's MLP of the concatenation) or
+        ``"multiplicative"`` (with a product term, :class:`ConditionalMLP`; not the paper's)
     :param session_prior: add the session prior (DynaMITE-RL's, see the module docstring)
     :param decoder_noise: the decoders' Gaussian noise, one of :data:`DECODER_NOISE`: ``"unit"``
         (identity covariance, the paper), ``"learned"`` (a learned log-std per output dimension) or
@@ -181,6 +210,7 @@ class BeliefVAE(nn.Module):
         change_head: bool = False,
         session_prior: bool = False,
         change_surprise: bool = False,
+        decoder_interaction: str = "additive",
     ):
         super().__init__()
         for name, value in (
@@ -196,6 +226,10 @@ class BeliefVAE(nn.Module):
         if decoder_noise not in DECODER_NOISE:
             raise ValueError(f"decoder_noise: expected one of {list(DECODER_NOISE)}, got {decoder_noise!r}")
         self.decoder_noise = decoder_noise
+        if decoder_interaction not in DECODER_INTERACTIONS:
+            raise ValueError(f"decoder_interaction: expected one of {list(DECODER_INTERACTIONS)}, got {decoder_interaction!r}")
+        self.decoder_interaction = decoder_interaction
+        multiplicative = decoder_interaction == "multiplicative"
         self.obs_dim, self.action_dim, self.context_dim = obs_dim, action_dim, context_dim
         self.latent_dim, self.hidden_size = latent_dim, hidden_size
         self.state_embed = nn.Sequential(nn.Linear(obs_dim, state_embedding), nn.ReLU())
@@ -207,10 +241,14 @@ class BeliefVAE(nn.Module):
         self.logvar_head = nn.Linear(hidden_size, latent_dim)
         heads = 2 if decoder_noise == "heteroscedastic" else 1  # the mean, then the log-std
         self.state_decoder = (
-            ConditionalMLP(obs_dim + action_dim, latent_dim, heads * obs_dim, decoder_sizes) if decode_state else None
+            ConditionalMLP(obs_dim + action_dim, latent_dim, heads * obs_dim, decoder_sizes, multiplicative)
+            if decode_state
+            else None
         )
         self.reward_decoder = (
-            ConditionalMLP(2 * obs_dim + action_dim, latent_dim, heads * 1, decoder_sizes) if decode_reward else None
+            ConditionalMLP(2 * obs_dim + action_dim, latent_dim, heads * 1, decoder_sizes, multiplicative)
+            if decode_reward
+            else None
         )
         use_context = decode_context and context_dim > 0
         self.context_decoder = ConditionalMLP(0, latent_dim, heads * context_dim, decoder_sizes) if use_context else None

@@ -1,0 +1,81 @@
+"""The decoders' multiplicative first layer: against a direct computation, what it can represent that
+the additive one cannot in a few steps, and the option through SeCBADPPO."""
+
+import numpy as np
+import pytest
+import torch
+from test_secbad_ppo import grid_env, rollout_actions, small_model
+
+from sb3_secbad import SeCBADPPO
+from sb3_secbad.belief import BeliefVAE
+from sb3_secbad.belief.vae import ConditionalMLP
+
+
+def test_the_product_term_equals_a_direct_computation_broadcast_over_latents():
+    torch.manual_seed(0)
+    mlp = ConditionalMLP(4, 3, 2, (8, 5), multiplicative=True)
+    inputs, latent = torch.randn(6, 4), torch.randn(6, 7, 3)  # 7 latents (candidates) per input row
+    linear = torch.nn.functional.linear
+    x, c = inputs[:, None, :], latent
+    pre = (
+        linear(x, mlp.input_layer.weight, mlp.input_layer.bias)
+        + linear(c, mlp.latent_layer.weight)
+        + linear(x, mlp.input_gate.weight, mlp.input_gate.bias) * linear(c, mlp.latent_gate.weight, mlp.latent_gate.bias)
+    )
+    hidden = torch.relu(linear(torch.relu(pre), mlp.head[0].weight, mlp.head[0].bias))
+    direct = linear(hidden, mlp.head[2].weight, mlp.head[2].bias)
+    torch.testing.assert_close(mlp(inputs, latent), direct)
+    # without the option the same layers less the gates: the additive MLP
+    additive = ConditionalMLP(4, 3, 2, (8, 5))
+    assert additive.input_gate is None and additive.latent_gate is None
+    with pytest.raises(ValueError, match="multiplicative: the product term multiplies inputs and latent; got input_dim=0"):
+        ConditionalMLP(0, 3, 2, multiplicative=True)
+
+
+def test_a_product_of_step_and_context_is_learned_better_with_the_product_term():
+    """AntDir's task reward is the velocity along the context's direction, v . d(c): the target here.
+    Same sizes, data, steps and seeds: on held-out points the multiplicative layer's error is below
+    0.6 x the additive's for every seed (0.27-0.54 measured)."""
+
+    def data(seed):
+        generator = torch.Generator().manual_seed(seed)
+        velocity, angle = torch.randn(512, 2, generator=generator), torch.rand(512, 1, generator=generator) * 2 * np.pi
+        direction = torch.cat([torch.cos(angle), torch.sin(angle)], dim=1)
+        return velocity, direction, (velocity * direction).sum(dim=1, keepdim=True)
+
+    train, held_out = data(1), data(5)
+    for seed in (2, 3, 4):
+        errors = {}
+        for multiplicative in (False, True):
+            torch.manual_seed(seed)
+            mlp = ConditionalMLP(2, 2, 1, (16,), multiplicative=multiplicative)
+            optimizer = torch.optim.Adam(mlp.parameters(), lr=1e-2)
+            for _ in range(300):
+                loss = ((mlp(*train[:2]) - train[2]) ** 2).mean()
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+            with torch.no_grad():
+                errors[multiplicative] = float(((mlp(*held_out[:2]) - held_out[2]) ** 2).mean())
+        assert errors[True] < 0.6 * errors[False], (seed, errors)
+
+
+def test_the_vae_option_reaches_the_transition_decoders_only():
+    vae = BeliefVAE(3, 2, context_dim=1, latent_dim=2, decode_state=True, decoder_interaction="multiplicative")
+    assert vae.reward_decoder.input_gate is not None and vae.state_decoder.input_gate is not None
+    assert vae.context_decoder.input_gate is None  # the context decoder has no step inputs
+    assert BeliefVAE(3, 2).reward_decoder.input_gate is None  # the paper's additive MLP by default
+    with pytest.raises(ValueError, match=r"decoder_interaction: expected one of \['additive', 'multiplicative'\], got 'x'"):
+        BeliefVAE(3, 2, decoder_interaction="x")
+
+
+def test_secbad_ppo_trains_saves_and_loads_a_multiplicative_model(tmp_path):
+    model = small_model(env=grid_env(max_episode_steps=20), vae_kwargs=dict(decoder_interaction="multiplicative"))
+    gate = model.policy.vae.reward_decoder.latent_gate.weight.detach().clone()
+    model.learn(128)
+    assert not torch.equal(gate, model.policy.vae.reward_decoder.latent_gate.weight)  # the VAE update trains it
+    actions = rollout_actions(model, seed=4)[0]
+    model.save(tmp_path / "multiplicative")
+    loaded = SeCBADPPO.load(tmp_path / "multiplicative")
+    assert loaded.policy.vae.decoder_interaction == "multiplicative"
+    np.testing.assert_array_equal(rollout_actions(loaded, seed=4)[0], actions)
