@@ -507,7 +507,10 @@ class BeliefVAE(nn.Module):
         """
         with torch.no_grad():
             at_mean = self.transition_log_likelihood(prev_obs, action, reward, obs, mean)
-            at_prior = self.transition_log_likelihood(prev_obs, action, reward, obs, torch.zeros_like(mean))
+            # the prior's mean is the same for every candidate: one latent per transition, broadcast
+            extra = (1,) * (mean.ndim - prev_obs.ndim)
+            prior = mean.new_zeros(prev_obs.shape[:-1] + extra + mean.shape[-1:])
+            at_prior = self.transition_log_likelihood(prev_obs, action, reward, obs, prior)
             return torch.asinh(at_mean - at_prior).unsqueeze(-1)
 
     def context_log_likelihood(self, context: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:

@@ -40,7 +40,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from sb3_secbad.belief import SegmentSource, get_segment_source
 from sb3_secbad.inference import sample_segmentation, truth_of
 from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
-from sb3_secbad.ppo.guidance import GUIDED_EPISODE_KEY
+from sb3_secbad.ppo.guidance import GUIDED_EPISODE_KEY, reset_infos
 from sb3_secbad.ppo.policies import CONTEXT_HINT_KEY, OBSERVATION_KEY, PREVIOUS_REWARD_KEY, SeCBADPolicy
 from sb3_secbad.ppo.recorder import EpisodeRecorder
 from sb3_secbad.validation import check_finite_array
@@ -134,10 +134,6 @@ class BeliefVecEnv(VecEnvWrapper):
         self.last_transition: Optional[Transition] = None
         self._acted_mean = torch.zeros(venv.num_envs, policy.vae.latent_dim, device=policy.device)
 
-    def _reset_infos(self) -> List[dict]:
-        """The reset info of every env's current episode (kept by the base VecEnv)."""
-        return list(getattr(self.venv.unwrapped, "reset_infos", [{} for _ in range(self.num_envs)]))
-
     @staticmethod
     def _read_infos(infos: List[dict], default_start: np.ndarray) -> StepInfo:
         """The per-env fields of the step's infos, read in one pass.
@@ -228,7 +224,7 @@ class BeliefVecEnv(VecEnvWrapper):
         obs = self.venv.reset()
         states = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32, device=self.policy.device)
         everyone = np.ones(self.num_envs, dtype=bool)
-        info = self._read_infos(self._reset_infos(), default_start=everyone)
+        info = self._read_infos(reset_infos(self.venv), default_start=everyone)
         contexts = info.contexts
         self.estimator.restart(torch.as_tensor(everyone, device=self.estimator.device), context=contexts)
         self.recorder.restart()
@@ -296,7 +292,7 @@ class BeliefVecEnv(VecEnvWrapper):
                     augmented = self._policy_observation(single, mean[env : env + 1], logvar[env : env + 1])
                     infos[env]["terminal_observation"] = {key: value[0] for key, value in augmented.items()}
                 self._finish_episode(env, guided=bool(infos[env].get(GUIDED_EPISODE_KEY, False)))
-            reset_info = self._read_infos(self._reset_infos(), default_start=self.recorder.steps == 0)
+            reset_info = self._read_infos(reset_infos(self.venv), default_start=self.recorder.steps == 0)
             reset_contexts = reset_info.contexts
             self.estimator.restart(torch.as_tensor(done_mask, device=self.estimator.device), context=reset_contexts)
             self._record_rows(done_mask, states, reset_info)

@@ -26,6 +26,12 @@ from sb3_secbad.ppo.policies import CONTEXT_HINT_KEY
 GUIDED_EPISODE_KEY = "guided_episode"
 
 
+def reset_infos(venv: VecEnv) -> List[dict]:
+    """The reset info of every env's current episode (kept by SB3's base VecEnv), for the rollout
+    layers above it."""
+    return list(getattr(venv.unwrapped, "reset_infos", [{} for _ in range(venv.num_envs)]))
+
+
 class ContextGuidanceVecEnv(VecEnvWrapper):
     """Adds ``context_hint`` to the observations of guided episodes (the module docstring).
 
@@ -87,13 +93,10 @@ class ContextGuidanceVecEnv(VecEnvWrapper):
         """Decide for the masked envs' new episodes whether they are guided."""
         self.guided[mask] = self._rng.random(int(mask.sum())) < self.guidance_probability
 
-    def _reset_infos(self) -> List[dict]:
-        return list(getattr(self.venv.unwrapped, "reset_infos", [{} for _ in range(self.num_envs)]))
-
     def reset(self) -> Dict[str, np.ndarray]:
         obs = self.venv.reset()
         self._draw(np.ones(self.num_envs, dtype=bool))
-        return {**obs, CONTEXT_HINT_KEY: self._hint(self._contexts(self._reset_infos()), self.guided)}
+        return {**obs, CONTEXT_HINT_KEY: self._hint(self._contexts(reset_infos(self.venv)), self.guided)}
 
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
@@ -108,5 +111,5 @@ class ContextGuidanceVecEnv(VecEnvWrapper):
                 terminal[CONTEXT_HINT_KEY] = self._hint(contexts[env : env + 1], self.guided[env : env + 1])[0]
         if done_mask.any():
             self._draw(done_mask)
-            contexts = np.where(done_mask[:, None], self._contexts(self._reset_infos()), contexts)
+            contexts = np.where(done_mask[:, None], self._contexts(reset_infos(self.venv)), contexts)
         return {**obs, CONTEXT_HINT_KEY: self._hint(contexts, self.guided)}, rewards, dones, infos
