@@ -55,7 +55,7 @@ def main() -> None:
     venv = make_vec_env(make_env, n_envs=4, seed=args.seed, wrapper_class=envs.PreviousRewardObservation)
     model = SeCBADPPO("SeCBADPolicy", venv, n_steps=256, batch_size=256, decode_state=True, seed=args.seed, verbose=0)
     model.learn(args.steps)
-    print(f"trained {args.steps} steps; segment-length prior read from the wrapper: {model.segment_hazard}")
+    print(f"trained {args.steps} steps; segment-length prior read from the wrapper: {model.resolved.segment_hazard}")
 
     # the trajectory posterior of predict, on 5 held-out episodes (seeds 100-104)
     env = envs.PreviousRewardObservation(make_env())

@@ -223,7 +223,7 @@ def test_secbad_trains_on_a_wrapped_env_with_its_exact_hazard():
     )
     model.learn(512)  # past the first episodes' end (200 steps)
     assert isinstance(model.env.estimator.hazard, ClippedNormalHazard)  # read from the wrapper's segment_spec
-    assert model.context_dim == 1 and len(model.vae_buffer) > 0
+    assert model.resolved.context_dim == 1 and len(model.vae_buffer) > 0
     # an env without segment_spec falls back to the constant hazard, with a warning
     plain = make_vec_env(lambda: InfoEnv(good, context_prior=PRIOR), wrapper_class=envs.PreviousRewardObservation)
     with pytest.warns(UserWarning, match="hazard='env': the env has no segment_spec"):

@@ -219,13 +219,13 @@ def test_settings_are_stored_once_and_survive_loading(tmp_path):
     so loading needs no env and an env with other segments does not change the trained prior."""
     model = small_model()
     assert model.policy_kwargs == {}  # the user's policy_kwargs, unchanged
-    assert model.segment_hazard == {"name": "clipped_normal", "mean": 20.0, "std": 4.0, "min_length": 8}
-    assert model.context_dim == 2 and model.policy.context_dim == 2  # the goal cell
-    assert model.belief_policy_kwargs()["estimator_kwargs"]["hazard"] == model.segment_hazard
+    assert model.resolved.segment_hazard == {"name": "clipped_normal", "mean": 20.0, "std": 4.0, "min_length": 8}
+    assert model.resolved.context_dim == 2 and model.policy.context_dim == 2  # the goal cell
+    assert model.belief_policy_kwargs()["estimator_kwargs"]["hazard"] == model.resolved.segment_hazard
     model.save(tmp_path / "model")
     shifted = grid_env(segment_params={"mean": 6, "std": 1, "min_length": 2})
     for loaded in (SeCBADPPO.load(tmp_path / "model"), SeCBADPPO.load(tmp_path / "model", env=shifted)):
-        assert loaded.policy_kwargs == {} and loaded.segment_hazard == model.segment_hazard
+        assert loaded.policy_kwargs == {} and loaded.resolved.segment_hazard == model.resolved.segment_hazard
         assert loaded.policy.estimator_kwargs == model.policy.estimator_kwargs
 
 
@@ -236,13 +236,13 @@ def test_empirical_hazard_is_the_env_processs_monte_carlo_hazard(tmp_path):
     from sb3_secbad.inference import ClippedNormalHazard, LengthDistributionHazard
 
     model = small_model(hazard="empirical")
-    assert isinstance(model.segment_hazard, LengthDistributionHazard)
+    assert isinstance(model.resolved.segment_hazard, LengthDistributionHazard)
     lengths = np.arange(8, 27)  # where the pmf has mass (below 8: none; past 26: the tail, < 1 %)
-    np.testing.assert_allclose(model.segment_hazard(lengths), ClippedNormalHazard(20, 4, 8)(lengths), atol=0.02)
-    assert model.segment_hazard(np.arange(1, 8)).max() == 0.0  # no segment is shorter than 8
+    np.testing.assert_allclose(model.resolved.segment_hazard(lengths), ClippedNormalHazard(20, 4, 8)(lengths), atol=0.02)
+    assert model.resolved.segment_hazard(np.arange(1, 8)).max() == 0.0  # no segment is shorter than 8
     model.save(tmp_path / "model")
     loaded = SeCBADPPO.load(tmp_path / "model")
-    np.testing.assert_array_equal(loaded.segment_hazard(lengths), model.segment_hazard(lengths))
+    np.testing.assert_array_equal(loaded.resolved.segment_hazard(lengths), model.resolved.segment_hazard(lengths))
     with pytest.raises(ValueError, match="hazard: expected 'env', 'empirical', a float"):
         small_model(hazard="exact")
 
@@ -263,8 +263,7 @@ def test_trajectory_hazard_is_the_prior_of_predict_only(tmp_path):
     """``trajectory_hazard`` sets the prior of the trajectory posterior (``predict``, the
     trajectory source); the context source keeps ``hazard``. ``"constant"`` (the default) keeps the
     mean length of ``hazard``, ``"same"`` is ``hazard``, ``"effective"`` the Monte-Carlo hazard of
-    effective segments of the env's process; a model saved before the option existed loads with the
-    default, and ``load(trajectory_hazard=...)`` replaces it."""
+    effective segments of the env's process; ``load(trajectory_hazard=...)`` replaces it."""
     from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
 
     from sb3_secbad.inference import ClippedNormalHazard, ConstantHazard, LengthDistributionHazard
@@ -272,8 +271,8 @@ def test_trajectory_hazard_is_the_prior_of_predict_only(tmp_path):
     model = small_model()  # the default: "constant"
     assert model.trajectory_hazard == "constant"
     mean_length = ClippedNormalHazard(20, 4, 8).mean_length()
-    assert isinstance(model.trajectory_segment_hazard, ConstantHazard)
-    assert model.trajectory_segment_hazard.rate == pytest.approx(1 / mean_length)
+    assert isinstance(model.resolved.trajectory_segment_hazard, ConstantHazard)
+    assert model.resolved.trajectory_segment_hazard.rate == pytest.approx(1 / mean_length)
     assert model.policy.make_estimator(1, segment_source="trajectory").hazard.rate == pytest.approx(1 / mean_length)
     assert model.policy.make_estimator(1).hazard.rate == pytest.approx(1 / mean_length)  # trajectory is the default source
     model.learn(64)  # the rollouts' estimator wraps the env at learn()
@@ -288,25 +287,24 @@ def test_trajectory_hazard_is_the_prior_of_predict_only(tmp_path):
     assert isinstance(same.policy.make_estimator(1).hazard, ClippedNormalHazard)
     assert small_model(trajectory_hazard=0.02).policy.make_estimator(1).hazard.rate == 0.02
     # the grid world draws a new goal per segment, which may be the last one's
-    effective = small_model(trajectory_hazard="effective").trajectory_segment_hazard
+    effective = small_model(trajectory_hazard="effective").resolved.trajectory_segment_hazard
     assert isinstance(effective, LengthDistributionHazard) and effective.mean_length() > mean_length * 1.05
 
     model.save(tmp_path / "model")
-    assert SeCBADPPO.load(tmp_path / "model").trajectory_segment_hazard == model.trajectory_segment_hazard
+    assert SeCBADPPO.load(tmp_path / "model").resolved.trajectory_segment_hazard == model.resolved.trajectory_segment_hazard
     replaced = SeCBADPPO.load(tmp_path / "model", trajectory_hazard="same")
     assert isinstance(replaced.policy.make_estimator(1).hazard, ClippedNormalHazard)
     small_model(trajectory_hazard="same").save(tmp_path / "same")
     switched = SeCBADPPO.load(tmp_path / "same", env=grid_env(), trajectory_hazard="effective")
-    assert isinstance(switched.trajectory_segment_hazard, LengthDistributionHazard)  # not the stored one
-    assert SeCBADPPO.load(tmp_path / "same").trajectory_segment_hazard == small_model().segment_hazard
+    assert isinstance(switched.resolved.trajectory_segment_hazard, LengthDistributionHazard)  # not the stored one
+    assert SeCBADPPO.load(tmp_path / "same").resolved.trajectory_segment_hazard == small_model().resolved.segment_hazard
+    # a model saved before the derived settings were grouped in `resolved` stops with a clear error
     data, params, variables = load_from_zip_file(tmp_path / "model")
-    del data["trajectory_hazard"], data["trajectory_segment_hazard"], data["trajectory_hazard_setting"]
-    save_to_zip_file(tmp_path / "before.zip", data=data, params=params, pytorch_variables=variables)
-    before = SeCBADPPO.load(tmp_path / "before")  # takes the default
-    assert before.trajectory_hazard == inspect.signature(SeCBADPPO).parameters["trajectory_hazard"].default
-    assert (
-        before.trajectory_segment_hazard == small_model(trajectory_hazard=before.trajectory_hazard).trajectory_segment_hazard
-    )
+    resolved = data.pop("resolved")
+    data.update(segment_hazard=resolved.segment_hazard, trajectory_segment_hazard=resolved.trajectory_segment_hazard)
+    save_to_zip_file(tmp_path / "ungrouped.zip", data=data, params=params, pytorch_variables=variables)
+    with pytest.raises(ValueError, match=r"stores \['segment_hazard', 'trajectory_segment_hazard'\] one by one.*retrain it"):
+        SeCBADPPO.load(tmp_path / "ungrouped")
 
     with pytest.raises(ValueError, match="trajectory_hazard: expected one of \\['constant', 'same', 'effective'\\], 'env'"):
         small_model(trajectory_hazard="exact")
@@ -767,7 +765,6 @@ def test_uncapped_segment_lengths_record_whole_posteriors():
 
 def test_optuna_samplers_give_constructor_arguments():
     """Every belief-family algorithm has an rl-zoo3 sampler, and what it samples the algorithm takes."""
-    import inspect
 
     import optuna
     from stable_baselines3 import PPO

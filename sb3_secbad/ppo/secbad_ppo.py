@@ -45,6 +45,7 @@ from sb3_secbad.ppo.callbacks import RolloutBeliefCallback
 from sb3_secbad.ppo.exploration import ExplorationBonusVecEnv
 from sb3_secbad.ppo.guidance import ContextGuidanceVecEnv
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, SeCBADPolicy, check_observation_space
+from sb3_secbad.ppo.settings import ResolvedSettings
 from sb3_secbad.validation import check_count, check_non_negative, check_positive_int, check_probability
 
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
@@ -54,6 +55,8 @@ RolloutLayer = Union[ExplorationBonusVecEnv, BeliefVecEnv, ContextGuidanceVecEnv
 #: ``policy_kwargs`` keys only models saved before the settings were stored once (on the algorithm)
 #: carry; such files are no longer read
 _UNSTORED_POLICY_KEYS = ("vae_kwargs", "estimator_kwargs", "predict_belief", "predict_source", "normalize_states")
+#: the attributes of models saved before what set-up derives was grouped in ``resolved``
+_UNGROUPED_SETTING_KEYS = ("segment_hazard", "trajectory_segment_hazard", "trajectory_hazard_setting", "context_dim")
 #: the named priors of the trajectory posterior (besides what ``hazard`` takes)
 TRAJECTORY_HAZARDS = ("constant", "same", "effective")
 #: the ``hazard`` settings that read the env (its ``segment_spec``, or its segment process)
@@ -232,11 +235,7 @@ class SeCBADPPO(PPO):
         self.hazard = hazard
         self.trajectory_hazard = trajectory_hazard
         #: the hazards and the size of ``info["context"]`` as resolved from the env at set-up
-        self.segment_hazard: Any = None
-        self.trajectory_segment_hazard: Any = None
-        #: the ``trajectory_hazard`` that ``trajectory_segment_hazard`` was derived from
-        self.trajectory_hazard_setting: Any = None
-        self.context_dim: Optional[int] = None
+        self.resolved: Optional[ResolvedSettings] = None
         # checked here, so that a bad value stops the set-up rather than the first rollout
         self.max_segment_length = check_positive_int("max_segment_length", max_segment_length, allow_none=True)
         self.top_k = check_positive_int("top_k", top_k, allow_none=True)
@@ -345,14 +344,14 @@ class SeCBADPPO(PPO):
             return ConstantHazard(1 / 80)
         return dict(spec)
 
-    def _resolve_trajectory_hazard(self) -> Any:
+    def _resolve_trajectory_hazard(self, segment_hazard: Any) -> Any:
         """The trajectory posterior's hazard (see ``trajectory_hazard``), from the resolved
         ``segment_hazard`` and, for ``"effective"``, the env's segment process and ``change_spec``."""
         if isinstance(self.trajectory_hazard, str) and self.trajectory_hazard in TRAJECTORY_HAZARDS:
             if self.trajectory_hazard == "same":
-                return self.segment_hazard
+                return segment_hazard
             if self.trajectory_hazard == "constant":
-                return memoryless_hazard(self.segment_hazard)
+                return memoryless_hazard(segment_hazard)
             process, change_spec = self._env_attribute("process"), self._env_attribute("change_spec")
             if not hasattr(process, "sample_duration") or not hasattr(process, "sample_context") or change_spec is None:
                 raise ValueError(
@@ -385,9 +384,26 @@ class SeCBADPPO(PPO):
             return 0
         return int(np.asarray(contexts[0]).size)
 
+    def _resolve_settings(self, stored: Optional[ResolvedSettings]) -> ResolvedSettings:
+        """The settings derived from the options and the env (:class:`ResolvedSettings`): what was
+        read from the env is kept from ``stored`` (a loaded model's, which needs no env); the
+        trajectory posterior's hazard is derived again where no env is needed or its setting
+        changed (so that ``load(trajectory_hazard=...)`` takes effect).
+
+        :param stored: the settings saved with the model, None at the first set-up
+        """
+        segment_hazard = self._resolve_hazard(self.hazard) if stored is None else stored.segment_hazard
+        from_env = isinstance(self.trajectory_hazard, str) and self.trajectory_hazard in ("effective", *ENV_HAZARDS)
+        if stored is None or stored.trajectory_hazard != self.trajectory_hazard or not from_env:
+            trajectory_segment_hazard = self._resolve_trajectory_hazard(segment_hazard)
+        else:
+            trajectory_segment_hazard = stored.trajectory_segment_hazard
+        context_dim = self._resolve_context_dim() if stored is None else stored.context_dim
+        return ResolvedSettings(segment_hazard, trajectory_segment_hazard, self.trajectory_hazard, context_dim)
+
     def belief_policy_kwargs(self) -> Dict[str, Any]:
         """The policy's belief settings, derived from this algorithm's options (which alone are
-        stored) and the two read from the env when the model was first set up."""
+        stored) and what set-up resolved from them and the env (``resolved``)."""
         return {
             "vae_kwargs": dict(
                 latent_dim=self.latent_dim,
@@ -400,10 +416,10 @@ class SeCBADPPO(PPO):
                 **({"change_surprise": True} if self.change_surprise else {}),
                 **self.vae_kwargs,
             ),
-            "context_dim": self.context_dim,
+            "context_dim": self.resolved.context_dim,
             "estimator_kwargs": dict(
-                hazard=self.segment_hazard,
-                trajectory_hazard=self.trajectory_segment_hazard,
+                hazard=self.resolved.segment_hazard,
+                trajectory_hazard=self.resolved.trajectory_segment_hazard,
                 max_segment_length=self.max_segment_length,
                 top_k=self.top_k,
                 n_samples=self.n_samples,
@@ -422,11 +438,11 @@ class SeCBADPPO(PPO):
         belief_space = spaces.Box(-np.inf, np.inf, (2 * self.latent_dim,), np.float32)
         space = {**env_space.spaces, BELIEF_KEY: belief_space}
         if self.context_guidance > 0:
-            if self.context_dim < 1:
+            if self.resolved.context_dim < 1:
                 raise ValueError(
                     "context_guidance: guiding episodes needs info['context'] from the env (the SeCBAD info contract)"
                 )
-            space[CONTEXT_HINT_KEY] = spaces.Box(-np.inf, np.inf, (self.context_dim + 1,), np.float32)
+            space[CONTEXT_HINT_KEY] = spaces.Box(-np.inf, np.inf, (self.resolved.context_dim + 1,), np.float32)
         return spaces.Dict(space)
 
     def _setup_model(self) -> None:
@@ -446,18 +462,13 @@ class SeCBADPPO(PPO):
                 f"policy_kwargs: the belief settings are the algorithm's own options, got {old_keys} (a model saved by"
                 " a version of sb3-secbad before they were stored once cannot be loaded: retrain it)"
             )
-        # read from the env once, then stored with the model (loading needs no env)
-        if self.segment_hazard is None:
-            self.segment_hazard = self._resolve_hazard(self.hazard)
-        # derived again at set-up where no env is needed or the setting changed (so that
-        # load(trajectory_hazard=...) takes effect); one read from the env is kept, as segment_hazard is
-        from_env = isinstance(self.trajectory_hazard, str) and self.trajectory_hazard in ("effective", *ENV_HAZARDS)
-        changed = self.trajectory_hazard_setting is None or self.trajectory_hazard_setting != self.trajectory_hazard
-        if self.trajectory_segment_hazard is None or changed or not from_env:
-            self.trajectory_segment_hazard = self._resolve_trajectory_hazard()
-            self.trajectory_hazard_setting = self.trajectory_hazard
-        if self.context_dim is None:
-            self.context_dim = self._resolve_context_dim()
+        legacy = [key for key in _UNGROUPED_SETTING_KEYS if key in self.__dict__]
+        if legacy:
+            raise ValueError(
+                f"this model stores {legacy} one by one: it was saved by a version of sb3-secbad before they were"
+                " grouped in `resolved` (sb3_secbad.ppo.settings.ResolvedSettings) and cannot be loaded: retrain it"
+            )
+        self.resolved = self._resolve_settings(self.resolved)
         self.policy_observation_space = self.belief_observation_space(self.observation_space)
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
