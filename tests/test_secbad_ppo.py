@@ -765,7 +765,6 @@ def test_uncapped_segment_lengths_record_whole_posteriors():
 
 def test_optuna_samplers_give_constructor_arguments():
     """Every belief-family algorithm has an rl-zoo3 sampler, and what it samples the algorithm takes."""
-
     import optuna
     from stable_baselines3 import PPO
 

@@ -445,6 +445,22 @@ class SeCBADPPO(PPO):
             space[CONTEXT_HINT_KEY] = spaces.Box(-np.inf, np.inf, (self.resolved.context_dim + 1,), np.float32)
         return spaces.Dict(space)
 
+    def _check_saved_format(self) -> None:
+        """Stop with one line on a model saved in a format this version no longer reads (both
+        formats predate any committed artefact; retraining is the way on)."""
+        old_keys = [key for key in _UNSTORED_POLICY_KEYS if key in self.policy_kwargs]
+        if old_keys:
+            raise ValueError(
+                f"policy_kwargs: the belief settings are the algorithm's own options, got {old_keys} (a model saved by"
+                " a version of sb3-secbad before they were stored once cannot be loaded: retrain it)"
+            )
+        ungrouped = [key for key in _UNGROUPED_SETTING_KEYS if key in self.__dict__]
+        if ungrouped:
+            raise ValueError(
+                f"this model stores {ungrouped} one by one: it was saved by a version of sb3-secbad before they were"
+                " grouped in `resolved` (sb3_secbad.ppo.settings.ResolvedSettings) and cannot be loaded: retrain it"
+            )
+
     def _setup_model(self) -> None:
         """SB3's on-policy set-up (``OnPolicyAlgorithm`` and ``PPO._setup_model``, whose steps are
         repeated here) with the rollout buffer and the policy on the belief-augmented space, while
@@ -456,18 +472,7 @@ class SeCBADPPO(PPO):
                 "env: VecNormalize(norm_obs=True) would hide the raw states from the belief model; use "
                 "norm_obs=False (reward normalisation is fine) and normalize_states=True"
             )
-        old_keys = [key for key in _UNSTORED_POLICY_KEYS if key in self.policy_kwargs]
-        if old_keys:
-            raise ValueError(
-                f"policy_kwargs: the belief settings are the algorithm's own options, got {old_keys} (a model saved by"
-                " a version of sb3-secbad before they were stored once cannot be loaded: retrain it)"
-            )
-        legacy = [key for key in _UNGROUPED_SETTING_KEYS if key in self.__dict__]
-        if legacy:
-            raise ValueError(
-                f"this model stores {legacy} one by one: it was saved by a version of sb3-secbad before they were"
-                " grouped in `resolved` (sb3_secbad.ppo.settings.ResolvedSettings) and cannot be loaded: retrain it"
-            )
+        self._check_saved_format()
         self.resolved = self._resolve_settings(self.resolved)
         self.policy_observation_space = self.belief_observation_space(self.observation_space)
         self._setup_lr_schedule()
