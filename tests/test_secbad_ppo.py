@@ -298,13 +298,25 @@ def test_trajectory_hazard_is_the_prior_of_predict_only(tmp_path):
     switched = SeCBADPPO.load(tmp_path / "same", env=grid_env(), trajectory_hazard="effective")
     assert isinstance(switched.resolved.trajectory_segment_hazard, LengthDistributionHazard)  # not the stored one
     assert SeCBADPPO.load(tmp_path / "same").resolved.trajectory_segment_hazard == small_model().resolved.segment_hazard
-    # a model saved before the derived settings were grouped in `resolved` stops with a clear error
+    # a model saved before the derived settings were grouped in `resolved` (the four one by one)
+    # loads with them grouped, and acts as the model it was saved from
     data, params, variables = load_from_zip_file(tmp_path / "model")
     resolved = data.pop("resolved")
-    data.update(segment_hazard=resolved.segment_hazard, trajectory_segment_hazard=resolved.trajectory_segment_hazard)
+    data.update(
+        segment_hazard=resolved.segment_hazard,
+        trajectory_segment_hazard=resolved.trajectory_segment_hazard,
+        trajectory_hazard_setting=resolved.trajectory_hazard,
+        context_dim=resolved.context_dim,
+    )
     save_to_zip_file(tmp_path / "ungrouped.zip", data=data, params=params, pytorch_variables=variables)
+    ungrouped = SeCBADPPO.load(tmp_path / "ungrouped")
+    assert ungrouped.resolved == model.resolved and not hasattr(ungrouped, "trajectory_hazard_setting")
+    assert ungrouped.policy.make_estimator(1).hazard == model.policy.make_estimator(1).hazard
+    # with a part of the four missing it stops with a clear error
+    data.pop("trajectory_hazard_setting"), data.pop("context_dim")
+    save_to_zip_file(tmp_path / "partial.zip", data=data, params=params, pytorch_variables=variables)
     with pytest.raises(ValueError, match=r"stores \['segment_hazard', 'trajectory_segment_hazard'\] one by one.*retrain it"):
-        SeCBADPPO.load(tmp_path / "ungrouped")
+        SeCBADPPO.load(tmp_path / "partial")
 
     with pytest.raises(ValueError, match="trajectory_hazard: expected one of \\['constant', 'same', 'effective'\\], 'env'"):
         small_model(trajectory_hazard="exact")

@@ -446,8 +446,10 @@ class SeCBADPPO(PPO):
         return spaces.Dict(space)
 
     def _check_saved_format(self) -> None:
-        """Stop with one line on a model saved in a format this version no longer reads (both
-        formats predate any committed artefact; retraining is the way on)."""
+        """Read a model saved before the derived settings were grouped in ``resolved`` (the four
+        attributes one by one: grouped here), and stop with one line on a format this version no
+        longer reads (the belief settings in ``policy_kwargs``, or a part of the four missing;
+        both predate any committed artefact: retraining is the way on)."""
         old_keys = [key for key in _UNSTORED_POLICY_KEYS if key in self.policy_kwargs]
         if old_keys:
             raise ValueError(
@@ -455,7 +457,11 @@ class SeCBADPPO(PPO):
                 " a version of sb3-secbad before they were stored once cannot be loaded: retrain it)"
             )
         ungrouped = [key for key in _UNGROUPED_SETTING_KEYS if key in self.__dict__]
-        if ungrouped:
+        if len(ungrouped) == len(_UNGROUPED_SETTING_KEYS):
+            # the attributes' order is the dataclass's fields' (``trajectory_hazard`` was stored as
+            # ``trajectory_hazard_setting``)
+            self.resolved = ResolvedSettings(*(self.__dict__.pop(key) for key in _UNGROUPED_SETTING_KEYS))
+        elif ungrouped:
             raise ValueError(
                 f"this model stores {ungrouped} one by one: it was saved by a version of sb3-secbad before they were"
                 " grouped in `resolved` (sb3_secbad.ppo.settings.ResolvedSettings) and cannot be loaded: retrain it"
