@@ -16,7 +16,13 @@ the residual RMS under the belief formed from the true current segment (the same
 ``info["segment_start"]``: no detection error in it), and ``floor``, the RMS std of the reward
 given the true latent context and the step's ``info``, the noise ``x_t`` induces (Monte Carlo of the
 env's ``reward_given_context``; ``-`` where an env declares none). An ``oracle`` far above ``floor``
-is the belief model's own error, which no segmentation can remove.
+is the belief model's own error, which no segmentation can remove. Two more say how much of the
+context's effect the decoder holds: ``latent``, the RMS over steps of the std of the decoder's mean
+over latents drawn from the prior (what Eq. 6's candidates can differ by at that step), beside
+``context``, the same std of the env's reward over contexts drawn from the env's own distribution
+(``-`` where the env declares no reward function). A ``latent`` far below ``context`` is a decoder
+that predicts the step's reward without the context: every candidate of Eq. 6 then scores alike,
+and a change moves none of them.
 """
 
 import argparse
@@ -59,19 +65,28 @@ def true_segment_estimator(vae, obs) -> OnlineBeliefEstimator:
 
 
 @torch.no_grad()
-def held_out_predictions(model, env, n_episodes: int, seed: int, floor_draws: int = 256) -> Dict[str, np.ndarray]:
+def held_out_predictions(
+    model, env, n_episodes: int, seed: int, floor_draws: int = 256, spread_draws: int = 64
+) -> Dict[str, np.ndarray]:
     """Rewards, predicted means and stds, log-likelihoods and interval half-widths of every
     transition of ``n_episodes`` seeded episodes; the mean predicted under the belief formed from
-    the true current segment (``oracle_mean``); and, where the env declares its reward function
+    the true current segment (``oracle_mean``); the std of the decoder's mean over ``spread_draws``
+    latents drawn from the prior N(0, I) (``latent_spread``: how far the latent moves this step's
+    prediction, what Eq. 6's candidates differ by); and, where the env declares its reward function
     (``reward_given_context``), the std of the reward given the true latent context and the step's
     ``info`` (``floor_std``: the noise that ``x_t`` induces, by Monte Carlo over ``floor_draws``
-    draws of it)."""
+    draws of it) and over ``spread_draws`` contexts drawn from the env's own context distribution
+    (``context_spread``: how far the context moves this step's reward, the ceiling of
+    ``latent_spread``)."""
     policy: SeCBADPolicy = model.policy
     vae = policy.vae
     base = env.unwrapped.envs[0].unwrapped
     reward_at = getattr(base, "reward_given_context", None)
     rng = np.random.default_rng(seed)
-    columns = ("reward", "mean", "std", "log_likelihood", "half_width", "oracle_mean", "floor_std")
+    columns = ("reward", "mean", "std", "log_likelihood", "half_width", "oracle_mean", "latent_spread")
+    columns += ("floor_std", "context_spread")
+    # the spreads draw from their own streams, so the floor's draws stay those of earlier runs
+    generator, context_rng = torch.Generator().manual_seed(seed), np.random.default_rng([seed, 1])
     records: Dict[str, list] = {key: [] for key in columns}
     for episode in range(n_episodes):
         env.seed(seed + episode)
@@ -97,11 +112,19 @@ def held_out_predictions(model, env, n_episodes: int, seed: int, floor_draws: in
             records["half_width"].append([half_width(predictive, level) for level in LEVELS])
             oracle_predictive = vae.reward_distribution(previous_state, state.previous_action, arrived, oracle_mean)
             records["oracle_mean"].append(float(oracle_predictive.mean[0]))
+            prior_draws = torch.randn(spread_draws, vae.latent_dim, generator=generator)
+            repeat = (spread_draws, 1)
+            spread = vae.reward_distribution(
+                previous_state.repeat(repeat), state.previous_action.repeat(repeat), arrived.repeat(repeat), prior_draws
+            )
+            records["latent_spread"].append(float(spread.mean.std()))
             info = infos[0]
             if reward_at is not None:
                 latent = np.asarray(info["latent_context"], dtype=np.float64)
                 draws = latent + base.process.noise_std * rng.standard_normal((floor_draws, latent.size))
                 records["floor_std"].append(float(np.std([reward_at(info, x) for x in draws])))
+                contexts = [base.process.sample_context(context_rng) for _ in range(spread_draws)]
+                records["context_spread"].append(float(np.std([reward_at(info, x) for x in contexts])))
             oracle.step(
                 previous_state,
                 state.previous_action,
@@ -117,11 +140,17 @@ def calibration(predictions: Dict[str, np.ndarray]) -> Dict[str, float]:
     residual = predictions["reward"] - predictions["mean"]
     inside = np.abs(residual)[:, None] <= predictions["half_width"]
     floor = predictions["floor_std"]
+
+    def rms(values: np.ndarray):
+        return float(np.sqrt(np.mean(values**2))) if values.size else None
+
     return {
         "n_transitions": int(residual.size),
         "residual_rms": float(np.sqrt(np.mean(residual**2))),
         "oracle_residual_rms": float(np.sqrt(np.mean((predictions["reward"] - predictions["oracle_mean"]) ** 2))),
-        "floor_rms": float(np.sqrt(np.mean(floor**2))) if floor.size else None,
+        "floor_rms": rms(floor),
+        "latent_spread_rms": rms(predictions["latent_spread"]),
+        "context_spread_rms": rms(predictions["context_spread"]),
         "reward_std": float(np.std(predictions["reward"])),
         "predicted_std": float(np.mean(predictions["std"])),
         "nll": float(-np.mean(predictions["log_likelihood"])),
@@ -150,12 +179,15 @@ def main() -> None:
         env.close()
         results[item]["decoder_noise"] = model.policy.vae.decoder_noise
     header = f"{'model':<60}{'noise':>16}{'RMS':>8}{'oracle':>8}{'floor':>8}{'r std':>8}{'pred std':>9}{'NLL':>8}"
-    print(header + f"{'cov50':>7}{'cov90':>7}")
+    print(header + f"{'cov50':>7}{'cov90':>7}{'latent':>8}{'context':>8}")
     for name, r in results.items():
-        floor = f"{r['floor_rms']:>8.3f}" if r["floor_rms"] is not None else f"{'-':>8}"
+        floor, context = (
+            f"{r[key]:>8.3f}" if r[key] is not None else f"{'-':>8}" for key in ("floor_rms", "context_spread_rms")
+        )
         print(
             f"{name[-60:]:<60}{r['decoder_noise']:>16}{r['residual_rms']:>8.3f}{r['oracle_residual_rms']:>8.3f}{floor}"
             f"{r['reward_std']:>8.3f}{r['predicted_std']:>9.3f}{r['nll']:>8.3f}{r['coverage_50']:>7.2f}{r['coverage_90']:>7.2f}"
+            f"{r['latent_spread_rms']:>8.3f}{context}"
         )
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps({"env": args.env, "seed": args.seed, "results": results}, indent=2))
