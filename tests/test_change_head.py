@@ -90,11 +90,12 @@ def head_vae(seed=0, surprise=False):
     return vae
 
 
-@pytest.mark.parametrize("surprise", [False, True])
-def test_estimator_splits_each_slot_by_the_head_and_keeps_eq6s_marginal(surprise):
+@pytest.mark.parametrize("surprise, weight", [(False, 0.0), (True, 0.0), (False, 0.7)])
+def test_estimator_splits_each_slot_by_the_head_and_keeps_eq6s_marginal(surprise, weight):
+    """With ``change_likelihood_weight=beta`` the head's log-odds get beta (log L_new - log L_j)."""
     vae = head_vae(surprise=surprise)
     hazard, cap = 0.1, 20
-    estimator = OnlineBeliefEstimator(vae, 3, hazard, max_segment_length=cap, n_samples=3)
+    estimator = OnlineBeliefEstimator(vae, 3, hazard, max_segment_length=cap, n_samples=3, change_likelihood_weight=weight)
     generator = torch.Generator().manual_seed(2)
     steps = random_steps(9, 3, seed=1, reset_at=[(5, 1)])
     for t, (prev_obs, action, reward, obs, start) in enumerate(steps):
@@ -106,6 +107,7 @@ def test_estimator_splits_each_slot_by_the_head_and_keeps_eq6s_marginal(surprise
         estimator.step(prev_obs, action, reward, obs, start, generator=generator)
         if t == 0:
             continue
+        logit = logit + weight * (scores[:, :1] - scores[:, 1:])
         log_q, log_not_q = torch.nn.functional.logsigmoid(logit), torch.nn.functional.logsigmoid(-logit)
         # M_j = H L_new + (1 - H) L_j, with the constant hazard written out
         log_marginal = torch.logaddexp(math.log(hazard) + scores[:, :1], math.log(1 - hazard) + scores[:, 1:])
@@ -143,6 +145,26 @@ def test_a_head_that_repeats_eq6s_change_probability_gives_the_plain_filter(monk
         plain.step(prev_obs, action, reward, obs, start, generator=generators[1])
         torch.testing.assert_close(with_head.filter.lengths, plain.filter.lengths)
         torch.testing.assert_close(with_head.filter.log_posterior, plain.filter.log_posterior, atol=1e-4, rtol=0)
+
+
+def test_a_head_of_the_prior_odds_with_the_full_likelihood_ratio_gives_the_plain_filter(monkeypatch):
+    """``change_likelihood_weight=1`` with a head that says the prior's log-odds, log H / (1 - H):
+    the product of the two is Eq. 6's own change probability, so the plain filter's posterior."""
+    vae = head_vae()
+    hazard = 0.2
+    product = OnlineBeliefEstimator(vae, 3, hazard, top_k=6, n_samples=3, change_likelihood_weight=1.0)
+    plain = OnlineBeliefEstimator(vae, 3, hazard, top_k=6, n_samples=3, change_evidence=False)
+    monkeypatch.setattr(
+        vae, "change_logit", lambda *inputs: torch.full((3, product.filter.capacity), math.log(hazard / (1 - hazard)))
+    )
+    generators = [torch.Generator().manual_seed(6) for _ in range(2)]
+    for prev_obs, action, reward, obs, start in random_steps(25, 3, seed=4, reset_at=[(9, 0)]):
+        product.step(prev_obs, action, reward, obs, start, generator=generators[0])
+        plain.step(prev_obs, action, reward, obs, start, generator=generators[1])
+        torch.testing.assert_close(product.filter.lengths, plain.filter.lengths)
+        torch.testing.assert_close(product.filter.log_posterior, plain.filter.log_posterior, atol=1e-4, rtol=0)
+    with pytest.raises(ValueError, match="change_likelihood_weight: expected a finite number >= 0, got -0.5"):
+        OnlineBeliefEstimator(vae, 3, hazard, top_k=6, change_likelihood_weight=-0.5)
 
 
 def random_batch(seed=5, n_steps=11, lengths=(11, 8)):
@@ -293,6 +315,12 @@ def test_secbad_ppo_trains_the_head_and_predict_uses_it(tmp_path):
     # Eq. 6 alone on the same model, for comparing the two
     plain = SeCBADPPO.load(tmp_path / "head", change_evidence=False)
     assert not plain.policy.make_estimator(1).change_evidence
+    # the head's odds times Eq. 6's likelihood ratio, a test-time setting of the same model
+    assert loaded.policy.make_estimator(1).change_likelihood_weight == 0.0
+    product = SeCBADPPO.load(tmp_path / "head", change_likelihood_weight=0.5)
+    assert product.policy.make_estimator(1).change_likelihood_weight == 0.5
+    with pytest.raises(ValueError, match="change_likelihood_weight: expected a finite number >= 0"):
+        SeCBADPPO.load(tmp_path / "head", change_likelihood_weight=-1.0).policy.make_estimator(1)
 
 
 def test_secbad_ppo_with_the_surprise_input_trains_saves_and_loads(tmp_path):

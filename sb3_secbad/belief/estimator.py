@@ -29,7 +29,11 @@ state, e_t)``,
 
 Where ``q_j`` equals Eq. 6's own change probability ``H(k) L_new / M_j`` this is the plain filter;
 the head replaces that ratio, whose new-segment term scores under the broad prior, by a prediction
-trained on the true segment starts (``change_evidence=False`` turns it off).
+trained on the true segment starts (``change_evidence=False`` turns it off). With
+``change_likelihood_weight=beta > 0`` the head's log-odds also get ``beta`` times Eq. 6's log
+likelihood ratio, ``logit q_j = head_j + beta (log L_new - log L_j)``: a product of the two experts
+(the right one, ``beta = 1``, if what the head reads of ``e_t`` told nothing that Eq. 6 does; a
+tempered one below), 0 the head alone.
 
 The segment source (:mod:`sb3_secbad.belief.segment_sources`) decides what drives step 2: the
 VAE's predictive above (``"trajectory"``, as at test time), a conjugate Gaussian model of the
@@ -55,7 +59,7 @@ from sb3_secbad.belief.segment_sources import SegmentSource, get_segment_source
 from sb3_secbad.belief.vae import BeliefVAE
 from sb3_secbad.inference import SegmentLengthFilter
 from sb3_secbad.inference.hazards import HazardLike
-from sb3_secbad.validation import check_positive_int, check_probability
+from sb3_secbad.validation import check_non_negative, check_positive_int, check_probability
 
 BELIEF_MODES = ("map", "sample", "mixture")
 
@@ -79,6 +83,9 @@ class OnlineBeliefEstimator:
         independent)
     :param change_evidence: with a VAE that has a change head, the trajectory source splits each
         candidate's mass by it (see the module docstring); False: Eq. 6 alone
+    :param change_likelihood_weight: ``beta >= 0``, weight of Eq. 6's log likelihood ratio (new
+        segment against slot ``j`` grown) added to the change head's log-odds (module docstring); 0:
+        the head alone
     """
 
     def __init__(
@@ -93,6 +100,7 @@ class OnlineBeliefEstimator:
         context_prior: Optional[Tuple] = None,
         likelihood_temperature: float = 1.0,
         change_evidence: bool = True,
+        change_likelihood_weight: float = 0.0,
     ):
         self.source = get_segment_source(segment_source)
         self.vae = vae
@@ -100,6 +108,7 @@ class OnlineBeliefEstimator:
         self.n_samples = check_positive_int("n_samples", n_samples)
         self.likelihood_temperature = check_probability("likelihood_temperature", likelihood_temperature)
         self.change_evidence = bool(change_evidence) and self.source.scores_transitions and vae.change_decoder is not None
+        self.change_likelihood_weight = check_non_negative("change_likelihood_weight", change_likelihood_weight)
         device = vae.mean_head.weight.device
         hazard, max_segment_length, top_k = self.source.filter_settings(hazard, max_segment_length, top_k)
         self.filter = SegmentLengthFilter(n_envs, hazard, max_segment_length, top_k, device=device, dtype=torch.float32)
@@ -174,6 +183,8 @@ class OnlineBeliefEstimator:
         log_hazard, log_survive = (value.expand(self.n_envs, -1) for value in self.filter.slot_log_hazards())
         log_marginal = torch.logaddexp(log_hazard + log_likelihood[:, :1], log_survive + log_likelihood[:, 1:])
         logit = self.vae.change_logit(prev_obs, action, reward, obs, self.hidden, self.count)
+        if self.change_likelihood_weight > 0:
+            logit = logit + self.change_likelihood_weight * (log_likelihood[:, :1] - log_likelihood[:, 1:])
         log_change = nn.functional.logsigmoid(logit) + log_marginal
         log_grow = nn.functional.logsigmoid(-logit) + log_marginal
         return (

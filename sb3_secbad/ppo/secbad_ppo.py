@@ -81,7 +81,7 @@ class SeCBADPPO(PPO):
     - **belief-model training**: ``vae_learning_rate``, ``vae_buffer_size``, ``vae_batch_size``,
       ``vae_updates``, ``n_elbo``, ``n_decode``, ``kl_weight``, ``decode_future``;
     - **change head** (not the paper's): ``change_head``, ``change_weight``, ``change_updates``,
-      ``change_evidence``, ``change_surprise``;
+      ``change_evidence``, ``change_likelihood_weight``, ``change_surprise``;
     - **training aids** (not the paper's, off by default): ``exploration_bonus``,
       ``exploration_fraction``, ``context_guidance``, ``context_guidance_fraction``.
 
@@ -128,6 +128,10 @@ class SeCBADPPO(PPO):
         ``vae_updates`` joint steps
     :param change_evidence: the trajectory posterior uses the change head (if the VAE has one);
         False: Eq. 6 alone, for comparing the two on one model
+    :param change_likelihood_weight: ``beta >= 0``: the trajectory posterior adds ``beta`` times
+        Eq. 6's log likelihood ratio of a new segment to the change head's log-odds (a product of the
+        two; :class:`~sb3_secbad.belief.OnlineBeliefEstimator`); 0: the head alone. A test-time
+        setting (training data are collected with it too), replaceable at load
     :param change_surprise: the change head also reads how much better each candidate's belief
         explains the transition than the prior does (``asinh`` of the decoders' log-likelihood
         ratio at the belief's mean, :meth:`~sb3_secbad.belief.BeliefVAE.transition_surprise`), the
@@ -202,6 +206,7 @@ class SeCBADPPO(PPO):
         change_weight: float = 1.0,
         change_updates: int = 0,
         change_evidence: bool = True,
+        change_likelihood_weight: float = 0.0,
         change_surprise: bool = False,
         vae_kwargs: Optional[Dict[str, Any]] = None,
         vae_learning_rate: float = 1e-3,
@@ -257,6 +262,7 @@ class SeCBADPPO(PPO):
             )
         self.change_updates = change_updates
         self.change_evidence = bool(change_evidence)
+        self.change_likelihood_weight = check_non_negative("change_likelihood_weight", change_likelihood_weight)
         if change_surprise and not change_head:
             raise ValueError("change_surprise: the surprise is an input of the change head; it needs change_head=True")
         self.change_surprise = bool(change_surprise)
@@ -426,6 +432,7 @@ class SeCBADPPO(PPO):
                 # checked here too: SB3's load(**kwargs) replaces attributes without __init__
                 likelihood_temperature=check_probability("likelihood_temperature", self.likelihood_temperature),
                 change_evidence=self.change_evidence,
+                change_likelihood_weight=check_non_negative("change_likelihood_weight", self.change_likelihood_weight),
             ),
             "predict_belief": self.predict_belief,
             "predict_source": self.source.predict_source,
