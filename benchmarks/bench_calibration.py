@@ -37,6 +37,7 @@ from sb3_secbad.belief.estimator import OnlineBeliefEstimator  # noqa: E402
 from sb3_secbad.cli import evaluate  # noqa: E402
 from sb3_secbad.ppo import SeCBADPolicy  # noqa: E402
 from sb3_secbad.ppo.policies import OBSERVATION_KEY, PREVIOUS_REWARD_KEY  # noqa: E402
+from sb3_secbad.provenance import code_commit  # noqa: E402
 
 #: the central intervals whose coverage is reported
 LEVELS = (0.5, 0.9)
@@ -167,6 +168,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=200, help="first episode seed (keep it apart from evaluation seeds)")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
+    commit = code_commit()  # the code that measures, at the start
     results = {}
     for item in args.model:
         algo, path = item.split(":", 1)
@@ -190,7 +192,12 @@ def main() -> None:
             f"{r['latent_spread_rms']:>8.3f}{context}"
         )
     if args.json:
-        pathlib.Path(args.json).write_text(json.dumps({"env": args.env, "seed": args.seed, "results": results}, indent=2))
+        pathlib.Path(args.json).write_text(
+            json.dumps(
+                {"env": args.env, "seed": args.seed, "n_episodes": args.n_episodes, "commit": commit, "results": results},
+                indent=2,
+            )
+        )
 
 
 if __name__ == "__main__":
