@@ -12,6 +12,11 @@ the transitions and scored on the rest, predict the reward from ``(s_{t-1}, a_{t
 - the true latent context: what a decoder can reach when the belief holds the context exactly;
 - the belief's mean for the true segment: what the belief holds of the context;
 
+and the model's own reward decoder at the latent that fits each true segment best (one latent per
+segment, fit by Adam to the segment's training transitions, scored on its held-out ones): what the
+decoder can reach with a perfect encoder. Near the decoder under the belief, the decoder's function
+is the limit; far below it, the encoder's belief is;
+
 and, on the MuJoCo tasks, the torso's x velocity over the step (``info["x_velocity"]``) from
 ``(s_{t-1}, a_{t-1}, s_t)`` alone. Printed: each test RMS and that of the model's own reward
 decoder under the true segment's belief (the noise floor is ``bench_calibration.py``'s). A
@@ -36,9 +41,11 @@ from sb3_secbad.ppo.policies import OBSERVATION_KEY, PREVIOUS_REWARD_KEY  # noqa
 def collect(model, env, n_episodes: int, seed: int) -> Dict[str, torch.Tensor]:
     """Every transition of ``n_episodes`` seeded episodes with the true segment's belief mean."""
     vae = model.policy.vae
-    columns = ("prev_obs", "action", "obs", "reward", "latent", "belief", "velocity", "decoded")
+    columns = ("prev_obs", "action", "obs", "reward", "latent", "belief", "velocity", "decoded", "segment")
     records: Dict[str, list] = {key: [] for key in columns}
+    segment = -1
     for episode in range(n_episodes):
+        segment, first = segment + 1, True
         env.seed(seed + episode)
         obs = env.reset()
         oracle = true_segment_estimator(vae, obs)
@@ -55,7 +62,9 @@ def collect(model, env, n_episodes: int, seed: int) -> Dict[str, torch.Tensor]:
             reward = float(np.asarray(obs[PREVIOUS_REWARD_KEY]).reshape(-1)[0])
             decoded = vae.reward_distribution(previous, state.previous_action, arrived, belief).mean
             values = (previous[0], state.previous_action[0], arrived[0], reward, info["latent_context"], belief[0])
-            for key, value in zip(columns, values + (info.get("x_velocity", np.nan), float(decoded[0]))):
+            segment += int(bool(info["segment_start"]) and not first)  # a new segment inside the episode
+            first = False
+            for key, value in zip(columns, values + (info.get("x_velocity", np.nan), float(decoded[0]), segment)):
                 records[key].append(np.asarray(value, dtype=np.float32))
             segment_start = torch.tensor([bool(info["segment_start"])])
             oracle.step(previous, state.previous_action, torch.tensor([reward]), arrived, segment_start=segment_start)
@@ -84,6 +93,31 @@ def fit_rms(inputs: torch.Tensor, target: torch.Tensor, split: Tuple[torch.Tenso
         return float(((network(scaled[test]).squeeze(-1) - target[test]) ** 2).mean().sqrt())
 
 
+def best_latent_rms(vae, data: Dict[str, torch.Tensor], split: Tuple[torch.Tensor, torch.Tensor], steps: int) -> float:
+    """Test RMS of the model's reward decoder (its mean) at one latent per true segment, the latents
+    fit by Adam to the segments' training transitions from the prior's mean (the decoder frozen)."""
+    train, test = split
+    segment = data["segment"].long()
+    latents = torch.zeros(int(segment.max()) + 1, vae.latent_dim, requires_grad=True)
+    optimizer = torch.optim.Adam([latents], 0.05)
+    for parameter in vae.parameters():
+        parameter.requires_grad_(False)
+
+    def residual(rows: torch.Tensor) -> torch.Tensor:
+        mean = vae.reward_distribution(
+            data["prev_obs"][rows], data["action"][rows], data["obs"][rows], latents[segment[rows]]
+        ).mean
+        return mean.reshape(-1) - data["reward"][rows]
+
+    for _ in range(steps):
+        loss = (residual(train) ** 2).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        return float((residual(test) ** 2).mean().sqrt())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", required=True, help="ALGO:PATH of a SeCBAD-family model")
@@ -91,6 +125,7 @@ def main() -> None:
     parser.add_argument("--n-episodes", type=int, default=40)
     parser.add_argument("--seed", type=int, default=1000, help="first episode seed (apart from evaluation seeds)")
     parser.add_argument("--epochs", type=int, default=300)
+    parser.add_argument("--latent-steps", type=int, default=500, help="Adam steps of the best-latent fit")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -111,6 +146,7 @@ def main() -> None:
         "from_true_context": fit_rms(torch.cat([step, data["latent"]], 1), reward, split, args.epochs),
         "from_true_segment_belief": fit_rms(torch.cat([step, data["belief"]], 1), reward, split, args.epochs),
         "model_decoder_true_segment": float(((data["decoded"] - reward)[split[1]] ** 2).mean().sqrt()),
+        "model_decoder_best_latent": best_latent_rms(model.policy.vae, data, split, args.latent_steps),
     }
     if torch.isfinite(data["velocity"]).all():
         results["velocity_from_step"] = fit_rms(step, data["velocity"], split, args.epochs)

@@ -20,15 +20,29 @@ is the belief model's own error, which no segmentation can remove. Two more say 
 context's effect the decoder holds: ``latent``, the RMS over steps of the std of the decoder's mean
 over latents drawn from the prior (what Eq. 6's candidates can differ by at that step), beside
 ``context``, the same std of the env's reward over contexts drawn from the env's own distribution
-(``-`` where the env declares no reward function). A ``latent`` far below ``context`` is a decoder
-that predicts the step's reward without the context: every candidate of Eq. 6 then scores alike,
-and a change moves none of them.
+(``-`` where the env declares no reward function). ``latent`` reads the decoder only where the
+prior puts its latents: an encoder whose settled means lie outside the prior's unit ball (AntDir's
+do) is read on the edge of what it uses, so ``latent`` below ``context`` alone does not say the
+decoder ignores the context; ``slope`` and ``corr`` below read it at the encoder's own beliefs.
+
+The last two say whether the decoder knows the context and shrinks its effect, or does not know it:
+on the steps whose true segment has run at least ``--settled`` steps (a settled belief), the
+decoder's context effect ``mu(b) - mean_z mu(z)`` (its mean under the true segment's belief ``b``
+less its mean over the prior's latents) is regressed on the env's ``r(c) - mean_c' r(c')`` (the
+reward at the step's true latent context less its mean over the env's contexts, from
+``reward_given_context``). ``slope`` is the regression's slope (1: the decoder moves the reward as
+far as the context does; below 1: it shrinks the context's effect, as a regression on a noisy input
+does), ``corr`` the correlation (1: it knows the context's effect up to that scale). On the same
+steps ``means`` and ``noise`` are the variance of the oracle belief's mean across steps and its own
+variance (both summed over the latent's dimensions; the prior's is the latent size): the first far
+above the second is a belief whose draws do not blur the context (no errors-in-variables
+shrinkage of the decoder).
 """
 
 import argparse
 import json
 import pathlib
-from typing import Dict
+from typing import Dict, Optional
 
 import numpy as np
 import torch
@@ -41,6 +55,8 @@ from sb3_secbad.provenance import code_commit  # noqa: E402
 
 #: the central intervals whose coverage is reported
 LEVELS = (0.5, 0.9)
+#: the columns read on the settled steps (``context_effect_fit``)
+SETTLED_COLUMNS = ("effect_slope", "effect_corr", "settled_means_var", "settled_noise_var")
 
 
 def half_width(predictive: torch.distributions.Distribution, level: float) -> float:
@@ -78,14 +94,17 @@ def held_out_predictions(
     ``info`` (``floor_std``: the noise that ``x_t`` induces, by Monte Carlo over ``floor_draws``
     draws of it) and over ``spread_draws`` contexts drawn from the env's own context distribution
     (``context_spread``: how far the context moves this step's reward, the ceiling of
-    ``latent_spread``)."""
+    ``latent_spread``); with those, the decoder's and the env's context effects of the step
+    (``decoder_effect``, ``context_effect``, the module docstring) and the number of the true
+    segment's transitions the oracle belief holds when it predicts the step (``segment_age``)."""
     policy: SeCBADPolicy = model.policy
     vae = policy.vae
     base = env.unwrapped.envs[0].unwrapped
     reward_at = getattr(base, "reward_given_context", None)
     rng = np.random.default_rng(seed)
     columns = ("reward", "mean", "std", "log_likelihood", "half_width", "oracle_mean", "latent_spread")
-    columns += ("floor_std", "context_spread")
+    columns += ("floor_std", "context_spread", "segment_age", "decoder_effect", "context_effect")
+    columns += ("oracle_latent_mean", "oracle_latent_var")
     # the spreads draw from their own streams, so the floor's draws stay those of earlier runs
     generator, context_rng = torch.Generator().manual_seed(seed), np.random.default_rng([seed, 1])
     records: Dict[str, list] = {key: [] for key in columns}
@@ -93,11 +112,11 @@ def held_out_predictions(
         env.seed(seed + episode)
         obs = env.reset()
         oracle = true_segment_estimator(vae, obs)
-        state, start, done = None, True, False
+        state, start, done, seen = None, True, False, 0  # seen: the current segment's steps in the oracle's belief
         while not done:
             action, state = model.predict(obs, state=state, episode_start=np.array([start]), deterministic=True)
             belief_mean, _ = state.estimator.belief("map")  # the belief the action was chosen on
-            oracle_mean, _ = oracle.belief("map")
+            oracle_mean, oracle_logvar = oracle.belief("map")
             previous_state = torch.as_tensor(obs[OBSERVATION_KEY], dtype=torch.float32)
             obs, _, dones, infos = env.step(action)
             done, start = bool(dones[0]), False
@@ -120,12 +139,19 @@ def held_out_predictions(
             )
             records["latent_spread"].append(float(spread.mean.std()))
             info = infos[0]
+            seen = 0 if info["segment_start"] else seen
+            records["segment_age"].append(seen)
+            records["oracle_latent_mean"].append(oracle_mean[0].numpy())
+            records["oracle_latent_var"].append(float(oracle_logvar[0].exp().sum()))
+            records["decoder_effect"].append(float(oracle_predictive.mean[0] - spread.mean.mean()))
             if reward_at is not None:
                 latent = np.asarray(info["latent_context"], dtype=np.float64)
                 draws = latent + base.process.noise_std * rng.standard_normal((floor_draws, latent.size))
                 records["floor_std"].append(float(np.std([reward_at(info, x) for x in draws])))
                 contexts = [base.process.sample_context(context_rng) for _ in range(spread_draws)]
-                records["context_spread"].append(float(np.std([reward_at(info, x) for x in contexts])))
+                at_contexts = [reward_at(info, x) for x in contexts]
+                records["context_spread"].append(float(np.std(at_contexts)))
+                records["context_effect"].append(float(reward_at(info, latent) - np.mean(at_contexts)))
             oracle.step(
                 previous_state,
                 state.previous_action,
@@ -133,7 +159,33 @@ def held_out_predictions(
                 arrived,
                 segment_start=torch.tensor([bool(info["segment_start"])]),
             )
+            seen += 1
     return {key: np.array(values) for key, values in records.items()}
+
+
+def context_effect_fit(predictions: Dict[str, np.ndarray], settled: int) -> Dict[str, Optional[float]]:
+    """Slope and correlation of the decoder's context effect on the env's, over the steps whose
+    oracle belief holds at least ``settled`` steps of the true segment (``None`` without an env
+    reward function or with fewer than 3 such steps), and on those steps the variance of the oracle
+    belief's mean across steps and its mean own variance (``None`` without such steps)."""
+    keep = predictions["segment_age"] >= settled
+    spread = {
+        "settled_means_var": float(predictions["oracle_latent_mean"][keep].var(axis=0).sum()) if keep.any() else None,
+        "settled_noise_var": float(predictions["oracle_latent_var"][keep].mean()) if keep.any() else None,
+    }
+    empty = {"effect_slope": None, "effect_corr": None, "n_settled": int(keep.sum()), **spread}
+    if predictions["context_effect"].size == 0:
+        return empty
+    decoder, context = predictions["decoder_effect"][keep], predictions["context_effect"][keep]
+    if context.size < 3 or np.std(context) == 0:
+        return empty
+    covariance = np.cov(decoder, context)
+    return {
+        "effect_slope": float(covariance[0, 1] / covariance[1, 1]),
+        "effect_corr": float(np.corrcoef(decoder, context)[0, 1]),
+        "n_settled": int(context.size),
+        **spread,
+    }
 
 
 def calibration(predictions: Dict[str, np.ndarray]) -> Dict[str, float]:
@@ -166,6 +218,7 @@ def main() -> None:
     parser.add_argument("--env", required=True)
     parser.add_argument("--n-episodes", type=int, default=5)
     parser.add_argument("--seed", type=int, default=200, help="first episode seed (keep it apart from evaluation seeds)")
+    parser.add_argument("--settled", type=int, default=20, help="fewest segment steps behind a belief in slope, corr")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     commit = code_commit()  # the code that measures, at the start
@@ -177,11 +230,13 @@ def main() -> None:
         model = evaluate.load_model(algo, pathlib.Path(path), env)
         if not isinstance(model.policy, SeCBADPolicy):
             raise SystemExit(f"--model {item}: not a SeCBAD-family model (no reward decoder)")
-        results[item] = calibration(held_out_predictions(model, env, args.n_episodes, args.seed))
+        predictions = held_out_predictions(model, env, args.n_episodes, args.seed)
+        results[item] = calibration(predictions)
+        results[item].update(context_effect_fit(predictions, args.settled))
         env.close()
         results[item]["decoder_noise"] = model.policy.vae.decoder_noise
     header = f"{'model':<60}{'noise':>16}{'RMS':>8}{'oracle':>8}{'floor':>8}{'r std':>8}{'pred std':>9}{'NLL':>8}"
-    print(header + f"{'cov50':>7}{'cov90':>7}{'latent':>8}{'context':>8}")
+    print(header + f"{'cov50':>7}{'cov90':>7}{'latent':>8}{'context':>8}{'slope':>8}{'corr':>8}{'means':>8}{'noise':>8}")
     for name, r in results.items():
         floor, context = (
             f"{r[key]:>8.3f}" if r[key] is not None else f"{'-':>8}" for key in ("floor_rms", "context_spread_rms")
@@ -190,11 +245,19 @@ def main() -> None:
             f"{name[-60:]:<60}{r['decoder_noise']:>16}{r['residual_rms']:>8.3f}{r['oracle_residual_rms']:>8.3f}{floor}"
             f"{r['reward_std']:>8.3f}{r['predicted_std']:>9.3f}{r['nll']:>8.3f}{r['coverage_50']:>7.2f}{r['coverage_90']:>7.2f}"
             f"{r['latent_spread_rms']:>8.3f}{context}"
+            + "".join(f"{r[key]:>8.2f}" if r[key] is not None else f"{'-':>8}" for key in SETTLED_COLUMNS)
         )
     if args.json:
         pathlib.Path(args.json).write_text(
             json.dumps(
-                {"env": args.env, "seed": args.seed, "n_episodes": args.n_episodes, "commit": commit, "results": results},
+                {
+                    "env": args.env,
+                    "seed": args.seed,
+                    "n_episodes": args.n_episodes,
+                    "settled": args.settled,
+                    "commit": commit,
+                    "results": results,
+                },
                 indent=2,
             )
         )
