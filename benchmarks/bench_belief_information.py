@@ -130,9 +130,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     algo, path = args.model.split(":", 1)
-    run = evaluate.saved_hyperparams(algo, args.env, pathlib.Path(path))
-    env = evaluate.make_eval_env(args.env, *run)
-    model = evaluate.load_model(algo, pathlib.Path(path), env)
+    model, env = evaluate.load_with_env(algo, args.env, pathlib.Path(path))
     data = collect(model, env, args.n_episodes, args.seed)
     env.close()
     n = data["reward"].shape[0]

@@ -225,9 +225,7 @@ def main() -> None:
     results = {}
     for item in args.model:
         algo, path = item.split(":", 1)
-        run = evaluate.saved_hyperparams(algo, args.env, pathlib.Path(path))
-        env = evaluate.make_eval_env(args.env, *run)
-        model = evaluate.load_model(algo, pathlib.Path(path), env)
+        model, env = evaluate.load_with_env(algo, args.env, pathlib.Path(path))
         if not isinstance(model.policy, SeCBADPolicy):
             raise SystemExit(f"--model {item}: not a SeCBAD-family model (no reward decoder)")
         predictions = held_out_predictions(model, env, args.n_episodes, args.seed)

@@ -147,9 +147,7 @@ def measure_model(
     """One saved model on ``evaluate.py``'s seeded episodes: the return, the recalls per change-size
     quartile and the detection metrics, with the bound's on the same episodes (``bound``) and those
     of the held G*_t (``hold_margin``)."""
-    run = evaluate.saved_hyperparams(algo, env_id, path)
-    env = evaluate.make_eval_env(env_id, *run)
-    model = evaluate.load_model(algo, path, env, load_kwargs)
+    model, env = evaluate.load_with_env(algo, env_id, path, load_kwargs)
     change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None) or {}
     grid, log_prior = evaluate.check_bound_env(env) if bound else (None, None)
     prior = evaluate.bound_hazard(env, bound_hazard) if bound else None

@@ -585,6 +585,10 @@ def test_evaluate_load_kwargs_that_need_the_env_get_it(trained):
     env = evaluate.make_eval_env("SeCBAD-GridWorld-v0", *run)
     model = evaluate.load_model("secbad_ppo", path, env, {"trajectory_hazard": "effective"})
     assert isinstance(model.policy.make_estimator(1).hazard, LengthDistributionHazard)
+    # the benchmarks' one call: the same model in the same env
+    same, same_env = evaluate.load_with_env("secbad_ppo", "SeCBAD-GridWorld-v0", path, {"trajectory_hazard": "effective"})
+    assert isinstance(same.policy.make_estimator(1).hazard, LengthDistributionHazard)
+    assert same_env.observation_space == env.observation_space and same.observation_space == model.observation_space
 
 
 def test_zero_action_reference_against_a_direct_rollout(tmp_path, cli):

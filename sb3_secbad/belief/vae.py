@@ -175,6 +175,10 @@ class BeliefVAE(nn.Module):
     :param action_embedding: action embedding size
     :param reward_embedding: reward embedding size
     :param hidden_size: GRU size
+    :param embedding_layers: hidden sizes of an MLP over the concatenated state, action and reward
+        embeddings, whose output is the GRU's input (joint features of the transition, such as a
+        reward read against a velocity; not the paper's). ``()``: the concatenation is the GRU's
+        input, as in the paper
     :param decoder_sizes: hidden sizes of every decoder
     :param decode_state: use the transition decoder
     :param decode_reward: use the reward decoder
@@ -202,6 +206,7 @@ class BeliefVAE(nn.Module):
         action_embedding: int = 16,
         reward_embedding: int = 16,
         hidden_size: int = 128,
+        embedding_layers: Sequence[int] = (),
         decoder_sizes: Sequence[int] = (64, 32),
         decode_state: bool = False,
         decode_reward: bool = True,
@@ -221,6 +226,9 @@ class BeliefVAE(nn.Module):
         ):
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name}: expected an integer >= 1, got {value!r}")
+        embedding_layers = tuple(embedding_layers)
+        if not all(isinstance(size, int) and size >= 1 for size in embedding_layers):
+            raise ValueError(f"embedding_layers: expected a sequence of integers >= 1, got {embedding_layers!r}")
         if not (decode_state or decode_reward):
             raise ValueError("decode_state, decode_reward: expected at least one transition decoder, got both False")
         if decoder_noise not in DECODER_NOISE:
@@ -235,8 +243,11 @@ class BeliefVAE(nn.Module):
         self.state_embed = nn.Sequential(nn.Linear(obs_dim, state_embedding), nn.ReLU())
         self.action_embed = nn.Sequential(nn.Linear(action_dim, action_embedding), nn.ReLU())
         self.reward_embed = nn.Sequential(nn.Linear(1, reward_embedding), nn.ReLU())
+        sizes = (state_embedding + action_embedding + reward_embedding,) + embedding_layers
+        self.embedding_layers = embedding_layers
+        self.transition_layers = nn.ModuleList(nn.Linear(size_in, size_out) for size_in, size_out in zip(sizes, sizes[1:]))
         # one GRU layer: stepped by `advance` online, run over whole segments by `encode_sequences`
-        self.gru = nn.GRU(state_embedding + action_embedding + reward_embedding, hidden_size, batch_first=True)
+        self.gru = nn.GRU(sizes[-1], hidden_size, batch_first=True)
         self.mean_head = nn.Linear(hidden_size, latent_dim)
         self.logvar_head = nn.Linear(hidden_size, latent_dim)
         heads = 2 if decoder_noise == "heteroscedastic" else 1  # the mean, then the log-std
@@ -289,7 +300,8 @@ class BeliefVAE(nn.Module):
         return torch.zeros(*batch, self.hidden_size, device=self.mean_head.weight.device)
 
     def embed(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> torch.Tensor:
-        """GRU input for the transition that ends in ``obs``: embeddings of ``s_t``, ``a_{t-1}``, ``r_{t-1}``.
+        """GRU input for the transition that ends in ``obs``: embeddings of ``s_t``, ``a_{t-1}``, ``r_{t-1}``
+        (through the ``embedding_layers`` MLP where the model has one).
 
         :param obs: ``(*batch, obs_dim)`` the new state s_t
         :param action: ``(*batch, action_dim)`` a_{t-1}
@@ -305,7 +317,10 @@ class BeliefVAE(nn.Module):
                 (reward.unsqueeze(-1), self.reward_embed),
             )
         ]
-        return torch.cat(parts, dim=-1)
+        joint = torch.cat(parts, dim=-1)
+        for layer in self.transition_layers:
+            joint = torch.relu(nn.functional.linear(joint, layer.weight, layer.bias))
+        return joint
 
     def advance(self, hidden: torch.Tensor, gru_input: torch.Tensor) -> torch.Tensor:
         """One step of :attr:`gru` for any batch shape, with ``gru_input`` broadcast over ``hidden``.

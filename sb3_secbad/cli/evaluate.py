@@ -420,6 +420,16 @@ def load_model(algo: str, path: pathlib.Path, env: VecEnv, load_kwargs: Optional
     return model
 
 
+def load_with_env(algo: str, env_id: str, path: pathlib.Path, load_kwargs: Optional[Dict[str, Any]] = None):
+    """A saved model and the one-env VecEnv it was trained on (:func:`saved_hyperparams`,
+    :func:`make_eval_env`, :func:`load_model`): what a benchmark of one saved model starts from.
+
+    :return: ``(model, env)``
+    """
+    env = make_eval_env(env_id, *saved_hyperparams(algo, env_id, path))
+    return load_model(algo, path, env, load_kwargs), env
+
+
 def split_label(item: str) -> Tuple[Optional[str], str]:
     """``LABEL=ALGO:PATH`` as ``(LABEL, "ALGO:PATH")``; ``(None, item)`` without a label (a label
     holds no ``/`` or ``:``, so a path with ``=`` in it is not taken for one)."""

@@ -2,7 +2,7 @@
 
 from collections import deque
 from dataclasses import dataclass
-from typing import Deque, Optional
+from typing import Deque, Optional, Sequence
 
 import numpy as np
 import torch
@@ -60,24 +60,35 @@ class EpisodeBuffer:
         count = len(self.episodes)
         index = rng.choice(count, size=batch_size, replace=count < batch_size)
         chosen = [self.episodes[i] for i in index]
-        steps = max(episode.length for episode in chosen)
+        batch, segment_start = self.batch(chosen, device)
+        segmentation = None
+        if all(e.segmentation is not None for e in chosen):
+            steps = batch.rewards.shape[1]
+            draws = [e.segmentation[rng.integers(e.segmentation.shape[0])] for e in chosen]
+            segmentation = torch.as_tensor(np.stack([_pad(d, steps) for d in draws]), dtype=torch.bool, device=device)
+        return batch, segment_start, segmentation
 
-        def pad(values: np.ndarray) -> np.ndarray:
-            widths = [(0, steps - values.shape[0])] + [(0, 0)] * (values.ndim - 1)
-            return np.pad(values, widths)
+    @staticmethod
+    def batch(episodes: Sequence[EpisodeRecord], device: torch.device):
+        """``episodes`` as one batch, padded to the longest.
+
+        :return: the :class:`~sb3_secbad.belief.TrajectoryBatch` and the true segment starts ``(B, T)``
+        """
+        steps = max(episode.length for episode in episodes)
 
         def stack(name: str, dtype=torch.float32) -> torch.Tensor:
-            return torch.as_tensor(np.stack([pad(getattr(e, name)) for e in chosen]), dtype=dtype, device=device)
+            return torch.as_tensor(np.stack([_pad(getattr(e, name), steps) for e in episodes]), dtype=dtype, device=device)
 
         batch = TrajectoryBatch(
             obs=stack("obs"),
             actions=stack("actions"),
             rewards=stack("rewards"),
             contexts=stack("contexts"),
-            episode_length=torch.as_tensor([e.length for e in chosen], device=device),
+            episode_length=torch.as_tensor([e.length for e in episodes], device=device),
         )
-        segmentation = None
-        if all(e.segmentation is not None for e in chosen):
-            draws = [e.segmentation[rng.integers(e.segmentation.shape[0])] for e in chosen]
-            segmentation = torch.as_tensor(np.stack([pad(d) for d in draws]), dtype=torch.bool, device=device)
-        return batch, stack("segment_start", torch.bool), segmentation
+        return batch, stack("segment_start", torch.bool)
+
+
+def _pad(values: np.ndarray, steps: int) -> np.ndarray:
+    """``values`` with zero rows appended up to ``steps`` rows."""
+    return np.pad(values, [(0, steps - values.shape[0])] + [(0, 0)] * (values.ndim - 1))

@@ -1,0 +1,228 @@
+"""Fresh belief models fit offline to one policy's transitions: which architecture holds the context
+(prints; asserts nothing).
+
+    python benchmarks/bench_encoder_fit.py --model secbad_ppo:logs/.../SeCBAD-AntDir-v0.zip \\
+        --env SeCBAD-AntDir-v0 --variant paper="{}" --variant joint="dict(embedding_layers=(128,))"
+
+A saved SeCBAD-family model runs seeded episodes (stochastic actions, for varied transitions) in the
+env its run was trained on; the episodes are split into a training and a held-out set. For every
+``--variant`` (``BeliefVAE`` arguments on top of the model's own) and every ``--fit-seeds`` seed, a
+fresh belief model is fit with the segment ELBO under the **true** segmentation (the ``context``
+source's training without its detection step: the same loss, learning rate, batch and draws as
+``SeCBADPPO``'s defaults) for ``--updates`` Adam steps, then scored on the held-out episodes:
+
+- ``belief``: the RMS of the reward decoder's mean under the true segment's belief (one step ahead:
+  the belief holds the segment's transitions before the predicted one), over the steps with at
+  least ``--settled`` earlier steps of their segment;
+- ``best``: the same decoder at one latent per held-out segment fit to the segment's own rewards
+  (a perfect encoder for that decoder);
+- ``floor``: the env's own reward noise given the true context on those steps (Monte Carlo of
+  ``reward_given_context``), where the env declares its reward function.
+
+The model's own trained belief model is scored the same way on the same episodes (``trained
+model``). ``belief`` far above ``best`` is the encoder's loss of the context; ``best`` far above ``floor``
+the decoder's. The policy never acts on these models: one fixed data set, so the variants differ by
+architecture alone, at a fraction of a training run's cost.
+"""
+
+import argparse
+import ast
+import copy
+import json
+import pathlib
+from typing import Dict, List
+
+import numpy as np
+import torch
+
+from sb3_secbad.belief import BeliefVAE, TrajectoryBatch, encode_segments, segment_elbo
+from sb3_secbad.cli import evaluate
+from sb3_secbad.ppo.buffers import EpisodeBuffer, EpisodeRecord
+from sb3_secbad.ppo.guidance import reset_infos
+from sb3_secbad.ppo.policies import OBSERVATION_KEY, PREVIOUS_REWARD_KEY
+from sb3_secbad.provenance import code_commit
+
+
+@torch.no_grad()
+def collect(model, env, n_episodes: int, seed: int, floor_draws: int = 64) -> List[Dict[str, np.ndarray]]:
+    """Seeded episodes as the VAE buffer stores them (row ``k`` holds step ``k + 1``), with the latent
+    context and, where the env declares its reward function, the reward noise std given it."""
+    base = env.unwrapped.envs[0].unwrapped
+    reward_at = getattr(base, "reward_given_context", None)
+    rng = np.random.default_rng([seed, 2])
+    episodes = []
+    for episode in range(n_episodes):
+        env.seed(seed + episode)
+        obs = env.reset()
+        first_info = reset_infos(env)[0]
+        rows = {"obs": [], "actions": [], "rewards": [], "contexts": [], "segment_start": [], "floor": []}
+        rows["obs"].append(np.asarray(obs[OBSERVATION_KEY][0], np.float32))
+        rows["contexts"].append(np.asarray(first_info.get("context", np.zeros(0)), np.float32))
+        rows["segment_start"].append(True)
+        state, start = None, True
+        while True:
+            action, state = model.predict(obs, state=state, episode_start=np.array([start]), deterministic=False)
+            obs, _, dones, infos = env.step(action)
+            start = False
+            rows["actions"].append(model.policy.action_features(action)[0].cpu().numpy())
+            rows["rewards"].append(float(np.asarray(obs[PREVIOUS_REWARD_KEY]).reshape(-1)[0]))
+            info = infos[0]
+            floor = np.nan
+            if reward_at is not None:
+                latent = np.asarray(info["latent_context"], dtype=np.float64)
+                draws = latent + base.process.noise_std * rng.standard_normal((floor_draws, latent.size))
+                floor = float(np.std([reward_at(info, x) for x in draws]))
+            rows["floor"].append(floor)
+            if dones[0]:  # the next observation is already the next episode's
+                break
+            rows["obs"].append(np.asarray(obs[OBSERVATION_KEY][0], np.float32))
+            rows["contexts"].append(np.asarray(info.get("context", np.zeros(0)), np.float32))
+            rows["segment_start"].append(bool(info["segment_start"]))
+        steps = len(rows["obs"])
+        episodes.append(
+            {
+                "obs": np.stack(rows["obs"]),
+                "actions": np.stack(rows["actions"][: steps - 1] + [np.zeros_like(rows["actions"][0])]),
+                "rewards": np.array(rows["rewards"][: steps - 1] + [0.0], np.float32),
+                "contexts": np.stack(rows["contexts"]),
+                "segment_start": np.array(rows["segment_start"]),
+                "floor": np.array(rows["floor"][: steps - 1] + [np.nan]),
+            }
+        )
+    return episodes
+
+
+def records(episodes: List[Dict[str, np.ndarray]]) -> List[EpisodeRecord]:
+    """The collected episodes as the VAE buffer's records."""
+    fields = ("obs", "actions", "rewards", "contexts", "segment_start")
+    return [EpisodeRecord(*(episode[key] for key in fields)) for episode in episodes]
+
+
+def fit(vae: BeliefVAE, episodes, updates: int, batch_size: int, seed: int) -> BeliefVAE:
+    """``updates`` Adam steps (lr 1e-3) on the segment ELBO under the true segmentation."""
+    buffer = EpisodeBuffer(len(episodes))
+    for record in records(episodes):
+        buffer.add(record)
+    optimizer = torch.optim.Adam(vae.parameters(), lr=1e-3)
+    rng, generator = np.random.default_rng(seed), torch.Generator().manual_seed(seed)
+    for _ in range(updates):
+        batch, segment_start, _ = buffer.sample(batch_size, rng, torch.device("cpu"))
+        loss = segment_elbo(vae, batch, segment_start, generator=generator)["loss"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    return vae
+
+
+def score(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor, floor: torch.Tensor, settled: int):
+    """``belief``, ``best`` and ``floor`` RMS on the settled steps of ``batch`` (module docstring)."""
+    with torch.no_grad():
+        mean, _, count = encode_segments(vae, batch, segment_start)
+    steps = batch.rewards.shape[1]
+    rows = torch.arange(1, steps)
+    valid = rows.unsqueeze(0) < batch.episode_length.unsqueeze(1)
+    # the transition arriving at row t, predicted from the belief after row t - 1 (same segment)
+    same_segment = ~segment_start[:, 1:]
+    keep = valid & same_segment & (count[:, :-1] >= settled)
+    step = (batch.obs[:, :-1], batch.actions[:, :-1], batch.obs[:, 1:])
+    target = batch.rewards[:, :-1]
+    with torch.no_grad():
+        predicted = vae.reward_distribution(*step, mean[:, :-1]).mean.squeeze(-1)
+    segment = torch.cumsum(segment_start.long().flatten(), 0).reshape(segment_start.shape)[:, 1:]
+    latents = torch.zeros(int(segment.max()) + 1, vae.latent_dim, requires_grad=True)
+    optimizer = torch.optim.Adam([latents], 0.05)
+    for parameter in vae.parameters():
+        parameter.requires_grad_(False)
+    for _ in range(300):
+        best = vae.reward_distribution(*step, latents[segment]).mean.squeeze(-1)
+        loss = ((best - target) ** 2)[valid].mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+    def rms(values: torch.Tensor) -> float:
+        return float(values[keep].pow(2).mean().sqrt())
+
+    result = {"n_scored": int(keep.sum()), "belief": rms(predicted - target), "best": rms(best.detach() - target)}
+    kept_floor = floor[:, :-1][keep]
+    result["floor"] = float(kept_floor.pow(2).mean().sqrt()) if torch.isfinite(kept_floor).all() else None
+    return result
+
+
+def report(name: str, row: Dict) -> None:
+    """One printed line of scores."""
+    floor = f"{row['floor']:.3f}" if row["floor"] is not None else "-"
+    print(f"{name:>28}: belief {row['belief']:.3f}  best {row['best']:.3f}  floor {floor}  (n {row['n_scored']})")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", required=True, help="ALGO:PATH of a SeCBAD-family model (its policy collects)")
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--variant", action="append", required=True, help="NAME=dict(...) of BeliefVAE arguments (repeatable)")
+    parser.add_argument("--n-episodes", type=int, default=300, help="episodes collected (a fifth held out)")
+    parser.add_argument("--seed", type=int, default=2000, help="first episode seed (apart from evaluation seeds)")
+    parser.add_argument("--updates", type=int, default=2000)
+    parser.add_argument("--batch-size", type=int, default=10, help="episodes per update (SeCBADPPO's vae_batch_size)")
+    parser.add_argument("--fit-seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--settled", type=int, default=20)
+    parser.add_argument("--json", help="write the results here")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    commit = code_commit()  # the code that measures, at the start
+    algo, path = args.model.split(":", 1)
+    model, env = evaluate.load_with_env(algo, args.env, pathlib.Path(path))
+    episodes = collect(model, env, args.n_episodes, args.seed)
+    env.close()
+    n_held_out = max(1, len(episodes) // 5)
+    training, held_out = episodes[:-n_held_out], episodes[-n_held_out:]
+    batch, segment_start = EpisodeBuffer.batch(records(held_out), torch.device("cpu"))
+    steps = batch.rewards.shape[1]
+    floor = np.stack([np.pad(e["floor"], (0, steps - len(e["floor"])), constant_values=np.nan) for e in held_out])
+    floor = torch.as_tensor(floor)
+    source = model.policy.vae
+    base_kwargs = dict(model.policy.vae_kwargs)
+    results: Dict[str, list] = {"trained model": [score(copy.deepcopy(source), batch, segment_start, floor, args.settled)]}
+    report("trained model", results["trained model"][0])
+    for item in args.variant:
+        name, text = item.split("=", 1)
+        variant = eval_kwargs(text)
+        results[name] = []
+        for seed in args.fit_seeds:
+            torch.manual_seed(seed)
+            vae = BeliefVAE(source.obs_dim, source.action_dim, context_dim=source.context_dim, **{**base_kwargs, **variant})
+            fit(vae, training, args.updates, args.batch_size, seed)
+            results[name].append(dict(seed=seed, **score(vae, batch, segment_start, floor, args.settled)))
+            report(f"{name} seed {seed}", results[name][-1])
+    if args.json:
+        pathlib.Path(args.json).write_text(
+            json.dumps(
+                {
+                    "env": args.env,
+                    "model": args.model,
+                    "seed": args.seed,
+                    "n_episodes": args.n_episodes,
+                    "updates": args.updates,
+                    "settled": args.settled,
+                    "base_vae_kwargs": {key: repr(value) for key, value in base_kwargs.items()},
+                    "commit": commit,
+                    "results": results,
+                },
+                indent=2,
+            )
+        )
+
+
+def eval_kwargs(text: str) -> dict:
+    """``dict(a=1, b=(2,))`` or ``{"a": 1}`` as a dict of literals (no code is run)."""
+    tree = ast.parse(text, mode="eval").body
+    if isinstance(tree, ast.Call) and isinstance(tree.func, ast.Name) and tree.func.id == "dict" and not tree.args:
+        return {keyword.arg: ast.literal_eval(keyword.value) for keyword in tree.keywords}
+    value = ast.literal_eval(tree)
+    if not isinstance(value, dict):
+        raise SystemExit(f"--variant: expected dict(...) or a dict literal, got {text!r}")
+    return value
+
+
+if __name__ == "__main__":
+    main()
