@@ -35,6 +35,7 @@ from bench_calibration import true_segment_estimator  # noqa: E402  (a script be
 
 from sb3_secbad.cli import evaluate  # noqa: E402
 from sb3_secbad.ppo.policies import OBSERVATION_KEY, PREVIOUS_REWARD_KEY  # noqa: E402
+from sb3_secbad.provenance import code_commit  # noqa: E402
 
 
 @torch.no_grad()
@@ -129,6 +130,7 @@ def main() -> None:
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    commit = code_commit()  # the code that measures, at the start
     algo, path = args.model.split(":", 1)
     model, env = evaluate.load_with_env(algo, args.env, pathlib.Path(path))
     data = collect(model, env, args.n_episodes, args.seed)
@@ -151,7 +153,8 @@ def main() -> None:
     for key, value in results.items():
         print(f"{key:>28}: {value:.3f}" if isinstance(value, float) else f"{key:>28}: {value}")
     if args.json:
-        pathlib.Path(args.json).write_text(json.dumps({"env": args.env, "model": args.model, **results}, indent=2))
+        header = {"env": args.env, "model": args.model, "seed": args.seed, "n_episodes": args.n_episodes, "commit": commit}
+        pathlib.Path(args.json).write_text(json.dumps({**header, **results}, indent=2))
 
 
 if __name__ == "__main__":
