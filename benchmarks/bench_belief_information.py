@@ -94,29 +94,40 @@ def fit_rms(inputs: torch.Tensor, target: torch.Tensor, split: Tuple[torch.Tenso
         return float(((network(scaled[test]).squeeze(-1) - target[test]) ** 2).mean().sqrt())
 
 
-def best_latent_rms(vae, data: Dict[str, torch.Tensor], split: Tuple[torch.Tensor, torch.Tensor], steps: int) -> float:
-    """Test RMS of the model's reward decoder (its mean) at one latent per true segment, the latents
-    fit by Adam to the segments' training transitions from the prior's mean (the decoder frozen)."""
-    train, test = split
-    segment = data["segment"].long()
+def fit_segment_latents(
+    vae, step: Tuple[torch.Tensor, ...], target: torch.Tensor, segment: torch.Tensor, fit_rows: torch.Tensor, n_steps: int
+) -> torch.Tensor:
+    """The reward decoder's mean for every row of ``step`` (``(prev_obs, action, obs)``, one row per
+    transition) at one latent per ``segment`` id, the latents fit by Adam (lr 0.05, from the prior's
+    mean) to the squared error against ``target`` on ``fit_rows``; the decoder is frozen during the
+    fit and its parameters left as they were."""
     latents = torch.zeros(int(segment.max()) + 1, vae.latent_dim, requires_grad=True)
     optimizer = torch.optim.Adam([latents], 0.05)
-    for parameter in vae.parameters():
+    trainable = [parameter for parameter in vae.parameters() if parameter.requires_grad]
+    fit_step, fit_target, fit_segment = tuple(x[fit_rows] for x in step), target[fit_rows], segment[fit_rows]
+    for parameter in trainable:
         parameter.requires_grad_(False)
-
-    def residual(rows: torch.Tensor) -> torch.Tensor:
-        mean = vae.reward_distribution(
-            data["prev_obs"][rows], data["action"][rows], data["obs"][rows], latents[segment[rows]]
-        ).mean
-        return mean.reshape(-1) - data["reward"][rows]
-
-    for _ in range(steps):
-        loss = (residual(train) ** 2).mean()
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
+    try:
+        for _ in range(n_steps):
+            predicted = vae.reward_distribution(*fit_step, latents[fit_segment]).mean.reshape(-1)
+            loss = ((predicted - fit_target) ** 2).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    finally:
+        for parameter in trainable:
+            parameter.requires_grad_(True)
     with torch.no_grad():
-        return float((residual(test) ** 2).mean().sqrt())
+        return vae.reward_distribution(*step, latents[segment]).mean.reshape(-1)
+
+
+def best_latent_rms(vae, data: Dict[str, torch.Tensor], split: Tuple[torch.Tensor, torch.Tensor], steps: int) -> float:
+    """Test RMS of the model's reward decoder at one latent per true segment fit to the segments'
+    training transitions (:func:`fit_segment_latents`)."""
+    train, test = split
+    step = (data["prev_obs"], data["action"], data["obs"])
+    predicted = fit_segment_latents(vae, step, data["reward"], data["segment"].long(), train, steps)
+    return float(((predicted - data["reward"])[test] ** 2).mean().sqrt())
 
 
 def main() -> None:

@@ -27,13 +27,13 @@ architecture alone, at a fraction of a training run's cost.
 
 import argparse
 import ast
-import copy
 import json
 import pathlib
 from typing import Dict, List
 
 import numpy as np
 import torch
+from bench_belief_information import fit_segment_latents  # noqa: E402  (a script beside this one)
 
 from sb3_secbad.belief import BeliefVAE, TrajectoryBatch, encode_segments, segment_elbo
 from sb3_secbad.cli import evaluate
@@ -122,29 +122,19 @@ def score(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor, f
     rows = torch.arange(1, steps)
     valid = rows.unsqueeze(0) < batch.episode_length.unsqueeze(1)
     # the transition arriving at row t, predicted from the belief after row t - 1 (same segment)
-    same_segment = ~segment_start[:, 1:]
-    keep = valid & same_segment & (count[:, :-1] >= settled)
-    step = (batch.obs[:, :-1], batch.actions[:, :-1], batch.obs[:, 1:])
-    target = batch.rewards[:, :-1]
+    keep = (~segment_start[:, 1:] & (count[:, :-1] >= settled))[valid]
+    step = (batch.obs[:, :-1][valid], batch.actions[:, :-1][valid], batch.obs[:, 1:][valid])
+    target = batch.rewards[:, :-1][valid]
     with torch.no_grad():
-        predicted = vae.reward_distribution(*step, mean[:, :-1]).mean.squeeze(-1)
-    segment = torch.cumsum(segment_start.long().flatten(), 0).reshape(segment_start.shape)[:, 1:]
-    latents = torch.zeros(int(segment.max()) + 1, vae.latent_dim, requires_grad=True)
-    optimizer = torch.optim.Adam([latents], 0.05)
-    for parameter in vae.parameters():
-        parameter.requires_grad_(False)
-    for _ in range(300):
-        best = vae.reward_distribution(*step, latents[segment]).mean.squeeze(-1)
-        loss = ((best - target) ** 2)[valid].mean()
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
+        predicted = vae.reward_distribution(*step, mean[:, :-1][valid]).mean.reshape(-1)
+    segment = torch.cumsum(segment_start.long().flatten(), 0).reshape(segment_start.shape)[:, 1:][valid]
+    best = fit_segment_latents(vae, step, target, segment, torch.arange(target.shape[0]), 300)
 
     def rms(values: torch.Tensor) -> float:
         return float(values[keep].pow(2).mean().sqrt())
 
-    result = {"n_scored": int(keep.sum()), "belief": rms(predicted - target), "best": rms(best.detach() - target)}
-    kept_floor = floor[:, :-1][keep]
+    result = {"n_scored": int(keep.sum()), "belief": rms(predicted - target), "best": rms(best - target)}
+    kept_floor = floor[:, :-1][valid][keep]
     result["floor"] = float(kept_floor.pow(2).mean().sqrt()) if torch.isfinite(kept_floor).all() else None
     return result
 
@@ -182,7 +172,7 @@ def main() -> None:
     floor = torch.as_tensor(floor)
     source = model.policy.vae
     base_kwargs = dict(model.policy.vae_kwargs)
-    results: Dict[str, list] = {"trained model": [score(copy.deepcopy(source), batch, segment_start, floor, args.settled)]}
+    results: Dict[str, list] = {"trained model": [score(source, batch, segment_start, floor, args.settled)]}
     report("trained model", results["trained model"][0])
     for item in args.variant:
         name, text = item.split("=", 1)
