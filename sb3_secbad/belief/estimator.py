@@ -109,7 +109,7 @@ class OnlineBeliefEstimator:
         self.likelihood_temperature = check_probability("likelihood_temperature", likelihood_temperature)
         self.change_evidence = bool(change_evidence) and self.source.scores_transitions and vae.change_decoder is not None
         self.change_likelihood_weight = check_non_negative("change_likelihood_weight", change_likelihood_weight)
-        device = vae.mean_head.weight.device
+        device = vae.device
         hazard, max_segment_length, top_k = self.source.filter_settings(hazard, max_segment_length, top_k)
         self.filter = SegmentLengthFilter(n_envs, hazard, max_segment_length, top_k, device=device, dtype=torch.float32)
         self.context_model = self.source.context_model(self.filter, context_prior, vae.context_dim)

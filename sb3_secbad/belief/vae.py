@@ -4,7 +4,10 @@ segment) and decoders p_theta for transitions, rewards and the observable contex
 Encoder (VariBAD's layout): per-step embeddings of ``s_t`` (32), ``a_{t-1}`` (16), ``r_{t-1}`` (16)
 with ReLU, a GRU cell (128) and linear heads for the mean and log-variance of a diagonal Gaussian
 latent. A segment with no transition yet has the prior N(0, I) as its belief (not the heads at the
-initial hidden state), so a new segment's belief is the prior exactly.
+initial hidden state), so a new segment's belief is the prior exactly. With ``encoder="factors"``
+(not the paper's) the GRU and heads give way to a product of the prior and one Gaussian factor per
+transition (:class:`GaussianFactorEncoder`): the encoder state is the running sum of the factors, and
+the belief the exact posterior under them, so a segment's evidence adds up by construction.
 
 Decoders (MLPs [64, 32] with ReLU, diagonal Gaussians):
 
@@ -70,6 +73,8 @@ INITIAL_CHANGE_PROBABILITY = 1.0 / 80.0
 DECODER_NOISE = ("unit", "learned", "heteroscedastic", "student_t")
 #: how the transition decoders' first layer combines the step's quantities and the latent context
 DECODER_INTERACTIONS = ("additive", "multiplicative")
+#: how the encoder aggregates a segment's transitions: the paper's GRU, or a product of Gaussian factors
+ENCODERS = ("gru", "factors")
 
 
 def soft_clamp(values: torch.Tensor, low: float, high: float) -> torch.Tensor:
@@ -164,6 +169,54 @@ class ConditionalMLP(nn.Module):
         return observed.reshape(observed.shape[:-1] + (1,) * (pre.ndim - observed.ndim) + observed.shape[-1:])
 
 
+class GaussianFactorEncoder(nn.Module):
+    """A segment's belief as the prior N(0, I) times one Gaussian factor per transition.
+
+    Each transition's features give an information vector ``h`` (``latent_dim``) and a low-rank
+    precision ``W W^T`` (``W``: ``latent_dim x rank``); the segment's state is their running sum
+    ``(sum h, sum W W^T)``, so the belief after ``n`` transitions is
+    ``N(Lambda^-1 sum h, Lambda^-1)`` with ``Lambda = I + sum W W^T``: the exact posterior of a
+    context that stays fixed over the segment, if each factor is that transition's likelihood.
+    Evidence adds up by construction (twenty transitions that each pin a direction to 0.5 rad pin
+    it to 0.5 / sqrt(20) together), where a GRU has to learn to average. A rank-1 factor is the
+    natural shape of one reward's evidence about a direction (``v . d`` fixes ``d`` along ``v``
+    only). Not the paper's (its encoder is the GRU); the product of per-transition Gaussians is
+    PEARL's (Rakelly et al. 2019) posterior, here with full-rank sums of low-rank precisions.
+
+    :param input_dim: size of a transition's features
+    :param latent_dim: size of the latent
+    :param rank: rank of each transition's precision
+    """
+
+    def __init__(self, input_dim: int, latent_dim: int, rank: int = 2):
+        super().__init__()
+        if not isinstance(rank, int) or not 1 <= rank <= latent_dim:
+            raise ValueError(f"factor_rank: expected an integer in [1, latent_dim={latent_dim}], got {rank!r}")
+        self.latent_dim, self.rank = latent_dim, rank
+        self.head = nn.Linear(input_dim, latent_dim * (1 + rank))
+        #: size of the state: the information vector, then the precision sum (row-major)
+        self.state_size = latent_dim + latent_dim * latent_dim
+
+    def increment(self, features: torch.Tensor) -> torch.Tensor:
+        """The state increment ``(h, vec(W W^T))`` of transitions' features ``(*batch, input_dim)``."""
+        out = self.head(features)
+        information = out[..., : self.latent_dim]
+        factor = out[..., self.latent_dim :].reshape(out.shape[:-1] + (self.latent_dim, self.rank))
+        precision = factor @ factor.transpose(-1, -2)
+        return torch.cat([information, precision.flatten(-2)], dim=-1)
+
+    def posterior(self, state: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Mean and marginal variances of ``N(Lambda^-1 eta, Lambda^-1)`` for states ``(*batch, state_size)``."""
+        d = self.latent_dim
+        information = state[..., :d]
+        precision = state[..., d:].reshape(state.shape[:-1] + (d, d))
+        precision = precision + torch.eye(d, dtype=state.dtype, device=state.device)
+        cholesky = torch.linalg.cholesky(precision)
+        covariance = torch.cholesky_inverse(cholesky)
+        mean = (covariance @ information.unsqueeze(-1)).squeeze(-1)
+        return mean, torch.diagonal(covariance, dim1=-2, dim2=-1)
+
+
 class BeliefVAE(nn.Module):
     """Encoder q_phi and decoders p_theta of SeCBAD (Eq. 2-4).
 
@@ -174,7 +227,13 @@ class BeliefVAE(nn.Module):
     :param state_embedding: state embedding size
     :param action_embedding: action embedding size
     :param reward_embedding: reward embedding size
-    :param hidden_size: GRU size
+    :param hidden_size: GRU size (``encoder="gru"``)
+    :param encoder: how a segment's transitions become its belief, one of :data:`ENCODERS`:
+        ``"gru"`` (the paper's GRU over the embeddings, with linear mean and log-variance heads) or
+        ``"factors"`` (a product of the prior and one Gaussian factor per transition,
+        :class:`GaussianFactorEncoder`; not the paper's). The encoder state (``hidden_size``) is then
+        ``latent_dim * (1 + latent_dim)``
+    :param factor_rank: rank of each transition's precision under ``encoder="factors"``
     :param embedding_layers: hidden sizes of an MLP over the concatenated state, action and reward
         embeddings, whose output is the GRU's input (joint features of the transition, such as a
         reward read against a velocity; not the paper's). ``()``: the concatenation is the GRU's
@@ -216,6 +275,8 @@ class BeliefVAE(nn.Module):
         session_prior: bool = False,
         change_surprise: bool = False,
         decoder_interaction: str = "additive",
+        encoder: str = "gru",
+        factor_rank: int = 2,
     ):
         super().__init__()
         for name, value in (
@@ -237,6 +298,9 @@ class BeliefVAE(nn.Module):
         if decoder_interaction not in DECODER_INTERACTIONS:
             raise ValueError(f"decoder_interaction: expected one of {list(DECODER_INTERACTIONS)}, got {decoder_interaction!r}")
         self.decoder_interaction = decoder_interaction
+        if encoder not in ENCODERS:
+            raise ValueError(f"encoder: expected one of {list(ENCODERS)}, got {encoder!r}")
+        self.encoder = encoder
         multiplicative = decoder_interaction == "multiplicative"
         self.obs_dim, self.action_dim, self.context_dim = obs_dim, action_dim, context_dim
         self.latent_dim, self.hidden_size = latent_dim, hidden_size
@@ -246,10 +310,15 @@ class BeliefVAE(nn.Module):
         sizes = (state_embedding + action_embedding + reward_embedding,) + embedding_layers
         self.embedding_layers = embedding_layers
         self.transition_layers = nn.ModuleList(nn.Linear(size_in, size_out) for size_in, size_out in zip(sizes, sizes[1:]))
-        # one GRU layer: stepped by `advance` online, run over whole segments by `encode_sequences`
-        self.gru = nn.GRU(sizes[-1], hidden_size, batch_first=True)
-        self.mean_head = nn.Linear(hidden_size, latent_dim)
-        self.logvar_head = nn.Linear(hidden_size, latent_dim)
+        if encoder == "gru":
+            # one GRU layer: stepped by `advance` online, run over whole segments by `encode_sequences`
+            self.gru = nn.GRU(sizes[-1], hidden_size, batch_first=True)
+            self.mean_head = nn.Linear(hidden_size, latent_dim)
+            self.logvar_head = nn.Linear(hidden_size, latent_dim)
+            self.factors: Optional[GaussianFactorEncoder] = None
+        else:
+            self.factors = GaussianFactorEncoder(sizes[-1], latent_dim, factor_rank)
+            self.hidden_size = self.factors.state_size
         heads = 2 if decoder_noise == "heteroscedastic" else 1  # the mean, then the log-std
         self.state_decoder = (
             ConditionalMLP(obs_dim + action_dim, latent_dim, heads * obs_dim, decoder_sizes, multiplicative)
@@ -292,12 +361,17 @@ class BeliefVAE(nn.Module):
             # a change as likely as under the paper's constant hazard, at first
             prior_logit = math.log(INITIAL_CHANGE_PROBABILITY / (1.0 - INITIAL_CHANGE_PROBABILITY))
             nn.init.constant_(head.head[-1].bias, prior_logit)
-            self.change_decoder = head.to(self.mean_head.weight.device)
+            self.change_decoder = head.to(self.device)
         return self.change_decoder
+
+    @property
+    def device(self) -> torch.device:
+        """The device of the model's parameters."""
+        return self.state_embed[0].weight.device
 
     def initial_hidden(self, *batch: int) -> torch.Tensor:
         """Hidden state of a segment with no transition (zeros)."""
-        return torch.zeros(*batch, self.hidden_size, device=self.mean_head.weight.device)
+        return torch.zeros(*batch, self.hidden_size, device=self.device)
 
     def embed(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> torch.Tensor:
         """GRU input for the transition that ends in ``obs``: embeddings of ``s_t``, ``a_{t-1}``, ``r_{t-1}``
@@ -332,6 +406,8 @@ class BeliefVAE(nn.Module):
         :param hidden: ``(*batch, H)``
         :param gru_input: broadcastable to ``(*batch, E)``
         """
+        if self.factors is not None:  # the factor's state adds the transition's factor
+            return hidden + self.factors.increment(gru_input)
         from_input = nn.functional.linear(gru_input, self.gru.weight_ih_l0, self.gru.bias_ih_l0)
         from_hidden = nn.functional.linear(hidden, self.gru.weight_hh_l0, self.gru.bias_hh_l0)
         size = self.hidden_size
@@ -351,6 +427,8 @@ class BeliefVAE(nn.Module):
     def encode_sequences(self, gru_input: torch.Tensor) -> torch.Tensor:
         """Run the GRU from the initial state over padded sequences ``(N, L, E)``; returns ``(N, L, H)``
         (outputs past a sequence's end are to be ignored: the GRU is causal)."""
+        if self.factors is not None:
+            return torch.cumsum(self.factors.increment(gru_input), dim=1)
         output, _ = self.gru(gru_input)
         return output
 
@@ -362,8 +440,13 @@ class BeliefVAE(nn.Module):
         :param count: ``(*batch,)`` number of transitions of the segment
         """
         encoded = (count > 0).unsqueeze(-1)
-        mean = torch.where(encoded, self.mean_head(hidden), 0.0)
-        logvar = torch.where(encoded, soft_clamp(self.logvar_head(hidden), *LOGVAR_BOUNDS), 0.0)
+        if self.factors is not None:
+            mean, variance = self.factors.posterior(hidden)
+            raw_logvar = torch.log(variance)
+        else:
+            mean, raw_logvar = self.mean_head(hidden), self.logvar_head(hidden)
+        mean = torch.where(encoded, mean, 0.0)
+        logvar = torch.where(encoded, soft_clamp(raw_logvar, *LOGVAR_BOUNDS), 0.0)
         return mean, logvar
 
     def session_prior(self, mean: torch.Tensor, logvar: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
