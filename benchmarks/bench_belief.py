@@ -1,10 +1,11 @@
 """Speed of the online belief estimator and of the VAE update (prints; asserts nothing).
 
 1. Estimator env-steps/s for 8 envs with Ant-sized spaces (obs 27, action 8, latent 10): dense 200
-   candidates, top_k 32 (also with a change head, and with its surprise input), and VariBAD mode,
+   candidates, top_k 32 (also with a change head, with its surprise input, and with the product-of-factors
+   encoder, ``encoder="factors"``), and VariBAD mode,
    against a plain GRU encoder with one hidden state per env (the VariBAD cost), as ratios.
 2. One VAE update (segment ELBO forward, backward, Adam step) on 10 episodes of 200 steps with
-   50 prefixes x 50 decoded steps.
+   50 prefixes x 50 decoded steps, with the GRU and with the factors.
 
 Usage: ``python benchmarks/bench_belief.py [--steps 200] [--threads 1] [--decode-state]``
 """
@@ -64,6 +65,7 @@ def main() -> None:
         )
         for surprise in (False, True)
     }
+    factors = BeliefVAE(OBS, ACT, context_dim=1, latent_dim=LATENT, decode_state=args.decode_state, encoder="factors")
     warmup = 210  # fill all 200 slots before timing
     n_steps = warmup + args.steps
     obs = torch.randn(n_steps + 1, N_ENVS, OBS)
@@ -86,6 +88,7 @@ def main() -> None:
         ("SeCBAD top_k 32 (cap 200), 4 samples", vae, top_k),
         ("  + change head", with_head[False], top_k),
         ("  + change head with its surprise input", with_head[True], top_k),
+        ("  with encoder='factors' (rank 2)", factors, top_k),
         ("SeCBAD top_k 32 (cap 200), 16 samples", vae, dict(max_segment_length=200, top_k=32, n_samples=16)),
         ("VariBAD mode (segment_source='episode')", vae, dict(segment_source="episode")),
     ]
@@ -102,16 +105,18 @@ def main() -> None:
         torch.full((episodes,), length),
     )
     starts = torch.rand(episodes, length) < 1 / 80
-    optimizer = torch.optim.Adam(vae.parameters(), lr=1e-3)
-    durations = []
-    for _ in range(6):
-        start = time.perf_counter()
-        loss = segment_elbo(vae, batch, starts, n_elbo=50, n_decode=50)["loss"]
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        durations.append(time.perf_counter() - start)
-    print(f"\nVAE update, 10 episodes x 200 steps, 50 prefixes x 50 decoded: {min(durations[1:]) * 1e3:.0f} ms")
+    print()
+    for name, model in (("GRU", vae), ("factors", factors)):
+        optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+        durations = []
+        for _ in range(6):
+            start = time.perf_counter()
+            loss = segment_elbo(model, batch, starts, n_elbo=50, n_decode=50)["loss"]
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            durations.append(time.perf_counter() - start)
+        print(f"VAE update ({name}), 10 episodes x 200 steps, 50 prefixes x 50 decoded: {min(durations[1:]) * 1e3:.0f} ms")
 
 
 if __name__ == "__main__":

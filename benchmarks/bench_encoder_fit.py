@@ -17,7 +17,13 @@ source's training without its detection step: the same loss, learning rate, batc
 - ``best``: the same decoder at one latent per held-out segment fit to the segment's own rewards
   (a perfect encoder for that decoder);
 - ``floor``: the env's own reward noise given the true context on those steps (Monte Carlo of
-  ``reward_given_context``), where the env declares its reward function.
+  ``reward_given_context``), where the env declares its reward function;
+- ``context error`` (with ``--context-probe``): how precisely the beliefs hold the context. A
+  probe MLP (128, 128) maps the belief mean to the segment's context (the mean of its observed
+  ``x_t``, within ``noise_std / sqrt(length)`` of the latent one), fit on the training episodes'
+  beliefs; its error on the held-out ones by how far into its segment a step is (1-5, 6-20, 21+
+  transitions): RMS and median absolute error, for ``--context-probe angle`` of the direction
+  (the probe reads ``(cos, sin)``; radians), for ``value`` of the context itself.
 
 The model's own trained belief model is scored the same way on the same episodes (``trained
 model``). ``belief`` far above ``best`` is the encoder's loss of the context; ``best`` far above ``floor``
@@ -139,10 +145,72 @@ def score(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor, f
     return result
 
 
+#: the probe's bins of transitions into the segment
+PROBE_BINS = ((1, 5), (6, 20), (21, None))
+
+
+def segment_context(batch: TrajectoryBatch, segment_start: torch.Tensor) -> torch.Tensor:
+    """``(B, T)`` the mean of the observed context (first dimension) over each row's true segment."""
+    segment = torch.cumsum(segment_start.long().flatten(), 0) - 1
+    valid = (torch.arange(segment_start.shape[1]).unsqueeze(0) < batch.episode_length.unsqueeze(1)).flatten()
+    values = batch.contexts[..., 0].flatten()
+    total = torch.zeros(int(segment.max()) + 1).index_add_(0, segment[valid], values[valid])
+    count = torch.bincount(segment[valid], minlength=total.shape[0]).clamp(min=1)
+    return (total / count)[segment].reshape(segment_start.shape)
+
+
+def context_probe(vae: BeliefVAE, training, held_out, kind: str, steps: int = 5000) -> Dict[str, Dict[str, float]]:
+    """The ``context error`` of the module docstring: ``training`` and ``held_out`` are
+    ``(batch, segment_start)`` pairs; returns per bin ``rms``, ``median`` and ``n``."""
+
+    def beliefs(batch, segment_start):
+        with torch.no_grad():
+            mean, _, count = encode_segments(vae, batch, segment_start)
+        valid = torch.arange(segment_start.shape[1]).unsqueeze(0) < batch.episode_length.unsqueeze(1)
+        keep = valid & (count > 0)
+        context = segment_context(batch, segment_start)[keep]
+        target = torch.stack([torch.cos(context), torch.sin(context)], -1) if kind == "angle" else context.unsqueeze(-1)
+        return mean[keep], target, count[keep]
+
+    inputs, target, _ = beliefs(*training)
+    torch.manual_seed(0)
+    layers = [torch.nn.Linear(inputs.shape[1], 128), torch.nn.ReLU(), torch.nn.Linear(128, 128), torch.nn.ReLU()]
+    probe = torch.nn.Sequential(*layers, torch.nn.Linear(128, target.shape[1]))
+    optimizer = torch.optim.Adam(probe.parameters(), 1e-3)
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(steps):
+        rows = torch.randint(inputs.shape[0], (256,), generator=generator)
+        loss = (probe(inputs[rows]) - target[rows]).pow(2).sum(-1).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    inputs, target, count = beliefs(*held_out)
+    with torch.no_grad():
+        predicted = probe(inputs)
+    if kind == "angle":
+        error = torch.atan2(predicted[:, 1], predicted[:, 0]) - torch.atan2(target[:, 1], target[:, 0])
+        error = torch.atan2(torch.sin(error), torch.cos(error))
+    else:
+        error = (predicted - target).squeeze(-1)
+    result = {}
+    for low, high in PROBE_BINS:
+        rows = (count >= low) & (count <= (high if high is not None else count.max()))
+        name = f"{low}-{high}" if high is not None else f"{low}+"
+        result[name] = {
+            "rms": float(error[rows].pow(2).mean().sqrt()),
+            "median": float(error[rows].abs().median()),
+            "n": int(rows.sum()),
+        }
+    return result
+
+
 def report(name: str, row: Dict) -> None:
-    """One printed line of scores."""
+    """One printed line of scores (and one of the context error, where probed)."""
     floor = f"{row['floor']:.3f}" if row["floor"] is not None else "-"
     print(f"{name:>28}: belief {row['belief']:.3f}  best {row['best']:.3f}  floor {floor}  (n {row['n_scored']})")
+    if "context_error" in row:
+        bins = "  ".join(f"{key}: {value['rms']:.3f} ({value['median']:.3f})" for key, value in row["context_error"].items())
+        print(f"{'':>28}  context error RMS (median) by transitions into the segment: {bins}")
 
 
 def main() -> None:
@@ -156,6 +224,9 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=10, help="episodes per update (SeCBADPPO's vae_batch_size)")
     parser.add_argument("--fit-seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--settled", type=int, default=20)
+    parser.add_argument(
+        "--context-probe", choices=("angle", "value"), help="also probe how precisely the beliefs hold the context"
+    )
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -172,7 +243,15 @@ def main() -> None:
     floor = torch.as_tensor(floor)
     source = model.policy.vae
     base_kwargs = dict(model.policy.vae_kwargs)
-    results: Dict[str, list] = {"trained model": [score(source, batch, segment_start, floor, args.settled)]}
+    probe_training = EpisodeBuffer.batch(records(training), torch.device("cpu"))
+
+    def evaluate_fit(vae: BeliefVAE) -> Dict:
+        row = score(vae, batch, segment_start, floor, args.settled)
+        if args.context_probe:
+            row["context_error"] = context_probe(vae, probe_training, (batch, segment_start), args.context_probe)
+        return row
+
+    results: Dict[str, list] = {"trained model": [evaluate_fit(source)]}
     report("trained model", results["trained model"][0])
     for item in args.variant:
         name, text = item.split("=", 1)
@@ -182,7 +261,7 @@ def main() -> None:
             torch.manual_seed(seed)
             vae = BeliefVAE(source.obs_dim, source.action_dim, context_dim=source.context_dim, **{**base_kwargs, **variant})
             fit(vae, training, args.updates, args.batch_size, seed)
-            results[name].append(dict(seed=seed, **score(vae, batch, segment_start, floor, args.settled)))
+            results[name].append(dict(seed=seed, **evaluate_fit(vae)))
             report(f"{name} seed {seed}", results[name][-1])
     if args.json:
         pathlib.Path(args.json).write_text(
@@ -194,6 +273,7 @@ def main() -> None:
                     "n_episodes": args.n_episodes,
                     "updates": args.updates,
                     "settled": args.settled,
+                    "context_probe": args.context_probe,
                     "base_vae_kwargs": {key: repr(value) for key, value in base_kwargs.items()},
                     "commit": commit,
                     "results": results,
