@@ -23,7 +23,9 @@ source's training without its detection step: the same loss, learning rate, batc
   ``x_t``, within ``noise_std / sqrt(length)`` of the latent one), fit on the training episodes'
   beliefs; its error on the held-out ones by how far into its segment a step is (1-5, 6-20, 21+
   transitions): RMS and median absolute error, for ``--context-probe angle`` of the direction
-  (the probe reads ``(cos, sin)``; radians), for ``value`` of the context itself.
+  (the probe reads ``(cos, sin)``; radians), for ``value`` of the context itself. Beside it, where
+  the env declares its reward likelihood, the same error of the exact posterior's mean given the
+  true segment's rewards so far (``exact``: privileged, the ceiling of any encoder on these steps).
 
 The model's own trained belief model is scored the same way on the same episodes (``trained
 model``). ``belief`` far above ``best`` is the encoder's loss of the context; ``best`` far above ``floor``
@@ -55,13 +57,15 @@ def collect(model, env, n_episodes: int, seed: int, floor_draws: int = 64) -> Li
     context and, where the env declares its reward function, the reward noise std given it."""
     base = env.unwrapped.envs[0].unwrapped
     reward_at = getattr(base, "reward_given_context", None)
+    grid = base.context_grid() if getattr(base, "declares_reward_likelihood", False) else None
     rng = np.random.default_rng([seed, 2])
     episodes = []
     for episode in range(n_episodes):
         env.seed(seed + episode)
         obs = env.reset()
         first_info = reset_infos(env)[0]
-        rows = {"obs": [], "actions": [], "rewards": [], "contexts": [], "segment_start": [], "floor": []}
+        keys = ("obs", "actions", "rewards", "contexts", "segment_start", "floor", "log_likelihood")
+        rows = {key: [] for key in keys}
         rows["obs"].append(np.asarray(obs[OBSERVATION_KEY][0], np.float32))
         rows["contexts"].append(np.asarray(first_info.get("context", np.zeros(0)), np.float32))
         rows["segment_start"].append(True)
@@ -79,6 +83,8 @@ def collect(model, env, n_episodes: int, seed: int, floor_draws: int = 64) -> Li
                 draws = latent + base.process.noise_std * rng.standard_normal((floor_draws, latent.size))
                 floor = float(np.std([reward_at(info, x) for x in draws]))
             rows["floor"].append(floor)
+            if grid is not None:  # the exact reward likelihood on the context grid (privileged)
+                rows["log_likelihood"].append(base.reward_log_likelihood(rows["rewards"][-1], info, grid[0]))
             if dones[0]:  # the next observation is already the next episode's
                 break
             rows["obs"].append(np.asarray(obs[OBSERVATION_KEY][0], np.float32))
@@ -95,6 +101,10 @@ def collect(model, env, n_episodes: int, seed: int, floor_draws: int = 64) -> Li
                 "floor": np.array(rows["floor"][: steps - 1] + [np.nan]),
             }
         )
+        if grid is not None:
+            log_likelihood = np.stack(rows["log_likelihood"][: steps - 1])
+            episodes[-1]["log_likelihood"] = np.concatenate([log_likelihood, np.zeros_like(log_likelihood[:1])])
+            episodes[-1]["grid"] = grid
     return episodes
 
 
@@ -159,20 +169,66 @@ def segment_context(batch: TrajectoryBatch, segment_start: torch.Tensor) -> torc
     return (total / count)[segment].reshape(segment_start.shape)
 
 
-def context_probe(vae: BeliefVAE, training, held_out, kind: str, steps: int = 5000) -> Dict[str, Dict[str, float]]:
+def binned(error: torch.Tensor, count: torch.Tensor) -> Dict[str, Dict[str, float]]:
+    """RMS, median absolute error and size of ``error`` per :data:`PROBE_BINS` bin of ``count``."""
+    result = {}
+    for low, high in PROBE_BINS:
+        rows = (count >= low) & (count <= (high if high is not None else count.max()))
+        name = f"{low}-{high}" if high is not None else f"{low}+"
+        selected = error[rows]
+        rms, median = float(selected.pow(2).mean().sqrt()), float(selected.abs().median())
+        result[name] = {"rms": rms, "median": median, "n": int(rows.sum())}
+    return result
+
+
+def context_error(predicted: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
+    """The error of predicted contexts: the wrapped angle between ``(cos, sin)`` pairs for
+    ``"angle"``, the difference for ``"value"``."""
+    if kind != "angle":
+        return (predicted - target).squeeze(-1)
+    error = torch.atan2(predicted[..., 1], predicted[..., 0]) - torch.atan2(target[..., 1], target[..., 0])
+    return torch.atan2(torch.sin(error), torch.cos(error))
+
+
+def context_target(context: torch.Tensor, kind: str) -> torch.Tensor:
+    """``(cos, sin)`` of an angle for ``"angle"``, the value as a column for ``"value"``."""
+    return torch.stack([torch.cos(context), torch.sin(context)], -1) if kind == "angle" else context.unsqueeze(-1)
+
+
+def exact_posterior_means(episodes: List[Dict[str, np.ndarray]], steps: int, kind: str) -> torch.Tensor:
+    """``(B, T, 2 or 1)``: at every row, the mean of ``(cos c, sin c)`` (or of ``c``) under the exact
+    posterior over the context grid given the true segment's rewards so far (the env's reward
+    likelihood, privileged: the ceiling of any encoder on these transitions)."""
+    means = []
+    for episode in episodes:
+        grid, log_prior = episode["grid"]
+        features = context_target(torch.as_tensor(grid[:, 0]), kind).numpy()  # (K, f)
+        into_row = np.concatenate([np.zeros_like(episode["log_likelihood"][:1]), episode["log_likelihood"][:-1]])
+        total = np.cumsum(into_row, axis=0)
+        rows = np.arange(len(into_row))
+        begin = np.maximum.accumulate(np.where(episode["segment_start"], rows, 0))
+        before = np.where(begin[:, None] > 0, total[np.maximum(begin - 1, 0)], 0.0)
+        log_posterior = log_prior + total - before
+        weight = np.exp(log_posterior - log_posterior.max(axis=1, keepdims=True))
+        mean = (weight @ features) / weight.sum(axis=1, keepdims=True)
+        means.append(np.pad(mean, [(0, steps - len(mean)), (0, 0)]))
+    return torch.as_tensor(np.stack(means), dtype=torch.float32)
+
+
+def context_probe(vae: BeliefVAE, training, held_out, kind: str, exact=None, steps: int = 5000) -> Dict[str, Dict]:
     """The ``context error`` of the module docstring: ``training`` and ``held_out`` are
-    ``(batch, segment_start)`` pairs; returns per bin ``rms``, ``median`` and ``n``."""
+    ``(batch, segment_start)`` pairs; returns per bin ``rms``, ``median`` and ``n`` (under
+    ``"probe"``; under ``"exact"`` the same for ``exact``, the held-out rows' exact posterior means
+    of :func:`exact_posterior_means`, where given)."""
 
     def beliefs(batch, segment_start):
         with torch.no_grad():
             mean, _, count = encode_segments(vae, batch, segment_start)
         valid = torch.arange(segment_start.shape[1]).unsqueeze(0) < batch.episode_length.unsqueeze(1)
         keep = valid & (count > 0)
-        context = segment_context(batch, segment_start)[keep]
-        target = torch.stack([torch.cos(context), torch.sin(context)], -1) if kind == "angle" else context.unsqueeze(-1)
-        return mean[keep], target, count[keep]
+        return mean[keep], context_target(segment_context(batch, segment_start)[keep], kind), count[keep], keep
 
-    inputs, target, _ = beliefs(*training)
+    inputs, target, _, _ = beliefs(*training)
     torch.manual_seed(0)
     layers = [torch.nn.Linear(inputs.shape[1], 128), torch.nn.ReLU(), torch.nn.Linear(128, 128), torch.nn.ReLU()]
     probe = torch.nn.Sequential(*layers, torch.nn.Linear(128, target.shape[1]))
@@ -184,23 +240,11 @@ def context_probe(vae: BeliefVAE, training, held_out, kind: str, steps: int = 50
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-    inputs, target, count = beliefs(*held_out)
+    inputs, target, count, keep = beliefs(*held_out)
     with torch.no_grad():
-        predicted = probe(inputs)
-    if kind == "angle":
-        error = torch.atan2(predicted[:, 1], predicted[:, 0]) - torch.atan2(target[:, 1], target[:, 0])
-        error = torch.atan2(torch.sin(error), torch.cos(error))
-    else:
-        error = (predicted - target).squeeze(-1)
-    result = {}
-    for low, high in PROBE_BINS:
-        rows = (count >= low) & (count <= (high if high is not None else count.max()))
-        name = f"{low}-{high}" if high is not None else f"{low}+"
-        result[name] = {
-            "rms": float(error[rows].pow(2).mean().sqrt()),
-            "median": float(error[rows].abs().median()),
-            "n": int(rows.sum()),
-        }
+        result = {"probe": binned(context_error(probe(inputs), target, kind), count)}
+    if exact is not None:
+        result["exact"] = binned(context_error(exact[keep], target, kind), count)
     return result
 
 
@@ -208,9 +252,9 @@ def report(name: str, row: Dict) -> None:
     """One printed line of scores (and one of the context error, where probed)."""
     floor = f"{row['floor']:.3f}" if row["floor"] is not None else "-"
     print(f"{name:>28}: belief {row['belief']:.3f}  best {row['best']:.3f}  floor {floor}  (n {row['n_scored']})")
-    if "context_error" in row:
-        bins = "  ".join(f"{key}: {value['rms']:.3f} ({value['median']:.3f})" for key, value in row["context_error"].items())
-        print(f"{'':>28}  context error RMS (median) by transitions into the segment: {bins}")
+    for source, bins in row.get("context_error", {}).items():
+        text = "  ".join(f"{key}: {value['rms']:.3f} ({value['median']:.3f})" for key, value in bins.items())
+        print(f"{'':>28}  context error, {source}, RMS (median) by transitions into the segment: {text}")
 
 
 def main() -> None:
@@ -244,11 +288,14 @@ def main() -> None:
     source = model.policy.vae
     base_kwargs = dict(model.policy.vae_kwargs)
     probe_training = EpisodeBuffer.batch(records(training), torch.device("cpu"))
+    exact = None
+    if args.context_probe and "grid" in held_out[0]:
+        exact = exact_posterior_means(held_out, steps, args.context_probe)
 
     def evaluate_fit(vae: BeliefVAE) -> Dict:
         row = score(vae, batch, segment_start, floor, args.settled)
         if args.context_probe:
-            row["context_error"] = context_probe(vae, probe_training, (batch, segment_start), args.context_probe)
+            row["context_error"] = context_probe(vae, probe_training, (batch, segment_start), args.context_probe, exact)
         return row
 
     results: Dict[str, list] = {"trained model": [evaluate_fit(source)]}
