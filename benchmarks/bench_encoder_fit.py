@@ -261,7 +261,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", required=True, help="ALGO:PATH of a SeCBAD-family model (its policy collects)")
     parser.add_argument("--env", required=True)
-    parser.add_argument("--variant", action="append", required=True, help="NAME=dict(...) of BeliefVAE arguments (repeatable)")
+    parser.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        help="NAME=dict(...) of BeliefVAE arguments (repeatable; none: the model only)",
+    )
     parser.add_argument("--n-episodes", type=int, default=300, help="episodes collected (a fifth held out)")
     parser.add_argument("--seed", type=int, default=2000, help="first episode seed (apart from evaluation seeds)")
     parser.add_argument("--updates", type=int, default=2000)
