@@ -4,9 +4,8 @@ the additive one cannot in a few steps, and the option through SeCBADPPO."""
 import numpy as np
 import pytest
 import torch
-from test_secbad_ppo import grid_env, rollout_actions, small_model
+from test_secbad_ppo import grid_env, small_model, trains_and_reloads
 
-from sb3_secbad import SeCBADPPO
 from sb3_secbad.belief import BeliefVAE
 from sb3_secbad.belief.vae import ConditionalMLP
 
@@ -71,11 +70,9 @@ def test_the_vae_option_reaches_the_transition_decoders_only():
 
 def test_secbad_ppo_trains_saves_and_loads_a_multiplicative_model(tmp_path):
     model = small_model(env=grid_env(max_episode_steps=20), vae_kwargs=dict(decoder_interaction="multiplicative"))
-    gate = model.policy.vae.reward_decoder.latent_gate.weight.detach().clone()
-    model.learn(128)
-    assert not torch.equal(gate, model.policy.vae.reward_decoder.latent_gate.weight)  # the VAE update trains it
-    actions = rollout_actions(model, seed=4)[0]
-    model.save(tmp_path / "multiplicative")
-    loaded = SeCBADPPO.load(tmp_path / "multiplicative")
+
+    def gate(model):
+        return [model.policy.vae.reward_decoder.latent_gate.weight]
+
+    loaded = trains_and_reloads(model, gate, tmp_path, "multiplicative")
     assert loaded.policy.vae.decoder_interaction == "multiplicative"
-    np.testing.assert_array_equal(rollout_actions(loaded, seed=4)[0], actions)

@@ -1,12 +1,10 @@
 """The encoder's joint transition features (``embedding_layers``): against a direct computation, the
 online step against the batch encoding, the error message, and the option through SeCBADPPO."""
 
-import numpy as np
 import pytest
 import torch
-from test_secbad_ppo import grid_env, rollout_actions, small_model
+from test_secbad_ppo import grid_env, small_model, trains_and_reloads
 
-from sb3_secbad import SeCBADPPO
 from sb3_secbad.belief import BeliefVAE
 
 
@@ -52,11 +50,9 @@ def test_bad_embedding_layers_name_the_argument(layers):
 
 def test_secbad_ppo_trains_saves_and_loads_with_embedding_layers(tmp_path):
     model = small_model(env=grid_env(max_episode_steps=20), vae_kwargs=dict(embedding_layers=(12,)))
-    weight = model.policy.vae.transition_layers[0].weight.detach().clone()
-    model.learn(128)
-    assert not torch.equal(weight, model.policy.vae.transition_layers[0].weight)  # the VAE update trains it
-    actions = rollout_actions(model, seed=4)[0]
-    model.save(tmp_path / "joint_embedding")
-    loaded = SeCBADPPO.load(tmp_path / "joint_embedding")
+
+    def first_layer(model):
+        return [model.policy.vae.transition_layers[0].weight]
+
+    loaded = trains_and_reloads(model, first_layer, tmp_path, "joint_embedding")
     assert loaded.policy.vae.embedding_layers == (12,)
-    np.testing.assert_array_equal(rollout_actions(loaded, seed=4)[0], actions)

@@ -5,9 +5,8 @@ reset, the error messages, and the option through SeCBADPPO with the trajectory 
 import numpy as np
 import pytest
 import torch
-from test_secbad_ppo import grid_env, rollout_actions, small_model
+from test_secbad_ppo import grid_env, small_model, trains_and_reloads
 
-from sb3_secbad import SeCBADPPO
 from sb3_secbad.belief import BeliefVAE, TrajectoryBatch, encode_segments
 from sb3_secbad.belief.vae import LOGVAR_BOUNDS, GaussianFactorEncoder, soft_clamp
 
@@ -88,9 +87,9 @@ def test_the_online_step_equals_the_batch_encoding_and_restarts_at_a_segment_sta
         for row in range(1, steps):
             if segment_start[0, row]:  # row 5's transition (from row 4) is its segment's first
                 hidden = vae.initial_hidden(1)
-            step = slice(row - 1, row)
-            transition = vae.embed(batch.obs[0, step.stop : row + 1], batch.actions[0, step], batch.rewards[0, step])
-            hidden = vae.advance(hidden, transition)
+            # the transition into row `row`: s_row, a_{row-1}, r_{row-1}
+            obs, action, reward = batch.obs[0, row], batch.actions[0, row - 1], batch.rewards[0, row - 1]
+            hidden = vae.advance(hidden, vae.embed(obs[None], action[None], reward[None]))
             online_mean, online_logvar = vae.latent_params(hidden, count[0, row : row + 1])
             torch.testing.assert_close(online_mean[0], mean[0, row], atol=1e-5, rtol=1e-4)
             torch.testing.assert_close(online_logvar[0], logvar[0, row], atol=1e-5, rtol=1e-4)
@@ -108,11 +107,5 @@ def test_secbad_ppo_trains_saves_and_loads_with_the_factor_encoder(tmp_path):
     model = small_model(
         env=grid_env(max_episode_steps=20), vae_kwargs=dict(encoder="factors", factor_rank=1), change_head=True
     )
-    weight = model.policy.vae.factors.head.weight.detach().clone()
-    model.learn(128)
-    assert not torch.equal(weight, model.policy.vae.factors.head.weight)  # the VAE update trains it
-    actions = rollout_actions(model, seed=4)[0]
-    model.save(tmp_path / "factors")
-    loaded = SeCBADPPO.load(tmp_path / "factors")
+    loaded = trains_and_reloads(model, lambda model: [model.policy.vae.factors.head.weight], tmp_path, "factors")
     assert loaded.policy.vae.encoder == "factors" and loaded.policy.vae.factors.rank == 1
-    np.testing.assert_array_equal(rollout_actions(loaded, seed=4)[0], actions)

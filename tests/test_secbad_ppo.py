@@ -48,6 +48,21 @@ def rollout_actions(model, seed, n_steps=60, env_id="SeCBAD-GridWorld-v0", env_k
     return np.array(actions), state
 
 
+def trains_and_reloads(model, trained_parameters, tmp_path, name: str, seed: int = 4):
+    """Learn 128 steps, check that the VAE update changed ``trained_parameters(model)`` (a list of
+    tensors), save, load, check that the loaded model acts as the trained one; returns the loaded
+    model for the option's own checks."""
+    before = [parameter.detach().clone() for parameter in trained_parameters(model)]
+    model.learn(128)
+    after = [parameter.detach() for parameter in trained_parameters(model)]
+    assert any(not torch.equal(a, b) for a, b in zip(before, after))  # the VAE update trains them
+    actions = rollout_actions(model, seed=seed)[0]
+    model.save(tmp_path / name)
+    loaded = SeCBADPPO.load(tmp_path / name)
+    np.testing.assert_array_equal(rollout_actions(loaded, seed=seed)[0], actions)
+    return loaded
+
+
 def test_registered_algorithm_names():
     assert set(ALGOS) == {"secbad_ppo", "varibad_ppo", "fans_ppo", "dynamite_ppo", "oracle_ppo", "ppo", "recurrent_ppo"}
     assert ALGOS["secbad_ppo"] is SeCBADPPO and ALGOS["varibad_ppo"] is VariBADPPO
@@ -342,15 +357,12 @@ def test_belief_settings_in_policy_kwargs_are_a_clear_error(tmp_path):
 def test_learned_decoder_noise_trains_saves_and_loads(tmp_path, noise):
     model = small_model(env=grid_env(max_episode_steps=20), decoder_noise=noise, segment_source="trajectory")
     assert model.policy.vae.decoder_noise == noise
-    before = [p.detach().clone() for name, p in model.policy.vae.named_parameters() if "reward" in name]
-    model.learn(128)
-    after = [p.detach() for name, p in model.policy.vae.named_parameters() if "reward" in name]
-    assert any(not torch.equal(a, b) for a, b in zip(before, after))  # the noise parameters train with the VAE
-    actions = rollout_actions(model, seed=5)[0]
-    model.save(tmp_path / "noise")
-    loaded = SeCBADPPO.load(tmp_path / "noise")
+
+    def reward_parameters(model):  # the noise parameters train with the VAE
+        return [p for name, p in model.policy.vae.named_parameters() if "reward" in name]
+
+    loaded = trains_and_reloads(model, reward_parameters, tmp_path, "noise", seed=5)
     assert loaded.decoder_noise == noise and loaded.policy.vae.decoder_noise == noise
-    np.testing.assert_array_equal(rollout_actions(loaded, seed=5)[0], actions)
 
 
 def test_save_is_atomic(tmp_path, monkeypatch):
