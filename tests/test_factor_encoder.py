@@ -1,6 +1,7 @@
-"""The product-of-factors encoder (``encoder="factors"``): the belief against the prior-times-factors
-density summed on a grid, the online step against the batch encoding, the segment
-reset, the error messages, and the option through SeCBADPPO with the trajectory posterior."""
+"""The product-of-factors encoder (``encoder="factors"``) and a change head that reads the belief:
+the belief against the prior-times-factors density summed on a grid, the online step against the
+batch encoding, the segment reset, the head's input, the error messages, and the options through
+SeCBADPPO with the trajectory posterior."""
 
 import numpy as np
 import pytest
@@ -96,16 +97,48 @@ def test_the_online_step_equals_the_batch_encoding_and_restarts_at_a_segment_sta
     assert count[0].tolist() == [0, 1, 2, 3, 4, 1, 2, 3, 4]
 
 
+@pytest.mark.parametrize("encoder", ["gru", "factors"])
+def test_a_head_that_reads_the_belief_sees_its_mean_log_variance_and_count(encoder):
+    """``change_head_input="belief"``: the head's candidate input is ``(mean, logvar, log(1 + count))``
+    of :meth:`latent_params` (the prior's (0, 0) for an empty segment), whatever the encoder's state
+    size, and the gradient reaches the encoder through the belief."""
+    torch.manual_seed(3)
+    vae = BeliefVAE(4, 2, latent_dim=3, hidden_size=16, encoder=encoder, change_head=True, change_head_input="belief")
+    assert vae.change_decoder.latent_layer.in_features == 2 * 3 + 1
+    inputs = vae.embed(torch.randn(2, 6, 4), torch.randn(2, 6, 2), torch.randn(2, 6))
+    hidden = vae.encode_sequences(inputs)[:, -1:].expand(-1, 3, -1)  # (2 envs, 3 candidates, H)
+    count = torch.tensor([[0.0, 2.0, 6.0], [6.0, 1.0, 0.0]])
+    prev_obs, obs, action, reward = torch.randn(2, 4), torch.randn(2, 4), torch.randn(2, 2), torch.randn(2)
+    logit = vae.change_logit(prev_obs, action, reward, obs, hidden, count)
+    mean, logvar = vae.latent_params(hidden, count)
+    assert torch.all(mean[count == 0] == 0.0) and torch.all(logvar[count == 0] == 0.0)
+    state = torch.cat([mean, logvar, torch.log1p(count).unsqueeze(-1)], dim=-1)
+    direct = vae.change_decoder(torch.cat([prev_obs, action, reward.unsqueeze(-1), obs], dim=-1), state)[..., 0]
+    torch.testing.assert_close(logit, direct)
+    logit.sum().backward()
+    encoder_weight = vae.factors.head.weight if encoder == "factors" else vae.gru.weight_ih_l0
+    assert encoder_weight.grad is not None and bool(encoder_weight.grad.abs().sum() > 0)
+    # the default reads the encoder state itself
+    default = BeliefVAE(4, 2, latent_dim=3, hidden_size=16, encoder=encoder, change_head=True)
+    assert default.change_decoder.latent_layer.in_features == vae.hidden_size + 1
+
+
 def test_bad_encoder_arguments_name_the_argument():
     with pytest.raises(ValueError, match=r"encoder: expected one of \['gru', 'factors'\], got 'lstm'"):
         BeliefVAE(4, 2, encoder="lstm")
     with pytest.raises(ValueError, match=r"factor_rank: expected an integer in \[1, latent_dim=3\], got 4"):
         BeliefVAE(4, 2, latent_dim=3, encoder="factors", factor_rank=4)
+    with pytest.raises(ValueError, match=r"change_head_input: expected one of \['encoder_state', 'belief'\], got 'mean'"):
+        BeliefVAE(4, 2, change_head=True, change_head_input="mean")
 
 
-def test_secbad_ppo_trains_saves_and_loads_with_the_factor_encoder(tmp_path):
+@pytest.mark.parametrize("head_input", ["encoder_state", "belief"])
+def test_secbad_ppo_trains_saves_and_loads_with_the_factor_encoder(tmp_path, head_input):
     model = small_model(
-        env=grid_env(max_episode_steps=20), vae_kwargs=dict(encoder="factors", factor_rank=1), change_head=True
+        env=grid_env(max_episode_steps=20),
+        vae_kwargs=dict(encoder="factors", factor_rank=1, change_head_input=head_input),
+        change_head=True,
     )
     loaded = trains_and_reloads(model, lambda model: [model.policy.vae.factors.head.weight], tmp_path, "factors")
     assert loaded.policy.vae.encoder == "factors" and loaded.policy.vae.factors.rank == 1
+    assert loaded.policy.vae.change_head_input == head_input

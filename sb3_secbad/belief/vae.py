@@ -16,7 +16,8 @@ Decoders (MLPs [64, 32] with ReLU, diagonal Gaussians):
 - context     ``p(x_t | c)`` (training only)
 
 Change head (``change_head=True``, off by default; not in the paper): an MLP [64, 32] that reads a
-candidate segment's encoder state (its GRU hidden state and ``log(1 + count)``) and the next
+candidate segment's encoder state (its GRU hidden state and ``log(1 + count)``; with
+``change_head_input="belief"`` its belief's mean and log-variance instead of the hidden state) and the next
 transition ``(s_{t-1}, a_{t-1}, r_{t-1}, s_t)``, and returns the logit of "this transition starts a
 new segment". It is trained on the segment starts that training sees in ``info`` (DynaMITE-RL's
 session-termination prediction, Liang et al. 2024, here per candidate segment) and used by the
@@ -75,6 +76,8 @@ DECODER_NOISE = ("unit", "learned", "heteroscedastic", "student_t")
 DECODER_INTERACTIONS = ("additive", "multiplicative")
 #: how the encoder aggregates a segment's transitions: the paper's GRU, or a product of Gaussian factors
 ENCODERS = ("gru", "factors")
+#: what the change head reads of a candidate segment: its encoder state, or its belief (mean, log-variance)
+CHANGE_HEAD_INPUTS = ("encoder_state", "belief")
 
 
 def soft_clamp(values: torch.Tensor, low: float, high: float) -> torch.Tensor:
@@ -234,6 +237,11 @@ class BeliefVAE(nn.Module):
         :class:`GaussianFactorEncoder`; not the paper's). The encoder state (``hidden_size``) is then
         ``latent_dim * (1 + latent_dim)``
     :param factor_rank: rank of each transition's precision under ``encoder="factors"``
+    :param change_head_input: what the change head reads of a candidate segment, one of
+        :data:`CHANGE_HEAD_INPUTS`: ``"encoder_state"`` (the hidden state) or ``"belief"`` (the
+        belief's mean and log-variance, the same size whatever the encoder; under
+        ``encoder="factors"`` the state is a sum that grows with the segment, the belief is not);
+        both with ``log(1 + count)``
     :param embedding_layers: hidden sizes of an MLP over the concatenated state, action and reward
         embeddings, whose output is the GRU's input (joint features of the transition, such as a
         reward read against a velocity; not the paper's). ``()``: the concatenation is the GRU's
@@ -277,6 +285,7 @@ class BeliefVAE(nn.Module):
         decoder_interaction: str = "additive",
         encoder: str = "gru",
         factor_rank: int = 2,
+        change_head_input: str = "encoder_state",
     ):
         super().__init__()
         for name, value in (
@@ -301,6 +310,9 @@ class BeliefVAE(nn.Module):
         if encoder not in ENCODERS:
             raise ValueError(f"encoder: expected one of {list(ENCODERS)}, got {encoder!r}")
         self.encoder = encoder
+        if change_head_input not in CHANGE_HEAD_INPUTS:
+            raise ValueError(f"change_head_input: expected one of {list(CHANGE_HEAD_INPUTS)}, got {change_head_input!r}")
+        self.change_head_input = change_head_input
         multiplicative = decoder_interaction == "multiplicative"
         self.obs_dim, self.action_dim, self.context_dim = obs_dim, action_dim, context_dim
         self.latent_dim, self.hidden_size = latent_dim, hidden_size
@@ -354,9 +366,10 @@ class BeliefVAE(nn.Module):
         """Build the change head (module docstring) if the model has none, on the model's device,
         and return it; a trained model gets one this way (:meth:`~sb3_secbad.SeCBADPPO.fit_change_head`)."""
         if self.change_decoder is None:
-            # the candidate's encoder state (hidden, log(1 + count)) plays the latent's part: the
-            # transition's projection is computed once per environment for all its candidates
-            state_size = self.hidden_size + 1 + int(self.change_surprise)  # (+ the surprise)
+            # the candidate's encoder state (hidden or belief, log(1 + count)) plays the latent's
+            # part: the transition's projection is computed once per environment for all its candidates
+            read_size = self.hidden_size if self.change_head_input == "encoder_state" else 2 * self.latent_dim
+            state_size = read_size + 1 + int(self.change_surprise)  # (+ the surprise)
             head = ConditionalMLP(2 * self.obs_dim + self.action_dim + 1, state_size, 1, self.decoder_sizes)
             # a change as likely as under the paper's constant hazard, at first
             prior_logit = math.log(INITIAL_CHANGE_PROBABILITY / (1.0 - INITIAL_CHANGE_PROBABILITY))
@@ -582,15 +595,17 @@ class BeliefVAE(nn.Module):
         :param action: ``(*batch, action_dim)``
         :param reward: ``(*batch,)``
         :param obs: ``(*batch, obs_dim)``
-        :param hidden: ``(*batch, *extra, H)`` the candidate segments' GRU states (extra: candidates)
+        :param hidden: ``(*batch, *extra, H)`` the candidate segments' encoder states (extra: candidates)
         :param count: ``(*batch, *extra)`` their numbers of transitions
         :return: ``(*batch, *extra)``
         """
         decoder = self._require(self.change_decoder, "change_logit")
         inputs = torch.cat([prev_obs, action, reward.unsqueeze(-1), obs], dim=-1)
-        state = [hidden, torch.log1p(count).unsqueeze(-1)]
+        belief = self.latent_params(hidden, count) if self.change_head_input == "belief" or self.change_surprise else None
+        read = [hidden] if self.change_head_input == "encoder_state" else list(belief)
+        state = read + [torch.log1p(count).unsqueeze(-1)]
         if self.change_surprise:
-            state.append(self.transition_surprise(prev_obs, action, reward, obs, self.latent_params(hidden, count)[0]))
+            state.append(self.transition_surprise(prev_obs, action, reward, obs, belief[0]))
         return decoder(inputs, torch.cat(state, dim=-1)).squeeze(-1)
 
     def transition_surprise(
