@@ -27,6 +27,14 @@ source's training without its detection step: the same loss, learning rate, batc
   the env declares its reward likelihood, the same error of the exact posterior's mean given the
   true segment's rewards so far (``exact``: privileged, the ceiling of any encoder on these steps).
 
+- ``calibration`` (with ``--calibration``): whether the beliefs are as wide as their error. On the
+  held-out transitions, the mean negative log-likelihood of the reward under Eq. 6's predictive
+  (the decoder averaged over 64 draws from the true segment's belief), with the belief's variance
+  scaled by 0.25, 1, 4 and 16, per bin of transitions into the segment: a belief that is too narrow
+  scores better when widened (an NLL that falls from x1 to x4), a calibrated one is best at x1.
+  ``--kl-weight`` sets the fits' KL weight (the ELBO's, 0.1 by default as in ``SeCBADPPO``; a
+  weight below 1 rewards beliefs narrower than the posterior of the decoder's likelihood).
+
 The model's own trained belief model is scored the same way on the same episodes (``trained
 model``). ``belief`` far above ``best`` is the encoder's loss of the context; ``best`` far above ``floor``
 the decoder's. The policy never acts on these models: one fixed data set, so the variants differ by
@@ -114,8 +122,8 @@ def records(episodes: List[Dict[str, np.ndarray]]) -> List[EpisodeRecord]:
     return [EpisodeRecord(*(episode[key] for key in fields)) for episode in episodes]
 
 
-def fit(vae: BeliefVAE, episodes, updates: int, batch_size: int, seed: int) -> BeliefVAE:
-    """``updates`` Adam steps (lr 1e-3) on the segment ELBO under the true segmentation."""
+def fit(vae: BeliefVAE, episodes, updates: int, batch_size: int, seed: int, kl_weight: float = 0.1) -> BeliefVAE:
+    """``updates`` Adam steps (lr 1e-3) on the segment ELBO (``kl_weight``) under the true segmentation."""
     buffer = EpisodeBuffer(len(episodes))
     for record in records(episodes):
         buffer.add(record)
@@ -123,7 +131,7 @@ def fit(vae: BeliefVAE, episodes, updates: int, batch_size: int, seed: int) -> B
     rng, generator = np.random.default_rng(seed), torch.Generator().manual_seed(seed)
     for _ in range(updates):
         batch, segment_start, _ = buffer.sample(batch_size, rng, torch.device("cpu"))
-        loss = segment_elbo(vae, batch, segment_start, generator=generator)["loss"]
+        loss = segment_elbo(vae, batch, segment_start, kl_weight=kl_weight, generator=generator)["loss"]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -157,6 +165,38 @@ def score(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor, f
 
 #: the probe's bins of transitions into the segment
 PROBE_BINS = ((1, 5), (6, 20), (21, None))
+#: factors on the belief's variance at which the predictive is scored (``calibration``)
+VARIANCE_SCALES = (0.25, 1.0, 4.0, 16.0)
+
+
+def predictive_nll(
+    vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor, n_draws: int = 64
+) -> Dict[str, Dict[str, float]]:
+    """The ``calibration`` of the module docstring: per :data:`VARIANCE_SCALES` factor ``s``, the
+    mean negative log of Eq. 6's reward predictive, ``mean_k p(r | c_k)`` with ``c_k`` drawn from
+    ``N(mean, s * var)`` of the true segment's belief before the transition, per :data:`PROBE_BINS`
+    bin of the belief's transitions. The same standard-normal draws at every scale."""
+    with torch.no_grad():
+        mean, logvar, count = encode_segments(vae, batch, segment_start)
+        steps = batch.rewards.shape[1]
+        valid = torch.arange(1, steps).unsqueeze(0) < batch.episode_length.unsqueeze(1)
+        keep = (~segment_start[:, 1:] & (count[:, :-1] > 0))[valid]
+        step = (batch.obs[:, :-1][valid][keep], batch.actions[:, :-1][valid][keep])
+        reward, obs = batch.rewards[:, :-1][valid][keep], batch.obs[:, 1:][valid][keep]
+        belief_mean, belief_std = mean[:, :-1][valid][keep], torch.exp(0.5 * logvar[:, :-1][valid][keep])
+        belief_count = count[:, :-1][valid][keep]
+        noise = torch.randn((1, n_draws, vae.latent_dim), generator=torch.Generator().manual_seed(0))
+        result = {}
+        for scale in VARIANCE_SCALES:
+            latent = belief_mean.unsqueeze(1) + (scale**0.5) * belief_std.unsqueeze(1) * noise
+            log_likelihood = vae.reward_log_likelihood(*step, reward, obs, latent)
+            nll = -(torch.logsumexp(log_likelihood, dim=-1) - np.log(n_draws))
+            bins = {}
+            for low, high in PROBE_BINS:
+                rows = (belief_count >= low) & (belief_count <= (high if high is not None else belief_count.max()))
+                bins[f"{low}-{high}" if high is not None else f"{low}+"] = float(nll[rows].mean())
+            result[f"{scale:g}"] = bins
+    return result
 
 
 def segment_context(batch: TrajectoryBatch, segment_start: torch.Tensor) -> torch.Tensor:
@@ -255,6 +295,11 @@ def report(name: str, row: Dict) -> None:
     for source, bins in row.get("context_error", {}).items():
         text = "  ".join(f"{key}: {value['rms']:.3f} ({value['median']:.3f})" for key, value in bins.items())
         print(f"{'':>28}  context error, {source}, RMS (median) by transitions into the segment: {text}")
+    if "calibration" in row:
+        text = "  ".join(
+            f"x{scale}: " + " / ".join(f"{value:.3f}" for value in bins.values()) for scale, bins in row["calibration"].items()
+        )
+        print(f"{'':>28}  reward NLL at belief variance x s ({' / '.join(row['calibration']['1'])}): {text}")
 
 
 def main() -> None:
@@ -276,6 +321,8 @@ def main() -> None:
     parser.add_argument(
         "--context-probe", choices=("angle", "value"), help="also probe how precisely the beliefs hold the context"
     )
+    parser.add_argument("--kl-weight", type=float, default=0.1, help="the fits' ELBO KL weight (SeCBADPPO's default)")
+    parser.add_argument("--calibration", action="store_true", help="also score Eq. 6's predictive at scaled belief variances")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -301,6 +348,8 @@ def main() -> None:
         row = score(vae, batch, segment_start, floor, args.settled)
         if args.context_probe:
             row["context_error"] = context_probe(vae, probe_training, (batch, segment_start), args.context_probe, exact)
+        if args.calibration:
+            row["calibration"] = predictive_nll(vae, batch, segment_start)
         return row
 
     results: Dict[str, list] = {"trained model": [evaluate_fit(source)]}
@@ -312,7 +361,7 @@ def main() -> None:
         for seed in args.fit_seeds:
             torch.manual_seed(seed)
             vae = BeliefVAE(source.obs_dim, source.action_dim, context_dim=source.context_dim, **{**base_kwargs, **variant})
-            fit(vae, training, args.updates, args.batch_size, seed)
+            fit(vae, training, args.updates, args.batch_size, seed, args.kl_weight)
             results[name].append(dict(seed=seed, **evaluate_fit(vae)))
             report(f"{name} seed {seed}", results[name][-1])
     if args.json:
@@ -324,6 +373,7 @@ def main() -> None:
                     "seed": args.seed,
                     "n_episodes": args.n_episodes,
                     "updates": args.updates,
+                    "kl_weight": args.kl_weight,
                     "settled": args.settled,
                     "context_probe": args.context_probe,
                     "base_vae_kwargs": {key: repr(value) for key, value in base_kwargs.items()},
