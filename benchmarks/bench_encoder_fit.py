@@ -33,7 +33,11 @@ source's training without its detection step: the same loss, learning rate, batc
   scaled by 0.25, 1, 4 and 16, per bin of transitions into the segment: a belief that is too narrow
   scores better when widened (an NLL that falls from x1 to x4), a calibrated one is best at x1.
   ``--kl-weight`` sets the fits' KL weight (the ELBO's, 0.1 by default as in ``SeCBADPPO``; a
-  weight below 1 rewards beliefs narrower than the posterior of the decoder's likelihood).
+  weight below 1 rewards beliefs narrower than the posterior of the decoder's likelihood), and
+  ``--decode`` what each prefix's belief reconstructs: ``segment``, the whole segment (the
+  default, VariBAD's: a belief asked to predict steps it has not seen), ``past``, the segment up to
+  the prefix, or ``current``, the prefix's own step (with the KL to the previous step's belief at
+  weight 1, a Bayesian filter's update, ``q_t ~ q_{t-1} p(e_t | c)``).
 
 The model's own trained belief model is scored the same way on the same episodes (``trained
 model``). ``belief`` far above ``best`` is the encoder's loss of the context; ``best`` far above ``floor``
@@ -122,8 +126,16 @@ def records(episodes: List[Dict[str, np.ndarray]]) -> List[EpisodeRecord]:
     return [EpisodeRecord(*(episode[key] for key in fields)) for episode in episodes]
 
 
-def fit(vae: BeliefVAE, episodes, updates: int, batch_size: int, seed: int, kl_weight: float = 0.1) -> BeliefVAE:
-    """``updates`` Adam steps (lr 1e-3) on the segment ELBO (``kl_weight``) under the true segmentation."""
+#: what each prefix's belief decodes (``--decode``): its whole segment, the segment up to the
+#: prefix, or the prefix's own step; as ``segment_elbo``'s ``decode_future`` and ``decode_current``
+DECODE_TARGETS = {"segment": {}, "past": {"decode_future": False}, "current": {"decode_current": True}}
+
+
+def fit(
+    vae: BeliefVAE, episodes, updates: int, batch_size: int, seed: int, kl_weight: float = 0.1, decode: str = "segment"
+) -> BeliefVAE:
+    """``updates`` Adam steps (lr 1e-3) on the segment ELBO (``kl_weight``, the ``decode`` targets of
+    :data:`DECODE_TARGETS`) under the true segmentation."""
     buffer = EpisodeBuffer(len(episodes))
     for record in records(episodes):
         buffer.add(record)
@@ -131,7 +143,9 @@ def fit(vae: BeliefVAE, episodes, updates: int, batch_size: int, seed: int, kl_w
     rng, generator = np.random.default_rng(seed), torch.Generator().manual_seed(seed)
     for _ in range(updates):
         batch, segment_start, _ = buffer.sample(batch_size, rng, torch.device("cpu"))
-        loss = segment_elbo(vae, batch, segment_start, kl_weight=kl_weight, generator=generator)["loss"]
+        loss = segment_elbo(vae, batch, segment_start, kl_weight=kl_weight, generator=generator, **DECODE_TARGETS[decode])[
+            "loss"
+        ]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -322,6 +336,12 @@ def main() -> None:
         "--context-probe", choices=("angle", "value"), help="also probe how precisely the beliefs hold the context"
     )
     parser.add_argument("--kl-weight", type=float, default=0.1, help="the fits' ELBO KL weight (SeCBADPPO's default)")
+    parser.add_argument(
+        "--decode",
+        choices=tuple(DECODE_TARGETS),
+        default="segment",
+        help="what each prefix's belief decodes in the fits: its whole segment (SeCBADPPO's default), up to it, its own step",
+    )
     parser.add_argument("--calibration", action="store_true", help="also score Eq. 6's predictive at scaled belief variances")
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args()
@@ -361,7 +381,7 @@ def main() -> None:
         for seed in args.fit_seeds:
             torch.manual_seed(seed)
             vae = BeliefVAE(source.obs_dim, source.action_dim, context_dim=source.context_dim, **{**base_kwargs, **variant})
-            fit(vae, training, args.updates, args.batch_size, seed, args.kl_weight)
+            fit(vae, training, args.updates, args.batch_size, seed, args.kl_weight, args.decode)
             results[name].append(dict(seed=seed, **evaluate_fit(vae)))
             report(f"{name} seed {seed}", results[name][-1])
     if args.json:
@@ -374,6 +394,7 @@ def main() -> None:
                     "n_episodes": args.n_episodes,
                     "updates": args.updates,
                     "kl_weight": args.kl_weight,
+                    "decode": args.decode,
                     "settled": args.settled,
                     "context_probe": args.context_probe,
                     "base_vae_kwargs": {key: repr(value) for key, value in base_kwargs.items()},
