@@ -486,6 +486,28 @@ def test_fans_ppo_is_a_one_step_varibad(tmp_path):
     assert np.isfinite(mean) and std >= 0
 
 
+def test_decode_current_trains_each_prefix_on_its_own_step_of_the_segmentation(tmp_path):
+    """``decode_current=True``: SeCBAD's VAE loss is the segment ELBO of its own segmentation (here
+    the true starts) with each prefix decoding only its own step, at the given KL weight; it is
+    stored with the model."""
+    model = small_model(
+        env=grid_env(max_episode_steps=60), segment_source="oracle", vae_updates=1, decode_current=True, kl_weight=1.0
+    )
+    model.learn(128)
+    batch, true_starts, _ = model.vae_buffer.sample(model.vae_batch_size, np.random.default_rng(1), model.device)
+    options = dict(n_elbo=model.n_elbo, n_decode=model.n_decode, kl_weight=1.0, generator=torch.Generator().manual_seed(2))
+    expected = segment_elbo(model.policy.vae, batch, true_starts, decode_current=True, **options)["loss"].item()
+    whole_segment = segment_elbo(
+        model.policy.vae, batch, true_starts, **{**options, "generator": torch.Generator().manual_seed(2)}
+    )["loss"].item()
+    model._vae_rng, _ = np.random.default_rng(1), model._vae_generator.manual_seed(2)
+    assert model.train_vae()["loss"] == pytest.approx(expected, rel=1e-6)
+    assert expected != pytest.approx(whole_segment, rel=1e-3)
+    model.save(tmp_path / "current")
+    loaded = SeCBADPPO.load(tmp_path / "current")
+    assert loaded.decode_current and loaded.kl_weight == 1.0 and not small_model().decode_current
+
+
 def test_unsupported_observation_spaces():
     with pytest.raises(
         ValueError, match="expected a Dict with keys 'observation' .* and 'previous_reward'.*envs.PreviousRewardObservation"

@@ -63,6 +63,7 @@ BELIEF_KEYS = (
     "n_decode",
     "kl_weight",
     "decode_future",
+    "decode_current",
 )
 
 #: the only differences allowed, each with its reason

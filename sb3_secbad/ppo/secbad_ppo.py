@@ -79,7 +79,7 @@ class SeCBADPPO(PPO):
     - **belief model** (the VAE): ``latent_dim``, ``decode_state``, ``decode_reward``,
       ``decode_context``, ``decoder_noise``, ``vae_kwargs``;
     - **belief-model training**: ``vae_learning_rate``, ``vae_buffer_size``, ``vae_batch_size``,
-      ``vae_updates``, ``n_elbo``, ``n_decode``, ``kl_weight``, ``decode_future``;
+      ``vae_updates``, ``n_elbo``, ``n_decode``, ``kl_weight``, ``decode_future``, ``decode_current``;
     - **change head** (not the paper's): ``change_head``, ``change_weight``, ``change_updates``,
       ``change_evidence``, ``change_likelihood_weight``, ``change_surprise``;
     - **training aids** (not the paper's, off by default): ``exploration_bonus``,
@@ -146,6 +146,11 @@ class SeCBADPPO(PPO):
     :param kl_weight: weight of the KL term
     :param decode_future: the ELBO decodes the prefix's whole segment (True, as VariBAD decodes the
         whole episode) or only its steps up to the prefix (Eq. 3 as written)
+    :param decode_current: the ELBO decodes only each prefix's own step (overrides
+        ``decode_future``; not the paper's): with ``kl_weight=1`` each prefix's term is a Bayesian
+        filter's update, ``q_t ~ q_{t-1} p(e_t | c)`` inside a segment, so the belief is asked to be as
+        wide as what its segment has shown, where decoding the whole segment at ``kl_weight`` 0.1 asks
+        it to predict steps it has not seen (the ``"one_step"`` source, FANS' stand-in, always does this)
     :param context_prior: ``(mean, std, noise_std)`` of the context source's conjugate model; default
         from the env's ``context_prior``
     :param context_noise_floor: smallest noise std of that model (contexts without noise)
@@ -217,6 +222,7 @@ class SeCBADPPO(PPO):
         n_decode: int = 50,
         kl_weight: float = 0.1,
         decode_future: bool = True,
+        decode_current: bool = False,
         context_prior: Optional[Tuple] = None,
         context_noise_floor: float = 0.05,
         normalize_states: bool = False,
@@ -274,6 +280,7 @@ class SeCBADPPO(PPO):
         self.n_elbo, self.n_decode = check_positive_int("n_elbo", n_elbo), check_positive_int("n_decode", n_decode)
         self.kl_weight = check_non_negative("kl_weight", kl_weight)
         self.decode_future = decode_future
+        self.decode_current = bool(decode_current)
         self.context_prior, self.context_noise_floor = context_prior, context_noise_floor
         self.normalize_states = normalize_states
         self.exploration_bonus = check_non_negative("exploration_bonus", exploration_bonus)
@@ -654,7 +661,7 @@ class SeCBADPPO(PPO):
                 kl_weight=self.kl_weight,
                 decode_future=self.decode_future,
                 generator=self._vae_generator,
-                decode_current=self.source.decode_current_step,
+                decode_current=self.decode_current or self.source.decode_current_step,
                 reset_encoder=self.source.reset_encoder,
                 session_prior=self.uses_session_prior,
                 consistency_weight=self.consistency_weight,
