@@ -49,7 +49,7 @@ import argparse
 import ast
 import json
 import pathlib
-from typing import Dict, List
+from typing import Dict, Iterator, List, Tuple
 
 import numpy as np
 import torch
@@ -152,17 +152,22 @@ def fit(
     return vae
 
 
+def next_transitions(batch: TrajectoryBatch, segment_start: torch.Tensor):
+    """The transitions arriving at rows 1, 2, ... of ``batch``'s episodes, each to be predicted from
+    the belief after the row before: the ``(B, T - 1)`` mask ``valid`` of rows inside their episode
+    and, over its rows, ``continues`` (the row is not a segment start, so the belief before it is
+    of the same segment), ``(s_{t-1}, a_{t-1}, s_t)`` and ``r_{t-1}``."""
+    valid = torch.arange(1, batch.rewards.shape[1]).unsqueeze(0) < batch.episode_length.unsqueeze(1)
+    step = (batch.obs[:, :-1][valid], batch.actions[:, :-1][valid], batch.obs[:, 1:][valid])
+    return valid, (~segment_start[:, 1:])[valid], step, batch.rewards[:, :-1][valid]
+
+
 def score(vae: BeliefVAE, batch: TrajectoryBatch, segment_start: torch.Tensor, floor: torch.Tensor, settled: int):
     """``belief``, ``best`` and ``floor`` RMS on the settled steps of ``batch`` (module docstring)."""
     with torch.no_grad():
         mean, _, count = encode_segments(vae, batch, segment_start)
-    steps = batch.rewards.shape[1]
-    rows = torch.arange(1, steps)
-    valid = rows.unsqueeze(0) < batch.episode_length.unsqueeze(1)
-    # the transition arriving at row t, predicted from the belief after row t - 1 (same segment)
-    keep = (~segment_start[:, 1:] & (count[:, :-1] >= settled))[valid]
-    step = (batch.obs[:, :-1][valid], batch.actions[:, :-1][valid], batch.obs[:, 1:][valid])
-    target = batch.rewards[:, :-1][valid]
+    valid, continues, step, target = next_transitions(batch, segment_start)
+    keep = continues & (count[:, :-1][valid] >= settled)
     with torch.no_grad():
         predicted = vae.reward_distribution(*step, mean[:, :-1][valid]).mean.reshape(-1)
     segment = torch.cumsum(segment_start.long().flatten(), 0).reshape(segment_start.shape)[:, 1:][valid]
@@ -192,24 +197,18 @@ def predictive_nll(
     bin of the belief's transitions. The same standard-normal draws at every scale."""
     with torch.no_grad():
         mean, logvar, count = encode_segments(vae, batch, segment_start)
-        steps = batch.rewards.shape[1]
-        valid = torch.arange(1, steps).unsqueeze(0) < batch.episode_length.unsqueeze(1)
-        keep = (~segment_start[:, 1:] & (count[:, :-1] > 0))[valid]
-        step = (batch.obs[:, :-1][valid][keep], batch.actions[:, :-1][valid][keep])
-        reward, obs = batch.rewards[:, :-1][valid][keep], batch.obs[:, 1:][valid][keep]
+        valid, continues, (prev_obs, action, obs), reward = next_transitions(batch, segment_start)
+        belief_count = count[:, :-1][valid]
+        keep = continues & (belief_count > 0)
+        prev_obs, action, obs, reward, belief_count = (x[keep] for x in (prev_obs, action, obs, reward, belief_count))
         belief_mean, belief_std = mean[:, :-1][valid][keep], torch.exp(0.5 * logvar[:, :-1][valid][keep])
-        belief_count = count[:, :-1][valid][keep]
         noise = torch.randn((1, n_draws, vae.latent_dim), generator=torch.Generator().manual_seed(0))
         result = {}
         for scale in VARIANCE_SCALES:
             latent = belief_mean.unsqueeze(1) + (scale**0.5) * belief_std.unsqueeze(1) * noise
-            log_likelihood = vae.reward_log_likelihood(*step, reward, obs, latent)
+            log_likelihood = vae.reward_log_likelihood(prev_obs, action, reward, obs, latent)
             nll = -(torch.logsumexp(log_likelihood, dim=-1) - np.log(n_draws))
-            bins = {}
-            for low, high in PROBE_BINS:
-                rows = (belief_count >= low) & (belief_count <= (high if high is not None else belief_count.max()))
-                bins[f"{low}-{high}" if high is not None else f"{low}+"] = float(nll[rows].mean())
-            result[f"{scale:g}"] = bins
+            result[f"{scale:g}"] = {name: float(nll[rows].mean()) for name, rows in probe_bin_rows(belief_count)}
     return result
 
 
@@ -223,12 +222,17 @@ def segment_context(batch: TrajectoryBatch, segment_start: torch.Tensor) -> torc
     return (total / count)[segment].reshape(segment_start.shape)
 
 
+def probe_bin_rows(count: torch.Tensor) -> Iterator[Tuple[str, torch.Tensor]]:
+    """The name (``"1-5"``, ..., ``"21+"``) and row mask of each :data:`PROBE_BINS` bin of ``count``."""
+    for low, high in PROBE_BINS:
+        rows = (count >= low) & (count <= (high if high is not None else count.max()))
+        yield (f"{low}-{high}" if high is not None else f"{low}+"), rows
+
+
 def binned(error: torch.Tensor, count: torch.Tensor) -> Dict[str, Dict[str, float]]:
     """RMS, median absolute error and size of ``error`` per :data:`PROBE_BINS` bin of ``count``."""
     result = {}
-    for low, high in PROBE_BINS:
-        rows = (count >= low) & (count <= (high if high is not None else count.max()))
-        name = f"{low}-{high}" if high is not None else f"{low}+"
+    for name, rows in probe_bin_rows(count):
         selected = error[rows]
         rms, median = float(selected.pow(2).mean().sqrt()), float(selected.abs().median())
         result[name] = {"rms": rms, "median": median, "n": int(rows.sum())}
