@@ -8,8 +8,8 @@ import pytest
 import torch
 from test_secbad_ppo import grid_env, small_model, trains_and_reloads
 
-from sb3_secbad.belief import BeliefVAE, TrajectoryBatch, encode_segments
-from sb3_secbad.belief.vae import LOGVAR_BOUNDS, GaussianFactorEncoder, soft_clamp
+from sb3_secbad.belief import BeliefVAE, OnlineBeliefEstimator, TrajectoryBatch, encode_segments
+from sb3_secbad.belief.vae import LOG_STD_BOUNDS, LOGVAR_BOUNDS, GaussianFactorEncoder, soft_clamp
 
 
 def grid_posterior(information: np.ndarray, precisions: np.ndarray, half_width: float = 8.0, points: int = 801):
@@ -69,9 +69,10 @@ def test_latent_params_read_the_factors_with_the_prior_at_count_zero():
     assert torch.equal(mean, torch.zeros(1, 3)) and torch.equal(logvar, torch.zeros(1, 3))
 
 
-def test_the_online_step_equals_the_batch_encoding_and_restarts_at_a_segment_start():
+@pytest.mark.parametrize("options", [dict(encoder="factors"), dict(encoder="reward_factors", encode_previous_state=True)])
+def test_the_online_step_equals_the_batch_encoding_and_restarts_at_a_segment_start(options):
     torch.manual_seed(2)
-    vae = BeliefVAE(4, 2, latent_dim=3, encoder="factors")
+    vae = BeliefVAE(4, 2, latent_dim=3, **options)
     steps = 9
     batch = TrajectoryBatch(
         obs=torch.randn(1, steps, 4),
@@ -90,7 +91,8 @@ def test_the_online_step_equals_the_batch_encoding_and_restarts_at_a_segment_sta
                 hidden = vae.initial_hidden(1)
             # the transition into row `row`: s_row, a_{row-1}, r_{row-1}
             obs, action, reward = batch.obs[0, row], batch.actions[0, row - 1], batch.rewards[0, row - 1]
-            hidden = vae.advance(hidden, vae.embed(obs[None], action[None], reward[None]))
+            prev_obs = batch.obs[0, row - 1 : row]
+            hidden = vae.advance(hidden, vae.embed(obs[None], action[None], reward[None], prev_obs))
             online_mean, online_logvar = vae.latent_params(hidden, count[0, row : row + 1])
             torch.testing.assert_close(online_mean[0], mean[0, row], atol=1e-5, rtol=1e-4)
             torch.testing.assert_close(online_logvar[0], logvar[0, row], atol=1e-5, rtol=1e-4)
@@ -123,8 +125,85 @@ def test_a_head_that_reads_the_belief_sees_its_mean_log_variance_and_count(encod
     assert default.change_decoder.latent_layer.in_features == vae.hidden_size + 1
 
 
+def test_the_reward_factor_is_the_likelihood_of_a_reward_linear_in_the_context():
+    """Against the density summed on a grid, written with the likelihood itself: the state after n
+    transitions must give N(0, I) times the free factors times prod_i N(r_i; b_i + g_i . c, sigma_i^2),
+    with ``(g / sigma, b, log sigma)`` the reward factor's MLP of the inputs other than the reward."""
+    torch.manual_seed(4)
+    n = 6
+    encoder = GaussianFactorEncoder(input_dim=5, latent_dim=2, rank=1, reward_input_dim=3).double()
+    assert encoder.features_size == 5 + 3 + 1 and encoder.state_size == 2 + 4
+    features = torch.randn(n, encoder.features_size, dtype=torch.float64)
+    with torch.no_grad():
+        state = encoder.increment(features).sum(0)
+        free = encoder.head(features[:, :5]).numpy()
+        params = encoder.reward_factor(features[:, 5:8]).numpy()
+    information, loadings = free[:, :2], free[:, 2:].reshape(n, 2, 1)
+    sigma = np.exp(soft_clamp(torch.as_tensor(params[:, 3]), *LOG_STD_BOUNDS).numpy())
+    slope, offset, reward = params[:, :2] * sigma[:, None], params[:, 2], features[:, -1].numpy()
+    axis = np.linspace(-8.0, 8.0, 801)
+    c = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1)
+    log_density = -0.5 * (c**2).sum(-1)
+    for i in range(n):
+        precision = loadings[i] @ loadings[i].T
+        log_density += c @ information[i] - 0.5 * np.einsum("...i,ij,...j->...", c, precision, c)
+        log_density += -0.5 * ((reward[i] - offset[i] - c @ slope[i]) / sigma[i]) ** 2
+    weight = np.exp(log_density - log_density.max())
+    weight /= weight.sum()
+    expected_mean = (weight[..., None] * c).reshape(-1, 2).sum(0)
+    expected_variance = (weight[..., None] * (c - expected_mean) ** 2).reshape(-1, 2).sum(0)
+    with torch.no_grad():
+        mean, variance = encoder.posterior(state)
+    np.testing.assert_allclose(mean.numpy(), expected_mean, atol=1e-8)
+    np.testing.assert_allclose(variance.numpy(), expected_variance, atol=1e-8)
+
+
+def direct_factor_state(vae, transitions):
+    """The reward-factor encoder's state after ``transitions`` (prev_obs, action, reward, obs),
+    recomputed with the modules called one by one and the factors written out."""
+    state = torch.zeros(vae.hidden_size)
+    d = vae.latent_dim
+    for prev_obs, action, reward, obs in transitions:
+        state_part, action_part = vae.state_embed(obs), vae.action_embed(action)
+        reward_part, previous_part = vae.reward_embed(reward.reshape(1)), vae.previous_state_embed(prev_obs)
+        free = vae.factors.head(torch.cat([state_part, action_part, reward_part, previous_part]))
+        params = vae.factors.reward_factor(torch.cat([state_part, action_part, previous_part]))
+        sensitivity, offset = params[:d], params[d]
+        sigma = torch.exp(soft_clamp(params[d + 1], *LOG_STD_BOUNDS))
+        loadings = torch.cat([free[d:].reshape(d, vae.factors.rank), sensitivity.unsqueeze(1)], dim=1)
+        information = free[:d] + sensitivity * (reward - offset) / sigma
+        state = state + torch.cat([information, (loadings @ loadings.T).flatten()])
+    return state
+
+
+def test_the_online_estimator_sums_the_factors_of_each_candidate_with_the_previous_state():
+    """``encoder="reward_factors"`` with ``encode_previous_state``: every candidate's state in the
+    online estimator is the direct sum of its transitions' factors, each read with its own s_{t-1}
+    (a state shifted by one step would differ), and a missing s_{t-1} is a clear error."""
+    torch.manual_seed(5)
+    vae = BeliefVAE(3, 2, latent_dim=3, encoder="reward_factors", factor_rank=1, encode_previous_state=True)
+    estimator = OnlineBeliefEstimator(vae, 2, 0.1, n_samples=3, top_k=4)
+    generator = torch.Generator().manual_seed(6)
+    obs = torch.randn(13, 2, 3, generator=generator)
+    actions, rewards = torch.randn(12, 2, 2, generator=generator), torch.randn(12, 2, generator=generator)
+    start = torch.zeros(12, 2, dtype=torch.bool)
+    start[0] = True
+    with torch.no_grad():
+        for t in range(12):
+            estimator.step(obs[t], actions[t], rewards[t], obs[t + 1], start[t], generator=generator)
+            for env in range(2):
+                for slot in torch.nonzero(estimator.filter.lengths[env] > 0).flatten().tolist():
+                    count = int(estimator.count[env, slot])
+                    history = [(obs[q, env], actions[q, env], rewards[q, env], obs[q + 1, env]) for q in range(1, t + 1)]
+                    expected = direct_factor_state(vae, history[len(history) - count :])
+                    torch.testing.assert_close(estimator.hidden[env, slot], expected, atol=1e-5, rtol=1e-5)
+    assert int(estimator.count.max()) == 11
+    with pytest.raises(ValueError, match=r"prev_obs: this encoder reads s_\{t-1\} \(encode_previous_state=True\), got None"):
+        vae.embed(obs[1], actions[0], rewards[0])
+
+
 def test_bad_encoder_arguments_name_the_argument():
-    with pytest.raises(ValueError, match=r"encoder: expected one of \['gru', 'factors'\], got 'lstm'"):
+    with pytest.raises(ValueError, match=r"encoder: expected one of \['gru', 'factors', 'reward_factors'\], got 'lstm'"):
         BeliefVAE(4, 2, encoder="lstm")
     with pytest.raises(ValueError, match=r"factor_rank: expected an integer in \[1, latent_dim=3\], got 4"):
         BeliefVAE(4, 2, latent_dim=3, encoder="factors", factor_rank=4)
@@ -132,13 +211,16 @@ def test_bad_encoder_arguments_name_the_argument():
         BeliefVAE(4, 2, change_head=True, change_head_input="mean")
 
 
-@pytest.mark.parametrize("head_input", ["encoder_state", "belief"])
-def test_secbad_ppo_trains_saves_and_loads_with_the_factor_encoder(tmp_path, head_input):
+@pytest.mark.parametrize(
+    "head_input, encoder, previous",
+    [("encoder_state", "factors", False), ("belief", "factors", False), ("encoder_state", "reward_factors", True)],
+)
+def test_secbad_ppo_trains_saves_and_loads_with_the_factor_encoder(tmp_path, head_input, encoder, previous):
     model = small_model(
         env=grid_env(max_episode_steps=20),
-        vae_kwargs=dict(encoder="factors", factor_rank=1, change_head_input=head_input),
+        vae_kwargs=dict(encoder=encoder, factor_rank=1, change_head_input=head_input, encode_previous_state=previous),
         change_head=True,
     )
     loaded = trains_and_reloads(model, lambda model: [model.policy.vae.factors.head.weight], tmp_path, "factors")
-    assert loaded.policy.vae.encoder == "factors" and loaded.policy.vae.factors.rank == 1
-    assert loaded.policy.vae.change_head_input == head_input
+    assert loaded.policy.vae.encoder == encoder and loaded.policy.vae.factors.rank == 1
+    assert loaded.policy.vae.change_head_input == head_input and loaded.policy.vae.encode_previous_state == previous

@@ -91,7 +91,8 @@ def encode_segment_states(vae: BeliefVAE, batch: TrajectoryBatch, segment_start:
     device = batch.rewards.device
     starts = segment_start.clone()
     starts[:, 0] = True
-    gru_input = vae.embed(batch.obs[:, 1:], batch.actions[:, :-1], batch.rewards[:, :-1])  # row k >= 1 -> k - 1
+    # row k >= 1 -> k - 1
+    gru_input = vae.embed(batch.obs[:, 1:], batch.actions[:, :-1], batch.rewards[:, :-1], batch.obs[:, :-1])
     rows = torch.arange(n_steps, device=device).expand(n_episodes, -1)
     begin = torch.cummax(torch.where(starts, rows, 0), dim=1).values
     segment = torch.cumsum(starts.long().flatten(), dim=0).reshape(n_episodes, n_steps) - 1

@@ -241,7 +241,7 @@ class OnlineBeliefEstimator:
             self, candidates, prev_obs, action, reward, obs, episode_start, context, segment_start, generator
         )
         hidden, count = candidates
-        gru_input = self.vae.embed(obs, action, reward).unsqueeze(1)
+        gru_input = self.vae.embed(obs, action, reward, prev_obs).unsqueeze(1)
         hidden = self.vae.advance(hidden, gru_input)
         count = count + 1.0
         if bool(episode_start.any()):

@@ -7,7 +7,10 @@ latent. A segment with no transition yet has the prior N(0, I) as its belief (no
 initial hidden state), so a new segment's belief is the prior exactly. With ``encoder="factors"``
 (not the paper's) the GRU and heads give way to a product of the prior and one Gaussian factor per
 transition (:class:`GaussianFactorEncoder`): the encoder state is the running sum of the factors, and
-the belief the exact posterior under them, so a segment's evidence adds up by construction.
+the belief the exact posterior under them, so a segment's evidence adds up by construction;
+``encoder="reward_factors"`` adds to each transition's factor its reward's exact factor under a
+reward linear in the context given the rest of the step. ``encode_previous_state=True`` (not the
+paper's) gives the encoder ``s_{t-1}`` as well, which the reward decoder already reads.
 
 Decoders (MLPs [64, 32] with ReLU, diagonal Gaussians):
 
@@ -74,8 +77,11 @@ INITIAL_CHANGE_PROBABILITY = 1.0 / 80.0
 DECODER_NOISE = ("unit", "learned", "heteroscedastic", "student_t")
 #: how the transition decoders' first layer combines the step's quantities and the latent context
 DECODER_INTERACTIONS = ("additive", "multiplicative")
-#: how the encoder aggregates a segment's transitions: the paper's GRU, or a product of Gaussian factors
-ENCODERS = ("gru", "factors")
+#: how the encoder aggregates a segment's transitions: the paper's GRU, a product of Gaussian factors,
+#: or those factors with each reward's exact factor under a reward linear in the context
+ENCODERS = ("gru", "factors", "reward_factors")
+#: hidden units of the reward factor's MLP (``encoder="reward_factors"``)
+REWARD_FACTOR_HIDDEN = 64
 #: what the change head reads of a candidate segment: its encoder state, or its belief (mean, log-variance)
 CHANGE_HEAD_INPUTS = ("encoder_state", "belief")
 
@@ -189,22 +195,53 @@ class GaussianFactorEncoder(nn.Module):
     :param input_dim: size of a transition's features
     :param latent_dim: size of the latent
     :param rank: rank of each transition's precision
+    :param reward_input_dim: size of the reward factor's inputs (the transition's features other
+        than the reward); 0: no reward factor. With one, each transition adds the exact factor of its
+        reward under ``r ~ N(b + g^T c, sigma^2)``, where ``g``, ``b`` and ``sigma`` are an MLP of those
+        inputs: the reward read against the step (``v . d`` against the velocity ``v``) is a product
+        that the free factor, linear in the features, cannot form
     """
 
-    def __init__(self, input_dim: int, latent_dim: int, rank: int = 2):
+    def __init__(self, input_dim: int, latent_dim: int, rank: int = 2, reward_input_dim: int = 0):
         super().__init__()
         if not isinstance(rank, int) or not 1 <= rank <= latent_dim:
             raise ValueError(f"factor_rank: expected an integer in [1, latent_dim={latent_dim}], got {rank!r}")
         self.latent_dim, self.rank = latent_dim, rank
+        self.input_dim, self.reward_input_dim = input_dim, reward_input_dim
         self.head = nn.Linear(input_dim, latent_dim * (1 + rank))
+        # the reward's factor: sensitivity u = g / sigma, offset b and log sigma of r ~ N(b + g^T c, sigma^2)
+        self.reward_factor = (
+            nn.Sequential(
+                nn.Linear(reward_input_dim, REWARD_FACTOR_HIDDEN), nn.ReLU(), nn.Linear(REWARD_FACTOR_HIDDEN, latent_dim + 2)
+            )
+            if reward_input_dim > 0
+            else None
+        )
         #: size of the state: the information vector, then the precision sum (row-major)
         self.state_size = latent_dim + latent_dim * latent_dim
 
+    @property
+    def features_size(self) -> int:
+        """Size of the features :meth:`increment` reads (with the reward factor's inputs and the raw reward)."""
+        return self.input_dim + (self.reward_input_dim + 1 if self.reward_factor is not None else 0)
+
     def increment(self, features: torch.Tensor) -> torch.Tensor:
-        """The state increment ``(h, vec(W W^T))`` of transitions' features ``(*batch, input_dim)``."""
-        out = self.head(features)
+        """The state increment ``(h, vec(W W^T))`` of transitions' features ``(*batch, features_size)``.
+
+        With the reward factor, the features end with its inputs and the raw reward ``r``, and the
+        increment adds the exact factor of ``r ~ N(b + g^T c, sigma^2)`` in ``c``: information
+        ``u (r - b) / sigma`` and precision ``u u^T``, with ``u = g / sigma``.
+        """
+        out = self.head(features[..., : self.input_dim])
         information = out[..., : self.latent_dim]
         factor = out[..., self.latent_dim :].reshape(out.shape[:-1] + (self.latent_dim, self.rank))
+        if self.reward_factor is not None:
+            params = self.reward_factor(features[..., self.input_dim : -1])
+            sensitivity = params[..., : self.latent_dim]
+            offset, log_std = params[..., self.latent_dim], soft_clamp(params[..., self.latent_dim + 1], *LOG_STD_BOUNDS)
+            standardized = (features[..., -1] - offset) * torch.exp(-log_std)
+            information = information + sensitivity * standardized.unsqueeze(-1)
+            factor = torch.cat([factor, sensitivity.unsqueeze(-1)], dim=-1)
         precision = factor @ factor.transpose(-1, -2)
         return torch.cat([information, precision.flatten(-2)], dim=-1)
 
@@ -234,8 +271,10 @@ class BeliefVAE(nn.Module):
     :param encoder: how a segment's transitions become its belief, one of :data:`ENCODERS`:
         ``"gru"`` (the paper's GRU over the embeddings, with linear mean and log-variance heads) or
         ``"factors"`` (a product of the prior and one Gaussian factor per transition,
-        :class:`GaussianFactorEncoder`; not the paper's). The encoder state (``hidden_size``) is then
-        ``latent_dim * (1 + latent_dim)``
+        :class:`GaussianFactorEncoder`; not the paper's) or ``"reward_factors"`` (those factors
+        times each reward's exact factor under a reward linear in the context given the step's
+        other quantities, ``GaussianFactorEncoder(reward_input_dim=...)``; not the paper's). The
+        encoder state (``hidden_size``) of both is ``latent_dim * (1 + latent_dim)``
     :param factor_rank: rank of each transition's precision under ``encoder="factors"``
     :param change_head_input: what the change head reads of a candidate segment, one of
         :data:`CHANGE_HEAD_INPUTS`: ``"encoder_state"`` (the hidden state) or ``"belief"`` (the
@@ -246,6 +285,11 @@ class BeliefVAE(nn.Module):
         embeddings, whose output is the GRU's input (joint features of the transition, such as a
         reward read against a velocity; not the paper's). ``()``: the concatenation is the GRU's
         input, as in the paper
+    :param encode_previous_state: the encoder's transition features also embed ``s_{t-1}``
+        (an embedding of ``state_embedding`` units), as the reward decoder reads it: the torso's
+        velocity over a step is about the mean of the two states' velocities, which ``s_t`` alone
+        gives 2.5 times less precisely on AntDir. Not the paper's (VariBAD's encoder reads
+        ``(s_t, a_{t-1}, r_{t-1})``)
     :param decoder_sizes: hidden sizes of every decoder
     :param decode_state: use the transition decoder
     :param decode_reward: use the reward decoder
@@ -286,6 +330,7 @@ class BeliefVAE(nn.Module):
         encoder: str = "gru",
         factor_rank: int = 2,
         change_head_input: str = "encoder_state",
+        encode_previous_state: bool = False,
     ):
         super().__init__()
         for name, value in (
@@ -319,7 +364,12 @@ class BeliefVAE(nn.Module):
         self.state_embed = nn.Sequential(nn.Linear(obs_dim, state_embedding), nn.ReLU())
         self.action_embed = nn.Sequential(nn.Linear(action_dim, action_embedding), nn.ReLU())
         self.reward_embed = nn.Sequential(nn.Linear(1, reward_embedding), nn.ReLU())
-        sizes = (state_embedding + action_embedding + reward_embedding,) + embedding_layers
+        self.encode_previous_state = bool(encode_previous_state)
+        self.previous_state_embed = (
+            nn.Sequential(nn.Linear(obs_dim, state_embedding), nn.ReLU()) if self.encode_previous_state else None
+        )
+        previous = state_embedding if self.encode_previous_state else 0
+        sizes = (state_embedding + action_embedding + reward_embedding + previous,) + embedding_layers
         self.embedding_layers = embedding_layers
         self.transition_layers = nn.ModuleList(nn.Linear(size_in, size_out) for size_in, size_out in zip(sizes, sizes[1:]))
         if encoder == "gru":
@@ -329,7 +379,9 @@ class BeliefVAE(nn.Module):
             self.logvar_head = nn.Linear(hidden_size, latent_dim)
             self.factors: Optional[GaussianFactorEncoder] = None
         else:
-            self.factors = GaussianFactorEncoder(sizes[-1], latent_dim, factor_rank)
+            # the reward factor reads the step's embeddings other than the reward's
+            reward_input = state_embedding + action_embedding + previous if encoder == "reward_factors" else 0
+            self.factors = GaussianFactorEncoder(sizes[-1], latent_dim, factor_rank, reward_input)
             self.hidden_size = self.factors.state_size
         heads = 2 if decoder_noise == "heteroscedastic" else 1  # the mean, then the log-std
         self.state_decoder = (
@@ -386,27 +438,32 @@ class BeliefVAE(nn.Module):
         """Hidden state of a segment with no transition (zeros)."""
         return torch.zeros(*batch, self.hidden_size, device=self.device)
 
-    def embed(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> torch.Tensor:
+    def embed(
+        self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, prev_obs: Optional[torch.Tensor] = None
+    ) -> torch.Tensor:
         """GRU input for the transition that ends in ``obs``: embeddings of ``s_t``, ``a_{t-1}``, ``r_{t-1}``
-        (through the ``embedding_layers`` MLP where the model has one).
+        (and ``s_{t-1}`` under ``encode_previous_state``), through the ``embedding_layers`` MLP where
+        the model has one. Under ``encoder="reward_factors"`` the embeddings other than the reward's
+        and the raw reward follow (the reward factor's inputs, :class:`GaussianFactorEncoder`).
 
         :param obs: ``(*batch, obs_dim)`` the new state s_t
         :param action: ``(*batch, action_dim)`` a_{t-1}
         :param reward: ``(*batch,)`` r_{t-1}
+        :param prev_obs: ``(*batch, obs_dim)`` s_{t-1}; needed (only) under ``encode_previous_state``
         """
+        inputs = [(obs, self.state_embed), (action, self.action_embed), (reward.unsqueeze(-1), self.reward_embed)]
+        if self.previous_state_embed is not None:
+            if prev_obs is None:
+                raise ValueError("prev_obs: this encoder reads s_{t-1} (encode_previous_state=True), got None")
+            inputs.append((prev_obs, self.previous_state_embed))
         # the Sequential modules' Linear and ReLU called directly: the online step embeds one
         # transition per env per step, where module-call overhead is a third of the cost
-        parts = [
-            torch.relu(nn.functional.linear(x, embedding[0].weight, embedding[0].bias))
-            for x, embedding in (
-                (obs, self.state_embed),
-                (action, self.action_embed),
-                (reward.unsqueeze(-1), self.reward_embed),
-            )
-        ]
+        parts = [torch.relu(nn.functional.linear(x, embedding[0].weight, embedding[0].bias)) for x, embedding in inputs]
         joint = torch.cat(parts, dim=-1)
         for layer in self.transition_layers:
             joint = torch.relu(nn.functional.linear(joint, layer.weight, layer.bias))
+        if self.factors is not None and self.factors.reward_factor is not None:
+            return torch.cat([joint, parts[0], parts[1], *parts[3:], reward.unsqueeze(-1)], dim=-1)
         return joint
 
     def advance(self, hidden: torch.Tensor, gru_input: torch.Tensor) -> torch.Tensor:
