@@ -288,7 +288,7 @@ class BeliefVAE(nn.Module):
     :param encode_previous_state: the encoder's transition features also embed ``s_{t-1}``
         (an embedding of ``state_embedding`` units), as the reward decoder reads it: the torso's
         velocity over a step is about the mean of the two states' velocities, which ``s_t`` alone
-        gives 2.5 times less precisely on AntDir. Not the paper's (VariBAD's encoder reads
+        does not give. Not the paper's (VariBAD's encoder reads
         ``(s_t, a_{t-1}, r_{t-1})``)
     :param decoder_sizes: hidden sizes of every decoder
     :param decode_state: use the transition decoder
