@@ -275,7 +275,8 @@ class BeliefVAE(nn.Module):
         times each reward's exact factor under a reward linear in the context given the step's
         other quantities, ``GaussianFactorEncoder(reward_input_dim=...)``; not the paper's). The
         encoder state (``hidden_size``) of both is ``latent_dim * (1 + latent_dim)``
-    :param factor_rank: rank of each transition's precision under ``encoder="factors"``
+    :param factor_rank: rank of each transition's free precision under ``encoder="factors"`` and
+        ``"reward_factors"`` (the reward factor adds one more rank)
     :param change_head_input: what the change head reads of a candidate segment, one of
         :data:`CHANGE_HEAD_INPUTS`: ``"encoder_state"`` (the hidden state) or ``"belief"`` (the
         belief's mean and log-variance, the same size whatever the encoder; under
