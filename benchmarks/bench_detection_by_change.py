@@ -143,11 +143,14 @@ def measure_model(
     bound: bool = True,
     bound_hazard: str = "env",
     hold_margin: Optional[float] = None,
+    codebook: int = 0,
 ) -> Dict[str, Any]:
     """One saved model on ``evaluate.py``'s seeded episodes: the return, the recalls per change-size
     quartile and the detection metrics, with the bound's on the same episodes (``bound``) and those
-    of the held G*_t (``hold_margin``)."""
+    of the held G*_t (``hold_margin``); with ``codebook`` latents, ``evaluate.py --codebook``'s."""
     model, env = evaluate.load_with_env(algo, env_id, path, load_kwargs)
+    if codebook:
+        evaluate.fit_codebook(model, env, codebook)
     change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None) or {}
     grid, log_prior = evaluate.check_bound_env(env) if bound else (None, None)
     prior = evaluate.bound_hazard(env, bound_hazard) if bound else None
@@ -189,6 +192,7 @@ def add_measurement_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--bound-hazard", default="env", choices=evaluate.BOUND_HAZARDS, help="the bound's prior, as evaluate.py's"
     )
+    parser.add_argument("--codebook", type=int, default=0, help="latents of evaluate.py --codebook (0: none)")
 
 
 def measure_with(args: argparse.Namespace, algo: str, path: pathlib.Path, load_kwargs: Dict[str, Any]) -> Dict[str, Any]:
@@ -204,6 +208,7 @@ def measure_with(args: argparse.Namespace, algo: str, path: pathlib.Path, load_k
         bound=not args.no_bound,
         bound_hazard=args.bound_hazard,
         hold_margin=args.hold_margin,
+        codebook=args.codebook,
     )
 
 
@@ -216,6 +221,7 @@ def measurement_settings(args: argparse.Namespace) -> Dict[str, Any]:
         "tolerance": args.tolerance,
         "hold_margin": args.hold_margin,
         "bound_hazard": args.bound_hazard,
+        "codebook": args.codebook,
     }
 
 

@@ -17,6 +17,8 @@ class EpisodeSet(NamedTuple):
 EPISODE_SETS: Dict[str, EpisodeSet] = {
     "validation": EpisodeSet(seed=100, n_episodes=20),
     "test": EpisodeSet(seed=10000, n_episodes=50),
+    # what a model's codebook of latents is built from (sb3_secbad.ppo.codebook): neither set
+    "codebook": EpisodeSet(seed=3000, n_episodes=20),
 }
 
 

@@ -105,6 +105,22 @@ def test_train_writes_zoo_layout(trained):
         assert list(run_dir.glob("rl_model_*_steps.zip")), algo
 
 
+def test_evaluate_with_a_codebook(trained, tmp_path, cli):
+    """``--codebook K`` gives each SeCBAD-family model a codebook from its own episodes (recorded in the
+    JSON); a model without a belief, or a negative size, is a one-line error."""
+    run = trained / "{}" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
+    common = ("--env", "SeCBAD-GridWorld-v0", "--n-episodes", "1")
+    model = f"--model=secbad_ppo:{str(run).format('secbad_ppo')}"
+    cli.run("evaluate.py", model, *common, "--codebook", "8", "--json", tmp_path / "r.json", cwd=tmp_path)
+    assert json.loads((tmp_path / "r.json").read_text())["codebook"] == 8
+    assert cli.fail("evaluate.py", f"--model=ppo:{str(run).format('ppo')}", *common, "--codebook", "8", cwd=tmp_path) == (
+        "--codebook: a SeCBAD-family model has a codebook, got PPO"
+    )
+    assert cli.fail("evaluate.py", model, *common, "--codebook", "-1", cwd=tmp_path) == (
+        "--codebook: expected a number of latents >= 0 (0: none), got -1"
+    )
+
+
 def test_evaluate_compares_models_on_the_same_seeds(trained, tmp_path, cli):
     models = [
         f"--model={algo}:{trained / algo / 'SeCBAD-GridWorld-v0_1' / 'SeCBAD-GridWorld-v0.zip'}"

@@ -35,6 +35,18 @@ likelihood ratio, ``logit q_j = head_j + beta (log L_new - log L_j)``: a product
 (the right one, ``beta = 1``, if what the head reads of ``e_t`` told nothing that Eq. 6 does; a
 tempered one below), 0 the head alone.
 
+With a codebook (``codebook``, not in the paper), step 1 is exact under the decoder: the latent
+takes one of ``K`` values ``c_1 .. c_K`` with a uniform prior (the settled beliefs of the model's own
+episodes, :func:`~sb3_secbad.ppo.codebook.collect_codebook`), each candidate ``j`` keeps its
+segment's log likelihood of each, ``S_jk = sum_{e in segment j} log p(e | c_k)``, and scores
+
+    log p(e_t | candidate j) = log sum_k softmax(S_j)_k p(e_t | c_k)
+
+(the new-segment candidate: the uniform prior), the filter of
+:class:`~sb3_secbad.inference.CategoricalSegmentModel` with the decoder as the likelihood. One
+decoder call over ``n_envs x K`` per step, whatever the number of candidates. The codebook changes
+the scores only: the policy still sees the encoder's belief of the chosen slot.
+
 The segment source (:mod:`sb3_secbad.belief.segment_sources`) decides what drives step 2: the
 VAE's predictive above (``"trajectory"``, as at test time), a conjugate Gaussian model of the
 observable context (``"context"``), the true segmentation (``"oracle"``) or one segment per episode
@@ -57,11 +69,23 @@ from torch import nn
 
 from sb3_secbad.belief.segment_sources import SegmentSource, get_segment_source
 from sb3_secbad.belief.vae import BeliefVAE
-from sb3_secbad.inference import SegmentLengthFilter
+from sb3_secbad.inference import CategoricalSegmentModel, SegmentLengthFilter
 from sb3_secbad.inference.hazards import HazardLike
 from sb3_secbad.validation import check_non_negative, check_positive_int, check_probability
 
 BELIEF_MODES = ("map", "sample", "mixture")
+
+
+def check_codebook(codebook, latent_dim: int) -> torch.Tensor:
+    """A codebook as a float32 ``(K, latent_dim)`` tensor of finite latents (one line naming the
+    argument otherwise)."""
+    values = torch.as_tensor(np.asarray(codebook, dtype=np.float32))
+    if values.ndim != 2 or values.shape[0] < 1 or values.shape[1] != latent_dim:
+        shape = tuple(values.shape)
+        raise ValueError(f"codebook: expected a (K, {latent_dim}) array of latents with K >= 1, got shape {shape}")
+    if not bool(torch.isfinite(values).all()):
+        raise ValueError("codebook: expected finite latents, got NaN or inf")
+    return values
 
 
 class OnlineBeliefEstimator:
@@ -86,6 +110,10 @@ class OnlineBeliefEstimator:
     :param change_likelihood_weight: ``beta >= 0``, weight of Eq. 6's log likelihood ratio (new
         segment against slot ``j`` grown) added to the change head's log-odds (module docstring); 0:
         the head alone
+    :param codebook: ``(K, latent_dim)`` latents: the ``"trajectory"`` source scores each
+        candidate by the exact predictive of its segment under the decoder with a uniform prior on
+        these latents (module docstring) instead of Eq. 6's draws from the encoder's belief;
+        ``None``: Eq. 6
     """
 
     def __init__(
@@ -101,6 +129,7 @@ class OnlineBeliefEstimator:
         likelihood_temperature: float = 1.0,
         change_evidence: bool = True,
         change_likelihood_weight: float = 0.0,
+        codebook: Optional[torch.Tensor] = None,
     ):
         self.source = get_segment_source(segment_source)
         self.vae = vae
@@ -113,6 +142,14 @@ class OnlineBeliefEstimator:
         hazard, max_segment_length, top_k = self.source.filter_settings(hazard, max_segment_length, top_k)
         self.filter = SegmentLengthFilter(n_envs, hazard, max_segment_length, top_k, device=device, dtype=torch.float32)
         self.context_model = self.source.context_model(self.filter, context_prior, vae.context_dim)
+        #: the codebook's latents and each slot's evidence for each of them (trajectory source only)
+        self.codebook: Optional[torch.Tensor] = None
+        self.codebook_model: Optional[CategoricalSegmentModel] = None
+        if codebook is not None and self.source.scores_transitions:
+            self.codebook = check_codebook(codebook, vae.latent_dim).to(device)
+            self.codebook_model = CategoricalSegmentModel(self.filter, torch.zeros(self.codebook.shape[0]))
+        #: this step's ``(n_envs, K)`` log likelihood of each latent of the codebook, for its evidence
+        self._code_log_likelihood: Optional[torch.Tensor] = None
         capacity = self.filter.capacity
         self.hidden = vae.initial_hidden(n_envs, capacity)
         self.count = torch.zeros(n_envs, capacity, device=device)
@@ -153,11 +190,16 @@ class OnlineBeliefEstimator:
         candidates: Optional[Tuple[torch.Tensor, torch.Tensor]] = None,
     ) -> torch.Tensor:
         """Eq. 6: ``log E_{c ~ belief}[p(s_t, r_{t-1} | s_{t-1}, a_{t-1}, c)]`` for every candidate,
-        a Monte-Carlo average over ``n_samples`` draws, in log space.
+        a Monte-Carlo average over ``n_samples`` draws, in log space; with a codebook, the exact
+        predictive of each candidate's segment over the codebook's latents.
 
         :param candidates: the ``(hidden, count)`` of the ``C + 1`` candidates, if already built
         :return: ``(n_envs, C + 1)``, column 0 the new-segment candidate (prior N(0, I))
         """
+        if self.codebook_model is not None:
+            latent = self.codebook.expand(self.n_envs, -1, -1)
+            self._code_log_likelihood = self.vae.transition_log_likelihood(prev_obs, action, reward, obs, latent)
+            return self.codebook_model.log_predictive(self._code_log_likelihood)
         hidden, count = self._candidates() if candidates is None else candidates
         mean, logvar = self.vae.latent_params(hidden, count)
         noise = torch.randn(self.n_envs, 1, self.n_samples, self.vae.latent_dim, device=self.device, generator=generator)
@@ -240,6 +282,11 @@ class OnlineBeliefEstimator:
         keep_index = self.source.update(
             self, candidates, prev_obs, action, reward, obs, episode_start, context, segment_start, generator
         )
+        if self.codebook_model is not None:
+            # an episode's first step carries no transition: no evidence
+            code_log_likelihood = torch.where(episode_start.unsqueeze(1), 0.0, self._code_log_likelihood)
+            self.codebook_model.absorb(code_log_likelihood, keep_index)
+            self._code_log_likelihood = None
         hidden, count = candidates
         gru_input = self.vae.embed(obs, action, reward, prev_obs).unsqueeze(1)
         hidden = self.vae.advance(hidden, gru_input)
@@ -273,6 +320,8 @@ class OnlineBeliefEstimator:
         self.count = torch.where(rows, 0.0, self.count)
         self.session_length = torch.where(mask, 1, self.session_length)
         self.source.restart(self, mask, context)
+        if self.codebook_model is not None:
+            self.codebook_model.restart(mask)
         self._slot_params = None
 
     def slot_params(self) -> Tuple[torch.Tensor, torch.Tensor]:

@@ -420,6 +420,15 @@ def load_model(algo: str, path: pathlib.Path, env: VecEnv, load_kwargs: Optional
     return model
 
 
+def fit_codebook(model, env: VecEnv, size: int) -> None:
+    """Give a SeCBAD-family model a codebook of ``size`` latents from its own episodes
+    (:meth:`~sb3_secbad.ppo.SeCBADPPO.fit_codebook`, on the ``"codebook"`` episode set), with a
+    one-line error for a model that has no belief."""
+    if not hasattr(model, "fit_codebook"):
+        raise SystemExit(f"--codebook: a SeCBAD-family model has a codebook, got {type(model).__name__}")
+    model.fit_codebook(env, size)
+
+
 def load_with_env(algo: str, env_id: str, path: pathlib.Path, load_kwargs: Optional[Dict[str, Any]] = None):
     """A saved model and the one-env VecEnv it was trained on (:func:`saved_hyperparams`,
     :func:`make_eval_env`, :func:`load_model`): what a benchmark of one saved model starts from.
@@ -546,6 +555,14 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         help="also rows with a G*_t that holds the current start until another is more probable by this many nats",
     )
     parser.add_argument(
+        "--codebook",
+        type=int,
+        default=0,
+        help="SeCBAD-family models: score the trajectory posterior's candidates exactly under the decoder on a "
+        "codebook of this many latents, the model's own settled beliefs on the codebook episodes (seeds "
+        "3000-3019; sb3_secbad.ppo.codebook); 0: Eq. 6 as trained",
+    )
+    parser.add_argument(
         "--num-threads",
         type=int,
         default=1,
@@ -569,6 +586,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         target = getattr(args, option)
         if target and not pathlib.Path(target).resolve().parent.is_dir():
             raise SystemExit(f"--{option}: folder of {target} does not exist")
+    if args.codebook < 0:
+        raise SystemExit(f"--codebook: expected a number of latents >= 0 (0: none), got {args.codebook}")
     if args.hold_margin is not None and not args.hold_margin >= 0:
         raise SystemExit(f"--hold-margin: expected a margin >= 0 (nats), got {args.hold_margin}")
     if args.env not in envs.ENV_IDS:
@@ -583,6 +602,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         run = saved_hyperparams(algo, args.env, path)
         env = make_eval_env(args.env, *run, env_kwargs=args.env_kwargs)
         model = None if path is None else load_model(algo, path, env, args.load_kwargs)
+        if args.codebook:
+            fit_codebook(model, env, args.codebook)
         results[name], episodes = evaluate_model(
             model,
             algo,
@@ -640,6 +661,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             "seed": args.seed,
             "n_episodes": args.n_episodes,
             "episodes": episode_set_name(args.seed, args.n_episodes),
+            "load_kwargs": args.load_kwargs,
+            "codebook": args.codebook,
             "commit": commit,
             "results": results,
         }

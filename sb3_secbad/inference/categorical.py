@@ -77,14 +77,32 @@ class CategoricalSegmentModel:
         log_likelihood = log_likelihood.to(self.filter.dtype)
         live = self._live_slots()
         keep_index = self.filter.step(self.log_predictive(log_likelihood), episode_start)
-        candidates = self._candidates(live) + log_likelihood.unsqueeze(1)
         if self.filter.top_k is None:
             # without pruning slot j always holds length j + 1: new slot j is candidate j
+            candidates = self._candidates(live) + log_likelihood.unsqueeze(1)
             grown = min(live + 1, self.filter.capacity)
             self.log_likelihood_sum[:, :grown] = candidates[:, :grown]
         else:
-            index = keep_index.unsqueeze(-1).expand(-1, -1, self.n_hypotheses)
-            self.log_likelihood_sum = torch.gather(candidates, 1, index)
+            self.absorb(log_likelihood, keep_index)
+
+    def absorb(self, log_likelihood: torch.Tensor, keep_index: torch.Tensor) -> None:
+        """Add the observation to every candidate's evidence and keep the candidates the filter
+        kept, for a filter stepped elsewhere (the online estimator's, whose scores may be this
+        model's :meth:`log_predictive` and whose slots this model follows).
+
+        :param log_likelihood: ``(n_envs, K)`` log p(obs_t | hypothesis k), as scored
+        :param keep_index: ``(n_envs, C)`` the filter's step's candidate of each new slot (0: the new segment)
+        """
+        candidates = self._candidates(self.filter.capacity) + log_likelihood.to(self.filter.dtype).unsqueeze(1)
+        index = keep_index.unsqueeze(-1).expand(-1, -1, self.n_hypotheses)
+        self.log_likelihood_sum = torch.gather(candidates, 1, index)
+
+    def restart(self, mask: torch.Tensor) -> None:
+        """Forget the evidence of the masked envs (their filter restarted).
+
+        :param mask: bool ``(n_envs,)``
+        """
+        self.log_likelihood_sum = torch.where(mask.view(-1, 1, 1), 0.0, self.log_likelihood_sum)
 
     def slot_beliefs(self) -> torch.Tensor:
         """``(n_envs, C, K)`` belief over the hypotheses for each slot's segment."""

@@ -33,15 +33,16 @@ from stable_baselines3.common.callbacks import BaseCallback, ConvertCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
-from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_secbad.belief import SegmentSource, change_loss, get_segment_source, segment_elbo
-from sb3_secbad.belief.estimator import BELIEF_MODES
+from sb3_secbad.belief.estimator import BELIEF_MODES, check_codebook
 from sb3_secbad.belief.vae import DECODER_NOISE
 from sb3_secbad.inference import ConstantHazard, effective_hazard, hazard_from_sampler, memoryless_hazard
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
 from sb3_secbad.ppo.callbacks import RolloutBeliefCallback
+from sb3_secbad.ppo.codebook import collect_codebook
 from sb3_secbad.ppo.exploration import ExplorationBonusVecEnv
 from sb3_secbad.ppo.guidance import ContextGuidanceVecEnv
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, SeCBADPolicy, check_observation_space
@@ -132,6 +133,11 @@ class SeCBADPPO(PPO):
         Eq. 6's log likelihood ratio of a new segment to the change head's log-odds (a product of the
         two; :class:`~sb3_secbad.belief.OnlineBeliefEstimator`); 0: the head alone. A test-time
         setting (training data are collected with it too), replaceable at load
+    :param codebook: ``(K, latent_dim)`` latents (not the paper's): the trajectory posterior scores
+        each candidate by the exact predictive of its segment under the decoder with a uniform prior
+        on these latents instead of Eq. 6's draws from the encoder's belief
+        (:class:`~sb3_secbad.belief.OnlineBeliefEstimator`); ``None``: Eq. 6. Built from a trained
+        model's own episodes by :meth:`fit_codebook`, saved with the model
     :param change_surprise: the change head also reads how much better each candidate's belief
         explains the transition than the prior does (``asinh`` of the decoders' log-likelihood
         ratio at the belief's mean, :meth:`~sb3_secbad.belief.BeliefVAE.transition_surprise`), the
@@ -213,6 +219,7 @@ class SeCBADPPO(PPO):
         change_evidence: bool = True,
         change_likelihood_weight: float = 0.0,
         change_surprise: bool = False,
+        codebook: Optional[np.ndarray] = None,
         vae_kwargs: Optional[Dict[str, Any]] = None,
         vae_learning_rate: float = 1e-3,
         vae_buffer_size: int = 10_000,
@@ -272,6 +279,7 @@ class SeCBADPPO(PPO):
         if change_surprise and not change_head:
             raise ValueError("change_surprise: the surprise is an input of the change head; it needs change_head=True")
         self.change_surprise = bool(change_surprise)
+        self.codebook = None if codebook is None else check_codebook(codebook, self.latent_dim).numpy()
         self.vae_kwargs = dict(vae_kwargs or {})
         self.vae_learning_rate = check_non_negative("vae_learning_rate", vae_learning_rate)
         self.vae_buffer_size = check_positive_int("vae_buffer_size", vae_buffer_size)
@@ -440,6 +448,7 @@ class SeCBADPPO(PPO):
                 likelihood_temperature=check_probability("likelihood_temperature", self.likelihood_temperature),
                 change_evidence=self.change_evidence,
                 change_likelihood_weight=check_non_negative("change_likelihood_weight", self.change_likelihood_weight),
+                **({} if self.codebook is None else {"codebook": check_codebook(self.codebook, self.latent_dim)}),
             ),
             "predict_belief": self.predict_belief,
             "predict_source": self.source.predict_source,
@@ -744,6 +753,26 @@ class SeCBADPPO(PPO):
         for key, value in terms.items():
             self.logger.record(f"vae/{key}", value)
         return terms
+
+    def fit_codebook(
+        self,
+        env: VecEnv,
+        size: int = 1024,
+        seed: Optional[int] = None,
+        n_episodes: Optional[int] = None,
+        min_length: int = 20,
+    ) -> np.ndarray:
+        """Build the codebook from this model's own settled beliefs
+        (:func:`~sb3_secbad.ppo.codebook.collect_codebook`: ``size`` latents, episodes of the
+        ``"codebook"`` set by default, never the validation or test ones) and use it from now on
+        (:attr:`codebook`, saved with the model).
+
+        :param env: a one-env VecEnv as the model was trained on (``evaluate.py``'s)
+        :return: the ``(K, latent_dim)`` codebook
+        """
+        self.codebook = collect_codebook(self, env, size, seed, n_episodes, min_length)
+        self.policy.estimator_kwargs["codebook"] = check_codebook(self.codebook, self.latent_dim)
+        return self.codebook
 
     def train(self) -> None:
         vae_terms = self.train_vae()
