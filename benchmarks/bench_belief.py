@@ -1,8 +1,9 @@
 """Speed of the online belief estimator and of the VAE update (prints; asserts nothing).
 
 1. Estimator env-steps/s for 8 envs with Ant-sized spaces (obs 27, action 8, latent 10): dense 200
-   candidates, top_k 32 (also with a change head, with its surprise input, and with the product-of-factors
-   encoder, ``encoder="factors"``), and VariBAD mode,
+   candidates, top_k 32 (also with a change head, with its surprise input, with the product-of-factors
+   encoder, ``encoder="factors"``, and with a codebook of 256 and 1,024 latents in place of Eq. 6's
+   draws), and VariBAD mode,
    against a plain GRU encoder with one hidden state per env (the VariBAD cost), as ratios.
 2. One VAE update (segment ELBO forward, backward, Adam step) on 10 episodes of 200 steps with
    50 prefixes x 50 decoded steps, with the GRU and with the factors.
@@ -90,6 +91,8 @@ def main() -> None:
         ("  + change head with its surprise input", with_head[True], top_k),
         ("  with encoder='factors' (rank 2)", factors, top_k),
         ("SeCBAD top_k 32 (cap 200), 16 samples", vae, dict(max_segment_length=200, top_k=32, n_samples=16)),
+        ("  with a codebook of 256 latents", vae, dict(top_k, codebook=torch.randn(256, LATENT))),
+        ("  with a codebook of 1,024 latents", vae, dict(top_k, codebook=torch.randn(1024, LATENT))),
         ("VariBAD mode (segment_source='episode')", vae, dict(segment_source="episode")),
     ]
     for name, model, kwargs in configurations:

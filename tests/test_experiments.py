@@ -241,7 +241,10 @@ def test_a_model_on_another_machine_is_evaluated_by_its_grids_summary(tmp_path):
             dict(algos=["ppo", "sac"], envs=["E"], seeds=[0], variants={"a": {"algos": ["ppo"]}, "v": {"model_from": "a"}}),
             "variants.v.algos: expected algorithms that a trains, got ['sac']",
         ),
-        (dict(algos=["ppo"], envs=["E"], seeds=[0], episodes="holdout"), "episodes: expected one of ['test', 'validation']"),
+        (
+            dict(algos=["ppo"], envs=["E"], seeds=[0], episodes="holdout"),
+            "episodes: expected one of ['codebook', 'test', 'validation']",
+        ),
         (
             dict(algos=["ppo"], envs=["E"], seeds=[0], episodes="test", eval_seed=3),
             "episodes: expected no eval_seed or eval_episodes beside it (the set gives both), got {'eval_seed': 3}",
