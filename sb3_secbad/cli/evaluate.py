@@ -532,7 +532,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         "--episodes",
         choices=sorted(EPISODE_SETS),
         help="a named episode set instead of --seed/--n-episodes: validation (seeds 100-119, where settings are "
-        "chosen) or test (seeds 10000-10049, for reports)",
+        "chosen), test (seeds 10000-10049, for reports) or codebook (seeds 3000-3019, what --codebook builds from)",
     )
     parser.add_argument("--deterministic", action="store_true", help="the mode of each action distribution")
     parser.add_argument("--tolerance", type=int, default=5, help="detection tolerance (steps)")

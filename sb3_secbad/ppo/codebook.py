@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING, Optional
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_secbad.episodes import episode_set
+
 if TYPE_CHECKING:
     from sb3_secbad.ppo.secbad_ppo import SeCBADPPO
 
@@ -68,8 +70,6 @@ def collect_codebook(
     :param min_length: the G*_t a step needs to count as settled
     :return: ``(K, latent_dim)`` float32
     """
-    from sb3_secbad.episodes import episode_set
-
     if int(size) != size or size < 1:
         raise ValueError(f"size: expected an integer >= 1, got {size!r}")
     episodes = episode_set("codebook")
