@@ -27,7 +27,13 @@ from rl_zoo3.utils import StoreDict  # noqa: E402
 
 from sb3_secbad.cli import evaluate  # noqa: E402
 from sb3_secbad.episodes import EPISODE_SETS  # noqa: E402
-from sb3_secbad.inference.metrics import context_change_size, detections_of, effective_segmentation, match_changes  # noqa: E402
+from sb3_secbad.inference.metrics import (  # noqa: E402
+    context_change_size,
+    detections_of,
+    effective_segmentation,
+    episode_detection_counts,
+    match_changes,
+)
 from sb3_secbad.inference.traces import EpisodeTrace  # noqa: E402
 from sb3_secbad.provenance import code_commit  # noqa: E402
 
@@ -102,11 +108,31 @@ def detection_line(detection: Dict[str, Any]) -> str:
     )
 
 
-def scored(episodes: List[Dict[str, np.ndarray]], change_spec: Dict[str, Any], tolerance: int, estimate: str):
-    """:func:`summarise` and ``evaluate.py``'s detection metrics of one G*_t of the episodes."""
+#: the per-episode counts a results JSON keeps (``episodes``), for tests paired by episode
+EPISODE_KEYS = ("n_changes", "n_detections", "n_matched", "n_steps", "map_accuracy")
+
+
+def episode_rows(
+    episodes: List[EpisodeTrace], change_spec: Dict[str, Any], tolerance: int, estimate: str = "map_length"
+) -> List[Dict[str, float]]:
+    """Per episode, the effective detection counts (:data:`EPISODE_KEYS`) of one G*_t of the
+    episodes and the episode's return: what ``benchmarks/paired_detection_test.py`` pairs."""
+    if estimate != "map_length":
+        episodes = [episode.with_map_length(episode.extras[estimate]) for episode in episodes]
+    counts = episode_detection_counts(episodes, tolerance, change_spec)
+    return [
+        {"return": float(episode.reward.sum()), **{key: float(count[key]) for key in EPISODE_KEYS}}
+        for episode, count in zip(episodes, counts)
+    ]
+
+
+def scored(episodes: List[EpisodeTrace], change_spec: Dict[str, Any], tolerance: int, estimate: str):
+    """:func:`summarise`, ``evaluate.py``'s detection metrics and the per-episode counts of one
+    G*_t of the episodes."""
     return {
         **summarise(change_records(episodes, change_spec, tolerance, estimate)),
         "detection": evaluate.detection_of(episodes, tolerance, change_spec, estimate),
+        "episodes": episode_rows(episodes, change_spec, tolerance, estimate),
     }
 
 
@@ -162,10 +188,9 @@ def measure_model(
     env.close()
     returns = [float(episode.reward.sum()) for episode in episodes]
     result = {
-        **summarise(change_records(episodes, change_spec, tolerance)),
+        **scored(episodes, change_spec, tolerance, "map_length"),
         "return_mean": float(np.mean(returns)),
         "return_std": float(np.std(returns)),
-        "detection": evaluate.detection_of(episodes, tolerance, change_spec),
     }
     if grid is not None:
         result["bound"] = scored(episodes, change_spec, tolerance, "bound_map_length")

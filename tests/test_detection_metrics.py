@@ -8,6 +8,7 @@ from sb3_secbad.inference import (
     TraceBuilder,
     detection_summary,
     effective_segmentation,
+    episode_detection_counts,
     segment_detection_metrics,
 )
 
@@ -154,6 +155,25 @@ def test_detection_summary_pools_the_counts_of_episodes():
     assert summary["map_accuracy"] == pytest.approx((10 + 4) / 20)
     assert detection_summary([miss])["mean_delay"] is None
     assert (summary["n_changes"], summary["n_detections"]) == (2.0, 1.0)
+
+
+def test_episode_counts_are_the_effective_counts_that_the_summary_pools():
+    starts, lengths = truth()
+    latent = np.concatenate([np.zeros((CHANGE, 1)), np.ones((T - CHANGE, 1))])
+    hit = trace(starts, growing_from(4), lengths, latent)
+    late_and_spurious = hit.with_map_length(growing_from(2, 7))  # a false alarm at 2, the change found at 7
+    flat = trace(starts, growing_from(4), lengths, np.zeros((T, 1)))  # no effective change: the reset is a false alarm
+    counts = episode_detection_counts([hit, late_and_spurious, flat])
+    # G*_t = G_t: at every step; at steps 0-1 only (1, 2, 1, 2, 3 against 1, 2, 3, 4, 1); at steps 0-3
+    by_hand = [(1, 1, 1, 10, 1.0), (1, 2, 1, 10, 0.2), (0, 1, 0, 10, 0.4)]
+    keys = ("n_changes", "n_detections", "n_matched", "n_steps", "map_accuracy")
+    assert [tuple(count[key] for key in keys) for count in counts] == [pytest.approx(row) for row in by_hand]
+    summary = detection_summary([hit, late_and_spurious, flat])
+    # pooled: 2 of 2 changes, 2 of 4 detections matched
+    assert summary["f1_effective"] == pytest.approx(2 * 0.5 * 1.0 / 1.5)
+    assert summary["false_alarms_per_100_effective"] == pytest.approx(100 * 2 / 30)
+    with pytest.raises(ValueError, match="expected EpisodeTrace objects"):
+        episode_detection_counts([{"map_length": growing_from()}])
 
 
 def test_a_detector_that_never_fires_scores_zero_even_with_changeless_episodes():

@@ -13,6 +13,7 @@ from sb3_secbad.experiments.significance import (
     correct,
     holm,
     mann_whitney_p,
+    paired_claim,
     pairwise_wins,
     seeds_needed,
     stratified_claim,
@@ -158,6 +159,41 @@ def test_verdicts_after_the_page_correction():
     assert {c.verdict for c in crowded} == {"not resolved"}
 
 
+def ratio_of_sums(rows):
+    """A pooled score of (..., n, 2) rows: sum of the first column over the sum of the second."""
+    return rows[..., 0].sum(-1) / rows[..., 1].sum(-1)
+
+
+def test_paired_claim_against_every_flip_enumerated():
+    generator = np.random.default_rng(3)
+    a = generator.integers(0, 6, (9, 2)) + np.array([0, 1])
+    b = generator.integers(0, 6, (9, 2)) + np.array([0, 1])
+    observed = ratio_of_sums(a) - ratio_of_sums(b)
+    flipped = []
+    for flips in itertools.product([False, True], repeat=9):
+        swap = np.array(flips)[:, None]
+        flipped.append(ratio_of_sums(np.where(swap, b, a)) - ratio_of_sums(np.where(swap, a, b)))
+    flipped = np.array(flipped)
+    tested = paired_claim(a, b, ratio_of_sums)  # 512 flips: enumerated
+    assert tested.p_greater == pytest.approx(np.mean(flipped >= observed - 1e-12))
+    assert tested.p_less == pytest.approx(np.mean(flipped <= observed + 1e-12))
+    # one column of scores; every unit higher under a: only the identity is as extreme, p = 2**-12
+    scores = np.arange(12.0)
+    dominant = paired_claim(scores + 1, scores, lambda rows: rows[..., 0].mean(-1))
+    assert (dominant.p_greater, dominant.p_less) == (pytest.approx(2.0**-12), 1.0)
+
+
+def test_paired_claim_draws_seeded_flips_beyond_the_enumerable():
+    scores = np.linspace(0.0, 1.0, 40)
+    shifted = scores + np.where(np.arange(40) % 4 == 0, -0.5, 0.5)  # 30 units up by 0.5, 10 down
+    mean = lambda rows: rows[..., 0].mean(-1)  # noqa: E731
+    first = paired_claim(shifted, scores, mean, n_resamples=2000, seed=5)
+    assert first.p_greater == paired_claim(shifted, scores, mean, n_resamples=2000, seed=5).p_greater
+    # the sign-flip null of a mean shift of 0.25 with these +-0.5 differences: z = 0.25 / (0.5 / sqrt(40)) = 3.2
+    assert first.p_greater < 0.01 < 0.99 < first.p_less
+    assert first.p_greater >= 1 / 2001  # a drawn test never reports p = 0
+
+
 def test_bad_samples_are_clear_errors():
     with pytest.raises(ValueError, match="x: expected at least one score, got none"):
         mann_whitney_p([], [1.0])
@@ -169,3 +205,9 @@ def test_bad_samples_are_clear_errors():
         stratified_p([])
     with pytest.raises(ValueError, match="13 against 13 scores enumerates 10400600 splits, more than 3000000"):
         mann_whitney_p(np.arange(13.0), np.arange(13.0))
+    with pytest.raises(ValueError, match=r"a, b: expected two \(n, k\) arrays of one shape, n >= 1, got \(3, 2\) and \(4"):
+        paired_claim(np.ones((3, 2)), np.ones((4, 2)), ratio_of_sums)
+    with pytest.raises(ValueError, match="a, b: expected finite values"):
+        paired_claim(np.array([1.0, np.nan]), np.ones(2), ratio_of_sums)
+    with pytest.raises(ValueError, match="n_resamples: expected at least 1, got 0"):
+        paired_claim(np.ones((3, 2)), np.ones((3, 2)), ratio_of_sums, n_resamples=0)

@@ -14,6 +14,12 @@ than call ``scipy.stats.permutation_test``, because the stratified test needs ea
 distribution, not only its p-value; the single-env p-values agree with scipy's exact Mann-Whitney
 test where there are no ties (tested).
 
+A comparison of two settings on the same units (two evaluation-time options of one trained model,
+on the same seeded episodes) is a paired claim: :func:`paired_claim` flips each unit's two
+measurements under the null (``scipy.stats.permutation_test`` with paired samples), exactly where
+the flips can be enumerated. Its verdict is conditional on those units: it says nothing of other
+trained seeds.
+
 Holm's step-down correction is applied over the list of claims a page makes, separately for each
 direction ("holds": the claimed direction; "reversed": the other), so that each direction's
 family-wise error rate is at most ``alpha``.
@@ -21,9 +27,10 @@ family-wise error rate is at most ``alpha``.
 
 import itertools
 import math
-from typing import Dict, List, Sequence, Tuple
+from typing import Callable, Dict, List, Sequence, Tuple
 
 import numpy as np
+from scipy import stats
 
 #: the family-wise error rate of a page's claims, per direction
 ALPHA = 0.05
@@ -188,6 +195,57 @@ def claim(x: Sequence[float], y: Sequence[float]) -> Claim:
 def stratified_claim(strata: Sequence[Tuple[Sequence[float], Sequence[float]]]) -> Claim:
     """The claim "x above y" over strata (envs), with both exact one-sided p-values."""
     return _claim_from(_stratified(strata))
+
+
+def paired_claim(
+    a: np.ndarray,
+    b: np.ndarray,
+    statistic: Callable[[np.ndarray], np.ndarray],
+    n_resamples: int = 100_000,
+    seed: int = 0,
+) -> Claim:
+    """The claim "``statistic`` of ``a`` above that of ``b``" for units measured under both (the
+    same episodes under two settings), with both one-sided p-values of the paired permutation test.
+
+    Under the null each unit's two rows are exchangeable, so the test flips them, unit by unit. It
+    is exact (all ``2**n`` flips) where ``2**n <= n_resamples``; otherwise it draws ``n_resamples``
+    random flips from ``seed``, the same ones for both directions.
+
+    :param a: ``(n, k)`` per unit, the ``k`` measured counts under the first setting (one column: a score)
+    :param b: the same units under the second setting, same shape
+    :param statistic: ``(..., n, k) -> (...)``, the pooled score of a batch of units (for example an
+        F1 from summed counts); vectorised over the leading axes
+    :param n_resamples: the most flips to evaluate
+    :param seed: the seed of the random flips
+    """
+    first, second = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    first, second = (first[:, None] if first.ndim == 1 else first), (second[:, None] if second.ndim == 1 else second)
+    if first.shape != second.shape or first.ndim != 2 or first.shape[0] == 0:
+        raise ValueError(f"a, b: expected two (n, k) arrays of one shape, n >= 1, got {np.shape(a)} and {np.shape(b)}")
+    if not (np.all(np.isfinite(first)) and np.all(np.isfinite(second))):
+        raise ValueError("a, b: expected finite values")
+    if n_resamples < 1:
+        raise ValueError(f"n_resamples: expected at least 1, got {n_resamples}")
+    n = first.shape[0]
+    rows = np.concatenate([first, second])  # the permutation test moves indices into these rows
+
+    def difference(x: np.ndarray, y: np.ndarray, axis: int) -> np.ndarray:
+        x, y = np.moveaxis(x, axis, -1).astype(int), np.moveaxis(y, axis, -1).astype(int)
+        return statistic(rows[x]) - statistic(rows[y])
+
+    p_values = [
+        stats.permutation_test(
+            (np.arange(n), np.arange(n, 2 * n)),
+            difference,
+            permutation_type="samples",
+            vectorized=True,
+            n_resamples=n_resamples,
+            alternative=alternative,
+            random_state=np.random.default_rng(seed),
+        ).pvalue
+        for alternative in ("greater", "less")
+    ]
+    return Claim(float(p_values[0]), float(p_values[1]))
 
 
 def correct(claims: List[Claim]) -> None:

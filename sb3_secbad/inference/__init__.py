@@ -30,6 +30,7 @@ from sb3_secbad.inference.metrics import (
     detection_summary,
     effective_changes,
     effective_segmentation,
+    episode_detection_counts,
     held_map_length,
     segment_detection_metrics,
 )
@@ -54,6 +55,7 @@ __all__ = [
     "categorical_length_posterior",
     "categorical_segment_posterior",
     "detection_summary",
+    "episode_detection_counts",
     "effective_changes",
     "effective_hazard",
     "effective_segmentation",

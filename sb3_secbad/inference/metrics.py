@@ -219,8 +219,38 @@ def detection_summary(
         same with the suffix ``_effective``, and the counts ``n_changes``, ``n_changes_effective``,
         ``n_detections``
     """
+    raw = []
+    for episode in _checked_traces(episodes):
+        raw.append(segment_detection_metrics(episode.segment_start, episode.map_length, episode.true_length, tolerance))
+    summary = _pooled(raw)
+    pooled_effective = _pooled(episode_detection_counts(episodes, tolerance, change_spec))
+    summary.update({f"{key}_effective": pooled_effective[key] for key in DETECTION_KEYS})
+    summary["n_changes_effective"] = pooled_effective["n_changes"]
+    return summary
+
+
+def episode_detection_counts(
+    episodes: Sequence[EpisodeTrace], tolerance: int = 5, change_spec: Optional[Mapping[str, float]] = None
+) -> List[Dict[str, float]]:
+    """Per episode, :func:`segment_detection_metrics` of G*_t on the effective changes: the counts
+    that :func:`detection_summary` pools, kept apart for tests paired by episode.
+
+    :param episodes: as :func:`detection_summary`'s
+    :param tolerance: largest delay that still counts as a detection
+    :param change_spec: the env's ``{"threshold", "period"}`` (default: any change counts)
+    """
     spec = {"threshold": 0.0, "period": None, **(change_spec or {})}
-    raw, effective = [], []
+    counts = []
+    for episode in _checked_traces(episodes):
+        effective_starts, effective_length = effective_segmentation(
+            episode.segment_start, episode.latent_context, spec["threshold"], spec["period"]
+        )
+        counts.append(segment_detection_metrics(effective_starts, episode.map_length, effective_length, tolerance))
+    return counts
+
+
+def _checked_traces(episodes: Sequence[EpisodeTrace]) -> Sequence[EpisodeTrace]:
+    """The episodes, each checked to carry the truth and a G*_t at every step."""
     for episode in episodes:
         if not isinstance(episode, EpisodeTrace):
             raise ValueError(f"episodes: expected EpisodeTrace objects, got {type(episode).__name__}")
@@ -230,14 +260,4 @@ def detection_summary(
                 f"step, got {episode.length} steps, {int((episode.true_length > 0).sum())} with a true length and "
                 f"{episode.map_length.size} estimates"
             )
-        starts, map_length = episode.segment_start, episode.map_length
-        raw.append(segment_detection_metrics(starts, map_length, episode.true_length, tolerance))
-        effective_starts, effective_length = effective_segmentation(
-            starts, episode.latent_context, spec["threshold"], spec["period"]
-        )
-        effective.append(segment_detection_metrics(effective_starts, map_length, effective_length, tolerance))
-    summary = _pooled(raw)
-    pooled_effective = _pooled(effective)
-    summary.update({f"{key}_effective": pooled_effective[key] for key in DETECTION_KEYS})
-    summary["n_changes_effective"] = pooled_effective["n_changes"]
-    return summary
+    return episodes
