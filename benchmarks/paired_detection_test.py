@@ -1,46 +1,56 @@
-"""Decide whether one detection setting beats another on the same episodes: paired permutation
-tests of the pooled F1, G*_t accuracy, false alarms and return (prints; asserts nothing).
+"""Decide whether one detection setting beats another on the same episodes (prints; asserts nothing).
 
-    python benchmarks/paired_detection_test.py \\
-        --pair logs/test_s0_codebook.json logs/test_s0_tau.json \\
-        --pair logs/test_s1_codebook.json logs/test_s1_tau.json --labels codebook "tau 0.25"
+    python benchmarks/paired_detection_test.py --labels codebook "tau 0.25" \\
+        --a logs/test_s0_codebook.json logs/test_s1_codebook.json logs/test_s2_codebook.json \\
+        --b logs/test_s0_tau.json logs/test_s1_tau.json logs/test_s2_tau.json
 
-Each ``--pair A B`` is two ``bench_detection_by_change.py --json`` outputs of one trained model
-under two settings (or two models) on the same seeded episodes; the pairs are the trained seeds.
-Every episode of every pair is one unit measured under both settings. A metric is pooled over all
-units from their counts (as ``evaluate.py`` pools them), and its difference A - B is tested by
-flipping each unit's two measurements (:func:`sb3_secbad.experiments.significance.paired_claim`),
-with Holm's correction over the printed metrics. The verdict is conditional on the trained seeds
-given: with 3 seeds, a test over seeds (an exact sign test) cannot go below p = 1/8 one-sided.
+``--a`` and ``--b`` are ``bench_detection_by_change.py --json`` outputs of the two settings, one
+per trained seed, all on the same seeded episodes. Per metric (F1 and G*_t accuracy on effective
+changes, each also as a share of the detection bound's on the same episodes; false alarms per 100
+steps; the return) two tests, each with Holm's correction over the ``--metrics`` family:
+
+- **over seeds**: the exact Mann-Whitney test of the per-seed values
+  (:func:`sb3_secbad.experiments.significance.claim`). It is the test of a claim about the
+  settings; 3 seeds against 3 cannot decide it (complete separation is p = 0.05), 4 against 4 can
+  (1/70) for a family of up to 3 metrics.
+- **over episodes**, where ``--a`` and ``--b`` are the same trained models in the same order (two
+  evaluation-time options of each) and the JSONs kept per-episode counts: every episode of every
+  seed is one unit measured under both settings, the metric is pooled over the units from their
+  counts (as ``evaluate.py`` pools them), and the difference is tested by flipping each unit's two
+  measurements (:func:`sb3_secbad.experiments.significance.paired_claim`). Its verdict holds for
+  these trained models, not for other seeds.
 """
 
 import argparse
 import json
 import pathlib
-from typing import Any, Callable, Dict, List, Tuple
+from typing import Any, Callable, Dict, Optional, Tuple
 
 import numpy as np
 
-from sb3_secbad.experiments.significance import Claim, correct, paired_claim
+from sb3_secbad.experiments.significance import Claim, claim, correct, paired_claim
 
-#: the columns of a unit's row, as ``bench_detection_by_change.py`` writes them
+#: the columns of a unit's row, as ``bench_detection_by_change.py`` writes them; the bound's
+#: columns (the same but the return) follow the model's
 COLUMNS = ("n_changes", "n_detections", "n_matched", "n_steps", "map_accuracy", "return")
 CHANGES, DETECTIONS, MATCHED, STEPS, ACCURACY, RETURN = range(len(COLUMNS))
-#: where a result's per-episode rows live: the trajectory posterior's G*_t, its held G*_t, the bound's
-ESTIMATES = {"map": (), "held": ("held",), "bound": ("bound",), "bound-held": ("bound", "held")}
+BOUND = len(COLUMNS)  # the offset of the bound's columns
+#: the model's G*_t and the bound's beside it: the trajectory posterior's and its held reading
+ESTIMATES = {"map": ((), ("bound",)), "held": (("held",), ("bound", "held"))}
 
 
-def pooled_f1(rows: np.ndarray) -> np.ndarray:
+def pooled_f1(rows: np.ndarray, offset: int = 0) -> np.ndarray:
     """F1 on effective changes from the summed counts of ``(..., n, k)`` rows (no detection: precision 1)."""
-    changes, detections, matched = (rows[..., column].sum(-1) for column in (CHANGES, DETECTIONS, MATCHED))
+    changes, detections, matched = (rows[..., offset + column].sum(-1) for column in (CHANGES, DETECTIONS, MATCHED))
     precision = np.where(detections > 0, matched / np.maximum(detections, 1), 1.0)
     recall = np.where(changes > 0, matched / np.maximum(changes, 1), 1.0)
     return np.where(precision + recall > 0, 2 * precision * recall / np.maximum(precision + recall, 1e-12), 0.0)
 
 
-def pooled_accuracy(rows: np.ndarray) -> np.ndarray:
+def pooled_accuracy(rows: np.ndarray, offset: int = 0) -> np.ndarray:
     """The share of steps with G*_t = G_t, over all steps of the rows."""
-    return (rows[..., ACCURACY] * rows[..., STEPS]).sum(-1) / rows[..., STEPS].sum(-1)
+    steps = rows[..., offset + STEPS]
+    return (rows[..., offset + ACCURACY] * steps).sum(-1) / steps.sum(-1)
 
 
 def pooled_false_alarms(rows: np.ndarray) -> np.ndarray:
@@ -52,91 +62,139 @@ def mean_return(rows: np.ndarray) -> np.ndarray:
     return rows[..., RETURN].mean(-1)
 
 
-#: the metrics tested, each with the direction that is better
-METRICS: Dict[str, Tuple[Callable[[np.ndarray], np.ndarray], str]] = {
-    "F1 (effective)": (pooled_f1, "higher"),
-    "G*_t accuracy": (pooled_accuracy, "higher"),
-    "false alarms / 100": (pooled_false_alarms, "lower"),
-    "return": (mean_return, "higher"),
+def f1_ratio(rows: np.ndarray) -> np.ndarray:
+    """The pooled F1 as a share of the bound's on the same episodes (the goal's F1 criterion)."""
+    return pooled_f1(rows) / pooled_f1(rows, BOUND)
+
+
+def accuracy_ratio(rows: np.ndarray) -> np.ndarray:
+    """The pooled G*_t accuracy as a share of the bound's."""
+    return pooled_accuracy(rows) / pooled_accuracy(rows, BOUND)
+
+
+#: the metrics tested: the pooled statistic of the rows, the direction that is better, and where
+#: the result's summary holds it (the seed-level test's values; ``ratio``: over the bound's)
+METRICS: Dict[str, Tuple[Callable[[np.ndarray], np.ndarray], str, Tuple[str, ...]]] = {
+    "F1 x the bound's": (f1_ratio, "higher", ("ratio", "f1_effective")),
+    "G*_t x the bound's": (accuracy_ratio, "higher", ("ratio", "map_accuracy_effective")),
+    "F1 (effective)": (pooled_f1, "higher", ("detection", "f1_effective")),
+    "G*_t accuracy": (pooled_accuracy, "higher", ("detection", "map_accuracy_effective")),
+    "false alarms / 100": (pooled_false_alarms, "lower", ("detection", "false_alarms_per_100_effective")),
+    "return": (mean_return, "higher", ("return_mean",)),
 }
 
 
-def episode_rows(path: pathlib.Path, estimate: str) -> Tuple[np.ndarray, Dict[str, Any]]:
-    """The ``(n_episodes, len(COLUMNS))`` rows of the one model in a saved JSON, and its settings."""
+def load_result(path: pathlib.Path, estimate: str) -> Tuple[Dict[str, Any], Dict[str, Any], Dict[str, Any]]:
+    """The one model's result of a saved JSON at ``estimate`` (with the model's return), the
+    bound's beside it, and the JSON's episode settings."""
     output = json.loads(path.read_text())
     results = output.get("results", {})
     if len(results) != 1:
         raise SystemExit(f"{path}: expected the results of one model, got {len(results)}")
-    result = next(iter(results.values()))
-    for key in ESTIMATES[estimate]:
-        if key not in result:
-            raise SystemExit(f"{path}: no {key!r} results for --estimate {estimate}")
-        result = result[key]
-    if "episodes" not in result:
-        raise SystemExit(f"{path}: no per-episode rows; rerun bench_detection_by_change.py at this commit")
-    episodes = result["episodes"]
+    (result,) = results.values()
+    found = []
+    for keys in ESTIMATES[estimate]:
+        part = result
+        for key in keys:
+            if key not in part:
+                raise SystemExit(f"{path}: no {key!r} results for --estimate {estimate} (--hold-margin, the bound)")
+            part = part[key]
+        found.append(part)
+    model, bound = found
     settings = {key: output.get(key) for key in ("env", "seed", "n_episodes", "tolerance")}
-    return np.array([[row[column] for column in COLUMNS] for row in episodes]), settings
+    return {**model, "return_mean": result.get("return_mean"), "name": next(iter(results))}, bound, settings
 
 
-def paired_units(pairs: List[List[str]], estimate: str) -> Tuple[np.ndarray, np.ndarray, List[Tuple[np.ndarray, np.ndarray]]]:
-    """Every episode of every pair as one unit: the stacked rows under A and under B, and each pair's."""
-    per_pair = []
-    for first, second in pairs:
-        a, settings_a = episode_rows(pathlib.Path(first), estimate)
-        b, settings_b = episode_rows(pathlib.Path(second), estimate)
-        if settings_a != settings_b:
-            raise SystemExit(f"--pair {first} {second}: expected the same episodes, got {settings_a} and {settings_b}")
-        per_pair.append((a, b))
-    return np.concatenate([a for a, _ in per_pair]), np.concatenate([b for _, b in per_pair]), per_pair
+def summary_value(model: Dict[str, Any], bound: Dict[str, Any], keys: Tuple[str, ...]) -> float:
+    """A metric from a result's summary: ``("ratio", KEY)`` is the model's detection KEY over the bound's."""
+    if keys[0] == "ratio":
+        return float(model["detection"][keys[1]] / bound["detection"][keys[1]])
+    value: Any = model
+    for key in keys:
+        value = value[key]
+    return float(value)
+
+
+def episode_rows(model: Dict[str, Any], bound: Dict[str, Any]) -> Optional[np.ndarray]:
+    """The ``(n_episodes, 11)`` per-episode rows of the model with the bound's beside (None: a JSON
+    written before they were kept)."""
+    if "episodes" not in model or "episodes" not in bound:
+        return None
+    own = [[row[column] for column in COLUMNS] for row in model["episodes"]]
+    ceiling = [[row[column] for column in COLUMNS[:-1]] for row in bound["episodes"]]
+    return np.concatenate([np.array(own), np.array(ceiling)], axis=1)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--pair", nargs=2, action="append", required=True, metavar=("A", "B"), help="JSONs of one seed")
+    parser.add_argument("--a", nargs="+", required=True, metavar="JSON", help="the first setting, one JSON per seed")
+    parser.add_argument("--b", nargs="+", required=True, metavar="JSON", help="the second setting, one JSON per seed")
     parser.add_argument("--labels", nargs=2, default=("A", "B"), help="names of the two settings")
     parser.add_argument("--estimate", choices=sorted(ESTIMATES), default="map", help="which G*_t to score")
     parser.add_argument("--n-resamples", type=int, default=100_000, help="random flips (exact below 2**n)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random flips")
+    parser.add_argument(
+        "--metrics", nargs="+", choices=list(METRICS), default=list(METRICS), help="the family Holm corrects over"
+    )
     parser.add_argument("--json", help="write the table here")
     args = parser.parse_args()
-    a, b, per_pair = paired_units(args.pair, args.estimate)
     first, second = args.labels
-    claims: List[Claim] = []
-    rows = []
-    for name, (statistic, better) in METRICS.items():
-        tested = paired_claim(a, b, statistic, args.n_resamples, args.seed)
-        claims.append(tested)
-        rows.append(
-            {
-                "metric": name,
-                "better": better,
-                first: float(statistic(a)),
-                second: float(statistic(b)),
-                "per_seed": [[float(statistic(x)), float(statistic(y))] for x, y in per_pair],
-            }
+    sides = [[load_result(pathlib.Path(path), args.estimate) for path in paths] for paths in (args.a, args.b)]
+    settings = {json.dumps(one) for side in sides for _, _, one in side}
+    if len(settings) != 1:
+        raise SystemExit(f"--a, --b: expected every JSON on the same episodes, got {sorted(settings)}")
+    rows = [[episode_rows(model, bound) for model, bound, _ in side] for side in sides]
+    # episode by episode where both sides are the same models in the same order and kept their rows
+    same_models = [model["name"] for model, _, _ in sides[0]] == [model["name"] for model, _, _ in sides[1]]
+    paired = same_models and all(r is not None for side in rows for r in side)
+    output_rows, seed_claims, episode_claims = [], [], []
+    for name in args.metrics:
+        statistic, better, keys = METRICS[name]
+        values = [[summary_value(model, bound, keys) for model, bound, _ in side] for side in sides]
+        row = {"metric": name, "better": better, first: values[0], second: values[1]}
+        seed_claims.append(claim(values[0], values[1]))
+        if paired:
+            a, b = np.concatenate(rows[0]), np.concatenate(rows[1])
+            episode_claims.append(paired_claim(a, b, statistic, args.n_resamples, args.seed))
+            row["pooled"] = [float(statistic(a)), float(statistic(b))]
+        output_rows.append(row)
+    correct(seed_claims)
+    if paired:
+        correct(episode_claims)
+    print(
+        f"{first}: {len(args.a)} seeds, {second}: {len(args.b)} seeds; G*_t {args.estimate}; Holm over "
+        f"{len(args.metrics)} metrics per test. Seeds: exact Mann-Whitney of the per-seed values."
+        + (f" Episodes: {sum(len(r) for r in rows[0])} pairs, flipped one by one (given these seeds)." if paired else "")
+    )
+    header = f"{'metric':>20}  {first + ' per seed':<28}{second + ' per seed':<28}{'seeds p >':>10}{'p <':>8}"
+    print(header + (f"{'pooled A':>10}{'pooled B':>10}{'episodes p >':>14}{'p <':>8}" if paired else ""))
+    for index, row in enumerate(output_rows):
+        tested = seed_claims[index]
+        row["seeds"] = {**tested.as_dict(), "verdict": verdict_of(tested, first)}
+        line = (
+            f"{row['metric']:>20}  {' '.join(f'{v:.2f}' for v in row[first]):<28}"
+            f"{' '.join(f'{v:.2f}' for v in row[second]):<28}{tested.adjusted_greater:>10.4f}{tested.adjusted_less:>8.4f}"
         )
-    correct(claims)
-    print(f"{len(per_pair)} seeds, {a.shape[0]} paired episodes, G*_t {args.estimate}; Holm over {len(claims)} metrics")
-    print(f"{'metric':>20}{first:>12}{second:>12}{'p A>B':>9}{'p A<B':>9}  verdict   per seed (A / B)")
-    for row, tested in zip(rows, claims):
-        row.update(tested.as_dict())
-        verdict = {"holds": f"{first} higher", "reversed": f"{first} lower"}.get(tested.verdict, "not decided")
-        row["verdict"] = verdict
-        seeds = ", ".join(f"{x:.2f} / {y:.2f}" for x, y in row["per_seed"])
+        if paired:
+            by_episode = episode_claims[index]
+            row["episodes"] = {**by_episode.as_dict(), "verdict": verdict_of(by_episode, first)}
+            line += (
+                f"{row['pooled'][0]:>10.3f}{row['pooled'][1]:>10.3f}"
+                f"{by_episode.adjusted_greater:>14.4f}{by_episode.adjusted_less:>8.4f}"
+            )
         print(
-            f"{row['metric']:>20}{row[first]:>12.3f}{row[second]:>12.3f}{tested.adjusted_greater:>9.4f}"
-            f"{tested.adjusted_less:>9.4f}  {verdict} ({row['better']} is better)   {seeds}"
+            line
+            + f"  ({row['better']} is better) seeds: {row['seeds']['verdict']}"
+            + (f"; episodes: {row['episodes']['verdict']}" if paired else "")
         )
     if args.json:
-        output = {
-            "pairs": args.pair,
-            "labels": args.labels,
-            "estimate": args.estimate,
-            "n_units": int(a.shape[0]),
-            "rows": rows,
-        }
+        output = {"a": args.a, "b": args.b, "labels": args.labels, "estimate": args.estimate, "rows": output_rows}
         pathlib.Path(args.json).write_text(json.dumps(output, indent=2))
+
+
+def verdict_of(tested: Claim, first: str) -> str:
+    """The claim's verdict in words: the first setting higher, lower, or not decided."""
+    return {"holds": f"{first} higher", "reversed": f"{first} lower"}.get(tested.verdict, "not decided")
 
 
 if __name__ == "__main__":

@@ -668,3 +668,36 @@ def test_belief_settings_are_checked_when_the_model_is_built(tmp_path, capsys, p
     error = capsys.readouterr().err.strip().splitlines()
     assert error[-1].endswith(f": error: {message}") and not any("Traceback" in line for line in error)
     assert not list(tmp_path.rglob("train_commit.txt"))  # no training started
+
+
+def benchmark_module(name):
+    """A script of ``benchmarks/`` as a module (they are scripts, not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_per_episode_rows_pool_to_the_summary_and_pair_with_themselves(trained):
+    """``bench_detection_by_change.py``'s per-episode counts pooled as ``paired_detection_test.py``
+    pools them give ``evaluate.py``'s detection metrics of the same episodes; a setting against
+    itself differs under no flip (p = 1 both ways)."""
+    from sb3_secbad.experiments.significance import paired_claim
+
+    by_change = benchmark_module("bench_detection_by_change")
+    paired = benchmark_module("paired_detection_test")
+    path = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
+    result = by_change.measure_model("secbad_ppo", path, "SeCBAD-GridWorld-v0", 4, 100, 5, bound=False, hold_margin=0.5)
+    for measured in (result, result["held"]):
+        rows = np.array([[row[column] for column in paired.COLUMNS] for row in measured["episodes"]])
+        assert rows.shape == (4, len(paired.COLUMNS))
+        detection = measured["detection"]
+        assert paired.pooled_f1(rows) == pytest.approx(detection["f1_effective"])
+        assert paired.pooled_accuracy(rows) == pytest.approx(detection["map_accuracy_effective"])
+        assert paired.pooled_false_alarms(rows) == pytest.approx(detection["false_alarms_per_100_effective"])
+        assert rows[:, paired.CHANGES].sum() == detection["n_changes_effective"]
+    assert paired.mean_return(rows) == pytest.approx(result["return_mean"])
+    same = paired_claim(rows, rows, paired.pooled_f1)
+    assert (same.p_greater, same.p_less) == (1.0, 1.0)
