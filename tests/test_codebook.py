@@ -5,7 +5,7 @@ import pytest
 import torch
 from stable_baselines3.common.env_util import make_vec_env
 from test_belief_estimator import ACT, OBS, random_steps
-from test_secbad_ppo import GRID, rollout_actions, small_model
+from test_secbad_ppo import GRID, grid_env, rollout_actions, small_model
 
 import envs
 from sb3_secbad import SeCBADPPO
@@ -116,3 +116,34 @@ def test_fit_codebook_collects_settled_beliefs_and_is_saved(tmp_path):
         settled_beliefs(model, env, seed=3000, n_episodes=1, min_length=10**6)
     with pytest.raises(ValueError, match="size: expected an integer >= 1, got 0"):
         model.fit_codebook(env, size=0)
+
+
+def test_codebook_callback_fits_the_codebook_when_training_ends(tmp_path):
+    """The callback gives the model, at the end of ``learn``, the codebook that ``fit_codebook`` draws
+    from the same episodes of the training env's spec; before then the model has none; bad input
+    fails at construction or at the start of training, not after it."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
+
+    from sb3_secbad.ppo import CodebookCallback
+
+    model = small_model()
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    seen = []
+
+    class BeforeEnd(CodebookCallback):
+        def _on_step(self) -> bool:
+            seen.append(self.model.codebook)
+            return True
+
+    model.learn(64, callback=BeforeEnd(size=10, seed=3000, n_episodes=2, min_length=3))
+    assert seen and all(codebook is None for codebook in seen)
+    env = make_vec_env("SeCBAD-GridWorld-v0", n_envs=1, wrapper_class=envs.PreviousRewardObservation, env_kwargs=GRID)
+    expected = collect_codebook(model, env, size=10, seed=3000, n_episodes=2, min_length=3)
+    np.testing.assert_array_equal(model.codebook, expected)
+    np.testing.assert_array_equal(model.policy.estimator_kwargs["codebook"].numpy(), expected)
+    assert "codebook/size" in open(tmp_path / "progress.csv").readline().strip().split(",")
+    with pytest.raises(ValueError, match="size: expected an integer >= 1, got 0"):
+        CodebookCallback(size=0)
+    with pytest.raises(ValueError, match="CodebookCallback: a SeCBAD-family model has a codebook, got PPO"):
+        PPO("MultiInputPolicy", grid_env(), n_steps=16, batch_size=16).learn(16, callback=CodebookCallback())

@@ -6,6 +6,10 @@ one that matters at test time. The rollout statistics that ``SeCBADPPO`` logs un
 ``rollout_<source>_posterior/`` come from the training segment source, which with the default
 ``segment_source="context"`` reads the privileged context x_t and says nothing about what the agent
 detects on its own.
+
+:class:`CodebookCallback` gives the model its codebook of latents (not the paper's) when training
+ends, so that the saved model's trajectory posterior scores exactly under its decoder without a
+separate step.
 """
 
 import dataclasses
@@ -15,7 +19,7 @@ from typing import Any, Callable, Dict, List, Optional
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_secbad.env_checker import env_attribute
 from sb3_secbad.inference import EpisodeTrace, TraceBuilder, detection_summary
@@ -29,6 +33,21 @@ def _previous_reward_wrapper(env: gym.Env) -> gym.Env:
     import envs  # the SeCBAD environments' wrapper; imported here so the library does not need envs
 
     return envs.PreviousRewardObservation(env)
+
+
+def evaluation_env_factory(training_env: VecEnv) -> Callable[[], gym.Env]:
+    """A builder of one evaluation env like the training env's first: its registered spec (id,
+    keyword arguments and time limit) with ``envs.PreviousRewardObservation``, raw observations.
+
+    :param training_env: the model's training VecEnv (made by ``gymnasium.make``; a SeCBAD-family
+        model refuses one that normalises observations, so raw ones are what it acts on)
+    """
+    spec = training_env.get_attr("spec", indices=[0])[0]
+    if spec is None:
+        raise ValueError("env_factory: the training env was not made by gymnasium.make (no spec); pass env_factory")
+    # the registered env with its keyword arguments and time limit; the observation wrapper is ours
+    spec = dataclasses.replace(spec, additional_wrappers=())
+    return lambda: _previous_reward_wrapper(gym.make(spec))
 
 
 class TrajectoryDetectionCallback(BaseCallback):
@@ -51,8 +70,7 @@ class TrajectoryDetectionCallback(BaseCallback):
     :param tolerance: largest delay (steps) that still counts as a detection
     :param deterministic: act with the mode of the action distribution
     :param env_factory: builds one evaluation env (with the observation wrapper the model needs);
-        default: the training env's registered spec (id and keyword arguments) with
-        ``envs.PreviousRewardObservation``
+        default: :func:`evaluation_env_factory`
     :param verbose: SB3's verbosity (the values go to the SB3 logger, printed with its table)
     """
 
@@ -77,16 +95,9 @@ class TrajectoryDetectionCallback(BaseCallback):
         #: the summaries of every evaluation so far, with their ``timesteps``
         self.history: List[Dict[str, Any]] = []
 
-    def _default_factory(self) -> Callable[[], gym.Env]:
-        spec = self.training_env.get_attr("spec", indices=[0])[0]
-        if spec is None:
-            raise ValueError("env_factory: the training env was not made by gymnasium.make (no spec); pass env_factory")
-        # the registered env with its keyword arguments and time limit; the observation wrapper is ours
-        spec = dataclasses.replace(spec, additional_wrappers=())
-        return lambda: _previous_reward_wrapper(gym.make(spec))
-
     def _init_callback(self) -> None:
-        self.eval_env = DummyVecEnv([self.env_factory or self._default_factory()] * self.n_episodes)
+        factory = self.env_factory or evaluation_env_factory(self.training_env)
+        self.eval_env = DummyVecEnv([factory] * self.n_episodes)
         self.change_spec = env_attribute(self.eval_env.envs[0], "change_spec")
         self._next_evaluation = self.num_timesteps + self.eval_freq
 
@@ -184,3 +195,61 @@ class RolloutBeliefCallback(BaseCallback):
         weight = getattr(layers[0], "exploration_weight", 0.0)  # the bonus layer (outermost), where there is one
         if weight > 0:  # the mean bonus itself is recorded per step by that layer
             self.logger.record("belief/exploration_weight", weight)
+
+
+class CodebookCallback(BaseCallback):
+    """When training ends, give the model a codebook of ``size`` latents from its own settled beliefs
+    (:meth:`~sb3_secbad.ppo.SeCBADPPO.fit_codebook` on the ``"codebook"`` episode set by default,
+    never the validation or test episodes), so that the model rl-zoo3 then saves scores each
+    candidate segment exactly under its decoder (``evaluate.py --codebook SIZE`` does the same
+    after training). Usable in a zoo YAML::
+
+        callback:
+          - sb3_secbad.ppo.callbacks.CodebookCallback:
+              size: 1024
+
+    A training stopped early (Ctrl-C) saves its model without one: SB3 ends ``learn`` without the
+    end-of-training event; ``evaluate.py --codebook`` gives it one then.
+
+    :param size: latents in the codebook
+    :param seed: first episode's seed (default: the ``"codebook"`` episode set's)
+    :param n_episodes: episodes to collect from (default: the set's)
+    :param min_length: the G*_t a step needs to count as settled
+    :param env_factory: builds the one evaluation env; default: :func:`evaluation_env_factory`
+    :param verbose: SB3's verbosity (the size and seconds go to the SB3 logger under ``codebook/``)
+    """
+
+    def __init__(
+        self,
+        size: int = 1024,
+        seed: Optional[int] = None,
+        n_episodes: Optional[int] = None,
+        min_length: int = 20,
+        env_factory: Optional[Callable[[], gym.Env]] = None,
+        verbose: int = 0,
+    ):
+        super().__init__(verbose)
+        self.size = check_positive_int("size", size)
+        self.n_episodes = check_positive_int("n_episodes", n_episodes, allow_none=True)
+        self.min_length = check_positive_int("min_length", min_length)
+        self.seed, self.env_factory = seed, env_factory
+
+    def _init_callback(self) -> None:
+        if not hasattr(self.model, "fit_codebook"):
+            raise ValueError(f"CodebookCallback: a SeCBAD-family model has a codebook, got {type(self.model).__name__}")
+        if self.env_factory is None:  # checked now, not after the whole training
+            self.env_factory = evaluation_env_factory(self.training_env)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        started = time.perf_counter()
+        env = DummyVecEnv([self.env_factory])
+        try:
+            codebook = self.model.fit_codebook(env, self.size, self.seed, self.n_episodes, self.min_length)
+        finally:
+            env.close()
+        self.logger.record("codebook/size", len(codebook))
+        self.logger.record("codebook/seconds", time.perf_counter() - started)
+        self.logger.dump(self.num_timesteps)
