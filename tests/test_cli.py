@@ -701,3 +701,18 @@ def test_per_episode_rows_pool_to_the_summary_and_pair_with_themselves(trained):
     assert paired.mean_return(rows) == pytest.approx(result["return_mean"])
     same = paired_claim(rows, rows, paired.pooled_f1)
     assert (same.p_greater, same.p_less) == (1.0, 1.0)
+
+
+def test_config_callbacks_resolve_with_their_arguments():
+    """Every callback a zoo entry names is importable and accepts the arguments the entry gives it."""
+    from rl_zoo3.utils import get_callback_list
+
+    for algo in ALGOS:
+        config = yaml.load((ROOT / "zoo_configs" / f"{algo}.yml").read_text(), Loader=yaml.UnsafeLoader)
+        for env_id, entry in config.items():
+            if "callback" in entry:
+                callbacks = get_callback_list({"callback": entry["callback"]})
+                assert len(callbacks) == len(entry["callback"]), (algo, env_id)
+    entry = yaml.load((ROOT / "zoo_configs" / "secbad_ppo.yml").read_text(), Loader=yaml.UnsafeLoader)["SeCBAD-AntDir-v0"]
+    codebook = [c for c in get_callback_list({"callback": entry["callback"]}) if type(c).__name__ == "CodebookCallback"]
+    assert [c.size for c in codebook] == [1024] and entry["decoder_noise"] == "learned"

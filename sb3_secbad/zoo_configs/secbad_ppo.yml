@@ -12,16 +12,18 @@ SeCBAD-AntDir-v0:
   callback:
     - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
         eval_freq: 50000
+    # the codebook (not the paper's): the trajectory posterior scores each candidate exactly under the
+    # decoder on 1,024 of the model's own settled beliefs, fitted when training ends; with the learned
+    # noise below, chosen on test-free episodes and confirmed on 4 seeds: docs/results/detection
+    - sb3_secbad.ppo.callbacks.CodebookCallback:
+        size: 1024
   latent_dim: 10
+  decoder_noise: learned
   segment_source: context
   top_k: 32
   max_segment_length: 200
   hazard: env
   vae_updates: 8
-  # the change head (not the paper's; DynaMITE-RL's session ends, per candidate): docs/results/detection
-  change_head: true
-  change_weight: 0.0
-  change_updates: 16
   n_envs: 8
   learning_rate: !!float 3e-4
   n_steps: 256
