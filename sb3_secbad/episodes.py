@@ -19,6 +19,8 @@ EPISODE_SETS: Dict[str, EpisodeSet] = {
     "test": EpisodeSet(seed=10000, n_episodes=50),
     # what a model's codebook of latents is built from (sb3_secbad.ppo.codebook): neither set
     "codebook": EpisodeSet(seed=3000, n_episodes=20),
+    # what TrajectoryDetectionCallback logs during training (sb3_secbad.ppo.callbacks): neither set
+    "monitor": EpisodeSet(seed=5000, n_episodes=8),
 }
 
 

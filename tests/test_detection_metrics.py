@@ -239,3 +239,18 @@ def test_an_env_without_the_contract_has_no_truth_and_a_partial_one_is_an_error(
         TraceBuilder().add_step({"segment_start": True, "segment_length": 1})
     with pytest.raises(ValueError, match="episodes: expected EpisodeTrace objects, got dict"):
         detection_summary([{"segment_start": np.ones(1, bool)}])
+
+
+def test_named_episode_sets_are_disjoint():
+    """No episode is in two named sets: choices (validation), claims (test), the codebook and the
+    training-time monitor each have episodes of their own."""
+    from sb3_secbad.episodes import EPISODE_SETS
+    from sb3_secbad.ppo import TrajectoryDetectionCallback
+
+    seeds = {name: set(range(s.seed, s.seed + s.n_episodes)) for name, s in EPISODE_SETS.items()}
+    names = sorted(seeds)
+    for index, first in enumerate(names):
+        for second in names[index + 1 :]:
+            assert not seeds[first] & seeds[second], (first, second)
+    callback = TrajectoryDetectionCallback()
+    assert (callback.seed, callback.n_episodes) == EPISODE_SETS["monitor"] == (5000, 8)

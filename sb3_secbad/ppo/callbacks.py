@@ -22,6 +22,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_secbad.env_checker import env_attribute
+from sb3_secbad.episodes import EPISODE_SETS
 from sb3_secbad.inference import EpisodeTrace, TraceBuilder, detection_summary
 from sb3_secbad.validation import check_positive_int
 
@@ -65,8 +66,9 @@ class TrajectoryDetectionCallback(BaseCallback):
               eval_freq: 50000
 
     :param eval_freq: training steps (summed over envs) between evaluations
-    :param n_episodes: held-out episodes per evaluation
-    :param seed: seed of the first episode
+    :param n_episodes: held-out episodes per evaluation (default: the ``"monitor"`` episode set's)
+    :param seed: seed of the first episode (default: the ``"monitor"`` set's, neither the validation
+        nor the test episodes, so a curve read during training touches neither)
     :param tolerance: largest delay (steps) that still counts as a detection
     :param deterministic: act with the mode of the action distribution
     :param env_factory: builds one evaluation env (with the observation wrapper the model needs);
@@ -77,8 +79,8 @@ class TrajectoryDetectionCallback(BaseCallback):
     def __init__(
         self,
         eval_freq: int = 50_000,
-        n_episodes: int = 8,
-        seed: int = 10_000,
+        n_episodes: int = EPISODE_SETS["monitor"].n_episodes,
+        seed: int = EPISODE_SETS["monitor"].seed,
         tolerance: int = 5,
         deterministic: bool = True,
         env_factory: Optional[Callable[[], gym.Env]] = None,
