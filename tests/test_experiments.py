@@ -243,7 +243,7 @@ def test_a_model_on_another_machine_is_evaluated_by_its_grids_summary(tmp_path):
         ),
         (
             dict(algos=["ppo"], envs=["E"], seeds=[0], episodes="holdout"),
-            "episodes: expected one of ['codebook', 'test', 'validation']",
+            "episodes: expected one of ['codebook', 'monitor', 'test', 'validation']",
         ),
         (
             dict(algos=["ppo"], envs=["E"], seeds=[0], episodes="test", eval_seed=3),
