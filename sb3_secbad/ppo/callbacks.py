@@ -235,19 +235,20 @@ class CodebookCallback(BaseCallback):
         self.n_episodes = check_positive_int("n_episodes", n_episodes, allow_none=True)
         self.min_length = check_positive_int("min_length", min_length)
         self.seed, self.env_factory = seed, env_factory
+        self._factory: Optional[Callable[[], gym.Env]] = None
 
     def _init_callback(self) -> None:
         if not hasattr(self.model, "fit_codebook"):
             raise ValueError(f"CodebookCallback: a SeCBAD-family model has a codebook, got {type(self.model).__name__}")
-        if self.env_factory is None:  # checked now, not after the whole training
-            self.env_factory = evaluation_env_factory(self.training_env)
+        # resolved for this model's training env now, not after the whole training
+        self._factory = self.env_factory or evaluation_env_factory(self.training_env)
 
     def _on_step(self) -> bool:
         return True
 
     def _on_training_end(self) -> None:
         started = time.perf_counter()
-        env = DummyVecEnv([self.env_factory])
+        env = DummyVecEnv([self._factory])
         try:
             codebook = self.model.fit_codebook(env, self.size, self.seed, self.n_episodes, self.min_length)
         finally:
