@@ -170,13 +170,17 @@ def measure_model(
     bound_hazard: str = "env",
     hold_margin: Optional[float] = None,
     codebook: int = 0,
+    fit_noise_scale: bool = False,
 ) -> Dict[str, Any]:
     """One saved model on ``evaluate.py``'s seeded episodes: the return, the recalls per change-size
     quartile and the detection metrics, with the bound's on the same episodes (``bound``) and those
-    of the held G*_t (``hold_margin``); with ``codebook`` latents, ``evaluate.py --codebook``'s."""
+    of the held G*_t (``hold_margin``); with ``codebook`` latents, ``evaluate.py --codebook``'s
+    (and ``--fit-noise-scale``'s with ``fit_noise_scale``)."""
+    if fit_noise_scale and not codebook:
+        raise SystemExit("--fit-noise-scale: the scale is fitted with the codebook; give --codebook K too")
     model, env = evaluate.load_with_env(algo, env_id, path, load_kwargs)
     if codebook:
-        evaluate.fit_codebook(model, env, codebook)
+        evaluate.fit_codebook(model, env, codebook, fit_noise_scale)
     change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None) or {}
     grid, log_prior = evaluate.check_bound_env(env) if bound else (None, None)
     prior = evaluate.bound_hazard(env, bound_hazard) if bound else None
@@ -192,6 +196,8 @@ def measure_model(
         "return_mean": float(np.mean(returns)),
         "return_std": float(np.std(returns)),
     }
+    if fit_noise_scale:
+        result.update(noise_scale=model.noise_scale, noise_scale_evidence=model.noise_scale_evidence)
     if grid is not None:
         result["bound"] = scored(episodes, change_spec, tolerance, "bound_map_length")
     if hold_margin is not None:
@@ -218,6 +224,7 @@ def add_measurement_arguments(parser: argparse.ArgumentParser) -> None:
         "--bound-hazard", default="env", choices=evaluate.BOUND_HAZARDS, help="the bound's prior, as evaluate.py's"
     )
     parser.add_argument("--codebook", type=int, default=0, help="latents of evaluate.py --codebook (0: none)")
+    parser.add_argument("--fit-noise-scale", action="store_true", help="evaluate.py --fit-noise-scale (with --codebook)")
 
 
 def measure_with(args: argparse.Namespace, algo: str, path: pathlib.Path, load_kwargs: Dict[str, Any]) -> Dict[str, Any]:
@@ -234,6 +241,7 @@ def measure_with(args: argparse.Namespace, algo: str, path: pathlib.Path, load_k
         bound_hazard=args.bound_hazard,
         hold_margin=args.hold_margin,
         codebook=args.codebook,
+        fit_noise_scale=args.fit_noise_scale,
     )
 
 
@@ -247,6 +255,7 @@ def measurement_settings(args: argparse.Namespace) -> Dict[str, Any]:
         "hold_margin": args.hold_margin,
         "bound_hazard": args.bound_hazard,
         "codebook": args.codebook,
+        "fit_noise_scale": args.fit_noise_scale,
     }
 
 

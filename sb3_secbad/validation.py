@@ -117,3 +117,15 @@ def check_non_negative(name: str, value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, Real) or not np.isfinite(float(value)) or float(value) < 0:
         raise ValueError(f"{name}: expected a finite number >= 0, got {_describe(value)}")
     return float(value)
+
+
+def check_positive(name: str, value: object) -> float:
+    """Check that ``value`` is a finite real number > 0.
+
+    :param name: the argument's name, for the error message
+    :param value: the value to check
+    :return: the value as ``float``
+    """
+    if isinstance(value, bool) or not isinstance(value, Real) or not np.isfinite(float(value)) or float(value) <= 0:
+        raise ValueError(f"{name}: expected a finite number > 0, got {_describe(value)}")
+    return float(value)

@@ -147,3 +147,168 @@ def test_codebook_callback_fits_the_codebook_when_training_ends(tmp_path):
         CodebookCallback(size=0)
     with pytest.raises(ValueError, match="CodebookCallback: a SeCBAD-family model has a codebook, got PPO"):
         PPO("MultiInputPolicy", grid_env(), n_steps=16, batch_size=16).learn(16, callback=CodebookCallback())
+
+
+@pytest.mark.parametrize("noise", ["unit", "learned", "heteroscedastic", "student_t"])
+def test_noise_scale_multiplies_each_rows_std(noise):
+    """``noise_scale`` (one factor per leading row) gives the log density of each decoder's own
+    distribution (torch's ``Normal`` / ``StudentT``) with its std (Student-t: scale) times that
+    factor, for every noise model, summed over the reward and the state decoders."""
+    torch.manual_seed(11)
+    vae = BeliefVAE(OBS, ACT, latent_dim=2, hidden_size=8, decoder_noise=noise, decode_state=True)
+    with torch.no_grad():
+        for parameter in vae.parameters():
+            parameter.add_(0.3 * torch.randn_like(parameter))  # learned stds away from 1
+    prev_obs, action, reward, obs, _ = random_steps(1, 3, seed=12)[0]
+    latent = torch.randn(3, 4, 2)
+    scale = torch.tensor([0.5, 1.0, 2.5])
+    factor = scale.reshape(3, 1, 1)
+
+    def expected_log_density(name, inputs, target):
+        mean, log_std, dof = vae._noise(name, getattr(vae, f"{name}_decoder")(inputs, latent))  # unscaled
+        std = (torch.ones_like(mean) if log_std is None else torch.exp(log_std).expand_as(mean)) * factor
+        dist = torch.distributions.Normal(mean, std) if dof is None else torch.distributions.StudentT(dof, mean, std)
+        return dist.log_prob(target.unsqueeze(1)).sum(-1)
+
+    with torch.no_grad():
+        expected = expected_log_density("reward", torch.cat([prev_obs, action, obs], -1), reward.unsqueeze(-1))
+        expected += expected_log_density("state", torch.cat([prev_obs, action], -1), obs)
+        scaled = vae.transition_log_likelihood(prev_obs, action, reward, obs, latent, noise_scale=scale)
+        unscaled = vae.transition_log_likelihood(prev_obs, action, reward, obs, latent)
+    np.testing.assert_allclose(scaled, expected, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(scaled[1], unscaled[1], rtol=1e-6)
+    assert not np.allclose(scaled[0], unscaled[0], atol=1e-3)
+
+
+def test_per_env_noise_scales_equal_one_estimator_per_scale():
+    """A codebook estimator whose envs have different noise scales gives each env the posterior of
+    an estimator run with that scale alone; a scale of 1 is the noise as trained; a scale <= 0 or a
+    wrong shape is refused by name."""
+    torch.manual_seed(13)
+    vae = BeliefVAE(OBS, ACT, latent_dim=2, hidden_size=8, decoder_noise="learned")
+    codebook = torch.randn(5, 2, generator=torch.Generator().manual_seed(14))
+    steps = random_steps(25, 1, seed=15)
+    scales = np.array([0.3, 1.0, 1.7])
+    batched = OnlineBeliefEstimator(vae, 3, 0.1, max_segment_length=30, codebook=codebook, noise_scale=scales)
+    singles = [OnlineBeliefEstimator(vae, 1, 0.1, max_segment_length=30, codebook=codebook, noise_scale=s) for s in scales]
+    default = OnlineBeliefEstimator(vae, 1, 0.1, max_segment_length=30, codebook=codebook)
+    assert default.noise_scale is None and singles[1].noise_scale is None
+    for prev_obs, action, reward, obs, start in steps:
+        batched.step(*(value.expand(3, *value.shape[1:]) for value in (prev_obs, action, reward, obs, start)))
+        for single in singles + [default]:
+            single.step(prev_obs, action, reward, obs, start)
+    for row, single in enumerate(singles):
+        np.testing.assert_allclose(batched.dense_posterior(30)[row], single.dense_posterior(30)[0], atol=1e-5)
+    np.testing.assert_allclose(singles[1].dense_posterior(30), default.dense_posterior(30), atol=1e-6)
+    assert not np.allclose(singles[0].dense_posterior(30), singles[2].dense_posterior(30), atol=1e-3)
+    with pytest.raises(ValueError, match=r"noise_scale: expected values > 0, got 0"):
+        OnlineBeliefEstimator(vae, 1, 0.1, noise_scale=0.0)
+    with pytest.raises(ValueError, match=r"noise_scale: expected a float or an array of shape \(2,\)"):
+        OnlineBeliefEstimator(vae, 2, 0.1, noise_scale=[1.0, 2.0, 3.0])
+
+
+def test_noise_scale_reaches_eq6_draws():
+    """Without a codebook, Eq. 6's score of each candidate is ``log mean_k N(r; m(c_k), s sigma)``
+    over the same draws ``c_k`` from its belief, with each env's own scale ``s``."""
+    torch.manual_seed(16)
+    vae = BeliefVAE(OBS, ACT, latent_dim=2, hidden_size=8, decoder_noise="learned")
+    scales = np.array([0.4, 2.0])
+    estimator = OnlineBeliefEstimator(vae, 2, 0.1, max_segment_length=30, n_samples=3, noise_scale=scales)
+    steps = random_steps(6, 2, seed=17)
+    for prev_obs, action, reward, obs, start in steps[:-1]:
+        estimator.step(prev_obs, action, reward, obs, start, generator=torch.Generator().manual_seed(0))
+    prev_obs, action, reward, obs, _ = steps[-1]
+    scores = estimator.transition_log_predictive(prev_obs, action, reward, obs, torch.Generator().manual_seed(18))
+    with torch.no_grad():
+        hidden, count = estimator._candidates()
+        mean, logvar = vae.latent_params(hidden, count)
+        noise = torch.randn(2, 1, 3, 2, generator=torch.Generator().manual_seed(18))
+        latent = mean.unsqueeze(2) + torch.exp(0.5 * logvar).unsqueeze(2) * noise
+        dist = vae.reward_distribution(prev_obs, action, obs, latent)
+        factor = torch.as_tensor(scales, dtype=torch.float32).reshape(2, 1, 1)
+        density = torch.distributions.Normal(dist.loc, dist.scale * factor).log_prob(reward.reshape(2, 1, 1)).exp()
+    np.testing.assert_allclose(scores, torch.log(density.mean(-1)), rtol=1e-5, atol=1e-5)
+
+
+def test_trajectory_log_evidence_equals_enumerated_segmentations():
+    """The evidence of recorded transitions under the codebook posterior is ``log sum over every
+    segmentation of prior x prod over segments of mean_k prod_t p(e_t | c_k)``, enumerated, for each
+    noise scale (constant hazard h: a step starts a segment with probability h)."""
+    from sb3_secbad.ppo.codebook import EpisodeInputs, trajectory_log_evidence
+
+    hazard = 0.2
+    model = small_model(trajectory_hazard=hazard, decoder_noise="learned", top_k=None, max_segment_length=50)
+    vae = model.policy.vae
+    codebook = torch.randn(4, 2, generator=torch.Generator().manual_seed(19))
+    model.policy.estimator_kwargs["codebook"] = codebook
+    generator = torch.Generator().manual_seed(20)
+    length = 6  # step 0 starts the episode; transitions at steps 1-5
+    obs = torch.randn(length + 1, vae.obs_dim, generator=generator)
+    episode = EpisodeInputs(
+        prev_obs=torch.cat([torch.zeros(1, vae.obs_dim), obs[:-2]]),
+        action=torch.randn(length, vae.action_dim, generator=generator),
+        reward=torch.randn(length, generator=generator) * 2,
+        obs=obs[:-1],
+    )
+    scales = [0.5, 1.0, 2.0]
+    evidence = trajectory_log_evidence(model, [episode, episode], scales)
+    import itertools
+
+    for index, scale in enumerate(scales):
+        with torch.no_grad():
+            rows = np.stack(
+                [
+                    vae.transition_log_likelihood(
+                        episode.prev_obs[t : t + 1],
+                        episode.action[t : t + 1],
+                        episode.reward[t : t + 1],
+                        episode.obs[t : t + 1],
+                        codebook.unsqueeze(0),
+                        torch.tensor([scale]),
+                    )[0].numpy()
+                    for t in range(1, length)
+                ]
+            ).astype(np.float64)
+        terms = []
+        for changes in itertools.product([False, True], repeat=length - 1):
+            log_prior = sum(np.log(hazard) if change else np.log(1 - hazard) for change in changes)
+            groups, current = [], []
+            for t, change in enumerate(changes):
+                if change and current:
+                    groups.append(current)
+                    current = []
+                current.append(t)
+            groups.append(current)
+            log_segments = sum(np.log(np.mean(np.exp(rows[group].sum(axis=0)))) for group in groups)
+            terms.append(log_prior + log_segments)
+        np.testing.assert_allclose(evidence[index], 2 * np.logaddexp.reduce(terms), rtol=1e-5)
+
+
+def test_fit_codebook_with_noise_scales_keeps_the_scale_of_highest_evidence(tmp_path):
+    """``fit_codebook(noise_scales=...)`` sets ``noise_scale`` to the scale whose evidence on the
+    codebook episodes is highest, ``predict`` scores with it, and it is saved with the model; the
+    callback does the same and logs it."""
+    from stable_baselines3.common.logger import configure
+
+    from sb3_secbad.ppo import CodebookCallback
+    from sb3_secbad.ppo.codebook import NOISE_SCALES, collect_codebook_and_episodes, trajectory_log_evidence
+
+    model = small_model(decoder_noise="learned")
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(64, callback=CodebookCallback(size=10, seed=3000, n_episodes=2, min_length=3, fit_noise_scale=True))
+    env = make_vec_env("SeCBAD-GridWorld-v0", n_envs=1, wrapper_class=envs.PreviousRewardObservation, env_kwargs=GRID)
+    _, inputs = collect_codebook_and_episodes(model, env, size=10, seed=3000, n_episodes=2, min_length=3)
+    evidence = trajectory_log_evidence(model, inputs, NOISE_SCALES)
+    assert model.noise_scale == NOISE_SCALES[int(np.argmax(evidence))]
+    np.testing.assert_allclose(list(model.noise_scale_evidence.values()), evidence)
+    assert model.policy.estimator_kwargs["noise_scale"] == model.noise_scale
+    assert "codebook/noise_scale" in open(tmp_path / "progress.csv").readline().strip().split(",")
+    _, state = rollout_actions(model, seed=5, n_steps=10)
+    expected = None if model.noise_scale == 1.0 else [model.noise_scale]
+    assert (state.estimator.noise_scale is None) == (expected is None)
+    model.save(tmp_path / "model")
+    loaded = SeCBADPPO.load(tmp_path / "model")
+    assert loaded.noise_scale == model.noise_scale
+    assert SeCBADPPO.load(tmp_path / "model", noise_scale=0.25).policy.make_estimator(1).noise_scale.item() == 0.25
+    with pytest.raises(ValueError, match="noise_scale: expected a finite number > 0, got -1"):
+        small_model(noise_scale=-1.0)

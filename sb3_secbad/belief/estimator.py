@@ -71,7 +71,7 @@ from sb3_secbad.belief.segment_sources import SegmentSource, get_segment_source
 from sb3_secbad.belief.vae import BeliefVAE
 from sb3_secbad.inference import CategoricalSegmentModel, SegmentLengthFilter
 from sb3_secbad.inference.hazards import HazardLike
-from sb3_secbad.validation import check_non_negative, check_positive_int, check_probability
+from sb3_secbad.validation import check_non_negative, check_positive_array, check_positive_int, check_probability
 
 BELIEF_MODES = ("map", "sample", "mixture")
 
@@ -114,6 +114,10 @@ class OnlineBeliefEstimator:
         candidate by the exact predictive of its segment under the decoder with a uniform prior on
         these latents (module docstring) instead of Eq. 6's draws from the encoder's belief;
         ``None``: Eq. 6
+    :param noise_scale: factor on the decoders' std (Student-t: scale) in the ``"trajectory"``
+        source's scores (Eq. 6 or the codebook's), a float or one per environment (``(n_envs,)``,
+        for comparing scales side by side); 1: the noise as trained
+        (:func:`~sb3_secbad.ppo.codebook.fit_noise_scale` picks one by the evidence)
     """
 
     def __init__(
@@ -130,10 +134,16 @@ class OnlineBeliefEstimator:
         change_evidence: bool = True,
         change_likelihood_weight: float = 0.0,
         codebook: Optional[torch.Tensor] = None,
+        noise_scale: Union[float, np.ndarray] = 1.0,
     ):
         self.source = get_segment_source(segment_source)
         self.vae = vae
         self.n_envs = check_positive_int("n_envs", n_envs)
+        scales = check_positive_array("noise_scale", noise_scale, self.n_envs)
+        #: ``(n_envs,)`` factors on the decoders' std in the scores; ``None`` where all are 1
+        self.noise_scale: Optional[torch.Tensor] = (
+            None if bool((scales == 1.0).all()) else torch.as_tensor(scales, dtype=torch.float32, device=vae.device)
+        )
         self.n_samples = check_positive_int("n_samples", n_samples)
         self.likelihood_temperature = check_probability("likelihood_temperature", likelihood_temperature)
         self.change_evidence = bool(change_evidence) and self.source.scores_transitions and vae.change_decoder is not None
@@ -198,13 +208,15 @@ class OnlineBeliefEstimator:
         """
         if self.codebook_model is not None:
             latent = self.codebook.expand(self.n_envs, -1, -1)
-            self._code_log_likelihood = self.vae.transition_log_likelihood(prev_obs, action, reward, obs, latent)
+            self._code_log_likelihood = self.vae.transition_log_likelihood(
+                prev_obs, action, reward, obs, latent, self.noise_scale
+            )
             return self.codebook_model.log_predictive(self._code_log_likelihood)
         hidden, count = self._candidates() if candidates is None else candidates
         mean, logvar = self.vae.latent_params(hidden, count)
         noise = torch.randn(self.n_envs, 1, self.n_samples, self.vae.latent_dim, device=self.device, generator=generator)
         latent = mean.unsqueeze(2) + torch.exp(0.5 * logvar).unsqueeze(2) * noise
-        log_likelihood = self.vae.transition_log_likelihood(prev_obs, action, reward, obs, latent)
+        log_likelihood = self.vae.transition_log_likelihood(prev_obs, action, reward, obs, latent, self.noise_scale)
         return torch.logsumexp(log_likelihood, dim=-1) - math.log(self.n_samples)
 
     @torch.no_grad()

@@ -541,22 +541,31 @@ class BeliefVAE(nn.Module):
             raise ValueError(f"{name}: this model has no {name.split('_')[0]} decoder")
         return decoder
 
-    def _noise(self, name: str, output: torch.Tensor) -> Tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
+    def _noise(
+        self, name: str, output: torch.Tensor, noise_scale: Optional[torch.Tensor] = None
+    ) -> Tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
         """A decoder's output as its noise model's location, log-std (log-scale for Student-t;
         ``None``: unit noise) and degrees of freedom (``None``: Gaussian).
 
         :param name: ``"state"``, ``"reward"`` or ``"context"``
         :param output: the decoder's output (mean, then the log-std head when heteroscedastic)
+        :param noise_scale: ``(batch[0],)`` positive factors on the std (the scale), one per
+            leading batch row (:meth:`transition_log_likelihood`); ``None``: the noise as learned
         """
+        dof = None
         if self.decoder_noise == "unit":
-            return output, None, None
-        if self.decoder_noise in ("learned", "student_t"):
-            log_std = soft_clamp(getattr(self, f"{name}_log_std"), *LOG_STD_BOUNDS)
-            if self.decoder_noise == "learned":
-                return output, log_std, None
-            return output, log_std, 2.0 + torch.exp(soft_clamp(getattr(self, f"{name}_log_dof"), *LOG_DOF_BOUNDS))
-        mean, raw_log_std = output.chunk(2, dim=-1)
-        return mean, soft_clamp(raw_log_std, *LOG_STD_BOUNDS), None
+            mean, log_std = output, None
+        elif self.decoder_noise in ("learned", "student_t"):
+            mean, log_std = output, soft_clamp(getattr(self, f"{name}_log_std"), *LOG_STD_BOUNDS)
+            if self.decoder_noise == "student_t":
+                dof = 2.0 + torch.exp(soft_clamp(getattr(self, f"{name}_log_dof"), *LOG_DOF_BOUNDS))
+        else:
+            mean, raw_log_std = output.chunk(2, dim=-1)
+            log_std = soft_clamp(raw_log_std, *LOG_STD_BOUNDS)
+        if noise_scale is not None:
+            log_factor = torch.log(noise_scale).reshape((-1,) + (1,) * (mean.ndim - 1))
+            log_std = log_factor if log_std is None else log_std + log_factor
+        return mean, log_std, dof
 
     @staticmethod
     def _log_likelihood(
@@ -568,14 +577,20 @@ class BeliefVAE(nn.Module):
         return student_t_log_likelihood(target, mean, log_std, dof)
 
     def _reward_noise(
-        self, caller: str, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
+        self,
+        caller: str,
+        prev_obs: torch.Tensor,
+        action: torch.Tensor,
+        obs: torch.Tensor,
+        latent: torch.Tensor,
+        noise_scale: Optional[torch.Tensor] = None,
     ) -> Tuple[torch.Tensor, Optional[torch.Tensor], Optional[torch.Tensor]]:
         """The reward decoder's :meth:`_noise` (location, log-std or log-scale, dof), ``(*batch, *extra, 1)`` each.
 
         :param caller: the public method's name, for the error without a reward decoder
         """
         decoder = self._require(self.reward_decoder, caller)
-        return self._noise("reward", decoder(torch.cat([prev_obs, action, obs], dim=-1), latent))
+        return self._noise("reward", decoder(torch.cat([prev_obs, action, obs], dim=-1), latent), noise_scale)
 
     def reward_distribution(
         self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
@@ -603,22 +618,39 @@ class BeliefVAE(nn.Module):
         return self._reward_noise("reward_mean", prev_obs, action, obs, latent)[0].squeeze(-1)
 
     def reward_log_likelihood(
-        self, prev_obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
+        self,
+        prev_obs: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        obs: torch.Tensor,
+        latent: torch.Tensor,
+        noise_scale: Optional[torch.Tensor] = None,
     ) -> torch.Tensor:
-        """``log p(r_{t-1} | s_{t-1}, a_{t-1}, s_t, c)``; shapes as :meth:`transition_log_likelihood`."""
-        mean, log_std, dof = self._reward_noise("reward_log_likelihood", prev_obs, action, obs, latent)
+        """``log p(r_{t-1} | s_{t-1}, a_{t-1}, s_t, c)``; arguments and shapes as :meth:`transition_log_likelihood`."""
+        mean, log_std, dof = self._reward_noise("reward_log_likelihood", prev_obs, action, obs, latent, noise_scale)
         return self._log_likelihood(self._broadcast(reward.unsqueeze(-1), latent.ndim - prev_obs.ndim), mean, log_std, dof)
 
     def state_log_likelihood(
-        self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
+        self,
+        prev_obs: torch.Tensor,
+        action: torch.Tensor,
+        obs: torch.Tensor,
+        latent: torch.Tensor,
+        noise_scale: Optional[torch.Tensor] = None,
     ) -> torch.Tensor:
-        """``log p(s_t | s_{t-1}, a_{t-1}, c)``; shapes as :meth:`transition_log_likelihood`."""
+        """``log p(s_t | s_{t-1}, a_{t-1}, c)``; arguments and shapes as :meth:`transition_log_likelihood`."""
         decoder = self._require(self.state_decoder, "state_log_likelihood")
-        mean, log_std, dof = self._noise("state", decoder(torch.cat([prev_obs, action], dim=-1), latent))
+        mean, log_std, dof = self._noise("state", decoder(torch.cat([prev_obs, action], dim=-1), latent), noise_scale)
         return self._log_likelihood(self._broadcast(obs, latent.ndim - prev_obs.ndim), mean, log_std, dof)
 
     def transition_log_likelihood(
-        self, prev_obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
+        self,
+        prev_obs: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        obs: torch.Tensor,
+        latent: torch.Tensor,
+        noise_scale: Optional[torch.Tensor] = None,
     ) -> torch.Tensor:
         """``log p(s_t, r_{t-1} | s_{t-1}, a_{t-1}, c)`` under the enabled decoders (the sum of
         :meth:`reward_log_likelihood` and :meth:`state_log_likelihood`).
@@ -628,13 +660,16 @@ class BeliefVAE(nn.Module):
         :param reward: ``(*batch,)``
         :param obs: ``(*batch, obs_dim)``
         :param latent: ``(*batch, *extra, latent_dim)``
+        :param noise_scale: ``(batch[0],)`` positive factors on every decoder's std (Student-t:
+            its scale), one per leading batch row (the estimator's environments); ``None``: the
+            noise as trained
         :return: ``(*batch, *extra)``
         """
         total = 0.0
         if self.reward_decoder is not None:
-            total = total + self.reward_log_likelihood(prev_obs, action, reward, obs, latent)
+            total = total + self.reward_log_likelihood(prev_obs, action, reward, obs, latent, noise_scale)
         if self.state_decoder is not None:
-            total = total + self.state_log_likelihood(prev_obs, action, obs, latent)
+            total = total + self.state_log_likelihood(prev_obs, action, obs, latent, noise_scale)
         return total
 
     def change_logit(

@@ -57,6 +57,7 @@ from sb3_secbad.inference import (
     held_map_length,
 )
 from sb3_secbad.ppo import SeCBADPolicy
+from sb3_secbad.ppo.codebook import NOISE_SCALES
 from sb3_secbad.provenance import code_commit
 from sb3_secbad.zoo import zoo_entries
 
@@ -420,13 +421,17 @@ def load_model(algo: str, path: pathlib.Path, env: VecEnv, load_kwargs: Optional
     return model
 
 
-def fit_codebook(model, env: VecEnv, size: int) -> None:
+def fit_codebook(model, env: VecEnv, size: int, fit_noise_scale: bool = False) -> None:
     """Give a SeCBAD-family model a codebook of ``size`` latents from its own episodes
     (:meth:`~sb3_secbad.ppo.SeCBADPPO.fit_codebook`, on the ``"codebook"`` episode set), with a
-    one-line error for a model that has no belief."""
+    one-line error for a model that has no belief; with ``fit_noise_scale``, also the noise scale
+    of the highest evidence on those episodes (the grid :data:`~sb3_secbad.ppo.codebook.NOISE_SCALES`)."""
     if not hasattr(model, "fit_codebook"):
         raise SystemExit(f"--codebook: a SeCBAD-family model has a codebook, got {type(model).__name__}")
-    model.fit_codebook(env, size)
+    model.fit_codebook(env, size, noise_scales=NOISE_SCALES if fit_noise_scale else None)
+    if fit_noise_scale:
+        evidence = ", ".join(f"{scale:.3g}: {value:.1f}" for scale, value in model.noise_scale_evidence.items())
+        print(f"noise scale {model.noise_scale:.3g} (log evidence per scale: {evidence})")
 
 
 def load_with_env(algo: str, env_id: str, path: pathlib.Path, load_kwargs: Optional[Dict[str, Any]] = None):
@@ -563,6 +568,12 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         "3000-3019; sb3_secbad.ppo.codebook); 0: Eq. 6 as trained",
     )
     parser.add_argument(
+        "--fit-noise-scale",
+        action="store_true",
+        help="with --codebook: also set the trajectory posterior's noise_scale (a factor on the decoders' std) to "
+        "the one of highest evidence on the codebook episodes (sb3_secbad.ppo.codebook.fit_noise_scale)",
+    )
+    parser.add_argument(
         "--num-threads",
         type=int,
         default=1,
@@ -588,6 +599,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             raise SystemExit(f"--{option}: folder of {target} does not exist")
     if args.codebook < 0:
         raise SystemExit(f"--codebook: expected a number of latents >= 0 (0: none), got {args.codebook}")
+    if args.fit_noise_scale and not args.codebook:
+        raise SystemExit("--fit-noise-scale: the scale is fitted with the codebook; give --codebook K too")
     if args.hold_margin is not None and not args.hold_margin >= 0:
         raise SystemExit(f"--hold-margin: expected a margin >= 0 (nats), got {args.hold_margin}")
     if args.env not in envs.ENV_IDS:
@@ -603,7 +616,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         env = make_eval_env(args.env, *run, env_kwargs=args.env_kwargs)
         model = None if path is None else load_model(algo, path, env, args.load_kwargs)
         if args.codebook:
-            fit_codebook(model, env, args.codebook)
+            fit_codebook(model, env, args.codebook, args.fit_noise_scale)
         results[name], episodes = evaluate_model(
             model,
             algo,
@@ -617,6 +630,8 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             args.bound_hazard,
         )
         env.close()
+        if args.fit_noise_scale:
+            results[name].update(noise_scale=model.noise_scale, noise_scale_evidence=model.noise_scale_evidence)
         first_traces[name] = episodes[0]
         if args.video and len(results) == 1:
             write_video(args.video, model, args.env, run, args.seed, args.deterministic, args.env_kwargs)
@@ -663,6 +678,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             "episodes": episode_set_name(args.seed, args.n_episodes),
             "load_kwargs": args.load_kwargs,
             "codebook": args.codebook,
+            "fit_noise_scale": args.fit_noise_scale,
             "commit": commit,
             "results": results,
         }

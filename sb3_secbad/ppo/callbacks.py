@@ -24,6 +24,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from sb3_secbad.env_checker import env_attribute
 from sb3_secbad.episodes import EPISODE_SETS
 from sb3_secbad.inference import EpisodeTrace, TraceBuilder, detection_summary
+from sb3_secbad.ppo.codebook import NOISE_SCALES
 from sb3_secbad.validation import check_positive_int
 
 #: the TensorBoard group of the trajectory posterior's detection on held-out episodes
@@ -218,7 +219,11 @@ class CodebookCallback(BaseCallback):
     :param n_episodes: episodes to collect from (default: the set's)
     :param min_length: the G*_t a step needs to count as settled
     :param env_factory: builds the one evaluation env; default: :func:`evaluation_env_factory`
-    :param verbose: SB3's verbosity (the size and seconds go to the SB3 logger under ``codebook/``)
+    :param fit_noise_scale: also set the model's ``noise_scale`` to the one of the highest evidence
+        of the same episodes under the codebook (the grid
+        :data:`~sb3_secbad.ppo.codebook.NOISE_SCALES`; ``fit_codebook(noise_scales=...)``)
+    :param verbose: SB3's verbosity (the size, the noise scale and the seconds go to the SB3 logger
+        under ``codebook/``)
     """
 
     def __init__(
@@ -228,9 +233,11 @@ class CodebookCallback(BaseCallback):
         n_episodes: Optional[int] = None,
         min_length: int = 20,
         env_factory: Optional[Callable[[], gym.Env]] = None,
+        fit_noise_scale: bool = False,
         verbose: int = 0,
     ):
         super().__init__(verbose)
+        self.fit_noise_scale = bool(fit_noise_scale)
         self.size = check_positive_int("size", size)
         self.n_episodes = check_positive_int("n_episodes", n_episodes, allow_none=True)
         self.min_length = check_positive_int("min_length", min_length)
@@ -250,9 +257,11 @@ class CodebookCallback(BaseCallback):
         started = time.perf_counter()
         env = DummyVecEnv([self._factory])
         try:
-            codebook = self.model.fit_codebook(env, self.size, self.seed, self.n_episodes, self.min_length)
+            noise_scales = NOISE_SCALES if self.fit_noise_scale else None
+            codebook = self.model.fit_codebook(env, self.size, self.seed, self.n_episodes, self.min_length, noise_scales)
         finally:
             env.close()
         self.logger.record("codebook/size", len(codebook))
+        self.logger.record("codebook/noise_scale", self.model.noise_scale)
         self.logger.record("codebook/seconds", time.perf_counter() - started)
         self.logger.dump(self.num_timesteps)

@@ -22,7 +22,7 @@ the trajectory posterior (VariBAD's and FANS' the whole episode).
 import os
 import pathlib
 import warnings
-from typing import Any, ClassVar, Dict, List, Optional, Tuple, Type, Union
+from typing import Any, ClassVar, Dict, List, Optional, Sequence, Tuple, Type, Union
 
 import numpy as np
 import torch
@@ -42,12 +42,12 @@ from sb3_secbad.inference import ConstantHazard, effective_hazard, hazard_from_s
 from sb3_secbad.ppo.belief_vec_env import BeliefVecEnv
 from sb3_secbad.ppo.buffers import EpisodeBuffer
 from sb3_secbad.ppo.callbacks import RolloutBeliefCallback
-from sb3_secbad.ppo.codebook import collect_codebook
+from sb3_secbad.ppo.codebook import collect_codebook_and_episodes, fit_noise_scale
 from sb3_secbad.ppo.exploration import ExplorationBonusVecEnv
 from sb3_secbad.ppo.guidance import ContextGuidanceVecEnv
 from sb3_secbad.ppo.policies import BELIEF_KEY, CONTEXT_HINT_KEY, SeCBADPolicy, check_observation_space
 from sb3_secbad.ppo.settings import ResolvedSettings
-from sb3_secbad.validation import check_count, check_non_negative, check_positive_int, check_probability
+from sb3_secbad.validation import check_count, check_non_negative, check_positive, check_positive_int, check_probability
 
 TRAINING_SOURCES = ("context", "oracle", "trajectory")
 #: the layers the algorithm puts over the training env for its rollouts (outermost first)
@@ -75,7 +75,7 @@ class SeCBADPPO(PPO):
 
     - **segmentation** (what segments the belief): ``segment_source``, ``hazard``,
       ``trajectory_hazard``, ``max_segment_length``, ``top_k``, ``n_samples``,
-      ``likelihood_temperature``, ``context_prior``, ``context_noise_floor``;
+      ``likelihood_temperature``, ``noise_scale``, ``context_prior``, ``context_noise_floor``;
     - **belief seen by the policy**: ``rollout_belief``, ``predict_belief``, ``normalize_states``;
     - **belief model** (the VAE): ``latent_dim``, ``decode_state``, ``decode_reward``,
       ``decode_context``, ``decoder_noise``, ``vae_kwargs``;
@@ -109,6 +109,10 @@ class SeCBADPPO(PPO):
     :param n_samples: latent draws per candidate when scoring a transition
     :param likelihood_temperature: power of Eq. 6's predictive in the trajectory posterior (in
         ``predict`` and with the ``"trajectory"`` source), in (0, 1]; 1: Eq. 6 as written
+    :param noise_scale: factor on the decoders' std in the trajectory posterior's scores (Eq. 6
+        or the codebook's; in ``predict`` and with the ``"trajectory"`` source), not the paper's: 1
+        scores with the noise as trained. A test-time setting, replaceable at load;
+        :meth:`fit_codebook` can pick it by the evidence of the model's own episodes
     :param latent_dim: size of the latent context
     :param decode_state: use the transition decoder
     :param decode_reward: use the reward decoder
@@ -208,6 +212,7 @@ class SeCBADPPO(PPO):
         top_k: Optional[int] = 32,
         n_samples: int = 4,
         likelihood_temperature: float = 1.0,
+        noise_scale: float = 1.0,
         latent_dim: int = 5,
         decode_state: bool = False,
         decode_reward: bool = True,
@@ -259,6 +264,9 @@ class SeCBADPPO(PPO):
         self.top_k = check_positive_int("top_k", top_k, allow_none=True)
         self.n_samples = check_positive_int("n_samples", n_samples)
         self.likelihood_temperature = check_probability("likelihood_temperature", likelihood_temperature)
+        self.noise_scale = check_positive("noise_scale", noise_scale)
+        #: the evidence of each noise scale that :meth:`fit_codebook` compared (``None``: not fitted)
+        self.noise_scale_evidence: Optional[Dict[float, float]] = None
         self.latent_dim = check_positive_int("latent_dim", latent_dim)
         self.decode_state, self.decode_reward, self.decode_context = decode_state, decode_reward, decode_context
         if decoder_noise not in DECODER_NOISE:
@@ -446,6 +454,7 @@ class SeCBADPPO(PPO):
                 n_samples=self.n_samples,
                 # checked here too: SB3's load(**kwargs) replaces attributes without __init__
                 likelihood_temperature=check_probability("likelihood_temperature", self.likelihood_temperature),
+                noise_scale=check_positive("noise_scale", self.noise_scale),
                 change_evidence=self.change_evidence,
                 change_likelihood_weight=check_non_negative("change_likelihood_weight", self.change_likelihood_weight),
                 **({} if self.codebook is None else {"codebook": check_codebook(self.codebook, self.latent_dim)}),
@@ -761,6 +770,7 @@ class SeCBADPPO(PPO):
         seed: Optional[int] = None,
         n_episodes: Optional[int] = None,
         min_length: int = 20,
+        noise_scales: Optional[Sequence[float]] = None,
     ) -> np.ndarray:
         """Build the codebook from this model's own settled beliefs
         (:func:`~sb3_secbad.ppo.codebook.collect_codebook`: ``size`` latents, episodes of the
@@ -768,10 +778,18 @@ class SeCBADPPO(PPO):
         (:attr:`codebook`, saved with the model).
 
         :param env: a one-env VecEnv as the model was trained on (``evaluate.py``'s)
+        :param noise_scales: also set :attr:`noise_scale` to the one of these with the highest
+            evidence of the same episodes under the codebook
+            (:func:`~sb3_secbad.ppo.codebook.fit_noise_scale`; the evidence per scale is kept in
+            :attr:`noise_scale_evidence`); ``None``: leave it
         :return: the ``(K, latent_dim)`` codebook
         """
-        self.codebook = collect_codebook(self, env, size, seed, n_episodes, min_length)
+        self.codebook, inputs = collect_codebook_and_episodes(self, env, size, seed, n_episodes, min_length)
         self.policy.estimator_kwargs["codebook"] = check_codebook(self.codebook, self.latent_dim)
+        if noise_scales is not None:
+            self.noise_scale, evidence = fit_noise_scale(self, inputs, noise_scales)
+            self.noise_scale_evidence = {float(scale): float(value) for scale, value in zip(noise_scales, evidence)}
+            self.policy.estimator_kwargs["noise_scale"] = self.noise_scale
         return self.codebook
 
     def train(self) -> None:
