@@ -312,3 +312,56 @@ def test_fit_codebook_with_noise_scales_keeps_the_scale_of_highest_evidence(tmp_
     assert SeCBADPPO.load(tmp_path / "model", noise_scale=0.25).policy.make_estimator(1).noise_scale.item() == 0.25
     with pytest.raises(ValueError, match="noise_scale: expected a finite number > 0, got -1"):
         small_model(noise_scale=-1.0)
+
+
+@pytest.mark.parametrize("limits", [dict(max_segment_length=40), dict(max_segment_length=40, top_k=20)])
+def test_hold_margin_reads_the_held_map_online(limits):
+    """With ``hold_margin``, the estimator's G*_t at every step is ``held_map_length`` of its own
+    posteriors so far (the offline rule), per env across a mid-batch episode start and a restart;
+    the ``"map"`` belief is that slot's; margin 0 is the plain MAP."""
+    from sb3_secbad.inference import held_map_length
+
+    torch.manual_seed(21)
+    vae = BeliefVAE(OBS, ACT, latent_dim=2, hidden_size=8, decoder_noise="learned")
+    steps = random_steps(40, 2, seed=22, reset_at=[(17, 1)])
+    held = OnlineBeliefEstimator(vae, 2, 0.1, hold_margin=1.5, **limits)
+    plain = OnlineBeliefEstimator(vae, 2, 0.1, **limits)
+    posteriors, readings, plain_readings = [], [], []
+    for t, (prev_obs, action, reward, obs, start) in enumerate(steps):
+        if t == 30:
+            held.restart(torch.tensor([True, False]))
+            plain.restart(torch.tensor([True, False]))
+            posteriors.append(held.dense_posterior(40))
+            readings.append(held.map_length().numpy())
+            plain_readings.append(plain.map_length().numpy())
+        generator = torch.Generator().manual_seed(t)
+        held.step(prev_obs, action, reward, obs, start, generator=generator)
+        plain.step(prev_obs, action, reward, obs, start, generator=torch.Generator().manual_seed(t))
+        posteriors.append(held.dense_posterior(40))
+        readings.append(held.map_length().numpy())
+        plain_readings.append(plain.map_length().numpy())
+        np.testing.assert_allclose(held.dense_posterior(40), plain.dense_posterior(40), atol=1e-6)
+    posteriors, readings = np.stack(posteriors), np.stack(readings)
+    for env, episode_starts in ((0, [0, 30]), (1, [0, 17])):
+        bounds = episode_starts + [len(posteriors)]
+        for first, end in zip(bounds[:-1], bounds[1:]):
+            expected = held_map_length(posteriors[first:end, env], 1.5)
+            np.testing.assert_array_equal(readings[first:end, env], expected)
+    assert (readings != np.stack(plain_readings)).any()  # the rule held somewhere
+    slot = held._held_slot
+    mean = held.belief("map")[0]
+    expected_mean = vae.latent_params(held.hidden, held.count)[0][torch.arange(2), slot]
+    np.testing.assert_allclose(mean.detach(), expected_mean.detach(), atol=1e-6)
+    with pytest.raises(ValueError, match="hold_margin: expected a finite number >= 0, got -1"):
+        OnlineBeliefEstimator(vae, 1, 0.1, hold_margin=-1.0)
+
+
+def test_hold_margin_reaches_predict_and_can_be_replaced_at_load(tmp_path):
+    model = small_model(hold_margin=0.5)
+    assert model.policy.make_estimator(1).hold_margin == 0.5
+    model.save(tmp_path / "model")
+    replaced = SeCBADPPO.load(tmp_path / "model", hold_margin=2.0)
+    _, state = rollout_actions(replaced, seed=5, n_steps=5)
+    assert state.estimator.hold_margin == 2.0
+    with pytest.raises(ValueError, match="hold_margin: expected a finite number >= 0, got -0.5"):
+        small_model(hold_margin=-0.5)

@@ -118,6 +118,11 @@ class OnlineBeliefEstimator:
         source's scores (Eq. 6 or the codebook's), a float or one per environment (``(n_envs,)``,
         for comparing scales side by side); 1: the noise as trained
         (:func:`~sb3_secbad.ppo.codebook.fit_noise_scale` picks one by the evidence)
+    :param hold_margin: the MAP reading (``map_length`` and the ``"map"`` belief) holds the current
+        segment's start, ``G*_t = G*_{t-1} + 1``, until the most probable length is more probable
+        than the held one by more than this many nats (or the held length has no mass), then takes
+        the most probable: the rule of :func:`~sb3_secbad.inference.held_map_length` online, read
+        from the same posterior; 0: the plain MAP (sources that predict sessions ignore it)
     """
 
     def __init__(
@@ -135,6 +140,7 @@ class OnlineBeliefEstimator:
         change_likelihood_weight: float = 0.0,
         codebook: Optional[torch.Tensor] = None,
         noise_scale: Union[float, np.ndarray] = 1.0,
+        hold_margin: float = 0.0,
     ):
         self.source = get_segment_source(segment_source)
         self.vae = vae
@@ -174,6 +180,10 @@ class OnlineBeliefEstimator:
             )
         #: ``(n_envs,)`` steps since the last predicted session end (sources that predict sessions)
         self.session_length = torch.ones(n_envs, dtype=torch.long, device=device)
+        self.hold_margin = check_non_negative("hold_margin", hold_margin)
+        #: ``(n_envs,)`` the held reading's slot and length (``hold_margin > 0``)
+        self._held_slot = torch.zeros(n_envs, dtype=torch.long, device=device)
+        self._held_length = torch.zeros(n_envs, dtype=torch.long, device=device)
 
     @property
     def device(self) -> torch.device:
@@ -316,6 +326,20 @@ class OnlineBeliefEstimator:
         )
         self.count = torch.gather(count, 1, keep_index)
         self._slot_params = None
+        if self.hold_margin > 0:
+            self._hold(torch.ones(self.n_envs, dtype=torch.bool, device=self.device))
+
+    def _hold(self, envs: torch.Tensor) -> None:
+        """Advance the held reading of the masked ``envs`` by this step's posterior (``hold_margin``)."""
+        log_posterior, lengths = self.filter.log_posterior, self.filter.lengths
+        best = log_posterior.argmax(dim=1)
+        # the slot that grew the held segment by one step, if the filter kept it
+        grown = torch.where(lengths == (self._held_length + 1).unsqueeze(1), log_posterior, -torch.inf)
+        held_log, held_slot = grown.max(dim=1)
+        margin = log_posterior.gather(1, best.unsqueeze(1)).squeeze(1) - held_log
+        slot = torch.where(torch.isfinite(held_log) & (margin <= self.hold_margin), held_slot, best)
+        self._held_slot = torch.where(envs, slot, self._held_slot)
+        self._held_length = torch.where(envs, torch.gather(lengths, 1, slot.unsqueeze(1)).squeeze(1), self._held_length)
 
     @torch.no_grad()
     def restart(self, mask: torch.Tensor, context: Optional[torch.Tensor] = None) -> None:
@@ -335,6 +359,10 @@ class OnlineBeliefEstimator:
         if self.codebook_model is not None:
             self.codebook_model.restart(mask)
         self._slot_params = None
+        if self.hold_margin > 0:
+            # a new episode holds nothing: its reading starts from the reset posterior
+            self._held_length = torch.where(mask, 0, self._held_length)
+            self._hold(mask)
 
     def slot_params(self) -> Tuple[torch.Tensor, torch.Tensor]:
         """``(n_envs, C, latent_dim)`` mean and log-variance of every slot's belief."""
@@ -357,7 +385,7 @@ class OnlineBeliefEstimator:
             variance = (second_moment - mixture_mean**2).clamp(min=1e-12)
             return mixture_mean, variance.log()
         if mode == "map":
-            slot = self.filter.log_posterior.argmax(dim=1)
+            slot = self._held_slot if self.hold_margin > 0 else self.filter.log_posterior.argmax(dim=1)
         elif mode == "sample":
             if self.source.given:
                 # one slot, certain: no draw (the generator's stream is left to the other draws)
@@ -373,10 +401,11 @@ class OnlineBeliefEstimator:
             return self.vae.latent_params(hidden, self.count.reshape(-1).index_select(0, flat))
 
     def map_length(self) -> torch.Tensor:
-        """``(n_envs,)`` G*_t (with a source that predicts sessions: the predicted session's length)."""
+        """``(n_envs,)`` G*_t (held with ``hold_margin``; with a source that predicts sessions: the
+        predicted session's length)."""
         if self.source.predicts_sessions:
             return self.session_length
-        return self.filter.map_length()
+        return self._held_length if self.hold_margin > 0 else self.filter.map_length()
 
     def posterior_entropy(self) -> torch.Tensor:
         """``(n_envs,)`` entropy of p(G_t | data) in nats."""

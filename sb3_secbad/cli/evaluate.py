@@ -23,7 +23,8 @@ distribution (:mod:`envs.likelihood`; ``envs.REWARD_LIKELIHOOD_IDS`` declare it)
 privileged, a ceiling on what the rewards reveal, not an agent. ``--hold-margin M`` adds rows
 ``NAME: held`` (and ``NAME: bound, held``): the detection of a G*_t read from the same posterior that
 holds the current segment's start until another is more probable by ``M`` nats
-(:func:`sb3_secbad.inference.held_map_length`; the policy still acts on the plain MAP). On
+(:func:`sb3_secbad.inference.held_map_length`; the policy acts on the plain MAP unless the model
+holds its own reading online, ``--load-kwargs hold_margin:M``). On
 SeCBAD-RTC-v0 the table adds the QoE (receive rate, one-way delay, loss, link utilisation:
 per-episode means of the steps, then means over episodes), and ``gcc`` (``--model gcc`` or
 ``--algo gcc``, no file) runs Google Congestion Control on the same seeds; ``zero`` (``--model

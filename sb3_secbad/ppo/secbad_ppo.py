@@ -75,7 +75,8 @@ class SeCBADPPO(PPO):
 
     - **segmentation** (what segments the belief): ``segment_source``, ``hazard``,
       ``trajectory_hazard``, ``max_segment_length``, ``top_k``, ``n_samples``,
-      ``likelihood_temperature``, ``noise_scale``, ``context_prior``, ``context_noise_floor``;
+      ``likelihood_temperature``, ``noise_scale``, ``hold_margin``, ``context_prior``,
+      ``context_noise_floor``;
     - **belief seen by the policy**: ``rollout_belief``, ``predict_belief``, ``normalize_states``;
     - **belief model** (the VAE): ``latent_dim``, ``decode_state``, ``decode_reward``,
       ``decode_context``, ``decoder_noise``, ``vae_kwargs``;
@@ -113,6 +114,10 @@ class SeCBADPPO(PPO):
         or the codebook's; in ``predict`` and with the ``"trajectory"`` source), not the paper's: 1
         scores with the noise as trained. A test-time setting, replaceable at load;
         :meth:`fit_codebook` can pick it by the evidence of the model's own episodes
+    :param hold_margin: the MAP reading of the posterior (G*_t and the ``"map"`` belief, what
+        ``predict`` acts on) holds the current segment's start until another length is more
+        probable by more than this many nats (not the paper's; ``evaluate.py --hold-margin`` reads
+        the same rule offline); 0: the plain MAP. A test-time setting, replaceable at load
     :param latent_dim: size of the latent context
     :param decode_state: use the transition decoder
     :param decode_reward: use the reward decoder
@@ -213,6 +218,7 @@ class SeCBADPPO(PPO):
         n_samples: int = 4,
         likelihood_temperature: float = 1.0,
         noise_scale: float = 1.0,
+        hold_margin: float = 0.0,
         latent_dim: int = 5,
         decode_state: bool = False,
         decode_reward: bool = True,
@@ -265,6 +271,7 @@ class SeCBADPPO(PPO):
         self.n_samples = check_positive_int("n_samples", n_samples)
         self.likelihood_temperature = check_probability("likelihood_temperature", likelihood_temperature)
         self.noise_scale = check_positive("noise_scale", noise_scale)
+        self.hold_margin = check_non_negative("hold_margin", hold_margin)
         #: the evidence of each noise scale that :meth:`fit_codebook` compared (``None``: not fitted)
         self.noise_scale_evidence: Optional[Dict[float, float]] = None
         self.latent_dim = check_positive_int("latent_dim", latent_dim)
@@ -455,6 +462,7 @@ class SeCBADPPO(PPO):
                 # checked here too: SB3's load(**kwargs) replaces attributes without __init__
                 likelihood_temperature=check_probability("likelihood_temperature", self.likelihood_temperature),
                 noise_scale=check_positive("noise_scale", self.noise_scale),
+                hold_margin=check_non_negative("hold_margin", self.hold_margin),
                 change_evidence=self.change_evidence,
                 change_likelihood_weight=check_non_negative("change_likelihood_weight", self.change_likelihood_weight),
                 **({} if self.codebook is None else {"codebook": check_codebook(self.codebook, self.latent_dim)}),
