@@ -716,3 +716,4 @@ def test_config_callbacks_resolve_with_their_arguments():
     entry = yaml.load((ROOT / "zoo_configs" / "secbad_ppo.yml").read_text(), Loader=yaml.UnsafeLoader)["SeCBAD-AntDir-v0"]
     codebook = [c for c in get_callback_list({"callback": entry["callback"]}) if type(c).__name__ == "CodebookCallback"]
     assert [c.size for c in codebook] == [1024] and entry["decoder_noise"] == "learned"
+    assert (entry["noise_scale"], entry["hold_margin"]) == (1.41, 0.5)

@@ -17,6 +17,11 @@ SeCBAD-AntDir-v0:
     # noise below, chosen on test-free episodes and confirmed on 4 seeds: docs/results/detection
     - sb3_secbad.ppo.callbacks.CodebookCallback:
         size: 1024
+  # the trajectory posterior's test-time reading (not the paper's): the codebook's predictive 1.41 x
+  # as wide as the learned noise, the MAP held until another start wins by 0.5 nats; chosen on
+  # validation episodes, measured on test over 4 seeds: docs/results/detection
+  noise_scale: 1.41
+  hold_margin: 0.5
   latent_dim: 10
   decoder_noise: learned
   segment_source: context
