@@ -176,11 +176,9 @@ def measure_model(
     quartile and the detection metrics, with the bound's on the same episodes (``bound``) and those
     of the held G*_t (``hold_margin``); with ``codebook`` latents, ``evaluate.py --codebook``'s
     (and ``--fit-noise-scale``'s with ``fit_noise_scale``)."""
-    if fit_noise_scale and not codebook:
-        raise SystemExit("--fit-noise-scale: the scale is fitted with the codebook; give --codebook K too")
+    evaluate.check_codebook_arguments(codebook, fit_noise_scale)
     model, env = evaluate.load_with_env(algo, env_id, path, load_kwargs)
-    if codebook:
-        evaluate.fit_codebook(model, env, codebook, fit_noise_scale)
+    fitted = evaluate.fit_codebook(model, env, codebook, fit_noise_scale) if codebook else {}
     change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None) or {}
     grid, log_prior = evaluate.check_bound_env(env) if bound else (None, None)
     prior = evaluate.bound_hazard(env, bound_hazard) if bound else None
@@ -195,9 +193,8 @@ def measure_model(
         **scored(episodes, change_spec, tolerance, "map_length"),
         "return_mean": float(np.mean(returns)),
         "return_std": float(np.std(returns)),
+        **fitted,
     }
-    if fit_noise_scale:
-        result.update(noise_scale=model.noise_scale, noise_scale_evidence=model.noise_scale_evidence)
     if grid is not None:
         result["bound"] = scored(episodes, change_spec, tolerance, "bound_map_length")
     if hold_margin is not None:

@@ -422,17 +422,31 @@ def load_model(algo: str, path: pathlib.Path, env: VecEnv, load_kwargs: Optional
     return model
 
 
-def fit_codebook(model, env: VecEnv, size: int, fit_noise_scale: bool = False) -> None:
+def check_codebook_arguments(codebook: int, fit_noise_scale: bool) -> None:
+    """One-line errors for ``--codebook K`` and ``--fit-noise-scale`` (here and in the benchmarks)."""
+    if codebook < 0:
+        raise SystemExit(f"--codebook: expected a number of latents >= 0 (0: none), got {codebook}")
+    if fit_noise_scale and not codebook:
+        raise SystemExit("--fit-noise-scale: the scale is fitted with the codebook; give --codebook K too")
+
+
+def fit_codebook(model, env: VecEnv, size: int, fit_noise_scale: bool = False) -> Dict[str, Any]:
     """Give a SeCBAD-family model a codebook of ``size`` latents from its own episodes
     (:meth:`~sb3_secbad.ppo.SeCBADPPO.fit_codebook`, on the ``"codebook"`` episode set), with a
     one-line error for a model that has no belief; with ``fit_noise_scale``, also the noise scale
-    of the highest evidence on those episodes (the grid :data:`~sb3_secbad.ppo.codebook.NOISE_SCALES`)."""
+    of the highest evidence on those episodes (the grid :data:`~sb3_secbad.ppo.codebook.NOISE_SCALES`).
+
+    :return: what a results JSON records of the fit: the noise scale and its evidence per scale
+        where fitted, else nothing
+    """
     if not hasattr(model, "fit_codebook"):
         raise SystemExit(f"--codebook: a SeCBAD-family model has a codebook, got {type(model).__name__}")
     model.fit_codebook(env, size, noise_scales=NOISE_SCALES if fit_noise_scale else None)
-    if fit_noise_scale:
-        evidence = ", ".join(f"{scale:.3g}: {value:.1f}" for scale, value in model.noise_scale_evidence.items())
-        print(f"noise scale {model.noise_scale:.3g} (log evidence per scale: {evidence})")
+    if not fit_noise_scale:
+        return {}
+    evidence = ", ".join(f"{scale:.3g}: {value:.1f}" for scale, value in model.noise_scale_evidence.items())
+    print(f"noise scale {model.noise_scale:.3g} (log evidence per scale: {evidence})")
+    return {"noise_scale": model.noise_scale, "noise_scale_evidence": model.noise_scale_evidence}
 
 
 def load_with_env(algo: str, env_id: str, path: pathlib.Path, load_kwargs: Optional[Dict[str, Any]] = None):
@@ -598,10 +612,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         target = getattr(args, option)
         if target and not pathlib.Path(target).resolve().parent.is_dir():
             raise SystemExit(f"--{option}: folder of {target} does not exist")
-    if args.codebook < 0:
-        raise SystemExit(f"--codebook: expected a number of latents >= 0 (0: none), got {args.codebook}")
-    if args.fit_noise_scale and not args.codebook:
-        raise SystemExit("--fit-noise-scale: the scale is fitted with the codebook; give --codebook K too")
+    check_codebook_arguments(args.codebook, args.fit_noise_scale)
     if args.hold_margin is not None and not args.hold_margin >= 0:
         raise SystemExit(f"--hold-margin: expected a margin >= 0 (nats), got {args.hold_margin}")
     if args.env not in envs.ENV_IDS:
@@ -616,8 +627,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
         run = saved_hyperparams(algo, args.env, path)
         env = make_eval_env(args.env, *run, env_kwargs=args.env_kwargs)
         model = None if path is None else load_model(algo, path, env, args.load_kwargs)
-        if args.codebook:
-            fit_codebook(model, env, args.codebook, args.fit_noise_scale)
+        fitted = fit_codebook(model, env, args.codebook, args.fit_noise_scale) if args.codebook else {}
         results[name], episodes = evaluate_model(
             model,
             algo,
@@ -631,8 +641,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, Any]:
             args.bound_hazard,
         )
         env.close()
-        if args.fit_noise_scale:
-            results[name].update(noise_scale=model.noise_scale, noise_scale_evidence=model.noise_scale_evidence)
+        results[name].update(fitted)
         first_traces[name] = episodes[0]
         if args.video and len(results) == 1:
             write_video(args.video, model, args.env, run, args.seed, args.deterministic, args.env_kwargs)
