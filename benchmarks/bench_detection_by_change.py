@@ -32,28 +32,23 @@ from sb3_secbad.inference.metrics import (  # noqa: E402
     detections_of,
     effective_segmentation,
     episode_detection_counts,
+    map_error_summary,
     match_changes,
 )
 from sb3_secbad.inference.traces import EpisodeTrace  # noqa: E402
 from sb3_secbad.provenance import code_commit  # noqa: E402
 
 
-def change_records(
-    episodes: List[EpisodeTrace], change_spec: Dict[str, Any], tolerance: int, estimate: str = "map_length"
-) -> Dict[str, Any]:
-    """The size and detection delay (None: missed) of every effective change of ``episodes``, and
-    the counts of detections and steps.
-
-    :param estimate: the episodes' G*_t to score: ``map_length`` (the model's trajectory
-        posterior) or an extra of the traces such as ``bound_map_length`` (the detection bound)
-    """
+def change_records(episodes: List[EpisodeTrace], change_spec: Dict[str, Any], tolerance: int) -> Dict[str, Any]:
+    """The size and detection delay (None: missed) of every effective change of ``episodes`` (of
+    their ``map_length``), and the counts of detections and steps."""
     sizes, delays, n_detections, n_steps = [], [], 0, 0
     threshold, period = change_spec.get("threshold", 0.0), change_spec.get("period")
     for episode in episodes:
         latent = episode.latent_context
         starts, _ = effective_segmentation(episode.segment_start, latent, threshold, period)
         changes = np.flatnonzero(starts[1:]) + 1
-        map_length = episode.map_length if estimate == "map_length" else episode.extras[estimate]
+        map_length = episode.map_length
         detections = detections_of(map_length)
         sizes += context_change_size(latent[changes - 1], latent[changes], period).tolist()
         delays += match_changes(changes, detections, tolerance)
@@ -112,13 +107,9 @@ def detection_line(detection: Dict[str, Any]) -> str:
 EPISODE_KEYS = ("n_changes", "n_detections", "n_matched", "n_steps", "map_accuracy")
 
 
-def episode_rows(
-    episodes: List[EpisodeTrace], change_spec: Dict[str, Any], tolerance: int, estimate: str = "map_length"
-) -> List[Dict[str, float]]:
-    """Per episode, the effective detection counts (:data:`EPISODE_KEYS`) of one G*_t of the
-    episodes and the episode's return: what ``benchmarks/paired_detection_test.py`` pairs."""
-    if estimate != "map_length":
-        episodes = [episode.with_map_length(episode.extras[estimate]) for episode in episodes]
+def episode_rows(episodes: List[EpisodeTrace], change_spec: Dict[str, Any], tolerance: int) -> List[Dict[str, float]]:
+    """Per episode, the effective detection counts (:data:`EPISODE_KEYS`) of the episodes'
+    ``map_length`` and the episode's return: what ``benchmarks/paired_detection_test.py`` pairs."""
     counts = episode_detection_counts(episodes, tolerance, change_spec)
     return [
         {"return": float(episode.reward.sum()), **{key: float(count[key]) for key in EPISODE_KEYS}}
@@ -127,13 +118,26 @@ def episode_rows(
 
 
 def scored(episodes: List[EpisodeTrace], change_spec: Dict[str, Any], tolerance: int, estimate: str):
-    """:func:`summarise`, ``evaluate.py``'s detection metrics and the per-episode counts of one
-    G*_t of the episodes."""
+    """:func:`summarise`, ``evaluate.py``'s detection metrics, where G*_t is wrong and the
+    per-episode counts of one G*_t of the episodes: ``map_length`` (the model's trajectory
+    posterior) or an extra of the traces such as ``bound_map_length`` (the detection bound)."""
+    if estimate != "map_length":
+        episodes = [episode.with_map_length(episode.extras[estimate]) for episode in episodes]
     return {
-        **summarise(change_records(episodes, change_spec, tolerance, estimate)),
-        "detection": evaluate.detection_of(episodes, tolerance, change_spec, estimate),
-        "episodes": episode_rows(episodes, change_spec, tolerance, estimate),
+        **summarise(change_records(episodes, change_spec, tolerance)),
+        "detection": evaluate.detection_of(episodes, tolerance, change_spec),
+        "map_errors": map_error_summary(episodes, tolerance, change_spec),
+        "episodes": episode_rows(episodes, change_spec, tolerance),
     }
+
+
+def map_error_line(map_errors: Dict[str, float]) -> str:
+    """Where G*_t is wrong (:func:`~sb3_secbad.inference.metrics.map_error_counts`): the fraction of
+    steps whose start is too early within the tolerance, too early after it, and too recent."""
+    return (
+        f"G* wrong: {map_errors['late']:.3f} late, {map_errors['stale']:.3f} stale (a change missed), "
+        f"{map_errors['early']:.3f} early (a start too recent)"
+    )
 
 
 def print_summary(name: str, result: Dict[str, Any], bound: Optional[Dict[str, Any]]) -> None:
@@ -141,11 +145,13 @@ def print_summary(name: str, result: Dict[str, Any], bound: Optional[Dict[str, A
         f"{name}: return {result['return_mean']:.1f} +- {result['return_std']:.1f}; {result['n_changes']} effective "
         f"changes, recall {result['recall']:.2f}, precision {result['precision']:.2f}; {detection_line(result['detection'])}"
     )
+    print(f"  {map_error_line(result['map_errors'])}")
     if bound is not None:
         print(
             f"  bound on the same episodes: recall {bound['recall']:.2f}, precision {bound['precision']:.2f}; "
             f"{detection_line(bound['detection'])}"
         )
+        print(f"  bound's {map_error_line(bound['map_errors'])}")
     header = f"  {'change size':>20}{'n':>6}{'recall':>9}{'delay':>8}"
     print(header + (f"{'bound':>9}{'delay':>8}{'ratio':>8}" if bound is not None else ""))
     for index, row in enumerate(result["quartiles"]):

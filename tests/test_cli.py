@@ -698,6 +698,8 @@ def test_per_episode_rows_pool_to_the_summary_and_pair_with_themselves(trained):
         assert paired.pooled_accuracy(rows) == pytest.approx(detection["map_accuracy_effective"])
         assert paired.pooled_false_alarms(rows) == pytest.approx(detection["false_alarms_per_100_effective"])
         assert rows[:, paired.CHANGES].sum() == detection["n_changes_effective"]
+        assert sum(measured["map_errors"].values()) == pytest.approx(1.0)
+        assert measured["map_errors"]["right"] == pytest.approx(detection["map_accuracy_effective"])
     assert paired.mean_return(rows) == pytest.approx(result["return_mean"])
     same = paired_claim(rows, rows, paired.pooled_f1)
     assert (same.p_greater, same.p_less) == (1.0, 1.0)

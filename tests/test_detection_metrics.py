@@ -9,6 +9,8 @@ from sb3_secbad.inference import (
     detection_summary,
     effective_segmentation,
     episode_detection_counts,
+    map_error_counts,
+    map_error_summary,
     segment_detection_metrics,
 )
 
@@ -254,3 +256,36 @@ def test_named_episode_sets_are_disjoint():
             assert not seeds[first] & seeds[second], (first, second)
     callback = TrajectoryDetectionCallback()
     assert (callback.seed, callback.n_episodes) == EPISODE_SETS["monitor"] == (5000, 8)
+
+
+def test_map_errors_of_a_late_hit_a_miss_and_a_false_alarm():
+    starts, lengths = truth()  # true G = 1, 2, 3, 4, 1, 2, 3, 4, 5, 6
+    # seen 3 steps late, with the right length: steps 4-6 place the start too early, within the tolerance
+    late = growing_from()
+    late[7:] = [4, 5, 6]
+    assert map_error_counts(late, lengths, tolerance=5) == {"right": 7, "late": 3, "stale": 0, "early": 0}
+    # at tolerance 1, only G_t <= 2 (steps 4, 5) counts as the delay; step 6 (G_t = 3) is stale
+    assert map_error_counts(late, lengths, tolerance=1) == {"right": 7, "late": 2, "stale": 1, "early": 0}
+    # never seen: steps 4-9 too early; G_t <= 6 at all of them, so late at tolerance 5, stale past 2 at tolerance 1
+    missed = growing_from()
+    assert map_error_counts(missed, lengths, tolerance=5) == {"right": 4, "late": 6, "stale": 0, "early": 0}
+    assert map_error_counts(missed, lengths, tolerance=1) == {"right": 4, "late": 2, "stale": 4, "early": 0}
+    # a false alarm at step 2 (the start too recent at 2, 3) and the change found at once
+    assert map_error_counts(growing_from(2, 4), lengths) == {"right": 8, "late": 0, "stale": 0, "early": 2}
+    # a change placed one step after its true step: G* = 1 at step 5 where G = 2, and on
+    placed_after = growing_from(5)
+    assert map_error_counts(placed_after, lengths) == {"right": 4, "late": 1, "stale": 0, "early": 5}
+    with pytest.raises(ValueError, match="map_length, true_length: expected one shape"):
+        map_error_counts(late, lengths[:-1])
+
+
+def test_map_error_summary_pools_steps_on_the_effective_segmentation():
+    starts, lengths = truth()
+    # the change at 4 keeps the context: the effective segmentation has one segment (G = 1..10)
+    same = np.zeros((T, 1))
+    kept = trace(starts, growing_from(), lengths, latent_context=same)
+    moved = trace(starts, growing_from(2, 4), lengths)
+    summary = map_error_summary([kept, moved])
+    assert summary == pytest.approx({"right": 18 / 20, "late": 0.0, "stale": 0.0, "early": 2 / 20})
+    # right is the effective G* accuracy of detection_summary
+    assert summary["right"] == pytest.approx(detection_summary([kept, moved])["map_accuracy_effective"])

@@ -27,11 +27,14 @@ from sb3_secbad.inference.hazards import (
 )
 from sb3_secbad.inference.metrics import (
     DETECTION_KEYS,
+    MAP_ERROR_CLASSES,
     detection_summary,
     effective_changes,
     effective_segmentation,
     episode_detection_counts,
     held_map_length,
+    map_error_counts,
+    map_error_summary,
     segment_detection_metrics,
 )
 from sb3_secbad.inference.segment_filter import SegmentLengthFilter
@@ -39,6 +42,7 @@ from sb3_secbad.inference.traces import TRUTH_KEYS, EpisodeTrace, TraceBuilder, 
 
 __all__ = [
     "DETECTION_KEYS",
+    "MAP_ERROR_CLASSES",
     "SEGMENT_DISTRIBUTIONS",
     "TRUTH_KEYS",
     "CallableHazard",
@@ -66,6 +70,8 @@ __all__ = [
     "hazard_from_samples",
     "hazard_from_spec",
     "held_map_length",
+    "map_error_counts",
+    "map_error_summary",
     "memoryless_hazard",
     "sample_segmentation",
     "segment_detection_metrics",

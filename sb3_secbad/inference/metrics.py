@@ -123,6 +123,38 @@ def segment_detection_metrics(
     }
 
 
+#: the classes of :func:`map_error_counts`: each step's G*_t is right, or places the segment's start
+#: too early within the tolerance after a change (``late``), too early beyond it (``stale``: a change
+#: not seen), or too recently (``early``: a start after the true one)
+MAP_ERROR_CLASSES = ("right", "late", "stale", "early")
+
+
+def map_error_counts(map_length: np.ndarray, true_length: np.ndarray, tolerance: int = 5) -> Dict[str, int]:
+    """Where G*_t is wrong, step by step: the counts of :data:`MAP_ERROR_CLASSES` over one or more
+    episodes (they add up to the number of steps; ``right`` over it is ``map_accuracy``).
+
+    A step with ``G*_t > G_t`` places the current segment's start before the true one: it has not
+    seen the last change, ``late`` while ``G_t <= tolerance + 1`` (the detection's delay) and
+    ``stale`` after (the change was missed; the error lasts until the next change or a later
+    detection). A step with ``G*_t < G_t`` (``early``) places it after the true start: a false alarm
+    started a segment, or a detected change was placed after its true step.
+
+    :param map_length: ``(T,)`` or ``(n, T)``, the estimator's G*_t
+    :param true_length: same shape, the true G_t (of the effective segmentation, to score effective changes)
+    :param tolerance: largest delay (steps) that counts as a detection's, as :func:`segment_detection_metrics`'s
+    """
+    estimate, truth = np.asarray(map_length), np.asarray(true_length)
+    if estimate.shape != truth.shape:
+        raise ValueError(f"map_length, true_length: expected one shape, got {estimate.shape} and {truth.shape}")
+    too_old = estimate > truth
+    return {
+        "right": int((estimate == truth).sum()),
+        "late": int((too_old & (truth <= tolerance + 1)).sum()),
+        "stale": int((too_old & (truth > tolerance + 1)).sum()),
+        "early": int((estimate < truth).sum()),
+    }
+
+
 def context_change_size(previous: np.ndarray, current: np.ndarray, period: Optional[float] = None) -> np.ndarray:
     """How far the latent context moved from ``previous`` to ``current`` (``(..., d)`` each):
     ``max_i d(previous_i, current_i)``, ``d`` the absolute difference, taken around the circle when
@@ -239,14 +271,36 @@ def episode_detection_counts(
     :param tolerance: largest delay that still counts as a detection
     :param change_spec: the env's ``{"threshold", "period"}`` (default: any change counts)
     """
-    spec = {"threshold": 0.0, "period": None, **(change_spec or {})}
     counts = []
     for episode in _checked_traces(episodes):
-        effective_starts, effective_length = effective_segmentation(
-            episode.segment_start, episode.latent_context, spec["threshold"], spec["period"]
-        )
+        effective_starts, effective_length = _effective_segmentation_of(episode, change_spec)
         counts.append(segment_detection_metrics(effective_starts, episode.map_length, effective_length, tolerance))
     return counts
+
+
+def map_error_summary(
+    episodes: Sequence[EpisodeTrace], tolerance: int = 5, change_spec: Optional[Mapping[str, float]] = None
+) -> Dict[str, float]:
+    """The fraction of the episodes' steps in each class of :func:`map_error_counts`, on the
+    effective segmentation (``right`` is ``map_accuracy_effective``).
+
+    :param episodes: as :func:`detection_summary`'s
+    :param tolerance: largest delay that still counts as a detection's
+    :param change_spec: the env's ``{"threshold", "period"}`` (default: any change counts)
+    """
+    totals = dict.fromkeys(MAP_ERROR_CLASSES, 0)
+    for episode in _checked_traces(episodes):
+        _, effective_length = _effective_segmentation_of(episode, change_spec)
+        for key, count in map_error_counts(episode.map_length, effective_length, tolerance).items():
+            totals[key] += count
+    steps = sum(totals.values())
+    return {key: count / steps for key, count in totals.items()}
+
+
+def _effective_segmentation_of(episode: EpisodeTrace, change_spec: Optional[Mapping[str, float]]):
+    """:func:`effective_segmentation` of one episode under the env's ``change_spec``."""
+    spec = {"threshold": 0.0, "period": None, **(change_spec or {})}
+    return effective_segmentation(episode.segment_start, episode.latent_context, spec["threshold"], spec["period"])
 
 
 def _checked_traces(episodes: Sequence[EpisodeTrace]) -> Sequence[EpisodeTrace]:
