@@ -14,7 +14,9 @@ Usage::
     python benchmarks/detection_goal_table.py "RTC seed 0=logs/.../test.json" "RTC seed 1=..." [--held]
 
 ``--held`` reads the rows with G*_t held until another start wins by the JSON's hold margin (both
-sides held), where the JSON has them. Prints a Markdown table.
+sides held), where the JSON has them. ``--map-errors`` adds a second table: where G*_t is wrong, the
+fraction of steps in each class of ``sb3_secbad.inference.metrics.map_error_counts`` (late, stale,
+early) beside the bound's, for JSONs that record them. Prints Markdown.
 """
 
 import argparse
@@ -91,18 +93,39 @@ def table(rows: List[Tuple[str, Dict[str, Any]]]) -> str:
     return "\n".join(lines)
 
 
+def map_error_table(rows: List[Tuple[str, Dict[str, Any]]]) -> str:
+    """The Markdown table of where G*_t is wrong, per labelled result (``results[label]`` of the
+    JSON, with its ``map_errors``), the bound's on the same episodes in brackets."""
+    classes = ("right", "late", "stale", "early")
+    lines = [
+        "| model | " + " | ".join(f"G* {name} (bound's)" for name in classes) + " |",
+        "|---|" + "---|" * len(classes),
+    ]
+    for label, result in rows:
+        if "map_errors" not in result or "map_errors" not in result["bound"]:
+            raise ValueError(f"{label}: expected map_errors in the JSON (bench_detection_by_change.py after 59aa96e)")
+        own, bound = result["map_errors"], result["bound"]["map_errors"]
+        cells = " | ".join(f"{own[name]:.3f} ({bound[name]:.3f})" for name in classes)
+        lines.append(f"| {label} | {cells} |")
+    return "\n".join(lines)
+
+
 def main(argv: List[str]) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("rows", nargs="+", metavar="LABEL=JSON", help="a label and the JSON of one model's measurement")
     parser.add_argument("--held", action="store_true", help="the rows with G*_t held by the JSON's hold margin")
+    parser.add_argument("--map-errors", action="store_true", help="also the table of where G*_t is wrong")
     args = parser.parse_args(argv)
-    rows = []
+    results = []
     for spec in args.rows:
         label, separator, path = spec.partition("=")
         if not separator:
             parser.error(f"rows: expected LABEL=JSON, got {spec!r}")
-        rows.append((label, goal_row(_result(pathlib.Path(path), args.held))))
-    print(table(rows))
+        results.append((label, _result(pathlib.Path(path), args.held)))
+    print(table([(label, goal_row(result)) for label, result in results]))
+    if args.map_errors:
+        print()
+        print(map_error_table(results))
 
 
 if __name__ == "__main__":
