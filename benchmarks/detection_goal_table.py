@@ -25,6 +25,8 @@ import pathlib
 import sys
 from typing import Any, Dict, List, Tuple
 
+from sb3_secbad.inference.metrics import MAP_ERROR_CLASSES
+
 #: the goal's thresholds
 F1_RATIO, MAP_RATIO, QUARTILE_RECALL, BOUND_RECALL_FOR_QUARTILE, FALSE_ALARM_MARGIN = 0.9, 0.9, 0.8, 0.95, 0.3
 
@@ -96,16 +98,15 @@ def table(rows: List[Tuple[str, Dict[str, Any]]]) -> str:
 def map_error_table(rows: List[Tuple[str, Dict[str, Any]]]) -> str:
     """The Markdown table of where G*_t is wrong, per labelled result (``results[label]`` of the
     JSON, with its ``map_errors``), the bound's on the same episodes in brackets."""
-    classes = ("right", "late", "stale", "early")
     lines = [
-        "| model | " + " | ".join(f"G* {name} (bound's)" for name in classes) + " |",
-        "|---|" + "---|" * len(classes),
+        "| model | " + " | ".join(f"G* {name} (bound's)" for name in MAP_ERROR_CLASSES) + " |",
+        "|---|" + "---|" * len(MAP_ERROR_CLASSES),
     ]
     for label, result in rows:
         if "map_errors" not in result or "map_errors" not in result["bound"]:
             raise ValueError(f"{label}: expected map_errors in the JSON (bench_detection_by_change.py after 59aa96e)")
         own, bound = result["map_errors"], result["bound"]["map_errors"]
-        cells = " | ".join(f"{own[name]:.3f} ({bound[name]:.3f})" for name in classes)
+        cells = " | ".join(f"{own[name]:.3f} ({bound[name]:.3f})" for name in MAP_ERROR_CLASSES)
         lines.append(f"| {label} | {cells} |")
     return "\n".join(lines)
 

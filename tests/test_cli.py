@@ -705,6 +705,42 @@ def test_per_episode_rows_pool_to_the_summary_and_pair_with_themselves(trained):
     assert (same.p_greater, same.p_less) == (1.0, 1.0)
 
 
+def test_detection_goal_table_reads_the_goal_and_where_g_star_is_wrong():
+    """``detection_goal_table.py``: the ratios and criteria of one result against hand-computed values,
+    the map-error table's cells in MAP_ERROR_CLASSES order, and a JSON without map_errors refused."""
+    goal_table = benchmark_module("detection_goal_table")
+
+    def detection(f1, false_alarms, accuracy):
+        return {"f1_effective": f1, "false_alarms_per_100_effective": false_alarms, "map_accuracy_effective": accuracy}
+
+    bound_errors = {"right": 0.98, "late": 0.005, "stale": 0.015, "early": 0.0}
+    result = {
+        "detection": detection(0.855, 0.35, 0.86),
+        "quartiles": [{"recall": 0.5}, {"recall": 0.9}],
+        "return_mean": 165.0,
+        "return_std": 8.0,
+        "map_errors": {"right": 0.86, "late": 0.02, "stale": 0.1, "early": 0.02},
+        "bound": {
+            "detection": detection(0.95, 0.1, 0.98),
+            "quartiles": [{"recall": 0.92}, {"recall": 1.0}],
+            "map_errors": bound_errors,
+        },
+    }
+    row = goal_table.goal_row(result)
+    assert row["f1_ratio"] == pytest.approx(0.9) and row["map_ratio"] == pytest.approx(0.86 / 0.98)
+    # the first quartile does not count (the bound's 0.92 < 0.95), the second does and is met; false
+    # alarms 0.35 are within the bound's 0.1 + 0.3, 0.41 are not
+    assert row["met"] == {"f1": True, "quartiles": True, "map": False, "false_alarms": True}
+    result["detection"]["false_alarms_per_100_effective"] = 0.41
+    assert not goal_table.goal_row(result)["met"]["false_alarms"]
+    lines = goal_table.map_error_table([("model a", result)]).splitlines()
+    assert lines[0] == "| model | G* right (bound's) | G* late (bound's) | G* stale (bound's) | G* early (bound's) |"
+    assert lines[2] == "| model a | 0.860 (0.980) | 0.020 (0.005) | 0.100 (0.015) | 0.020 (0.000) |"
+    del result["bound"]["map_errors"]
+    with pytest.raises(ValueError, match="model a: expected map_errors in the JSON"):
+        goal_table.map_error_table([("model a", result)])
+
+
 def test_config_callbacks_resolve_with_their_arguments():
     """Every callback a zoo entry names is importable and accepts the arguments the entry gives it."""
     from rl_zoo3.utils import get_callback_list
