@@ -928,3 +928,34 @@ def test_a_page_names_the_episodes_its_numbers_come_from():
         "Evaluation episodes: not recorded: 1 runs, seeds 7-9 (no named set): 1 runs, "
         "test (seeds 10000-10049): 2 runs, validation (seeds 100-119): 1 runs."
     )
+
+
+def test_a_variant_takes_the_algorithms_it_did_not_run_from_another(tmp_path):
+    rng = np.random.default_rng(4)
+    base = {"A": {algo: rng.normal(0, 10, 3) for algo in ("ppo", "oracle_ppo", "secbad_ppo")}}
+    base["A"]["oracle_ppo"] += 40.0
+    retrained = rng.normal(25, 5, 3)
+    summaries = synthetic_summaries(base)
+    for summary in synthetic_summaries({"A": {"secbad_ppo": retrained}}):
+        summary["variant"], summary["key"] = "new", summary["key"].replace("/default/", "/new/")
+        summaries.append(summary)
+    result = aggregate(summaries, tmp_path, variant="new", reps=100, plots=False, others_from="default")
+    # the same numbers as an aggregate of one variant holding the retrained secbad_ppo and the old references
+    alone = aggregate(
+        synthetic_summaries({"A": {**base["A"], "secbad_ppo": retrained}}), tmp_path / "alone", reps=100, plots=False
+    )
+    assert result["per_env"] == alone["per_env"]
+    assert result["per_env"]["A"]["secbad_ppo"]["mean"][0] == pytest.approx(retrained.mean())
+    assert (
+        "Not retrained for this variant, the runs of variant `default`: `oracle_ppo` (3), `ppo` (3)."
+        in (tmp_path / "aggregate_new.md").read_text()
+    )
+    with pytest.raises(ValueError, match=r"others_from: expected a variant other than 'new' of \['default', 'new'\], got 'x'"):
+        aggregate(summaries, tmp_path, variant="new", plots=False, others_from="x")
+    for summary in summaries:
+        summary["eval_seed"] = 10000 if summary["variant"] == "new" else 100
+    with pytest.raises(
+        ValueError,
+        match=r"others_from: A/default/ppo/seed0 was evaluated unlike A/new/secbad_ppo/seed0 \(eval_seed: 100 against 10000\)",
+    ):
+        aggregate(summaries, tmp_path, variant="new", plots=False, others_from="default")

@@ -11,6 +11,8 @@
         --trend mean200 mean80 mean40 mean20    # also how each algorithm moves along the variants
     python -m sb3_secbad.experiments aggregate docs/results/main/runs --out OUT \
         --leave-out SeCBAD-CheetahVel-v0        # a task kept out of the over-env aggregate
+    python -m sb3_secbad.experiments aggregate docs/results/rtc_test/runs --out OUT \
+        --variant student_t --others-from default   # references not retrained for the variant
 
 Run from the checkout (the folder with ``train.py``); finished runs (their summary exists) are
 skipped, so a grid resumes where it stopped, on this machine or another one.
@@ -84,6 +86,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         help="env ids kept out of the over-env aggregate and its claims (their per-env tables stay)",
     )
     summary.add_argument(
+        "--others-from",
+        metavar="VARIANT",
+        help="with --variant: the algorithms that variant did not run come from this variant's runs (same episodes)",
+    )
+    summary.add_argument(
         "--trend",
         nargs="+",
         metavar="VARIANT",
@@ -100,8 +107,17 @@ def main(argv: Optional[List[str]] = None) -> int:
 
             summaries = read_summaries(args.results)
             variants = [args.variant] if args.variant else sorted({summary["variant"] for summary in summaries})
+            if args.others_from and not args.variant:
+                raise ValueError("--others-from: expected --variant too (the variant whose missing algorithms it fills)")
             for variant in variants:
-                aggregate(summaries, args.out, variant=variant, reps=args.reps, leave_out=args.leave_out)
+                aggregate(
+                    summaries,
+                    args.out,
+                    variant=variant,
+                    reps=args.reps,
+                    leave_out=args.leave_out,
+                    others_from=args.others_from,
+                )
             comparison(summaries, args.out)
             if args.trend:
                 trend(summaries, args.out, args.trend, reps=args.reps)

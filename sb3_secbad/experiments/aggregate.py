@@ -398,6 +398,7 @@ def aggregate(
     seed: int = 0,
     plots: bool = True,
     leave_out: Sequence[str] = (),
+    others_from: Optional[str] = None,
 ) -> Dict[str, Any]:
     """Write ``aggregate.md``, ``aggregate.json`` and the figures of one variant's runs to ``out``.
 
@@ -410,10 +411,51 @@ def aggregate(
     :param leave_out: env ids kept out of the over-env aggregate and its claims (a task that no
         algorithm learns at the budget, whose normalised scores carry no information); their
         per-env tables and claims stay
+    :param others_from: another variant whose runs stand in for the algorithms that ``variant``
+        did not run on an env (a variant that retrains only the algorithms whose settings it
+        changes: its references are the other variant's runs, not retrained;
+        :func:`with_others_from`)
     :return: what ``aggregate.json`` holds
     """
     with _quiet_bootstrap():
-        return _aggregate(summaries, pathlib.Path(out), variant, reps, seed, plots, tuple(leave_out))
+        return _aggregate(summaries, pathlib.Path(out), variant, reps, seed, plots, tuple(leave_out), others_from)
+
+
+#: the fields of a summary that fix what its evaluation return measures
+EVALUATION_FIELDS = ("env_kwargs", "eval_env_kwargs", "eval_seed", "eval_episodes")
+
+
+def with_others_from(summaries: List[Dict[str, Any]], variant: str, others_from: str) -> List[Dict[str, Any]]:
+    """``summaries`` with copies of ``others_from``'s runs of each algorithm that ``variant`` has no
+    run of on that env, relabelled as ``variant``'s (their ``key`` and a ``borrowed_from`` field
+    keep where they come from). Every borrowed run must have been evaluated as ``variant``'s runs
+    of that env were (:data:`EVALUATION_FIELDS`): else the returns would not compare, a ValueError.
+
+    :param summaries: run summaries of both variants (and any others)
+    :param variant: the variant aggregated
+    :param others_from: the variant whose runs fill in
+    """
+    variants = sorted({summary["variant"] for summary in summaries})
+    if others_from not in variants or others_from == variant:
+        raise ValueError(f"others_from: expected a variant other than {variant!r} of {variants}, got {others_from!r}")
+    own: Dict[str, Dict[str, List[Dict[str, Any]]]] = {}
+    for summary in summaries:
+        if summary["variant"] == variant:
+            own.setdefault(summary["env_id"], {}).setdefault(summary["algo"], []).append(summary)
+    borrowed = []
+    for summary in summaries:
+        env_runs = own.get(summary["env_id"])
+        if summary["variant"] != others_from or env_runs is None or summary["algo"] in env_runs:
+            continue
+        reference = next(iter(env_runs.values()))[0]
+        differing = [field for field in EVALUATION_FIELDS if summary.get(field) != reference.get(field)]
+        if differing:
+            raise ValueError(
+                f"others_from: {summary['key']} was evaluated unlike {reference['key']} "
+                f"({', '.join(f'{field}: {summary.get(field)!r} against {reference.get(field)!r}' for field in differing)})"
+            )
+        borrowed.append({**summary, "variant": variant, "borrowed_from": others_from})
+    return list(summaries) + borrowed
 
 
 def _aggregate(
@@ -424,6 +466,7 @@ def _aggregate(
     seed: int,
     plots: bool,
     leave_out: Tuple[str, ...],
+    others_from: Optional[str] = None,
 ) -> Dict[str, Any]:
     if not summaries:
         raise ValueError("summaries: expected at least one run summary, got none")
@@ -432,6 +475,8 @@ def _aggregate(
         variant = variants[0] if len(variants) == 1 else "default"
     if variant not in variants:
         raise ValueError(f"variant: expected one of {variants}, got {variant!r}")
+    if others_from is not None:
+        summaries = with_others_from(summaries, variant, others_from)
     out.mkdir(parents=True, exist_ok=True)
     stem = "aggregate" if len(variants) == 1 else f"aggregate_{variant}"
     raw = score_table(summaries, variant)

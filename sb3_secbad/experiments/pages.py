@@ -110,7 +110,8 @@ def episodes_line(summaries: List[Dict[str, Any]]) -> str:
 
 def provenance_lines(summaries: List[Dict[str, Any]]) -> List[str]:
     """The Markdown of a page's provenance: how many runs were trained and evaluated at each
-    commit, the runs whose training commit is not known, and every run flagged ``-dirty``."""
+    commit, the runs whose training commit is not known, every run flagged ``-dirty``, and the
+    runs another variant lent (``borrowed_from``)."""
     trained: Dict[str, int] = {}
     evaluated: Dict[str, int] = {}
     unknown, dirty = [], []
@@ -142,6 +143,14 @@ def provenance_lines(summaries: List[Dict[str, Any]]) -> List[str]:
         )
     if dirty:
         lines.append(f"**At a tree with uncommitted changes** ({len(dirty)}): {', '.join(f'`{key}`' for key in dirty)}.")
+    borrowed: Dict[str, Dict[str, int]] = {}
+    for summary in summaries:
+        if summary.get("borrowed_from"):
+            algos = borrowed.setdefault(summary["borrowed_from"], {})
+            algos[summary["algo"]] = algos.get(summary["algo"], 0) + 1
+    for source, algos in sorted(borrowed.items()):
+        runs = ", ".join(f"`{algo}` ({n})" for algo, n in sorted(algos.items()))
+        lines.append(f"Not retrained for this variant, the runs of variant `{source}`: {runs}.")
     return lines + [""]
 
 

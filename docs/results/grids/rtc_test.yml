@@ -5,6 +5,14 @@
 # complete separation is p = 0.05), evaluated on the test episodes (seeds 10000-10049), never used
 # for a choice. GCC has no training: `evaluate.py --model gcc --episodes test` on the same episodes.
 # python -m sb3_secbad.experiments run docs/results/grids/rtc_test.yml --num-cpus 2
+#
+# Variants: default is the zoo entries as they were at 5a92d4a (the change head, unit decoder noise,
+# one VAE update per rollout). student_t retrains the belief family (secbad_ppo and varibad_ppo,
+# the same belief settings) with the Student-t decoder noise and 8 VAE updates per rollout, chosen
+# on validation episodes on 3 seeds (docs/results/detection), with G*_t held online at 0.5 nats
+# (hold_margin: secbad_ppo's MAP reading; varibad_ppo's policy reads its one-segment belief, which
+# the hold does not change). ppo and oracle_ppo do not read a belief: their default runs are the
+# references (aggregate --variant student_t --others-from default).
 name: rtc_test
 algos: [secbad_ppo, varibad_ppo, ppo, oracle_ppo]
 envs: [SeCBAD-RTC-v0]
@@ -12,3 +20,8 @@ seeds: [0, 1, 2, 3, 4]
 episodes: test
 results: docs/results/rtc_test/runs
 logs: logs/grid/rtc_test
+variants:
+  default: {}
+  student_t:
+    algos: [secbad_ppo, varibad_ppo]
+    hyperparams: {decoder_noise: "'student_t'", vae_updates: 8, hold_margin: 0.5}
