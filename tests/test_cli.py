@@ -755,3 +755,6 @@ def test_config_callbacks_resolve_with_their_arguments():
     codebook = [c for c in get_callback_list({"callback": entry["callback"]}) if type(c).__name__ == "CodebookCallback"]
     assert [c.size for c in codebook] == [1024] and entry["decoder_noise"] == "learned"
     assert (entry["noise_scale"], entry["hold_margin"]) == (1.41, 0.5)
+    # RTC's chosen reading: the Student-t decoders, 8 VAE updates, the held MAP (detection page)
+    entry = yaml.load((ROOT / "zoo_configs" / "secbad_ppo.yml").read_text(), Loader=yaml.UnsafeLoader)["SeCBAD-RTC-v0"]
+    assert (entry["decoder_noise"], entry["vae_updates"], entry["hold_margin"]) == ("student_t", 8, 0.5)

@@ -214,6 +214,9 @@ SeCBAD-RTC-v0:
     - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
         eval_freq: 50000
   latent_dim: 5
+  # the belief family's RTC settings (secbad_ppo's entry says why)
+  decoder_noise: student_t
+  vae_updates: 8
   # DynaMITE-RL's terms: the consistency hinge, and the session-termination head trained with the model
   consistency_weight: 1.0
   change_weight: 1.0

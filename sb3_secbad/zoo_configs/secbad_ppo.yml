@@ -225,7 +225,7 @@ SeCBAD-AntMaze-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 10-12 min measured on a 2-core CPU (two runs in parallel, one thread each; with the change head too); the paper trains in AlphaRTC, whose budget it does not state.
+# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 24-27 min measured on a 2-core CPU (two runs in parallel, one thread each; with the change head and 8 VAE updates); the paper trains in AlphaRTC, whose budget it does not state.
 SeCBAD-RTC-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
@@ -234,6 +234,14 @@ SeCBAD-RTC-v0:
     - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
         eval_freq: 50000
   latent_dim: 5
+  # heavy-tailed decoders fitted 8 times per rollout (the belief family's RTC settings, not the
+  # paper's): chosen on validation episodes, every criterion of the detection goal met on 3 seeds
+  # of the test episodes: docs/results/detection
+  decoder_noise: student_t
+  vae_updates: 8
+  # the trajectory posterior's test-time reading (not the paper's): the MAP held until another start
+  # wins by 0.5 nats (the Student-t decoder flickers between competing starts without it)
+  hold_margin: 0.5
   segment_source: context
   top_k: 32
   max_segment_length: 200

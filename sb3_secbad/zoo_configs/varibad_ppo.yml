@@ -180,7 +180,7 @@ SeCBAD-AntMaze-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 8 min measured on a 2-core CPU (two runs in parallel, one thread each); the paper trains in AlphaRTC, whose budget it does not state.
+# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), about 18 min on a 2-core CPU with 8 VAE updates (two runs in parallel, one thread each; 8 min with one); the paper trains in AlphaRTC, whose budget it does not state.
 SeCBAD-RTC-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
@@ -189,6 +189,9 @@ SeCBAD-RTC-v0:
     - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
         eval_freq: 50000
   latent_dim: 5
+  # the belief family's RTC settings (secbad_ppo's entry says why)
+  decoder_noise: student_t
+  vae_updates: 8
   n_envs: 8
   learning_rate: !!float 7e-4
   n_steps: 256
