@@ -959,3 +959,25 @@ def test_a_variant_takes_the_algorithms_it_did_not_run_from_another(tmp_path):
         match=r"others_from: A/default/ppo/seed0 was evaluated unlike A/new/secbad_ppo/seed0 \(eval_seed: 100 against 10000\)",
     ):
         aggregate(summaries, tmp_path, variant="new", plots=False, others_from="default")
+
+
+def test_the_aggregate_command_fills_a_variant_from_another(tmp_path, capsys):
+    summaries = synthetic_summaries({"A": {"ppo": [0.0, 1.0], "oracle_ppo": [10.0, 11.0], "secbad_ppo": [3.0, 4.0]}})
+    for summary in synthetic_summaries({"A": {"secbad_ppo": [6.0, 7.0]}}):
+        summaries.append({**summary, "variant": "new", "key": summary["key"].replace("/default/", "/new/")})
+    for summary in summaries:
+        path = tmp_path / "runs" / summary["key"].rsplit("/", 1)[0] / f"seed{summary['seed']}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(summary))
+    out = tmp_path / "out"
+    assert main(["aggregate", str(tmp_path / "runs"), "--out", str(out), "--others-from", "default"]) == 2
+    assert "--others-from: expected --variant too" in capsys.readouterr().err
+    assert main(["aggregate", str(tmp_path / "runs"), "--out", str(out), "--variant", "new", "--others-from", "default"]) == 0
+    result = json.loads((out / "aggregate_new.json").read_text())
+    # secbad_ppo's new runs normalised between the default variant's references: (6.5 - 0.5) / 10
+    assert result["per_env"]["A"]["secbad_ppo"]["n_seeds"] == 2 and sorted(result["per_env"]["A"]) == [
+        "oracle_ppo",
+        "ppo",
+        "secbad_ppo",
+    ]
+    assert result["overall"]["secbad_ppo"]["mean"][0] == pytest.approx(0.6)
