@@ -133,10 +133,13 @@ def scored(episodes: List[EpisodeTrace], change_spec: Dict[str, Any], tolerance:
 
 def map_error_line(map_errors: Dict[str, float]) -> str:
     """Where G*_t is wrong (:func:`~sb3_secbad.inference.metrics.map_error_counts`): the fraction of
-    steps whose start is too early within the tolerance, too early after it, and too recent."""
+    steps whose start is too early within the tolerance, too early after it, and too recent, the
+    last two split by the distance of the placed start
+    (:func:`~sb3_secbad.inference.metrics.map_error_offsets`: near within the tolerance, far beyond)."""
     return (
-        f"G* wrong: {map_errors['late']:.3f} late, {map_errors['stale']:.3f} stale (a change missed), "
-        f"{map_errors['early']:.3f} early (a start too recent)"
+        f"G* wrong: {map_errors['late']:.3f} late, {map_errors['stale']:.3f} stale "
+        f"({map_errors['stale_far']:.3f} far: changes missed), {map_errors['early']:.3f} early "
+        f"({map_errors['early_far']:.3f} far: false alarms inside a segment)"
     )
 
 

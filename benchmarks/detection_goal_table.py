@@ -16,7 +16,9 @@ Usage::
 ``--held`` reads the rows with G*_t held until another start wins by the JSON's hold margin (both
 sides held), where the JSON has them. ``--map-errors`` adds a second table: where G*_t is wrong, the
 fraction of steps in each class of ``sb3_secbad.inference.metrics.map_error_counts`` (late, stale,
-early) beside the bound's, for JSONs that record them. Prints Markdown.
+early) beside the bound's, for JSONs that record them, and the far parts of stale and early
+(``map_error_offsets``: changes missed, false alarms inside a segment) where every row's JSON has
+them. Prints Markdown.
 """
 
 import argparse
@@ -98,15 +100,26 @@ def table(rows: List[Tuple[str, Dict[str, Any]]]) -> str:
 def map_error_table(rows: List[Tuple[str, Dict[str, Any]]]) -> str:
     """The Markdown table of where G*_t is wrong, per labelled result (``results[label]`` of the
     JSON, with its ``map_errors``), the bound's on the same episodes in brackets."""
-    lines = [
-        "| model | " + " | ".join(f"G* {name} (bound's)" for name in MAP_ERROR_CLASSES) + " |",
-        "|---|" + "---|" * len(MAP_ERROR_CLASSES),
-    ]
     for label, result in rows:
         if "map_errors" not in result or "map_errors" not in result["bound"]:
             raise ValueError(f"{label}: expected map_errors in the JSON (bench_detection_by_change.py after 59aa96e)")
+    # the far parts of stale and early, where every row's JSON records them (after map_error_offsets)
+    far = ("stale_far", "early_far")
+    with_far = all(
+        name in errors
+        for _, result in rows
+        for errors in (result["map_errors"], result["bound"]["map_errors"])
+        for name in far
+    )
+    columns = MAP_ERROR_CLASSES + (far if with_far else ())
+    titles = {"stale_far": "stale far: missed", "early_far": "early far: false alarms"}
+    lines = [
+        "| model | " + " | ".join(f"G* {titles.get(name, name)} (bound's)" for name in columns) + " |",
+        "|---|" + "---|" * len(columns),
+    ]
+    for label, result in rows:
         own, bound = result["map_errors"], result["bound"]["map_errors"]
-        cells = " | ".join(f"{own[name]:.3f} ({bound[name]:.3f})" for name in MAP_ERROR_CLASSES)
+        cells = " | ".join(f"{own[name]:.3f} ({bound[name]:.3f})" for name in columns)
         lines.append(f"| {label} | {cells} |")
     return "\n".join(lines)
 

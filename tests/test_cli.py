@@ -698,7 +698,9 @@ def test_per_episode_rows_pool_to_the_summary_and_pair_with_themselves(trained):
         assert paired.pooled_accuracy(rows) == pytest.approx(detection["map_accuracy_effective"])
         assert paired.pooled_false_alarms(rows) == pytest.approx(detection["false_alarms_per_100_effective"])
         assert rows[:, paired.CHANGES].sum() == detection["n_changes_effective"]
-        assert sum(measured["map_errors"].values()) == pytest.approx(1.0)
+        assert sum(measured["map_errors"][name] for name in ("right", "late", "stale", "early")) == pytest.approx(1.0)
+        far = measured["map_errors"]["stale_far"] + measured["map_errors"]["early_far"]
+        assert far <= measured["map_errors"]["stale"] + measured["map_errors"]["early"] + 1e-12
         assert measured["map_errors"]["right"] == pytest.approx(detection["map_accuracy_effective"])
     assert paired.mean_return(rows) == pytest.approx(result["return_mean"])
     same = paired_claim(rows, rows, paired.pooled_f1)
@@ -736,6 +738,13 @@ def test_detection_goal_table_reads_the_goal_and_where_g_star_is_wrong():
     lines = goal_table.map_error_table([("model a", result)]).splitlines()
     assert lines[0] == "| model | G* right (bound's) | G* late (bound's) | G* stale (bound's) | G* early (bound's) |"
     assert lines[2] == "| model a | 0.860 (0.980) | 0.020 (0.005) | 0.100 (0.015) | 0.020 (0.000) |"
+    # with the far parts in every JSON, two more columns
+    result["map_errors"].update(stale_far=0.08, early_far=0.01)
+    assert goal_table.map_error_table([("model a", result)]).splitlines()[0].endswith("| G* early (bound's) |")
+    bound_errors.update(stale_far=0.01, early_far=0.0)
+    lines = goal_table.map_error_table([("model a", result)]).splitlines()
+    assert lines[0].endswith("| G* stale far: missed (bound's) | G* early far: false alarms (bound's) |")
+    assert lines[2].endswith("| 0.020 (0.000) | 0.080 (0.010) | 0.010 (0.000) |")
     del result["bound"]["map_errors"]
     with pytest.raises(ValueError, match="model a: expected map_errors in the JSON"):
         goal_table.map_error_table([("model a", result)])

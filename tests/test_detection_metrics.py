@@ -4,12 +4,14 @@ import numpy as np
 import pytest
 
 from sb3_secbad.inference import (
+    MAP_OFFSET_CLASSES,
     EpisodeTrace,
     TraceBuilder,
     detection_summary,
     effective_segmentation,
     episode_detection_counts,
     map_error_counts,
+    map_error_offsets,
     map_error_summary,
     segment_detection_metrics,
 )
@@ -279,6 +281,41 @@ def test_map_errors_of_a_late_hit_a_miss_and_a_false_alarm():
         map_error_counts(late, lengths[:-1])
 
 
+def test_map_error_offsets_split_stale_and_early_by_the_distance_of_the_placed_start():
+    def split(offsets):  # (stale near, stale far, early near, early far)
+        assert tuple(offsets) == MAP_OFFSET_CLASSES
+        return tuple(offsets.values())
+
+    _, lengths = truth()  # true G = 1, 2, 3, 4, 1, 2, 3, 4, 5, 6: a change at step 4
+    # never seen: G* = 5..10 at steps 4-9, 4 steps past the true start; at tolerance 1 steps 6-9
+    # are stale (G_t > 2) and their start is 4 steps too early: far (> 1); at tolerance 4 only step 9
+    # (G_t = 6 > 5) is stale, and 4 steps is near
+    missed = growing_from()
+    assert split(map_error_offsets(missed, lengths, tolerance=1)) == (0, 4, 0, 0)
+    assert split(map_error_offsets(missed, lengths, tolerance=4)) == (1, 0, 0, 0)
+    # a false alarm at step 2 (2 steps after the episode's start) and one at 8 (4 after the change)
+    alarms = growing_from(2, 4, 8)
+    assert map_error_counts(alarms, lengths)["early"] == 4
+    assert split(map_error_offsets(alarms, lengths, tolerance=3)) == (0, 0, 2, 2)
+    # a start placed 2 steps before the true one, kept to the end: stale beyond G_t = 2 at tolerance 1
+    before = growing_from()
+    before[4:] = np.arange(3, 9)
+    assert split(map_error_offsets(before, lengths, tolerance=1)) == (0, 4, 0, 0)
+    assert split(map_error_offsets(before, lengths, tolerance=2)) == (3, 0, 0, 0)
+    # the split adds up to its classes, against a from-scratch count over random estimates
+    rng = np.random.default_rng(0)
+    estimates = rng.integers(1, 12, size=(50, T))
+    full = np.broadcast_to(lengths, estimates.shape)
+    for tolerance in (1, 3, 5):
+        counts, offsets = map_error_counts(estimates, full, tolerance), map_error_offsets(estimates, full, tolerance)
+        assert offsets["stale_near"] + offsets["stale_far"] == counts["stale"]
+        assert offsets["early_near"] + offsets["early_far"] == counts["early"]
+        by_hand = sum(1 for e, g in zip(estimates.ravel(), full.ravel()) if e < g and g - e > tolerance)
+        assert offsets["early_far"] == by_hand
+    with pytest.raises(ValueError, match="map_length, true_length: expected one shape"):
+        map_error_offsets(missed, lengths[:-1])
+
+
 def test_map_error_summary_pools_steps_on_the_effective_segmentation():
     starts, lengths = truth()
     # the change at 4 keeps the context: the effective segmentation has one segment (G = 1..10)
@@ -286,6 +323,7 @@ def test_map_error_summary_pools_steps_on_the_effective_segmentation():
     kept = trace(starts, growing_from(), lengths, latent_context=same)
     moved = trace(starts, growing_from(2, 4), lengths)
     summary = map_error_summary([kept, moved])
-    assert summary == pytest.approx({"right": 18 / 20, "late": 0.0, "stale": 0.0, "early": 2 / 20})
+    offsets = {"stale_near": 0.0, "stale_far": 0.0, "early_near": 2 / 20, "early_far": 0.0}
+    assert summary == pytest.approx({"right": 18 / 20, "late": 0.0, "stale": 0.0, "early": 2 / 20, **offsets})
     # right is the effective G* accuracy of detection_summary
     assert summary["right"] == pytest.approx(detection_summary([kept, moved])["map_accuracy_effective"])

@@ -155,6 +155,41 @@ def map_error_counts(map_length: np.ndarray, true_length: np.ndarray, tolerance:
     }
 
 
+#: the split of ``stale`` and ``early`` steps by how far G*_t's start is from the true one
+#: (:func:`map_error_offsets`)
+MAP_OFFSET_CLASSES = ("stale_near", "stale_far", "early_near", "early_far")
+
+
+def map_error_offsets(map_length: np.ndarray, true_length: np.ndarray, tolerance: int = 5) -> Dict[str, int]:
+    """The ``stale`` and ``early`` steps of :func:`map_error_counts`, each split by how far the
+    start that G*_t places is from the true one: ``near`` within ``tolerance`` steps, ``far``
+    beyond.
+
+    A ``stale_far`` step counts from an older segment's start (the change was missed), a
+    ``stale_near`` one from a start put up to ``tolerance`` steps before the true one (a change
+    found but placed too early). An ``early_far`` step counts from a start deep inside the true
+    segment (a false alarm there), an ``early_near`` one from a start up to ``tolerance`` steps
+    after the true one (a change placed after its step, or a false alarm right after it: the two
+    are one class here, as they are one detection for :func:`segment_detection_metrics`).
+
+    :param map_length: ``(T,)`` or ``(n, T)``, the estimator's G*_t
+    :param true_length: same shape, the true G_t (of the effective segmentation)
+    :param tolerance: largest delay (steps) that counts as a detection's, as :func:`map_error_counts`'s
+    """
+    estimate, truth = np.asarray(map_length), np.asarray(true_length)
+    if estimate.shape != truth.shape:
+        raise ValueError(f"map_length, true_length: expected one shape, got {estimate.shape} and {truth.shape}")
+    offset = estimate - truth  # > 0: the placed start is before the true one
+    stale = (offset > 0) & (truth > tolerance + 1)
+    early = offset < 0
+    return {
+        "stale_near": int((stale & (offset <= tolerance)).sum()),
+        "stale_far": int((stale & (offset > tolerance)).sum()),
+        "early_near": int((early & (-offset <= tolerance)).sum()),
+        "early_far": int((early & (-offset > tolerance)).sum()),
+    }
+
+
 def context_change_size(previous: np.ndarray, current: np.ndarray, period: Optional[float] = None) -> np.ndarray:
     """How far the latent context moved from ``previous`` to ``current`` (``(..., d)`` each):
     ``max_i d(previous_i, current_i)``, ``d`` the absolute difference, taken around the circle when
@@ -282,18 +317,23 @@ def map_error_summary(
     episodes: Sequence[EpisodeTrace], tolerance: int = 5, change_spec: Optional[Mapping[str, float]] = None
 ) -> Dict[str, float]:
     """The fraction of the episodes' steps in each class of :func:`map_error_counts`, on the
-    effective segmentation (``right`` is ``map_accuracy_effective``).
+    effective segmentation (``right`` is ``map_accuracy_effective``), and in each of
+    :func:`map_error_offsets` (the split of ``stale`` and ``early``).
 
     :param episodes: as :func:`detection_summary`'s
     :param tolerance: largest delay that still counts as a detection's
     :param change_spec: the env's ``{"threshold", "period"}`` (default: any change counts)
     """
-    totals = dict.fromkeys(MAP_ERROR_CLASSES, 0)
+    totals = dict.fromkeys(MAP_ERROR_CLASSES + MAP_OFFSET_CLASSES, 0)
     for episode in _checked_traces(episodes):
         _, effective_length = _effective_segmentation_of(episode, change_spec)
-        for key, count in map_error_counts(episode.map_length, effective_length, tolerance).items():
-            totals[key] += count
-    steps = sum(totals.values())
+        for counts in (
+            map_error_counts(episode.map_length, effective_length, tolerance),
+            map_error_offsets(episode.map_length, effective_length, tolerance),
+        ):
+            for key, count in counts.items():
+                totals[key] += count
+    steps = sum(totals[key] for key in MAP_ERROR_CLASSES)
     return {key: count / steps for key, count in totals.items()}
 
 
