@@ -356,6 +356,48 @@ def test_hold_margin_reads_the_held_map_online(limits):
         OnlineBeliefEstimator(vae, 1, 0.1, hold_margin=-1.0)
 
 
+@pytest.mark.parametrize("limits", [dict(max_segment_length=40), dict(max_segment_length=40, top_k=20)])
+@pytest.mark.parametrize("hold_margin", [0.0, 0.5])
+def test_placement_margin_reads_the_offline_rule_online(limits, hold_margin):
+    """With ``placement_margin`` the estimator's G*_t at every step is ``held_map_length`` of its own
+    posteriors with the same margins, and the offline rule's switch is the longest length within
+    the placement margin of the most probable (a from-scratch loop over the posterior)."""
+    from sb3_secbad.inference import held_map_length
+
+    torch.manual_seed(23)
+    vae = BeliefVAE(OBS, ACT, latent_dim=2, hidden_size=8, decoder_noise="learned")
+    steps = random_steps(40, 2, seed=24, reset_at=[(17, 1)])
+    placed = OnlineBeliefEstimator(vae, 2, 0.1, hold_margin=hold_margin, placement_margin=2.0, **limits)
+    posteriors, readings = [], []
+    for t, (prev_obs, action, reward, obs, start) in enumerate(steps):
+        placed.step(prev_obs, action, reward, obs, start, generator=torch.Generator().manual_seed(t))
+        posteriors.append(placed.dense_posterior(40))
+        readings.append(placed.map_length().numpy())
+    posteriors, readings = np.stack(posteriors), np.stack(readings)
+    moved = False
+    for env, episode_starts in ((0, [0]), (1, [0, 17])):
+        bounds = episode_starts + [len(posteriors)]
+        for first, end in zip(bounds[:-1], bounds[1:]):
+            episode = posteriors[first:end, env]
+            expected = held_map_length(episode, hold_margin, placement_margin=2.0)
+            np.testing.assert_array_equal(readings[first:end, env], expected)
+            # from scratch: a step that does not hold takes the longest length within 2 nats of the best
+            with np.errstate(divide="ignore"):
+                log_posterior = np.log(episode)
+            for t in range(len(episode)):
+                top = log_posterior[t].max()
+                held = expected[t - 1] + 1 if t > 0 else 0
+                if t == 0 or held > episode.shape[1] or top - log_posterior[t, held - 1] > hold_margin:
+                    longest = max(g for g in range(1, episode.shape[1] + 1) if log_posterior[t, g - 1] >= top - 2.0)
+                    assert expected[t] == longest
+            moved = moved or (expected != held_map_length(episode, hold_margin)).any()
+    assert moved  # the placement moved some switch on this data (else the test would not test it)
+    with pytest.raises(ValueError, match="placement_margin: expected a finite number >= 0, got -1"):
+        OnlineBeliefEstimator(vae, 1, 0.1, placement_margin=-1.0)
+    with pytest.raises(ValueError, match="placement_margin: expected a finite value >= 0"):
+        held_map_length(posteriors[:, 0], 0.5, placement_margin=-1.0)
+
+
 def test_hold_margin_reaches_predict_and_can_be_replaced_at_load(tmp_path):
     model = small_model(hold_margin=0.5)
     assert model.policy.make_estimator(1).hold_margin == 0.5
@@ -365,3 +407,6 @@ def test_hold_margin_reaches_predict_and_can_be_replaced_at_load(tmp_path):
     assert state.estimator.hold_margin == 2.0
     with pytest.raises(ValueError, match="hold_margin: expected a finite number >= 0, got -0.5"):
         small_model(hold_margin=-0.5)
+    placed = SeCBADPPO.load(tmp_path / "model", placement_margin=1.0)
+    _, state = rollout_actions(placed, seed=5, n_steps=5)
+    assert (state.estimator.hold_margin, state.estimator.placement_margin) == (0.5, 1.0)

@@ -123,6 +123,9 @@ class OnlineBeliefEstimator:
         than the held one by more than this many nats (or the held length has no mass), then takes
         the most probable: the rule of :func:`~sb3_secbad.inference.held_map_length` online, read
         from the same posterior; 0: the plain MAP (sources that predict sessions ignore it)
+    :param placement_margin: where the MAP reading switches, it takes the longest length within
+        this many nats of the most probable (the earliest of nearly tied starts), the rule of
+        :func:`~sb3_secbad.inference.held_map_length`'s ``placement_margin``; 0: the most probable
     """
 
     def __init__(
@@ -141,6 +144,7 @@ class OnlineBeliefEstimator:
         codebook: Optional[torch.Tensor] = None,
         noise_scale: Union[float, np.ndarray] = 1.0,
         hold_margin: float = 0.0,
+        placement_margin: float = 0.0,
     ):
         self.source = get_segment_source(segment_source)
         self.vae = vae
@@ -181,7 +185,10 @@ class OnlineBeliefEstimator:
         #: ``(n_envs,)`` steps since the last predicted session end (sources that predict sessions)
         self.session_length = torch.ones(n_envs, dtype=torch.long, device=device)
         self.hold_margin = check_non_negative("hold_margin", hold_margin)
-        #: ``(n_envs,)`` the held reading's slot and length (``hold_margin > 0``)
+        self.placement_margin = check_non_negative("placement_margin", placement_margin)
+        #: whether the MAP reading is the held one (:meth:`_hold`) rather than the posterior's argmax
+        self.holds = self.hold_margin > 0 or self.placement_margin > 0
+        #: ``(n_envs,)`` the held reading's slot and length (:attr:`holds`)
         self._held_slot = torch.zeros(n_envs, dtype=torch.long, device=device)
         self._held_length = torch.zeros(n_envs, dtype=torch.long, device=device)
 
@@ -326,17 +333,22 @@ class OnlineBeliefEstimator:
         )
         self.count = torch.gather(count, 1, keep_index)
         self._slot_params = None
-        if self.hold_margin > 0:
+        if self.holds:
             self._hold(torch.ones(self.n_envs, dtype=torch.bool, device=self.device))
 
     def _hold(self, envs: torch.Tensor) -> None:
-        """Advance the held reading of the masked ``envs`` by this step's posterior (``hold_margin``)."""
+        """Advance the held reading of the masked ``envs`` by this step's posterior (``hold_margin``,
+        ``placement_margin``)."""
         log_posterior, lengths = self.filter.log_posterior, self.filter.lengths
-        best = log_posterior.argmax(dim=1)
+        top, best = log_posterior.max(dim=1)
+        if self.placement_margin > 0:
+            # the longest length within the placement margin of the most probable
+            within = log_posterior >= (top - self.placement_margin).unsqueeze(1)
+            best = torch.where(within, lengths, -1).argmax(dim=1)
         # the slot that grew the held segment by one step, if the filter kept it
         grown = torch.where(lengths == (self._held_length + 1).unsqueeze(1), log_posterior, -torch.inf)
         held_log, held_slot = grown.max(dim=1)
-        margin = log_posterior.gather(1, best.unsqueeze(1)).squeeze(1) - held_log
+        margin = top - held_log
         slot = torch.where(torch.isfinite(held_log) & (margin <= self.hold_margin), held_slot, best)
         self._held_slot = torch.where(envs, slot, self._held_slot)
         self._held_length = torch.where(envs, torch.gather(lengths, 1, slot.unsqueeze(1)).squeeze(1), self._held_length)
@@ -359,7 +371,7 @@ class OnlineBeliefEstimator:
         if self.codebook_model is not None:
             self.codebook_model.restart(mask)
         self._slot_params = None
-        if self.hold_margin > 0:
+        if self.holds:
             # a new episode holds nothing: its reading starts from the reset posterior
             self._held_length = torch.where(mask, 0, self._held_length)
             self._hold(mask)
@@ -385,7 +397,7 @@ class OnlineBeliefEstimator:
             variance = (second_moment - mixture_mean**2).clamp(min=1e-12)
             return mixture_mean, variance.log()
         if mode == "map":
-            slot = self._held_slot if self.hold_margin > 0 else self.filter.log_posterior.argmax(dim=1)
+            slot = self._held_slot if self.holds else self.filter.log_posterior.argmax(dim=1)
         elif mode == "sample":
             if self.source.given:
                 # one slot, certain: no draw (the generator's stream is left to the other draws)
@@ -405,7 +417,7 @@ class OnlineBeliefEstimator:
         predicted session's length)."""
         if self.source.predicts_sessions:
             return self.session_length
-        return self._held_length if self.hold_margin > 0 else self.filter.map_length()
+        return self._held_length if self.holds else self.filter.map_length()
 
     def posterior_entropy(self) -> torch.Tensor:
         """``(n_envs,)`` entropy of p(G_t | data) in nats."""

@@ -48,30 +48,43 @@ def detections_of(map_length: np.ndarray) -> np.ndarray:
     return np.flatnonzero(estimate[1:] != estimate[:-1] + 1) + 1
 
 
-def held_map_length(posterior: np.ndarray, margin: float) -> np.ndarray:
+def held_map_length(posterior: np.ndarray, margin: float, placement_margin: float = 0.0) -> np.ndarray:
     """A G*_t that holds the current segment's start until another start clearly wins: at each step
     the held estimate ``G*_{t-1} + 1`` is kept unless the most probable length is more probable than
     it by more than ``margin`` nats (or the held length has no mass); then the most probable length
-    is taken. It reads the same posterior as the plain MAP (``margin = 0``: the MAP up to ties) and
-    stops the MAP's flicker between competing starts of nearly equal mass from counting as changes.
+    is taken, or with ``placement_margin`` the longest length within that many nats of it. It reads
+    the same posterior as the plain MAP (``margin = 0``: the MAP up to ties) and stops the MAP's
+    flicker between competing starts of nearly equal mass from counting as changes.
+
+    The placement (not the paper's): once a change is found, the starts at its step and a few steps
+    after it can be nearly tied, and the most probable of them need not be the earliest; a start
+    placed late stays wrong for the whole segment, so the switch takes the earliest of the near-ties.
 
     :param posterior: ``(T, L)`` with ``[t - 1, g - 1] = p(G_t = g | data_1:t)``, one episode
     :param margin: log-probability margin (nats) a new start needs over the held one, >= 0
+    :param placement_margin: at a switch, the longest length within this many nats of the most
+        probable is taken, >= 0; 0: the most probable
     :return: ``(T,)`` int64 G*_t
     """
     probabilities = np.asarray(posterior, dtype=np.float64)
     if probabilities.ndim != 2 or probabilities.shape[0] == 0:
         raise ValueError(f"posterior: expected a (T, L) array with T >= 1, got shape {probabilities.shape}")
-    if not np.isfinite(margin) or margin < 0:
-        raise ValueError(f"margin: expected a finite value >= 0 (nats), got {margin!r}")
+    for name, value in (("margin", margin), ("placement_margin", placement_margin)):
+        if not np.isfinite(value) or value < 0:
+            raise ValueError(f"{name}: expected a finite value >= 0 (nats), got {value!r}")
     with np.errstate(divide="ignore"):
         log_posterior = np.log(probabilities)
     best = log_posterior.argmax(axis=1)
+    if placement_margin > 0:
+        # the last (longest) index within placement_margin of the best, per step
+        within = log_posterior >= log_posterior[np.arange(len(best)), best][:, None] - placement_margin
+        best = probabilities.shape[1] - 1 - within[:, ::-1].argmax(axis=1)
     estimate = np.empty(probabilities.shape[0], dtype=np.int64)
     estimate[0] = best[0] + 1
     for t in range(1, probabilities.shape[0]):
         held = estimate[t - 1] + 1
-        keep = held <= probabilities.shape[1] and log_posterior[t, best[t]] - log_posterior[t, held - 1] <= margin
+        top = log_posterior[t].max()
+        keep = held <= probabilities.shape[1] and top - log_posterior[t, held - 1] <= margin
         estimate[t] = held if keep else best[t] + 1
     return estimate
 

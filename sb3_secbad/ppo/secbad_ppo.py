@@ -75,7 +75,7 @@ class SeCBADPPO(PPO):
 
     - **segmentation** (what segments the belief): ``segment_source``, ``hazard``,
       ``trajectory_hazard``, ``max_segment_length``, ``top_k``, ``n_samples``,
-      ``likelihood_temperature``, ``noise_scale``, ``hold_margin``, ``context_prior``,
+      ``likelihood_temperature``, ``noise_scale``, ``hold_margin``, ``placement_margin``, ``context_prior``,
       ``context_noise_floor``;
     - **belief seen by the policy**: ``rollout_belief``, ``predict_belief``, ``normalize_states``;
     - **belief model** (the VAE): ``latent_dim``, ``decode_state``, ``decode_reward``,
@@ -118,6 +118,9 @@ class SeCBADPPO(PPO):
         ``predict`` acts on) holds the current segment's start until another length is more
         probable by more than this many nats (not the paper's; ``evaluate.py --hold-margin`` reads
         the same rule offline); 0: the plain MAP. A test-time setting, replaceable at load
+    :param placement_margin: where that MAP reading switches to a new start, it takes the longest
+        length within this many nats of the most probable, the earliest of nearly tied starts (not
+        the paper's); 0: the most probable. A test-time setting, replaceable at load
     :param latent_dim: size of the latent context
     :param decode_state: use the transition decoder
     :param decode_reward: use the reward decoder
@@ -219,6 +222,7 @@ class SeCBADPPO(PPO):
         likelihood_temperature: float = 1.0,
         noise_scale: float = 1.0,
         hold_margin: float = 0.0,
+        placement_margin: float = 0.0,
         latent_dim: int = 5,
         decode_state: bool = False,
         decode_reward: bool = True,
@@ -272,6 +276,7 @@ class SeCBADPPO(PPO):
         self.likelihood_temperature = check_probability("likelihood_temperature", likelihood_temperature)
         self.noise_scale = check_positive("noise_scale", noise_scale)
         self.hold_margin = check_non_negative("hold_margin", hold_margin)
+        self.placement_margin = check_non_negative("placement_margin", placement_margin)
         #: the evidence of each noise scale that :meth:`fit_codebook` compared (``None``: not fitted)
         self.noise_scale_evidence: Optional[Dict[float, float]] = None
         self.latent_dim = check_positive_int("latent_dim", latent_dim)
@@ -463,6 +468,7 @@ class SeCBADPPO(PPO):
                 likelihood_temperature=check_probability("likelihood_temperature", self.likelihood_temperature),
                 noise_scale=check_positive("noise_scale", self.noise_scale),
                 hold_margin=check_non_negative("hold_margin", self.hold_margin),
+                placement_margin=check_non_negative("placement_margin", self.placement_margin),
                 change_evidence=self.change_evidence,
                 change_likelihood_weight=check_non_negative("change_likelihood_weight", self.change_likelihood_weight),
                 **({} if self.codebook is None else {"codebook": check_codebook(self.codebook, self.latent_dim)}),
