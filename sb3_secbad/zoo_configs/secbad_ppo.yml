@@ -225,7 +225,7 @@ SeCBAD-AntMaze-v0:
   vf_coef: 0.5
   max_grad_norm: 0.5
 
-# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 24-27 min measured on a 2-core CPU (two runs in parallel, one thread each; with the change head and 8 VAE updates); the paper trains in AlphaRTC, whose budget it does not state.
+# SeCBAD-RTC-v0: budget 1e+06 steps (56 h of simulated calls), 28 min measured on a 2-core CPU (two runs in parallel, one thread each; with the change head and 8 VAE updates); the paper trains in AlphaRTC, whose budget it does not state.
 SeCBAD-RTC-v0:
   n_timesteps: !!float 1e6
   policy: SeCBADPolicy
