@@ -34,6 +34,7 @@ from sb3_secbad.inference.metrics import (  # noqa: E402
     episode_detection_counts,
     map_error_summary,
     match_changes,
+    misplacement_margins,
 )
 from sb3_secbad.inference.traces import EpisodeTrace  # noqa: E402
 from sb3_secbad.provenance import code_commit  # noqa: E402
@@ -123,12 +124,36 @@ def scored(episodes: List[EpisodeTrace], change_spec: Dict[str, Any], tolerance:
     posterior) or an extra of the traces such as ``bound_map_length`` (the detection bound)."""
     if estimate != "map_length":
         episodes = [episode.with_map_length(episode.extras[estimate]) for episode in episodes]
-    return {
+    result = {
         **summarise(change_records(episodes, change_spec, tolerance)),
         "detection": evaluate.detection_of(episodes, tolerance, change_spec),
         "map_errors": map_error_summary(episodes, tolerance, change_spec),
         "episodes": episode_rows(episodes, change_spec, tolerance),
     }
+    posterior = "bound_posterior" if "bound" in estimate else "posterior"
+    if all(len(episode.extras.get(posterior, ())) for episode in episodes):
+        result["misplacement"] = misplacement_summary(episodes, change_spec, tolerance, posterior)
+    return result
+
+
+def misplacement_summary(
+    episodes: List[EpisodeTrace], change_spec: Dict[str, Any], tolerance: int, posterior: str
+) -> Dict[str, Any]:
+    """How strongly the posterior (the extra ``posterior`` of the traces) prefers the misplaced
+    starts of G*_t (:func:`~sb3_secbad.inference.metrics.misplacement_margins` on the effective
+    segmentation, pooled over the episodes): their count, the quartiles of the finite margins
+    (nats) and the count where the true length had no mass."""
+    spec = {"threshold": 0.0, "period": None, **(change_spec or {})}
+    margins = []
+    for episode in episodes:
+        _, effective_length = effective_segmentation(
+            episode.segment_start, episode.latent_context, spec["threshold"], spec["period"]
+        )
+        margins.append(misplacement_margins(episode.extras[posterior], episode.map_length, effective_length, tolerance))
+    pooled = np.concatenate(margins)
+    finite = pooled[np.isfinite(pooled)]
+    quartiles = np.quantile(finite, [0.25, 0.5, 0.75]).tolist() if len(finite) else [None] * 3
+    return {"n_steps": int(len(pooled)), "n_no_mass": int(len(pooled) - len(finite)), "margin_quartiles": quartiles}
 
 
 def map_error_line(map_errors: Dict[str, float]) -> str:
@@ -149,6 +174,13 @@ def print_summary(name: str, result: Dict[str, Any], bound: Optional[Dict[str, A
         f"changes, recall {result['recall']:.2f}, precision {result['precision']:.2f}; {detection_line(result['detection'])}"
     )
     print(f"  {map_error_line(result['map_errors'])}")
+    misplaced = result.get("misplacement")
+    if misplaced and misplaced["n_steps"] > misplaced["n_no_mass"]:
+        low, middle, high = misplaced["margin_quartiles"]
+        print(
+            f"  misplaced starts ({misplaced['n_steps']} early-near steps, {misplaced['n_no_mass']} with no mass on the "
+            f"true length): the posterior prefers them by {middle:.2f} nats (median; quartiles {low:.2f}, {high:.2f})"
+        )
     if bound is not None:
         print(
             f"  bound on the same episodes: recall {bound['recall']:.2f}, precision {bound['precision']:.2f}; "

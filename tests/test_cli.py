@@ -702,6 +702,9 @@ def test_per_episode_rows_pool_to_the_summary_and_pair_with_themselves(trained):
         far = measured["map_errors"]["stale_far"] + measured["map_errors"]["early_far"]
         assert far <= measured["map_errors"]["stale"] + measured["map_errors"]["early"] + 1e-12
         assert measured["map_errors"]["right"] == pytest.approx(detection["map_accuracy_effective"])
+        # one misplacement margin per early-near step of the pooled episodes
+        steps = rows[:, paired.STEPS].sum()
+        assert measured["misplacement"]["n_steps"] == round(measured["map_errors"]["early_near"] * steps)
     assert paired.mean_return(rows) == pytest.approx(result["return_mean"])
     same = paired_claim(rows, rows, paired.pooled_f1)
     assert (same.p_greater, same.p_less) == (1.0, 1.0)

@@ -13,6 +13,7 @@ from sb3_secbad.inference import (
     map_error_counts,
     map_error_offsets,
     map_error_summary,
+    misplacement_margins,
     segment_detection_metrics,
 )
 
@@ -327,3 +328,21 @@ def test_map_error_summary_pools_steps_on_the_effective_segmentation():
     assert summary == pytest.approx({"right": 18 / 20, "late": 0.0, "stale": 0.0, "early": 2 / 20, **offsets})
     # right is the effective G* accuracy of detection_summary
     assert summary["right"] == pytest.approx(detection_summary([kept, moved])["map_accuracy_effective"])
+
+
+def test_misplacement_margins_read_the_posterior_at_the_misplaced_steps():
+    _, lengths = truth()  # true G = 1, 2, 3, 4, 1, 2, 3, 4, 5, 6
+    estimate = growing_from(5)  # the change at 4 placed at 5: G* = G - 1 at steps 5-9
+    posterior = np.full((T, 8), 1e-3)
+    posterior[np.arange(T), np.minimum(estimate, 8) - 1] = 0.6
+    posterior[9, 5] = 0.0  # step 9's true length (6) has no mass
+    posterior /= posterior.sum(axis=1, keepdims=True)
+    margins = misplacement_margins(posterior, estimate, lengths, tolerance=5)
+    expected = [np.log(posterior[t, estimate[t] - 1] / posterior[t, lengths[t] - 1]) for t in (5, 6, 7, 8)]
+    np.testing.assert_allclose(margins[:4], expected)
+    assert margins[4] == np.inf and len(margins) == map_error_offsets(estimate, lengths)["early_near"]
+    # a true length beyond the posterior's lengths has no mass either
+    assert misplacement_margins(posterior[:, :5], estimate, lengths)[-1] == np.inf
+    assert len(misplacement_margins(posterior, lengths, lengths)) == 0  # nothing misplaced
+    with pytest.raises(ValueError, match="posterior, map_length, true_length: expected"):
+        misplacement_margins(posterior, estimate[:-1], lengths)

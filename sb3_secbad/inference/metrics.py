@@ -203,6 +203,39 @@ def map_error_offsets(map_length: np.ndarray, true_length: np.ndarray, tolerance
     }
 
 
+def misplacement_margins(
+    posterior: np.ndarray, map_length: np.ndarray, true_length: np.ndarray, tolerance: int = 5
+) -> np.ndarray:
+    """How strongly a posterior prefers a misplaced start: at each step of one episode where G*_t
+    places the start 1 to ``tolerance`` steps after the true one (the ``early_near`` steps of
+    :func:`map_error_offsets`), ``log p(G_t = G*_t) - log p(G_t = true)`` in nats (``inf`` where the
+    true length has no mass or lies beyond the posterior's lengths). A small margin is a near-tie
+    that a reading of the same posterior can place right (``held_map_length``'s
+    ``placement_margin``); a large one is the likelihood's preference.
+
+    :param posterior: ``(T, L)`` with ``[t - 1, g - 1] = p(G_t = g | data_1:t)``
+    :param map_length: ``(T,)`` the G*_t read from it
+    :param true_length: ``(T,)`` the true G_t (of the effective segmentation)
+    :param tolerance: the largest offset that counts as near
+    :return: ``(n,)`` float64, one per such step, in step order
+    """
+    probabilities = np.asarray(posterior, dtype=np.float64)
+    estimate, truth = np.asarray(map_length), np.asarray(true_length)
+    if probabilities.ndim != 2 or estimate.shape != (probabilities.shape[0],) or truth.shape != estimate.shape:
+        raise ValueError(
+            f"posterior, map_length, true_length: expected (T, L), (T,) and (T,), got {probabilities.shape}, "
+            f"{estimate.shape} and {truth.shape}"
+        )
+    steps = np.flatnonzero((estimate < truth) & (truth - estimate <= tolerance))
+    with np.errstate(divide="ignore"):
+        log_posterior = np.log(probabilities)
+    held = log_posterior[steps, estimate[steps] - 1]
+    inside = truth[steps] <= probabilities.shape[1]
+    true = np.full(len(steps), -np.inf)
+    true[inside] = log_posterior[steps[inside], truth[steps[inside]] - 1]
+    return held - true
+
+
 def context_change_size(previous: np.ndarray, current: np.ndarray, period: Optional[float] = None) -> np.ndarray:
     """How far the latent context moved from ``previous`` to ``current`` (``(..., d)`` each):
     ``max_i d(previous_i, current_i)``, ``d`` the absolute difference, taken around the circle when
