@@ -34,7 +34,7 @@ from sb3_secbad.inference.metrics import (  # noqa: E402
     episode_detection_counts,
     map_error_summary,
     match_changes,
-    misplacement_margins,
+    pooled_misplacement_margins,
 )
 from sb3_secbad.inference.traces import EpisodeTrace  # noqa: E402
 from sb3_secbad.provenance import code_commit  # noqa: E402
@@ -140,17 +140,10 @@ def misplacement_summary(
     episodes: List[EpisodeTrace], change_spec: Dict[str, Any], tolerance: int, posterior: str
 ) -> Dict[str, Any]:
     """How strongly the posterior (the extra ``posterior`` of the traces) prefers the misplaced
-    starts of G*_t (:func:`~sb3_secbad.inference.metrics.misplacement_margins` on the effective
-    segmentation, pooled over the episodes): their count, the quartiles of the finite margins
-    (nats) and the count where the true length had no mass."""
-    spec = {"threshold": 0.0, "period": None, **(change_spec or {})}
-    margins = []
-    for episode in episodes:
-        _, effective_length = effective_segmentation(
-            episode.segment_start, episode.latent_context, spec["threshold"], spec["period"]
-        )
-        margins.append(misplacement_margins(episode.extras[posterior], episode.map_length, effective_length, tolerance))
-    pooled = np.concatenate(margins)
+    starts of G*_t (:func:`~sb3_secbad.inference.metrics.pooled_misplacement_margins`): their
+    count, the quartiles of the finite margins (nats) and the count where the true length had no
+    mass."""
+    pooled = pooled_misplacement_margins(episodes, tolerance, change_spec, posterior)
     finite = pooled[np.isfinite(pooled)]
     quartiles = np.quantile(finite, [0.25, 0.5, 0.75]).tolist() if len(finite) else [None] * 3
     return {"n_steps": int(len(pooled)), "n_no_mass": int(len(pooled) - len(finite)), "margin_quartiles": quartiles}

@@ -186,8 +186,6 @@ class OnlineBeliefEstimator:
         self.session_length = torch.ones(n_envs, dtype=torch.long, device=device)
         self.hold_margin = check_non_negative("hold_margin", hold_margin)
         self.placement_margin = check_non_negative("placement_margin", placement_margin)
-        #: whether the MAP reading is the held one (:meth:`_hold`) rather than the posterior's argmax
-        self.holds = self.hold_margin > 0 or self.placement_margin > 0
         #: ``(n_envs,)`` the held reading's slot and length (:attr:`holds`)
         self._held_slot = torch.zeros(n_envs, dtype=torch.long, device=device)
         self._held_length = torch.zeros(n_envs, dtype=torch.long, device=device)
@@ -195,6 +193,11 @@ class OnlineBeliefEstimator:
     @property
     def device(self) -> torch.device:
         return self.hidden.device
+
+    @property
+    def holds(self) -> bool:
+        """Whether the MAP reading is the held one (:meth:`_hold`) rather than the posterior's argmax."""
+        return self.hold_margin > 0 or self.placement_margin > 0
 
     @property
     def segment_source(self) -> str:

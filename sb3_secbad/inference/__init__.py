@@ -38,6 +38,7 @@ from sb3_secbad.inference.metrics import (
     map_error_offsets,
     map_error_summary,
     misplacement_margins,
+    pooled_misplacement_margins,
     segment_detection_metrics,
 )
 from sb3_secbad.inference.segment_filter import SegmentLengthFilter
@@ -78,6 +79,7 @@ __all__ = [
     "map_error_offsets",
     "map_error_summary",
     "misplacement_margins",
+    "pooled_misplacement_margins",
     "memoryless_hazard",
     "sample_segmentation",
     "segment_detection_metrics",

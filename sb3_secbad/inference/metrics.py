@@ -74,17 +74,16 @@ def held_map_length(posterior: np.ndarray, margin: float, placement_margin: floa
             raise ValueError(f"{name}: expected a finite value >= 0 (nats), got {value!r}")
     with np.errstate(divide="ignore"):
         log_posterior = np.log(probabilities)
-    best = log_posterior.argmax(axis=1)
+    top, best = log_posterior.max(axis=1), log_posterior.argmax(axis=1)
     if placement_margin > 0:
         # the last (longest) index within placement_margin of the best, per step
-        within = log_posterior >= log_posterior[np.arange(len(best)), best][:, None] - placement_margin
+        within = log_posterior >= top[:, None] - placement_margin
         best = probabilities.shape[1] - 1 - within[:, ::-1].argmax(axis=1)
     estimate = np.empty(probabilities.shape[0], dtype=np.int64)
     estimate[0] = best[0] + 1
     for t in range(1, probabilities.shape[0]):
         held = estimate[t - 1] + 1
-        top = log_posterior[t].max()
-        keep = held <= probabilities.shape[1] and top - log_posterior[t, held - 1] <= margin
+        keep = held <= probabilities.shape[1] and top[t] - log_posterior[t, held - 1] <= margin
         estimate[t] = held if keep else best[t] + 1
     return estimate
 
@@ -381,6 +380,26 @@ def map_error_summary(
                 totals[key] += count
     steps = sum(totals[key] for key in MAP_ERROR_CLASSES)
     return {key: count / steps for key, count in totals.items()}
+
+
+def pooled_misplacement_margins(
+    episodes: Sequence[EpisodeTrace],
+    tolerance: int = 5,
+    change_spec: Optional[Mapping[str, float]] = None,
+    posterior: str = "posterior",
+) -> np.ndarray:
+    """:func:`misplacement_margins` of every episode on its effective segmentation, in episode order.
+
+    :param episodes: as :func:`detection_summary`'s, each with the extra ``posterior``
+    :param tolerance: the largest offset that counts as near
+    :param change_spec: the env's ``{"threshold", "period"}`` (default: any change counts)
+    :param posterior: the name of the extra holding the ``(T, L)`` posterior G*_t was read from
+    """
+    margins = [np.empty(0)]
+    for episode in _checked_traces(episodes):
+        _, effective_length = _effective_segmentation_of(episode, change_spec)
+        margins.append(misplacement_margins(episode.extras[posterior], episode.map_length, effective_length, tolerance))
+    return np.concatenate(margins)
 
 
 def _effective_segmentation_of(episode: EpisodeTrace, change_spec: Optional[Mapping[str, float]]):
