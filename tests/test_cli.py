@@ -765,7 +765,8 @@ def test_config_callbacks_resolve_with_their_arguments():
                 assert len(callbacks) == len(entry["callback"]), (algo, env_id)
     entry = yaml.load((ROOT / "zoo_configs" / "secbad_ppo.yml").read_text(), Loader=yaml.UnsafeLoader)["SeCBAD-AntDir-v0"]
     codebook = [c for c in get_callback_list({"callback": entry["callback"]}) if type(c).__name__ == "CodebookCallback"]
-    assert [c.size for c in codebook] == [1024] and entry["decoder_noise"] == "learned"
+    # AntDir's chosen reading: the codebook on the Student-t decoders, 1.41 x as wide, the held MAP
+    assert [c.size for c in codebook] == [1024] and entry["decoder_noise"] == "student_t"
     assert (entry["noise_scale"], entry["hold_margin"]) == (1.41, 0.5)
     # RTC's chosen reading: the Student-t decoders, 8 VAE updates, the held MAP (detection page)
     entry = yaml.load((ROOT / "zoo_configs" / "secbad_ppo.yml").read_text(), Loader=yaml.UnsafeLoader)["SeCBAD-RTC-v0"]

@@ -14,8 +14,8 @@ SeCBAD-AntDir-v0:
     - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
         eval_freq: 50000
   latent_dim: 10
-  # the belief model's settings are secbad_ppo's (equal settings): learned decoder noise
-  decoder_noise: learned
+  # the belief model's settings are secbad_ppo's (equal settings): Student-t decoder noise
+  decoder_noise: student_t
   # DynaMITE-RL's terms: the consistency hinge, and the session-termination head trained with the model
   consistency_weight: 1.0
   change_weight: 1.0

@@ -13,8 +13,8 @@ SeCBAD-AntDir-v0:
     - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
         eval_freq: 50000
   latent_dim: 10
-  # the belief model's settings are secbad_ppo's (equal settings): learned decoder noise
-  decoder_noise: learned
+  # the belief model's settings are secbad_ppo's (equal settings): Student-t decoder noise
+  decoder_noise: student_t
   vae_updates: 8
   n_envs: 8
   learning_rate: !!float 3e-4

@@ -13,17 +13,19 @@ SeCBAD-AntDir-v0:
     - sb3_secbad.ppo.callbacks.TrajectoryDetectionCallback:
         eval_freq: 50000
     # the codebook (not the paper's): the trajectory posterior scores each candidate exactly under the
-    # decoder on 1,024 of the model's own settled beliefs, fitted when training ends; with the learned
-    # noise below, chosen on test-free episodes and confirmed on 4 seeds: docs/results/detection
+    # decoder on 1,024 of the model's own settled beliefs, fitted when training ends; chosen on
+    # test-free episodes and confirmed on 4 seeds (with the learned noise): docs/results/detection
     - sb3_secbad.ppo.callbacks.CodebookCallback:
         size: 1024
   # the trajectory posterior's test-time reading (not the paper's): the codebook's predictive 1.41 x
-  # as wide as the learned noise, the MAP held until another start wins by 0.5 nats; chosen on
+  # as wide as the decoder's noise, the MAP held until another start wins by 0.5 nats; chosen on
   # validation episodes, measured on test over 4 seeds: docs/results/detection
   noise_scale: 1.41
   hold_margin: 0.5
   latent_dim: 10
-  decoder_noise: learned
+  # heavy-tailed decoders (the belief family's AntDir setting, not the paper's): chosen over the
+  # learned Gaussian noise on validation episodes over 3 seeds at one commit: docs/results/detection
+  decoder_noise: student_t
   segment_source: context
   top_k: 32
   max_segment_length: 200
