@@ -357,7 +357,11 @@ def main() -> None:
     for item in args.model:
         label, spec = evaluate.split_label(item)
         algo, path = spec.split(":", 1)
-        results[label or item] = measure_with(args, algo, pathlib.Path(path), args.load_kwargs)
+        # the model's path beside its label: paired_detection_test.py pairs episodes only of one model
+        results[label or item] = {
+            "model": str(pathlib.Path(path).resolve()),
+            **measure_with(args, algo, pathlib.Path(path), args.load_kwargs),
+        }
     print_results(results, args.hold_margin)
     output = {
         **measurement_settings(args),

@@ -14,7 +14,10 @@ steps; the return) two tests, each with Holm's correction over the ``--metrics``
   settings; 3 seeds against 3 cannot decide it (complete separation is p = 0.05), 4 against 4 can
   (1/70) for a family of up to 3 metrics.
 - **over episodes**, where ``--a`` and ``--b`` are the same trained models in the same order (two
-  evaluation-time options of each) and the JSONs kept per-episode counts: every episode of every
+  evaluation-time options of each: :func:`model_identity` names each JSON's model by the path
+  ``bench_detection_by_change.py`` recorded, by its label where that is ``ALGO:PATH``, and
+  otherwise not at all, so that two models under one label are not taken for one) and the JSONs
+  kept per-episode counts: every episode of every
   seed is one unit measured under both settings, the metric is pooled over the units from their
   counts (as ``evaluate.py`` pools them), and the difference is tested by flipping each unit's two
   measurements (:func:`sb3_secbad.experiments.significance.paired_claim`). Its verdict holds for
@@ -102,7 +105,20 @@ def load_result(path: pathlib.Path, estimate: str) -> Tuple[Dict[str, Any], Dict
         found.append(part)
     model, bound = found
     settings = {key: output.get(key) for key in ("env", "seed", "n_episodes", "tolerance")}
-    return {**model, "return_mean": result.get("return_mean"), "name": next(iter(results))}, bound, settings
+    return (
+        {**model, "return_mean": result.get("return_mean"), "name": model_identity(*next(iter(results.items())))},
+        bound,
+        settings,
+    )
+
+
+def model_identity(label: str, result: Dict[str, Any]) -> Optional[str]:
+    """Which trained model a saved result measured: the model path ``bench_detection_by_change.py``
+    recorded (``result["model"]``), else the label where it is the default ``ALGO:PATH``, else None
+    (a label alone, such as ``secbad_ppo``, names no model: two JSONs under it may hold different ones)."""
+    if "model" in result:
+        return str(result["model"])
+    return label if ":" in label else None
 
 
 def summary_value(model: Dict[str, Any], bound: Dict[str, Any], keys: Tuple[str, ...]) -> float:
@@ -145,7 +161,8 @@ def main() -> None:
         raise SystemExit(f"--a, --b: expected every JSON on the same episodes, got {sorted(settings)}")
     rows = [[episode_rows(model, bound) for model, bound, _ in side] for side in sides]
     # episode by episode where both sides are the same models in the same order and kept their rows
-    same_models = [model["name"] for model, _, _ in sides[0]] == [model["name"] for model, _, _ in sides[1]]
+    names = [[model["name"] for model, _, _ in side] for side in sides]
+    same_models = None not in names[0] + names[1] and names[0] == names[1]
     paired = same_models and all(r is not None for side in rows for r in side)
     output_rows, seed_claims, episode_claims = [], [], []
     for name in args.metrics:

@@ -710,6 +710,53 @@ def test_per_episode_rows_pool_to_the_summary_and_pair_with_themselves(trained):
     assert (same.p_greater, same.p_less) == (1.0, 1.0)
 
 
+def test_bench_detection_by_change_records_each_model_path(trained, tmp_path, monkeypatch):
+    """The benchmark's JSON names the model each labelled result measured (what the paired test pairs by)."""
+    by_change = benchmark_module("bench_detection_by_change")
+    path = trained / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
+    out = tmp_path / "by_change.json"
+    argv = ["by_change", "--model", f"mine=secbad_ppo:{path}", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "1"]
+    monkeypatch.setattr("sys.argv", argv + ["--no-bound", "--json", str(out)])
+    by_change.main()
+    assert json.loads(out.read_text())["results"]["mine"]["model"] == str(path.resolve())
+
+
+def test_paired_detection_test_pairs_episodes_of_one_model_only(tmp_path, monkeypatch):
+    """``paired_detection_test.py`` tests episode by episode only where both sides measured the same
+    models: by the recorded model path, or a default ``ALGO:PATH`` label; two models under one bare
+    label get the seed-level test alone."""
+    paired = benchmark_module("paired_detection_test")
+    assert paired.model_identity("secbad_ppo", {"model": "/runs/a.zip"}) == "/runs/a.zip"
+    assert paired.model_identity("secbad_ppo:/runs/a.zip", {}) == "secbad_ppo:/runs/a.zip"
+    assert paired.model_identity("secbad_ppo", {}) is None
+
+    def saved(name, label, model, matched):
+        episodes = [dict(n_changes=4, n_detections=4, n_matched=matched, n_steps=100, map_accuracy=0.9, **{"return": 1.0})]
+        detection = {"f1_effective": matched / 4, "map_accuracy_effective": 0.9, "false_alarms_per_100_effective": 1.0}
+        result = {"detection": detection, "episodes": episodes, "return_mean": 1.0}
+        result["bound"] = {"detection": dict(detection, f1_effective=1.0), "episodes": episodes}
+        if model is not None:
+            result["model"] = model
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(dict(env="E", seed=100, n_episodes=1, tolerance=5, results={label: result})))
+        return str(path)
+
+    def run(a, b):
+        out = tmp_path / "out.json"
+        monkeypatch.setattr("sys.argv", ["paired", "--a", *a, "--b", *b, "--json", str(out)])
+        paired.main()
+        return json.loads(out.read_text())["rows"]
+
+    one_model = [saved(f"a{i}", "secbad_ppo", f"/runs/{i}.zip", 3) for i in range(2)]
+    other_option = [saved(f"b{i}", "secbad_ppo", f"/runs/{i}.zip", 2) for i in range(2)]
+    assert all("episodes" in row for row in run(one_model, other_option))
+    other_models = [saved(f"c{i}", "secbad_ppo", f"/runs/other{i}.zip", 2) for i in range(2)]
+    unnamed = [saved(f"d{i}", "secbad_ppo", None, 2) for i in range(2)]
+    for side in (other_models, unnamed):
+        rows = run(one_model, side)
+        assert all("episodes" not in row and "seeds" in row for row in rows)
+
+
 def test_detection_goal_table_reads_the_goal_and_where_g_star_is_wrong():
     """``detection_goal_table.py``: the ratios and criteria of one result against hand-computed values,
     the map-error table's cells in MAP_ERROR_CLASSES order, and a JSON without map_errors refused."""
