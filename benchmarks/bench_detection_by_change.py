@@ -357,10 +357,11 @@ def main() -> None:
     for item in args.model:
         label, spec = evaluate.split_label(item)
         algo, path = spec.split(":", 1)
+        model_path = pathlib.Path(path)
         # the model's path beside its label: paired_detection_test.py pairs episodes only of one model
         results[label or item] = {
-            "model": str(pathlib.Path(path).resolve()),
-            **measure_with(args, algo, pathlib.Path(path), args.load_kwargs),
+            "model": str(model_path.resolve()),
+            **measure_with(args, algo, model_path, args.load_kwargs),
         }
     print_results(results, args.hold_margin)
     output = {
