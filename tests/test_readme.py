@@ -58,7 +58,7 @@ def test_readme_commands_name_existing_files_and_ids():
 
 
 def test_readme_grid_sizes_and_times_match_the_committed_summaries():
-    """The README's run counts and CPU hours of the main and segments grids are those of their summaries."""
+    """The README's run counts and CPU hours of the main, segments and envcount grids are those of their summaries."""
     import json
 
     text = README.read_text()
@@ -80,3 +80,7 @@ def test_readme_grid_sizes_and_times_match_the_committed_summaries():
     segments = summaries("segments")
     trained, total = hours(segments)
     assert f"| {len(trained)} trainings of 3-15 min (about {total:.0f} h of one core" in text
+    envcount = summaries("envcount")
+    trained, total = hours(envcount)
+    shortest, longest = min(trained) / 60, max(trained) / 60
+    assert f"| {len(trained)} trainings of {shortest:.1f}-{longest:.0f} min (about {total:.0f} h of one core" in text
