@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 import yaml
 from conftest import ROOT
 from stable_baselines3 import PPO
@@ -94,6 +95,34 @@ def trained(tmp_path_factory, cli):
             cwd=logs,
         )
     return logs
+
+
+def test_training_runs_on_one_torch_thread_unless_told(tmp_path, cli, monkeypatch):
+    """Torch's thread count inside ``learn`` of a training started the README's way is 1, whatever
+    the process had before; ``--num-threads N`` overrides it; evaluate.py sets 1 too."""
+    secbad = SECBAD_ALGOS["secbad_ppo"]
+    seen = []
+
+    def recording_learn(model, *args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return original_learn(model, *args, **kwargs)
+
+    original_learn = secbad.learn
+    monkeypatch.setattr(secbad, "learn", recording_learn)
+    before = torch.get_num_threads()
+    try:
+        grid = ["--algo", "secbad_ppo", "--env", "SeCBAD-GridWorld-v0", "-n", "128", "--eval-freq", "-1", *SMALL]
+        torch.set_num_threads(2)
+        cli.run("train.py", *grid, "-f", tmp_path / "default", cwd=tmp_path)
+        cli.run("train.py", *grid, "-f", tmp_path / "two", "--num-threads", "2", cwd=tmp_path)
+        assert seen == [1, 2]
+        torch.set_num_threads(2)
+        model = tmp_path / "default" / "secbad_ppo" / "SeCBAD-GridWorld-v0_1" / "SeCBAD-GridWorld-v0.zip"
+        evaluation = ["--model", f"secbad_ppo:{model}", "--env", "SeCBAD-GridWorld-v0", "--n-episodes", "1"]
+        cli.run("evaluate.py", *evaluation, cwd=tmp_path)
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_train_writes_zoo_layout(trained):
