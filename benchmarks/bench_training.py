@@ -6,7 +6,9 @@ the count grows.
 
 Goal: secbad_ppo >= 0.5 x ppo, varibad_ppo >= 0.6 x ppo, secbad_ppo >= 4 x recurrent_ppo.
 
-Usage: ``python benchmarks/bench_training.py [--steps 16384] [--n-envs 8 16 32] [--env SeCBAD-CheetahDir-v0] [--threads 1]``
+Usage: ``python benchmarks/bench_training.py [--steps 16384] [--n-envs 8 16 32] [--env SeCBAD-CheetahDir-v0] [--threads 1]
+[--device auto]`` (``--device cuda``: the networks, the estimator and the VAE on the GPU, the envs on
+the CPU; every number below is the CPU's, as no GPU has been available to the project)
 
 Where the time goes: a cProfile of 16,384 steps of ``secbad_ppo`` and of ``ppo`` (``--threads 1``,
 2026-12-15, beside two training runs; the profiler and the shared cores make the totals 9.8 s and
@@ -81,13 +83,14 @@ from sb3_secbad import ALGOS
 PPO_SETTINGS = dict(n_steps=256, batch_size=256, n_epochs=4, seed=0)
 
 
-def make_model(algo: str, env_id: str, n_envs: int):
+def make_model(algo: str, env_id: str, n_envs: int, device: str = "auto"):
+    """One algorithm with :data:`PPO_SETTINGS` on ``n_envs`` envs of ``env_id``, on torch ``device``."""
     if algo in ("secbad_ppo", "varibad_ppo"):
         env = make_vec_env(env_id, n_envs=n_envs, seed=0, wrapper_class=envs.PreviousRewardObservation)
-        return ALGOS[algo]("SeCBADPolicy", env, **PPO_SETTINGS)
+        return ALGOS[algo]("SeCBADPolicy", env, device=device, **PPO_SETTINGS)
     env = make_vec_env(env_id, n_envs=n_envs, seed=0)
     policy = "MlpLstmPolicy" if algo == "recurrent_ppo" else "MlpPolicy"
-    return ALGOS[algo](policy, env, **PPO_SETTINGS)
+    return ALGOS[algo](policy, env, device=device, **PPO_SETTINGS)
 
 
 def time_parts(model, seconds: Dict[str, float]) -> None:
@@ -111,9 +114,10 @@ def time_parts(model, seconds: Dict[str, float]) -> None:
 def measure(args, n_envs: int) -> Dict[str, float]:
     """Every algorithm's best rate at ``n_envs`` envs (the same PPO settings), with its printed split;
     returns env-steps/s by algorithm."""
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.env}, {n_envs} envs, n_steps 256")
     algos = ("ppo", "secbad_ppo", "varibad_ppo", "recurrent_ppo")
-    models = {algo: make_model(algo, args.env, n_envs) for algo in algos}
+    models = {algo: make_model(algo, args.env, n_envs, args.device) for algo in algos}
+    device = models["secbad_ppo"].device
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {device}, {args.env}, {n_envs} envs, n_steps 256")
     rates = {algo: 0.0 for algo in algos}
     #: per algorithm, the seconds per timed step of each part in its fastest round
     parts: Dict[str, Dict[str, float]] = {}
@@ -172,6 +176,7 @@ def main() -> None:
     parser.add_argument("--n-envs", type=int, nargs="+", default=[8, 16, 32], help="env counts, each measured alike")
     parser.add_argument("--rounds", type=int, default=2, help="timed rounds per algorithm, interleaved; the best is kept")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
+    parser.add_argument("--device", default="auto", help="torch device of every model (SB3's 'auto': CUDA where present)")
     args = parser.parse_args()
     if args.threads > 0:
         torch.set_num_threads(args.threads)
