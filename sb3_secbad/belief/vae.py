@@ -52,7 +52,7 @@ observed part once (:class:`ConditionalMLP`).
 """
 
 import math
-from typing import Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import torch
 from torch import nn
@@ -76,7 +76,7 @@ INITIAL_CHANGE_PROBABILITY = 1.0 / 80.0
 #: the decoders' noise models
 DECODER_NOISE = ("unit", "learned", "heteroscedastic", "student_t")
 #: how the transition decoders' first layer combines the step's quantities and the latent context
-DECODER_INTERACTIONS = ("additive", "multiplicative")
+DECODER_INTERACTIONS = ("additive", "multiplicative", "separable")
 #: how the encoder aggregates a segment's transitions: the paper's GRU, a product of Gaussian factors,
 #: or those factors with each reward's exact factor under a reward linear in the context
 ENCODERS = ("gru", "factors", "reward_factors")
@@ -176,6 +176,69 @@ class ConditionalMLP(nn.Module):
     def _broadcast(observed: torch.Tensor, pre: torch.Tensor) -> torch.Tensor:
         """``observed (*batch, F)`` viewed as ``(*batch, 1, ..., 1, F)`` against ``pre (*batch, *extra, F)``."""
         return observed.reshape(observed.shape[:-1] + (1,) * (pre.ndim - observed.ndim) + observed.shape[-1:])
+
+
+def _mlp(input_dim: int, hidden_sizes: Sequence[int], output_dim: int) -> nn.Sequential:
+    """A ReLU MLP ``input_dim -> hidden_sizes -> output_dim`` (linear output)."""
+    sizes = (input_dim, *hidden_sizes)
+    layers: List[nn.Module] = []
+    for size_in, size_out in zip(sizes[:-1], sizes[1:]):
+        layers += [nn.Linear(size_in, size_out), nn.ReLU()]
+    layers.append(nn.Linear(sizes[-1], output_dim))
+    return nn.Sequential(*layers)
+
+
+class SeparableMLP(nn.Module):
+    """A decoder that is a sum of ``rank`` products of a function of the step's inputs and a function
+    of the latent (not the paper's), per output dimension ``d``:
+
+        ``f_d(x, c) = u_0d(x) + sum_k u_kd(x) w_kd(c)``
+
+    with ``u`` and ``w`` two ReLU MLPs (``hidden_sizes`` each). Any continuous function of ``(x, c)``
+    on a bounded set is such a sum for a large enough rank; a reward that is a product of the step's
+    quantities and the context is one of low rank (AntDir's ``v . d(c)`` has rank 2, the sideways
+    term ``|v . d_perp(c)|`` a Fourier series in the angle of rank 2 per harmonic), so the decoder
+    represents the context's effect exactly where the concatenation MLP approximates the product
+    through its ReLU layers. ``u(x)`` is computed once per input row and ``w`` once per latent, so
+    scoring many latents (candidates, a codebook) costs one product per latent. Same interface as
+    :class:`ConditionalMLP`.
+
+    :param input_dim: size of the observed inputs (>= 1)
+    :param latent_dim: size of the latent
+    :param output_dim: size of the output
+    :param hidden_sizes: hidden layer sizes of both MLPs, ReLU
+    :param rank: number of products per output dimension
+    """
+
+    def __init__(
+        self, input_dim: int, latent_dim: int, output_dim: int, hidden_sizes: Sequence[int] = (64, 32), rank: int = 16
+    ):
+        super().__init__()
+        if input_dim < 1:
+            raise ValueError(f"input_dim: a separable decoder multiplies inputs and latent; expected >= 1, got {input_dim}")
+        if not isinstance(rank, int) or rank < 1:
+            raise ValueError(f"rank: expected an integer >= 1, got {rank!r}")
+        if len(hidden_sizes) == 0:
+            raise ValueError("hidden_sizes: expected at least one hidden layer, got ()")
+        self.output_dim, self.rank = output_dim, rank
+        self.input_net = _mlp(input_dim, hidden_sizes, (rank + 1) * output_dim)
+        self.latent_net = _mlp(latent_dim, hidden_sizes, rank * output_dim)
+        # products of two unit-scale factors summed over the rank: scaled so that the initial
+        # output has about the additive MLP's scale
+        with torch.no_grad():
+            self.latent_net[-1].weight.mul_(rank**-0.5)
+            self.latent_net[-1].bias.mul_(rank**-0.5)
+
+    def forward(self, inputs: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
+        """
+        :param inputs: ``(*batch, input_dim)``
+        :param latent: ``(*batch, *extra, latent_dim)``: extra dimensions broadcast against ``inputs``
+        :return: ``(*batch, *extra, output_dim)``
+        """
+        factors = self.latent_net(latent).unflatten(-1, (self.rank, self.output_dim))
+        observed = self.input_net(inputs).unflatten(-1, (self.rank + 1, self.output_dim))
+        observed = observed.reshape(observed.shape[:-2] + (1,) * (factors.ndim - observed.ndim) + observed.shape[-2:])
+        return observed[..., 0, :] + (observed[..., 1:, :] * factors).sum(dim=-2)
 
 
 class GaussianFactorEncoder(nn.Module):
@@ -300,7 +363,10 @@ class BeliefVAE(nn.Module):
         candidate's belief (the module docstring)
     :param decoder_interaction: how the transition and reward decoders' first layer combines the
         step's quantities with the latent: ``"additive"`` (the paper's MLP of the concatenation) or
-        ``"multiplicative"`` (with a product term, :class:`ConditionalMLP`; not the paper's)
+        ``"multiplicative"`` (with a product term, :class:`ConditionalMLP`; not the paper's) or
+        ``"separable"`` (a sum of ``decoder_rank`` products of a function of the step and one of the
+        latent, :class:`SeparableMLP`; not the paper's)
+    :param decoder_rank: the products per output of the ``"separable"`` decoders
     :param session_prior: add the session prior (DynaMITE-RL's, see the module docstring)
     :param decoder_noise: the decoders' Gaussian noise, one of :data:`DECODER_NOISE`: ``"unit"``
         (identity covariance, the paper), ``"learned"`` (a learned log-std per output dimension) or
@@ -332,6 +398,7 @@ class BeliefVAE(nn.Module):
         factor_rank: int = 2,
         change_head_input: str = "encoder_state",
         encode_previous_state: bool = False,
+        decoder_rank: int = 16,
     ):
         super().__init__()
         for name, value in (
@@ -359,7 +426,9 @@ class BeliefVAE(nn.Module):
         if change_head_input not in CHANGE_HEAD_INPUTS:
             raise ValueError(f"change_head_input: expected one of {list(CHANGE_HEAD_INPUTS)}, got {change_head_input!r}")
         self.change_head_input = change_head_input
-        multiplicative = decoder_interaction == "multiplicative"
+        if decoder_interaction == "separable" and (not isinstance(decoder_rank, int) or decoder_rank < 1):
+            raise ValueError(f"decoder_rank: expected an integer >= 1, got {decoder_rank!r}")
+        self.decoder_rank = decoder_rank
         self.obs_dim, self.action_dim, self.context_dim = obs_dim, action_dim, context_dim
         self.latent_dim, self.hidden_size = latent_dim, hidden_size
         self.state_embed = nn.Sequential(nn.Linear(obs_dim, state_embedding), nn.ReLU())
@@ -386,14 +455,10 @@ class BeliefVAE(nn.Module):
             self.hidden_size = self.factors.state_size
         heads = 2 if decoder_noise == "heteroscedastic" else 1  # the mean, then the log-std
         self.state_decoder = (
-            ConditionalMLP(obs_dim + action_dim, latent_dim, heads * obs_dim, decoder_sizes, multiplicative)
-            if decode_state
-            else None
+            self._transition_decoder(obs_dim + action_dim, heads * obs_dim, decoder_sizes) if decode_state else None
         )
         self.reward_decoder = (
-            ConditionalMLP(2 * obs_dim + action_dim, latent_dim, heads * 1, decoder_sizes, multiplicative)
-            if decode_reward
-            else None
+            self._transition_decoder(2 * obs_dim + action_dim, heads * 1, decoder_sizes) if decode_reward else None
         )
         use_context = decode_context and context_dim > 0
         self.context_decoder = ConditionalMLP(0, latent_dim, heads * context_dim, decoder_sizes) if use_context else None
@@ -414,6 +479,13 @@ class BeliefVAE(nn.Module):
             self.state_log_dof = nn.Parameter(torch.full((obs_dim,), initial)) if decode_state else None
             self.reward_log_dof = nn.Parameter(torch.full((1,), initial)) if decode_reward else None
             self.context_log_dof = nn.Parameter(torch.full((context_dim,), initial)) if use_context else None
+
+    def _transition_decoder(self, input_dim: int, output_dim: int, decoder_sizes: Sequence[int]) -> nn.Module:
+        """A transition decoder (state or reward) of the model's ``decoder_interaction``."""
+        if self.decoder_interaction == "separable":
+            return SeparableMLP(input_dim, self.latent_dim, output_dim, decoder_sizes, self.decoder_rank)
+        multiplicative = self.decoder_interaction == "multiplicative"
+        return ConditionalMLP(input_dim, self.latent_dim, output_dim, decoder_sizes, multiplicative)
 
     def add_change_head(self) -> ConditionalMLP:
         """Build the change head (module docstring) if the model has none, on the model's device,
