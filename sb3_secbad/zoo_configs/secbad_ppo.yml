@@ -22,6 +22,9 @@ SeCBAD-AntDir-v0:
   # validation episodes, measured on test over 4 seeds: docs/results/detection
   noise_scale: 1.41
   hold_margin: 0.5
+  # the trajectory posterior's prior: the Monte-Carlo hazard of effective segments (not the paper's);
+  # chosen over the memoryless prior on validation episodes over 3 seeds: docs/results/detection
+  trajectory_hazard: effective
   latent_dim: 10
   # heavy-tailed decoders (the belief family's AntDir setting, not the paper's): chosen over the
   # learned Gaussian noise on validation episodes over 3 seeds at one commit: docs/results/detection
