@@ -52,9 +52,10 @@ observed part once (:class:`ConditionalMLP`).
 """
 
 import math
-from typing import List, Optional, Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import torch
+from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 from torch.distributions import Distribution, Normal, StudentT
 
@@ -178,16 +179,6 @@ class ConditionalMLP(nn.Module):
         return observed.reshape(observed.shape[:-1] + (1,) * (pre.ndim - observed.ndim) + observed.shape[-1:])
 
 
-def _mlp(input_dim: int, hidden_sizes: Sequence[int], output_dim: int) -> nn.Sequential:
-    """A ReLU MLP ``input_dim -> hidden_sizes -> output_dim`` (linear output)."""
-    sizes = (input_dim, *hidden_sizes)
-    layers: List[nn.Module] = []
-    for size_in, size_out in zip(sizes[:-1], sizes[1:]):
-        layers += [nn.Linear(size_in, size_out), nn.ReLU()]
-    layers.append(nn.Linear(sizes[-1], output_dim))
-    return nn.Sequential(*layers)
-
-
 class SeparableMLP(nn.Module):
     """A decoder that is a sum of ``rank`` products of a function of the step's inputs and a function
     of the latent (not the paper's), per output dimension ``d``:
@@ -221,8 +212,8 @@ class SeparableMLP(nn.Module):
         if len(hidden_sizes) == 0:
             raise ValueError("hidden_sizes: expected at least one hidden layer, got ()")
         self.output_dim, self.rank = output_dim, rank
-        self.input_net = _mlp(input_dim, hidden_sizes, (rank + 1) * output_dim)
-        self.latent_net = _mlp(latent_dim, hidden_sizes, rank * output_dim)
+        self.input_net = nn.Sequential(*create_mlp(input_dim, (rank + 1) * output_dim, list(hidden_sizes)))
+        self.latent_net = nn.Sequential(*create_mlp(latent_dim, rank * output_dim, list(hidden_sizes)))
         # products of two unit-scale factors summed over the rank: scaled so that the initial
         # output has about the additive MLP's scale
         with torch.no_grad():
