@@ -76,7 +76,7 @@ INITIAL_DOF = 5.0
 INITIAL_CHANGE_PROBABILITY = 1.0 / 80.0
 #: the decoders' noise models
 DECODER_NOISE = ("unit", "learned", "heteroscedastic", "student_t")
-#: how the transition decoders' first layer combines the step's quantities and the latent context
+#: how the transition decoders combine the step's quantities and the latent context
 DECODER_INTERACTIONS = ("additive", "multiplicative", "separable")
 #: how the encoder aggregates a segment's transitions: the paper's GRU, a product of Gaussian factors,
 #: or those factors with each reward's exact factor under a reward linear in the context
@@ -190,8 +190,8 @@ class SeparableMLP(nn.Module):
     quantities and the context is one of low rank (AntDir's ``v . d(c)`` has rank 2, the sideways
     term ``|v . d_perp(c)|`` a Fourier series in the angle of rank 2 per harmonic), so the decoder
     represents the context's effect exactly where the concatenation MLP approximates the product
-    through its ReLU layers. ``u(x)`` is computed once per input row and ``w`` once per latent, so
-    scoring many latents (candidates, a codebook) costs one product per latent. Same interface as
+    through its ReLU layers. ``u(x)`` is computed once per input row and broadcast, so scoring many
+    latents (candidates, a codebook) costs ``w``'s MLP and one product per latent. Same interface as
     :class:`ConditionalMLP`.
 
     :param input_dim: size of the observed inputs (>= 1)
@@ -352,8 +352,8 @@ class BeliefVAE(nn.Module):
     :param change_head: add the change head (see the module docstring)
     :param change_surprise: the change head also reads the transition's surprise under the
         candidate's belief (the module docstring)
-    :param decoder_interaction: how the transition and reward decoders' first layer combines the
-        step's quantities with the latent: ``"additive"`` (the paper's MLP of the concatenation) or
+    :param decoder_interaction: how the transition and reward decoders combine the step's
+        quantities with the latent: ``"additive"`` (the paper's MLP of the concatenation) or
         ``"multiplicative"`` (with a product term, :class:`ConditionalMLP`; not the paper's) or
         ``"separable"`` (a sum of ``decoder_rank`` products of a function of the step and one of the
         latent, :class:`SeparableMLP`; not the paper's)
