@@ -10,6 +10,19 @@ from sb3_secbad.belief import BeliefVAE
 from sb3_secbad.belief.vae import ConditionalMLP, SeparableMLP
 
 
+def held_out_error(mlp, train, held_out, steps: int, lr: float) -> float:
+    """Fit ``mlp(inputs, latent)`` to ``train = (inputs, latent, target)`` by full-batch Adam for
+    ``steps`` steps and return its mean squared error on ``held_out``."""
+    optimizer = torch.optim.Adam(mlp.parameters(), lr=lr)
+    for _ in range(steps):
+        loss = ((mlp(*train[:2]) - train[2]) ** 2).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        return float(((mlp(*held_out[:2]) - held_out[2]) ** 2).mean())
+
+
 def test_the_product_term_equals_a_direct_computation_broadcast_over_latents():
     torch.manual_seed(0)
     mlp = ConditionalMLP(4, 3, 2, (8, 5), multiplicative=True)
@@ -48,14 +61,7 @@ def test_a_product_of_step_and_context_is_learned_better_with_the_product_term()
         for multiplicative in (False, True):
             torch.manual_seed(seed)
             mlp = ConditionalMLP(2, 2, 1, (16,), multiplicative=multiplicative)
-            optimizer = torch.optim.Adam(mlp.parameters(), lr=1e-2)
-            for _ in range(300):
-                loss = ((mlp(*train[:2]) - train[2]) ** 2).mean()
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
-            with torch.no_grad():
-                errors[multiplicative] = float(((mlp(*held_out[:2]) - held_out[2]) ** 2).mean())
+            errors[multiplicative] = held_out_error(mlp, train, held_out, steps=300, lr=1e-2)
         assert errors[True] < 0.6 * errors[False], (seed, errors)
 
 
@@ -129,15 +135,7 @@ def test_antdirs_task_reward_is_learned_better_by_the_separable_decoder():
             ("separable", lambda: SeparableMLP(2, 1, 1, (32, 32), rank=8)),
         ):
             torch.manual_seed(seed)
-            mlp = build()
-            optimizer = torch.optim.Adam(mlp.parameters(), lr=3e-3)
-            for _ in range(600):
-                loss = ((mlp(*train[:2]) - train[2]) ** 2).mean()
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
-            with torch.no_grad():
-                errors[name] = float(((mlp(*held_out[:2]) - held_out[2]) ** 2).mean())
+            errors[name] = held_out_error(build(), train, held_out, steps=600, lr=3e-3)
         assert errors["separable"] < 0.65 * errors["additive"], (seed, errors)
 
 

@@ -118,6 +118,13 @@ def student_t_log_likelihood(
     return log_density.sum(dim=-1)
 
 
+def broadcast_over_latents(observed: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """``observed (*batch, F)`` viewed as ``(*batch, 1, ..., 1, F)`` against ``like (*batch, *extra, G)``:
+    a function of the step's inputs, computed once per row, broadcast over the latents' extra
+    dimensions (candidates, samples, a codebook)."""
+    return observed.reshape(observed.shape[:-1] + (1,) * (like.ndim - observed.ndim) + observed.shape[-1:])
+
+
 class ConditionalMLP(nn.Module):
     """MLP ``f([inputs, latent])`` whose first layer is ``W_x inputs + W_c latent``, so that the
     ``inputs`` part is computed once and broadcast over any number of latents.
@@ -168,15 +175,10 @@ class ConditionalMLP(nn.Module):
         """
         pre = self.latent_layer(latent)
         if self.input_layer is not None:
-            pre = pre + self._broadcast(self.input_layer(inputs), pre)
+            pre = pre + broadcast_over_latents(self.input_layer(inputs), pre)
         if self.input_gate is not None:
-            pre = pre + self._broadcast(self.input_gate(inputs), pre) * self.latent_gate(latent)
+            pre = pre + broadcast_over_latents(self.input_gate(inputs), pre) * self.latent_gate(latent)
         return self.head(torch.relu(pre))
-
-    @staticmethod
-    def _broadcast(observed: torch.Tensor, pre: torch.Tensor) -> torch.Tensor:
-        """``observed (*batch, F)`` viewed as ``(*batch, 1, ..., 1, F)`` against ``pre (*batch, *extra, F)``."""
-        return observed.reshape(observed.shape[:-1] + (1,) * (pre.ndim - observed.ndim) + observed.shape[-1:])
 
 
 class SeparableMLP(nn.Module):
@@ -226,9 +228,10 @@ class SeparableMLP(nn.Module):
         :param latent: ``(*batch, *extra, latent_dim)``: extra dimensions broadcast against ``inputs``
         :return: ``(*batch, *extra, output_dim)``
         """
-        factors = self.latent_net(latent).unflatten(-1, (self.rank, self.output_dim))
-        observed = self.input_net(inputs).unflatten(-1, (self.rank + 1, self.output_dim))
-        observed = observed.reshape(observed.shape[:-2] + (1,) * (factors.ndim - observed.ndim) + observed.shape[-2:])
+        factors = self.latent_net(latent)
+        observed = broadcast_over_latents(self.input_net(inputs), factors)
+        factors = factors.unflatten(-1, (self.rank, self.output_dim))
+        observed = observed.unflatten(-1, (self.rank + 1, self.output_dim))
         return observed[..., 0, :] + (observed[..., 1:, :] * factors).sum(dim=-2)
 
 
