@@ -28,7 +28,7 @@ from envs.mujoco_tasks import AntDirEnv, AntVelEnv, CheetahDirEnv, CheetahGoalEn
 from envs.piecewise import PiecewiseContextWrapper
 from envs.rtc import RTCEnv
 from envs.segments import SEGMENT_DEFAULTS, SegmentProcess
-from envs.wrappers import OracleContextObservation, PreviousRewardObservation
+from envs.wrappers import OracleContextObservation, PreviousRewardObservation, StepVelocityObservation
 
 #: registered id -> entry point
 ENV_IDS = {
@@ -90,6 +90,7 @@ __all__ = [
     "OracleContextObservation",
     "PointMazeSegmentEnv",
     "PreviousRewardObservation",
+    "StepVelocityObservation",
     "RTCEnv",
     "SegmentProcess",
 ]

@@ -1,6 +1,6 @@
 """Observation wrappers shared by the SeCBAD environments."""
 
-from typing import Optional
+from typing import Optional, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -78,3 +78,51 @@ class PreviousRewardObservation(gym.Wrapper):
         observation, reward, terminated, truncated, info = self.env.step(action)
         wrapped = {"observation": observation, "previous_reward": np.array([reward], np.float32)}
         return wrapped, reward, terminated, truncated, info
+
+
+class StepVelocityObservation(gym.Wrapper):
+    """Append the torso's velocity over the step (``info["x_velocity"]`` and the other ``keys``) to
+    the observation: the velocity the MuJoCo tasks' reward reads, which their observation holds only
+    at the step's end (``qvel``). Zeros at reset.
+
+    A diagnostic, not a benchmark setting: it tells how much of the gap between the learned
+    posterior and the oracle-model bound (``envs.likelihood``) is the velocity that the observation
+    does not hold, since with it the reward is a function of what the agent sees. Put it inside
+    :class:`PreviousRewardObservation`; in a zoo YAML:
+    ``env_wrapper: [envs.StepVelocityObservation, envs.PreviousRewardObservation]``.
+
+    :param env: an environment with a flat ``Box`` observation space
+    :param keys: the ``info`` entries to append, in order (HalfCheetah's info has no ``y_velocity``)
+    """
+
+    def __init__(self, env: gym.Env, keys: Sequence[str] = ("x_velocity", "y_velocity")):
+        super().__init__(env)
+        if not isinstance(env.observation_space, spaces.Box) or len(env.observation_space.shape) != 1:
+            raise ValueError(f"env: expected a flat Box observation space, got {env.observation_space!r}")
+        keys = (keys,) if isinstance(keys, str) else tuple(keys)
+        if not keys or not all(isinstance(key, str) for key in keys):
+            raise ValueError(f"keys: expected a non-empty sequence of info keys, got {keys!r}")
+        self.keys = keys
+        observation_space = env.observation_space
+        dtype = np.result_type(observation_space.dtype, np.float32)
+        unbounded = np.full(len(keys), np.inf)
+        self.observation_space = spaces.Box(
+            np.concatenate([observation_space.low, -unbounded]).astype(dtype),
+            np.concatenate([observation_space.high, unbounded]).astype(dtype),
+            dtype=dtype,
+        )
+
+    def _augment(self, observation: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.asarray(observation), velocity]).astype(self.observation_space.dtype)
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        observation, info = self.env.reset(seed=seed, options=options)
+        return self._augment(observation, np.zeros(len(self.keys))), info
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        missing = [key for key in self.keys if key not in info]
+        if missing:
+            raise KeyError(f"keys: the step's info has no {missing}; it has {sorted(info)}")
+        velocity = np.array([float(info[key]) for key in self.keys])
+        return self._augment(observation, velocity), reward, terminated, truncated, info

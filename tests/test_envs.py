@@ -11,7 +11,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import envs
-from envs import OracleContextObservation
+from envs import OracleContextObservation, PreviousRewardObservation, StepVelocityObservation
 from sb3_secbad.inference import hazard_from_spec
 
 #: the MuJoCo tasks (the wrapped classic-control example, SeCBAD-PendulumMass-v0, has tests of its own)
@@ -205,6 +205,42 @@ def test_oracle_wrapper_appends_latent_context(env_id):
     observation, _, _, _, info = env.step(env.action_space.sample())
     np.testing.assert_array_equal(observation[base_dim:], info["latent_context"])
     assert env.observation_space.contains(observation)
+
+
+@pytest.mark.parametrize(
+    "env_id, keys, position",
+    [
+        ("SeCBAD-AntDir-v0", ("x_velocity", "y_velocity"), lambda base: base.get_body_com("torso")[:2]),
+        ("SeCBAD-CheetahVel-v0", ("x_velocity",), lambda base: base.data.qpos[:1]),
+    ],
+)
+def test_step_velocity_wrapper_appends_the_velocity_the_reward_reads(env_id, keys, position):
+    env = StepVelocityObservation(gym.make(env_id), keys=keys)
+    base = env.unwrapped
+    base_dim = env.env.observation_space.shape[0]
+    observation, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(observation[base_dim:], np.zeros(len(keys)))
+    env.action_space.seed(0)
+    for _ in range(3):
+        before = position(base).copy()
+        observation, _, _, _, _ = env.step(env.action_space.sample())
+        # the torso's displacement over the step's frames, from the simulator's state
+        np.testing.assert_allclose(observation[base_dim:], (position(base) - before) / base.dt, rtol=1e-5)
+        assert observation.shape == (base_dim + len(keys),) and env.observation_space.contains(observation)
+    # inside PreviousRewardObservation, as the zoo's list puts it
+    wrapped = PreviousRewardObservation(StepVelocityObservation(gym.make(env_id), keys=keys))
+    assert wrapped.reset(seed=0)[0]["observation"].shape == (base_dim + len(keys),)
+
+
+def test_step_velocity_wrapper_errors():
+    with pytest.raises(KeyError, match=r"keys: the step's info has no \['y_velocity'\]; it has \[.*'x_velocity'"):
+        env = StepVelocityObservation(gym.make("SeCBAD-CheetahVel-v0"))
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+    with pytest.raises(ValueError, match="keys: expected a non-empty sequence of info keys, got \\(\\)"):
+        StepVelocityObservation(gym.make("SeCBAD-CheetahVel-v0"), keys=())
+    with pytest.raises(ValueError, match="env: expected a flat Box observation space"):
+        StepVelocityObservation(PreviousRewardObservation(gym.make("SeCBAD-CheetahVel-v0")))
 
 
 @pytest.mark.parametrize(
