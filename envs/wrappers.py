@@ -80,7 +80,7 @@ class PreviousRewardObservation(gym.Wrapper):
         return wrapped, reward, terminated, truncated, info
 
 
-class StepVelocityObservation(gym.Wrapper):
+class StepVelocityObservation(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Append the torso's velocity over the step (``info["x_velocity"]`` and the other ``keys``) to
     the observation: the velocity the MuJoCo tasks' reward reads, which their observation holds only
     at the step's end (``qvel``). Zeros at reset.
@@ -96,7 +96,8 @@ class StepVelocityObservation(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, keys: Sequence[str] = ("x_velocity", "y_velocity")):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, keys=keys)  # the callbacks rebuild it from these
+        gym.Wrapper.__init__(self, env)
         if not isinstance(env.observation_space, spaces.Box) or len(env.observation_space.shape) != 1:
             raise ValueError(f"env: expected a flat Box observation space, got {env.observation_space!r}")
         keys = (keys,) if isinstance(keys, str) else tuple(keys)

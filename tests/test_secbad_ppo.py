@@ -156,6 +156,58 @@ def test_trajectory_detection_callback_logs_what_evaluate_measures(tmp_path):
     assert summary["return"] == pytest.approx(expected["return_mean"])
 
 
+def velocity_chain(env):
+    return envs.PreviousRewardObservation(envs.StepVelocityObservation(env, keys=("x_velocity",)))
+
+
+def test_evaluation_env_factory_rebuilds_the_training_envs_wrappers(tmp_path):
+    """The callbacks' evaluation env has the zoo's wrapper list (with its arguments) under the
+    training env's VecNormalize, and a trained model's detection callback runs on it."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from sb3_secbad.ppo import TrajectoryDetectionCallback
+    from sb3_secbad.ppo.callbacks import evaluation_env_factory
+
+    spec_kwargs = dict(max_episode_steps=20)
+    training = VecNormalize(
+        make_vec_env("SeCBAD-CheetahVel-v0", n_envs=2, seed=0, wrapper_class=velocity_chain, env_kwargs=spec_kwargs),
+        norm_obs=False,
+    )
+    env = evaluation_env_factory(training)()
+    assert isinstance(env, envs.PreviousRewardObservation) and isinstance(env.env, envs.StepVelocityObservation)
+    assert env.env.keys == ("x_velocity",) and env.spec.max_episode_steps == 20
+    observation, _ = env.reset(seed=0)
+    assert observation["observation"].shape == (18,) and observation["observation"][-1] == 0.0
+    observation, _, _, _, info = env.step(env.action_space.sample())
+    assert observation["observation"][-1] == pytest.approx(info["x_velocity"])
+    model = small_model(env=training)
+    callback = TrajectoryDetectionCallback(eval_freq=64, n_episodes=1)
+    model.learn(64, callback=callback)
+    assert len(callback.history) == 1 and callback.eval_env.observation_space == training.observation_space
+    # an env not built by make_vec_env (no Monitor): the spec with PreviousRewardObservation
+    plain = DummyVecEnv([lambda: envs.PreviousRewardObservation(gym.make("SeCBAD-CheetahVel-v0"))])
+    assert evaluation_env_factory(plain)().observation_space["observation"].shape == (17,)
+
+
+class NeedsScale(gym.ObservationWrapper):
+    def __init__(self, env, scale):
+        super().__init__(env)
+        self.scale = scale
+
+    def observation(self, observation):
+        return observation * self.scale
+
+
+def test_evaluation_env_factory_names_a_wrapper_it_cannot_rebuild():
+    from sb3_secbad.ppo.callbacks import evaluation_env_factory
+
+    training = make_vec_env(
+        "SeCBAD-CheetahVel-v0", n_envs=1, wrapper_class=lambda env: envs.PreviousRewardObservation(NeedsScale(env, 2.0))
+    )
+    with pytest.raises(ValueError, match="cannot rebuild the training env's wrapper NeedsScale from the arguments"):
+        evaluation_env_factory(training)()
+
+
 def evaluate_on(model, env_kwargs, seed):
     """evaluate.py's single-episode loop on a grid world with these keyword arguments."""
     from sb3_secbad.cli import evaluate

@@ -14,12 +14,13 @@ separate step.
 
 import dataclasses
 import time
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
 from sb3_secbad.env_checker import env_attribute
 from sb3_secbad.episodes import EPISODE_SETS
@@ -37,9 +38,28 @@ def _previous_reward_wrapper(env: gym.Env) -> gym.Env:
     return envs.PreviousRewardObservation(env)
 
 
+def added_wrappers(env: gym.Env) -> Optional[List[Tuple[type, Dict[str, Any]]]]:
+    """The wrappers that ``make_vec_env`` (rl-zoo3's ``env_wrapper``) put around an env's
+    ``Monitor``, innermost first, each as its class and the keyword arguments it was built with
+    (gymnasium's ``RecordConstructorArgs``; none for a wrapper that does not record them).
+
+    :param env: one env of a ``DummyVecEnv``
+    :return: the list, or ``None`` where the env has no ``Monitor`` (not built by ``make_vec_env``)
+    """
+    chain = []
+    while isinstance(env, gym.Wrapper) and not isinstance(env, Monitor):
+        kwargs = dict(getattr(env, "_saved_kwargs", {}))
+        kwargs.pop("env", None)
+        chain.append((type(env), kwargs))
+        env = env.env
+    return chain[::-1] if isinstance(env, Monitor) else None
+
+
 def evaluation_env_factory(training_env: VecEnv) -> Callable[[], gym.Env]:
     """A builder of one evaluation env like the training env's first: its registered spec (id,
-    keyword arguments and time limit) with ``envs.PreviousRewardObservation``, raw observations.
+    keyword arguments and time limit) with the training env's observation wrappers where they can
+    be read (a ``DummyVecEnv`` built by ``make_vec_env``, :func:`added_wrappers`), else with
+    ``envs.PreviousRewardObservation``; raw observations.
 
     :param training_env: the model's training VecEnv (made by ``gymnasium.make``; a SeCBAD-family
         model refuses one that normalises observations, so raw ones are what it acts on)
@@ -47,9 +67,29 @@ def evaluation_env_factory(training_env: VecEnv) -> Callable[[], gym.Env]:
     spec = training_env.get_attr("spec", indices=[0])[0]
     if spec is None:
         raise ValueError("env_factory: the training env was not made by gymnasium.make (no spec); pass env_factory")
-    # the registered env with its keyword arguments and time limit; the observation wrapper is ours
+    # the registered env with its keyword arguments and time limit; the observation wrappers follow
     spec = dataclasses.replace(spec, additional_wrappers=())
-    return lambda: _previous_reward_wrapper(gym.make(spec))
+    vec_env = training_env
+    while isinstance(vec_env, VecEnvWrapper):  # VecNormalize (of the reward only) and the like
+        vec_env = vec_env.venv
+    chain = added_wrappers(vec_env.envs[0]) if isinstance(vec_env, DummyVecEnv) else None
+    if not chain:
+        return lambda: _previous_reward_wrapper(gym.make(spec))
+
+    def build() -> gym.Env:
+        env = gym.make(spec)
+        for wrapper, kwargs in chain:
+            try:
+                env = wrapper(env, **kwargs)
+            except TypeError as error:
+                raise ValueError(
+                    f"env_factory: cannot rebuild the training env's wrapper {wrapper.__name__} from the "
+                    f"arguments it recorded ({kwargs}): {error}; pass env_factory, or record them with "
+                    "gymnasium.utils.RecordConstructorArgs"
+                ) from error
+        return env
+
+    return build
 
 
 class TrajectoryDetectionCallback(BaseCallback):
