@@ -15,6 +15,11 @@ detection bound on the same episodes (``evaluate.py --detection-bound``: the exa
 the reward function; privileged) with the ratio of the two recalls per quartile. A detector limited
 by what the transitions reveal misses the small changes first; the bound shows which ones they do
 reveal. ``--hold-margin M`` adds the same for the held G*_t of ``evaluate.py --hold-margin``.
+
+``--bound-likelihood gaussian:STD`` gives the bound a Gaussian reward density of the exact
+conditional mean and a constant std in place of the exact density (``gaussian``: of the exact
+conditional std; the MuJoCo tasks): what a reward model with the exact mean function and that
+precision would detect on the same episodes, beside what the learned likelihood detects.
 """
 
 import argparse
@@ -205,12 +210,15 @@ def measure_model(
     hold_margin: Optional[float] = None,
     codebook: int = 0,
     fit_noise_scale: bool = False,
+    bound_likelihood: str = "exact",
 ) -> Dict[str, Any]:
     """One saved model on ``evaluate.py``'s seeded episodes: the return, the recalls per change-size
     quartile and the detection metrics, with the bound's on the same episodes (``bound``) and those
     of the held G*_t (``hold_margin``); with ``codebook`` latents, ``evaluate.py --codebook``'s
-    (and ``--fit-noise-scale``'s with ``fit_noise_scale``)."""
+    (and ``--fit-noise-scale``'s with ``fit_noise_scale``); the bound reads the reward through
+    ``bound_likelihood`` (``evaluate.parse_bound_likelihood``)."""
     evaluate.check_codebook_arguments(codebook, fit_noise_scale)
+    evaluate.parse_bound_likelihood(bound_likelihood)  # a bad name fails before the model loads
     model, env = evaluate.load_with_env(algo, env_id, path, load_kwargs)
     fitted = evaluate.fit_codebook(model, env, codebook, fit_noise_scale) if codebook else {}
     change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None) or {}
@@ -218,7 +226,10 @@ def measure_model(
     prior = evaluate.bound_hazard(env, bound_hazard) if bound else None
     episodes = []
     for index in range(n_episodes):
-        episodes.append(evaluate.run_episode(model, env, seed + index, deterministic=True, bound_grid=grid))
+        episode = evaluate.run_episode(
+            model, env, seed + index, deterministic=True, bound_grid=grid, bound_likelihood=bound_likelihood
+        )
+        episodes.append(episode)
         if grid is not None:
             evaluate.add_bound_map_length(episodes[-1], log_prior, prior)
     env.close()
@@ -254,6 +265,12 @@ def add_measurement_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--bound-hazard", default="env", choices=evaluate.BOUND_HAZARDS, help="the bound's prior, as evaluate.py's"
     )
+    parser.add_argument(
+        "--bound-likelihood",
+        default="exact",
+        help="the bound's reward density: 'exact' (the env's), 'gaussian' (a normal of the exact conditional mean and "
+        "std) or 'gaussian:STD' (of the exact mean and a constant STD): how precise a Gaussian reward model must be",
+    )
     parser.add_argument("--codebook", type=int, default=0, help="latents of evaluate.py --codebook (0: none)")
     parser.add_argument("--fit-noise-scale", action="store_true", help="evaluate.py --fit-noise-scale (with --codebook)")
 
@@ -273,6 +290,7 @@ def measure_with(args: argparse.Namespace, algo: str, path: pathlib.Path, load_k
         hold_margin=args.hold_margin,
         codebook=args.codebook,
         fit_noise_scale=args.fit_noise_scale,
+        bound_likelihood=args.bound_likelihood,
     )
 
 
@@ -285,6 +303,7 @@ def measurement_settings(args: argparse.Namespace) -> Dict[str, Any]:
         "tolerance": args.tolerance,
         "hold_margin": args.hold_margin,
         "bound_hazard": args.bound_hazard,
+        "bound_likelihood": args.bound_likelihood,
         "codebook": args.codebook,
         "fit_noise_scale": args.fit_noise_scale,
     }

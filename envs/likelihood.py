@@ -9,6 +9,12 @@ An environment whose reward is a known function of the step's quantities and of 
   given the quantities in that step's ``info`` (velocities, received rate...; never the context) and
   each latent context, the per-step noise integrated out.
 
+The MuJoCo tasks also give a Gaussian reading of the same quantities,
+``gaussian_reward_log_likelihood(reward, info, contexts, std=None)``: a normal density around the
+reward's exact conditional mean (the context noise integrated out by :func:`normal_quadrature`),
+of the exact conditional std or of a constant ``std``. It is a diagnostic of how precise a
+Gaussian reward model must be for the bound's detection, not a bound of its own.
+
 With them ``sb3_secbad.inference.categorical_length_posterior`` runs the exact Bayesian filter over
 ``(G_t, c)`` that bounds what any detector can find from the rewards. The likelihood uses the
 reward function and ``info`` quantities the agent sees only through its observation (the torso
@@ -25,6 +31,18 @@ import numpy as np
 #: value is a point mass; the contract reads it as N(value, REWARD_RESOLUTION^2), far below the
 #: effect of any task's context noise
 REWARD_RESOLUTION = 1e-3
+
+
+def normal_quadrature(n_points: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Gauss-Hermite nodes and weights of the standard normal: ``sum w f(x)`` is ``E[f(Z)]``,
+    ``Z ~ N(0, 1)``, exactly for polynomials of degree below ``2 n_points``.
+
+    :return: ``(n_points,)`` nodes and ``(n_points,)`` weights (summing to 1)
+    """
+    if int(n_points) != n_points or n_points < 1:
+        raise ValueError(f"n_points: expected an integer >= 1, got {n_points!r}")
+    nodes, weights = np.polynomial.hermite_e.hermegauss(int(n_points))
+    return nodes, weights / weights.sum()
 
 
 def uniform_context_grid(low: float, high: float, n_points: int, dim: int = 1) -> Tuple[np.ndarray, np.ndarray]:

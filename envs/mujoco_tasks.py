@@ -21,7 +21,14 @@ from gymnasium.envs.mujoco.ant_v5 import AntEnv
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
-from envs.likelihood import REWARD_RESOLUTION, log_normal_pdf, log_of, normal_pdf, uniform_context_grid
+from envs.likelihood import (
+    REWARD_RESOLUTION,
+    log_normal_pdf,
+    log_of,
+    normal_pdf,
+    normal_quadrature,
+    uniform_context_grid,
+)
 from envs.segments import SegmentProcess, check_range
 
 #: the reward terms of the base envs besides the forward reward: functions of the state and action
@@ -68,8 +75,60 @@ class _PiecewiseContextMixin:
     #: cells of :meth:`context_grid` by default
     context_grid_points: int = 200
 
+    #: Gauss-Hermite nodes per context dimension of :meth:`task_moments`
+    noise_quadrature_points: int = 41
+
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         raise NotImplementedError
+
+    def _task_terms(self, info: Dict[str, Any], noisy_contexts: np.ndarray) -> np.ndarray:
+        """The task term of the step of ``info`` under each row of ``noisy_contexts`` ``(N, d)``
+        (values of ``x_t``), ``(N,)``: this loop over :meth:`_task_term` is the reference; the
+        tasks with a reward likelihood vectorise it."""
+        return np.array([self._task_term(info, context) for context in noisy_contexts], dtype=np.float64)
+
+    def task_moments(self, info: Dict[str, Any], contexts: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Mean and std of the step's task term given each latent context, the per-step context
+        noise integrated out (:func:`~envs.likelihood.normal_quadrature`, a product rule over the
+        context's dimensions).
+
+        :param info: the step's info (velocities, position)
+        :param contexts: ``(K, d)`` latent contexts
+        :return: ``(K,)`` means and ``(K,)`` stds
+        """
+        contexts = np.asarray(contexts, dtype=np.float64).reshape(len(contexts), -1)
+        n_contexts, dim = contexts.shape
+        nodes, weights = normal_quadrature(self.noise_quadrature_points)
+        offsets = np.stack(np.meshgrid(*([nodes] * dim), indexing="ij"), axis=-1).reshape(-1, dim)
+        mass = np.prod(np.stack(np.meshgrid(*([weights] * dim), indexing="ij"), axis=-1).reshape(-1, dim), axis=1)
+        noisy = contexts[:, None, :] + np.asarray(self.process.noise_std, dtype=np.float64) * offsets[None]
+        values = self._task_terms(info, noisy.reshape(-1, dim)).reshape(n_contexts, -1)
+        mean = values @ mass
+        variance = np.maximum(((values - mean[:, None]) ** 2) @ mass, 0.0)
+        return mean, np.sqrt(variance)
+
+    def gaussian_reward_log_likelihood(
+        self, reward: float, info: Dict[str, Any], contexts: np.ndarray, std: Optional[float] = None
+    ) -> np.ndarray:
+        """The Gaussian reading of :meth:`reward_log_likelihood` (:mod:`envs.likelihood`): the task
+        term's density as ``N(mean_c, s^2)`` around its exact conditional mean given each latent
+        context (:meth:`task_moments`), with ``s`` its exact conditional std (widened by the reward's
+        resolution) or the constant ``std``. What a Gaussian reward model with the exact mean
+        function and that precision would make of the step.
+
+        :param reward: the step's reward, as the env returned it
+        :param info: the step's info (velocities and reward terms)
+        :param contexts: ``(K, d)`` latent contexts
+        :param std: the constant std; ``None``: each context's conditional std
+        :return: ``(K,)`` float64 log densities
+        """
+        if not self.declares_reward_likelihood:
+            raise NotImplementedError(f"{type(self).__name__} declares no reward likelihood")
+        if std is not None and not (np.isfinite(std) and std > 0):
+            raise ValueError(f"std: expected a finite float > 0 or None, got {std!r}")
+        mean, own = self.task_moments(info, contexts)
+        scale = np.hypot(own, REWARD_RESOLUTION) if std is None else float(std)
+        return log_normal_pdf(float(reward) - _base_terms(info), mean, scale)
 
     def context_grid(self, n_points: Optional[int] = None) -> Tuple[np.ndarray, np.ndarray]:
         """A grid of latent contexts covering the context prior and the log prior mass of each
@@ -277,6 +336,11 @@ class AntDirEnv(_PiecewiseContextMixin, AntEnv):
         forward, sideways = _planar_terms(info, np.array([np.cos(context[0]), np.sin(context[0])]))
         return forward - self.SIDEWAYS_WEIGHT * sideways
 
+    def _task_terms(self, info: Dict[str, Any], noisy_contexts: np.ndarray) -> np.ndarray:
+        cos, sin = np.cos(noisy_contexts[:, 0]), np.sin(noisy_contexts[:, 0])
+        vx, vy = float(info["x_velocity"]), float(info["y_velocity"])
+        return cos * vx + sin * vy - self.SIDEWAYS_WEIGHT * np.abs(-sin * vx + cos * vy)
+
     def _task_log_density(self, task: float, info: Dict[str, Any], contexts: np.ndarray) -> np.ndarray:
         """With ``v = speed (cos phi, sin phi)`` and ``delta = x_t - phi`` the task term is
         ``speed g(delta)``, ``g(delta) = cos delta - w |sin delta| = A cos(|delta| + alpha)`` with
@@ -381,6 +445,9 @@ class CheetahDirEnv(_CheetahTask):
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         return float(context[0] * info["x_velocity"])
 
+    def _task_terms(self, info: Dict[str, Any], noisy_contexts: np.ndarray) -> np.ndarray:
+        return noisy_contexts[:, 0] * float(info["x_velocity"])
+
     def _task_log_density(self, task: float, info: Dict[str, Any], contexts: np.ndarray) -> np.ndarray:
         """``x_t v ~ N(c v, noise_std^2 v^2)``, widened by the reward's resolution."""
         velocity = float(info["x_velocity"])
@@ -420,6 +487,9 @@ class CheetahVelEnv(_CheetahTask):
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         return -abs(float(context[0]) - float(info["x_velocity"]))
 
+    def _task_terms(self, info: Dict[str, Any], noisy_contexts: np.ndarray) -> np.ndarray:
+        return -np.abs(noisy_contexts[:, 0] - float(info["x_velocity"]))
+
     def _task_log_density(self, task: float, info: Dict[str, Any], contexts: np.ndarray) -> np.ndarray:
         """``|x_t - v| = -task``: two roots ``x_t = v +- task``."""
         std = _noise_with_resolution(self.process.noise_std)
@@ -454,6 +524,9 @@ class CheetahGoalEnv(_CheetahTask):
 
     def _task_term(self, info: Dict[str, Any], context: np.ndarray) -> float:
         return -abs(float(info["x_position"]) - float(context[0]))
+
+    def _task_terms(self, info: Dict[str, Any], noisy_contexts: np.ndarray) -> np.ndarray:
+        return -np.abs(float(info["x_position"]) - noisy_contexts[:, 0])
 
     def _task_log_density(self, task: float, info: Dict[str, Any], contexts: np.ndarray) -> np.ndarray:
         """``|x_a - x_t| = -task``: two roots ``x_t = x_a +- task``."""

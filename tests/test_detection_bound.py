@@ -306,3 +306,77 @@ def test_bound_of_an_env_without_a_reward_likelihood_is_a_one_line_error():
     with pytest.raises(SystemExit, match="a replayed RTC trace has no context process to bound"):
         evaluate.check_bound_env(replay)
     replay.close()
+
+
+# ---------------------------------------------------------------- the Gaussian reading
+
+
+def test_normal_quadrature_integrates_the_normal_moments_exactly():
+    from envs.likelihood import normal_quadrature
+
+    nodes, weights = normal_quadrature(5)
+    # E[Z^k] of the standard normal: 0 for odd k, (k - 1)!! for even k; exact up to degree 9
+    for power, moment in enumerate([1, 0, 1, 0, 3, 0, 15, 0, 105, 0]):
+        assert weights @ nodes**power == pytest.approx(moment, abs=1e-9)
+    with pytest.raises(ValueError, match="n_points: expected an integer >= 1, got 0"):
+        normal_quadrature(0)
+
+
+GAUSSIAN_CASES = MUJOCO_CASES + [("SeCBAD-CheetahDir-v0", {"x_velocity": -1.3, "reward_ctrl": -0.2}, 1.0)]
+
+
+@pytest.mark.parametrize("env_id, info, latent", GAUSSIAN_CASES)
+def test_task_moments_match_monte_carlo_of_the_env_reward(env_id, info, latent):
+    """The vectorised task terms equal the env's own per-context computation, and the quadrature's
+    conditional mean and std equal a Monte Carlo of the env's reward over the context noise."""
+    env = gym.make(env_id).unwrapped
+    rng = np.random.default_rng(1)
+    noisy = latent + max(env.process.noise_std, 0.1) * rng.standard_normal((64, 1))
+    np.testing.assert_allclose(env._task_terms(info, noisy), [env._task_term(info, x) for x in noisy], rtol=1e-12)
+    draws = latent + env.process.noise_std * rng.standard_normal(50_000)
+    base_terms = sum(value for key, value in info.items() if key.startswith("reward_"))
+    tasks = np.array([env.reward_given_context(info, np.array([x])) for x in draws]) - base_terms
+    mean, std = env.task_moments(info, np.array([[latent], [latent + 0.5]]))
+    assert mean[0] == pytest.approx(tasks.mean(), abs=4 * tasks.std() / np.sqrt(tasks.size) + 1e-9)
+    assert std[0] == pytest.approx(tasks.std(), rel=0.03, abs=1e-9)
+    # the Gaussian reading: log N(task; mean_c, s^2), s the conditional std or a constant
+    reward = base_terms + float(tasks[0])
+    exact_std = env.gaussian_reward_log_likelihood(reward, info, np.array([[latent]]))[0]
+    scale = np.hypot(std[0], REWARD_RESOLUTION)
+    assert exact_std == pytest.approx(-0.5 * ((tasks[0] - mean[0]) / scale) ** 2 - np.log(scale * np.sqrt(2 * np.pi)))
+    constant = env.gaussian_reward_log_likelihood(reward, info, np.array([[latent], [latent + 0.5]]), std=0.3)
+    expected = -0.5 * ((tasks[0] - mean) / 0.3) ** 2 - np.log(0.3 * np.sqrt(2 * np.pi))
+    np.testing.assert_allclose(constant, expected, rtol=1e-12)
+    env.close()
+
+
+def test_gaussian_reading_errors():
+    env = gym.make("SeCBAD-CheetahVel-v0").unwrapped
+    info = {"x_velocity": 1.0, "reward_ctrl": 0.0}
+    with pytest.raises(ValueError, match="std: expected a finite float > 0 or None, got -0.1"):
+        env.gaussian_reward_log_likelihood(0.0, info, np.zeros((1, 1)), std=-0.1)
+    with pytest.raises(NotImplementedError, match="AntVelEnv declares no reward likelihood"):
+        gym.make("SeCBAD-AntVel-v0").unwrapped.gaussian_reward_log_likelihood(0.0, info, np.zeros((1, 2)))
+
+
+def test_bound_likelihood_names_and_the_episode_rows_they_record():
+    from sb3_secbad.cli import evaluate
+
+    assert evaluate.parse_bound_likelihood("exact") is None
+    assert evaluate.parse_bound_likelihood("gaussian") == "moment"
+    assert evaluate.parse_bound_likelihood("gaussian:0.15") == 0.15
+    for bad in ("gaussian:0", "gaussian:x", "normal:0.1", "gaussian:"):
+        with pytest.raises(SystemExit, match="--bound-likelihood: expected 'exact', 'gaussian' or 'gaussian:STD'"):
+            evaluate.parse_bound_likelihood(bad)
+    env = evaluate.make_eval_env("SeCBAD-CheetahVel-v0", {}, None)
+    grid, _ = evaluate.check_bound_env(env)
+    model = evaluate.ZeroActionPolicy(env)
+    rows = {
+        name: evaluate.run_episode(model, env, 3, True, bound_grid=grid, bound_likelihood=name).extras["bound_log_likelihood"]
+        for name in ("exact", "gaussian:0.25", "gaussian:0.5")
+    }
+    # two constant stds around the same mean: (row + log(s sqrt(2 pi))) s^2 = -(task - mean)^2 / 2 for both
+    offsets = {s: (rows[f"gaussian:{s}"][1:] + np.log(s * np.sqrt(2 * np.pi))) * s**2 for s in (0.25, 0.5)}
+    np.testing.assert_allclose(offsets[0.25], offsets[0.5], rtol=1e-9, atol=1e-12)
+    assert np.all(offsets[0.25] <= 0) and not np.allclose(rows["exact"], rows["gaussian:0.25"])
+    env.close()

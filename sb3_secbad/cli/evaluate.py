@@ -35,7 +35,7 @@ import argparse
 import json
 import pathlib
 import sys
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple, Union
 
 import numpy as np
 import torch
@@ -149,6 +149,7 @@ def run_episode(
     deterministic: bool,
     frames: Optional[list] = None,
     bound_grid: Optional[np.ndarray] = None,
+    bound_likelihood: str = "exact",
 ) -> EpisodeTrace:
     """One seeded episode of a one-env VecEnv: its :class:`~sb3_secbad.inference.EpisodeTrace`
     (the rewards are the env's own; ``create_test_env`` never normalises them), with the extras
@@ -158,8 +159,11 @@ def run_episode(
     :param bound_grid: ``(K, d)`` latent contexts: also record ``bound_log_likelihood``, ``(T, K)``,
         the env's reward likelihood of each step's observation (:mod:`envs.likelihood`; row 0, the
         reset, carries none), aligned with ``map_length``
+    :param bound_likelihood: the reward density ``bound_log_likelihood`` records
+        (:func:`bound_log_likelihood`)
     """
     base = env.unwrapped.envs[0].unwrapped
+    bound_std = parse_bound_likelihood(bound_likelihood)
     env.seed(seed)
     obs = env.reset()
     info = env.unwrapped.reset_infos[0]
@@ -184,7 +188,7 @@ def run_episode(
         info = infos[0]
         trace.add_reward(rewards[0])
         if bound_grid is not None and not dones[0]:  # the terminal step's reward follows the last G*_t
-            trace.add_extra("bound_log_likelihood", base.reward_log_likelihood(rewards[0], info, bound_grid))
+            trace.add_extra("bound_log_likelihood", bound_log_likelihood(base, rewards[0], info, bound_grid, bound_std))
         report = getattr(base, "context_behaviour", None)  # what the agent does that the context is about
         trace.add_extra("behaviour", float("nan") if report is None else report(info))
         if "receive_rate" in info:
@@ -266,6 +270,36 @@ def check_bound_env(env: VecEnv) -> Tuple[np.ndarray, np.ndarray]:
     if getattr(base, "traces", None):
         raise SystemExit("--detection-bound: a replayed RTC trace has no context process to bound; use sampled contexts")
     return base.context_grid()
+
+
+def parse_bound_likelihood(text: str) -> Union[None, str, float]:
+    """The bound's reward density from its name: ``"exact"`` (the env's, :mod:`envs.likelihood`;
+    returned as ``None``), ``"gaussian"`` (a normal density of the exact conditional mean and std;
+    ``"moment"``) or ``"gaussian:STD"`` (of the exact mean and the constant ``STD``; the float).
+    The Gaussian readings are diagnostics of how precise a Gaussian reward model must be."""
+    if text == "exact":
+        return None
+    if text == "gaussian":
+        return "moment"
+    name, _, value = str(text).partition(":")
+    try:
+        std = float(value) if name == "gaussian" else float("nan")
+    except ValueError:
+        std = float("nan")
+    if not (np.isfinite(std) and std > 0):
+        raise SystemExit(f"--bound-likelihood: expected 'exact', 'gaussian' or 'gaussian:STD' with STD > 0, got {text!r}")
+    return std
+
+
+def bound_log_likelihood(base, reward: float, info: Dict[str, Any], grid: np.ndarray, std: Union[None, str, float]):
+    """``(K,)`` the bound's log density of a step's reward on the context grid: the env's exact one
+    (``std=None``) or its Gaussian reading (``gaussian_reward_log_likelihood``) of the conditional
+    std (``"moment"``) or of a constant std (see :func:`parse_bound_likelihood`)."""
+    if std is None:
+        return base.reward_log_likelihood(reward, info, grid)
+    if not hasattr(base, "gaussian_reward_log_likelihood"):
+        raise SystemExit(f"--bound-likelihood: {type(base).__name__} has no Gaussian reading; use 'exact'")
+    return base.gaussian_reward_log_likelihood(reward, info, grid, None if std == "moment" else std)
 
 
 #: the segment-length priors of the bound: the env's drawn segments, or its effective ones
