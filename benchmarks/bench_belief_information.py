@@ -14,8 +14,9 @@ the transitions and scored on the rest, predict the reward from ``(s_{t-1}, a_{t
 
 and the model's own reward decoder at the latent that fits each true segment best (one latent per
 segment, fit by Adam to the segment's training transitions, scored on its held-out ones): what the
-decoder can reach with a perfect encoder. Near the decoder under the belief, the decoder's function
-is the limit; far below it, the encoder's belief is;
+decoder can reach with a perfect encoder (near the decoder under the belief, the decoder's
+function is the limit; far below it, the encoder's belief is); for a model with a codebook, also at
+the codebook entry that fits each true segment best: what the codebook's exact scoring can reach;
 
 and, on the MuJoCo tasks, the torso's x velocity over the step (``info["x_velocity"]``) from
 ``(s_{t-1}, a_{t-1}, s_t)`` alone. Printed: each test RMS and that of the model's own reward
@@ -130,6 +131,33 @@ def best_latent_rms(vae, data: Dict[str, torch.Tensor], split: Tuple[torch.Tenso
     return float(((predicted - data["reward"])[test] ** 2).mean().sqrt())
 
 
+@torch.no_grad()
+def best_codebook_entry_rms(
+    vae, codebook: torch.Tensor, data: Dict[str, torch.Tensor], split: Tuple[torch.Tensor, torch.Tensor], chunk: int = 256
+) -> float:
+    """Test RMS of the model's reward decoder at the codebook entry that fits each true segment's
+    training transitions best (least squared error): what the codebook's scoring can reach with
+    the right entry, beside :func:`best_latent_rms`'s free latent."""
+    train, test = split
+    predicted = torch.cat(
+        [
+            vae.reward_mean(
+                data["prev_obs"][rows, None],
+                data["action"][rows, None],
+                data["obs"][rows, None],
+                codebook.expand(len(rows), *codebook.shape),
+            )
+            for rows in torch.arange(len(data["reward"])).split(chunk)
+        ]
+    )  # (N, K)
+    segment = data["segment"].long()
+    squared = (predicted[train] - data["reward"][train, None]) ** 2
+    errors = torch.zeros(int(segment.max()) + 1, codebook.shape[0]).index_add_(0, segment[train], squared)
+    best = errors.argmin(dim=1)
+    chosen = predicted[test, best[segment[test]]]
+    return float(((chosen - data["reward"][test]) ** 2).mean().sqrt())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", required=True, help="ALGO:PATH of a SeCBAD-family model")
@@ -159,6 +187,10 @@ def main() -> None:
         "model_decoder_true_segment": float(((data["decoded"] - reward)[split[1]] ** 2).mean().sqrt()),
         "model_decoder_best_latent": best_latent_rms(model.policy.vae, data, split, args.latent_steps),
     }
+    codebook = model.policy.estimator_kwargs.get("codebook")
+    if codebook is not None:
+        codebook = torch.as_tensor(codebook, dtype=torch.float32)
+        results["model_decoder_best_codebook_entry"] = best_codebook_entry_rms(model.policy.vae, codebook, data, split)
     if torch.isfinite(data["velocity"]).all():
         results["velocity_from_step"] = fit_rms(step, data["velocity"], split, args.epochs)
     for key, value in results.items():

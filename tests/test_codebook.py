@@ -410,3 +410,40 @@ def test_hold_margin_reaches_predict_and_can_be_replaced_at_load(tmp_path):
     placed = SeCBADPPO.load(tmp_path / "model", placement_margin=1.0)
     _, state = rollout_actions(placed, seed=5, n_steps=5)
     assert (state.estimator.hold_margin, state.estimator.placement_margin) == (0.5, 1.0)
+
+
+def test_bench_belief_information_best_codebook_entry_against_a_loop(monkeypatch):
+    """The benchmark's best codebook entry per true segment (least squared error on the training
+    rows, scored on the test rows) equals a loop over segments and entries."""
+    from test_cli import ROOT, benchmark_module
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))  # it imports a benchmark beside it
+
+    information = benchmark_module("bench_belief_information")
+    torch.manual_seed(0)
+    vae = BeliefVAE(OBS, ACT, latent_dim=2)
+    n = 40
+    data = {
+        "prev_obs": torch.randn(n, OBS),
+        "action": torch.randn(n, ACT),
+        "obs": torch.randn(n, OBS),
+        "reward": torch.randn(n),
+        "segment": torch.arange(n) // 10,
+    }
+    codebook = torch.randn(7, 2)
+    train, test = torch.arange(n)[torch.arange(n) % 3 != 0], torch.arange(n)[torch.arange(n) % 3 == 0]
+    with torch.no_grad():
+        squared_errors = []
+        for row in range(n):
+            step = (data["prev_obs"][row], data["action"][row], data["obs"][row])
+            means = [vae.reward_mean(*step, entry) for entry in codebook]
+            squared_errors.append([(float(mean) - float(data["reward"][row])) ** 2 for mean in means])
+    squared_errors = np.array(squared_errors)
+    segment = data["segment"].numpy()
+    test_errors = []
+    for s in range(4):
+        rows = [row for row in train.tolist() if segment[row] == s]
+        best = int(np.argmin(squared_errors[rows].sum(axis=0)))
+        test_errors += [squared_errors[row, best] for row in test.tolist() if segment[row] == s]
+    got = information.best_codebook_entry_rms(vae, codebook, data, (train, test), chunk=3)
+    assert got == pytest.approx(float(np.sqrt(np.mean(test_errors))), rel=1e-5)
