@@ -16,7 +16,12 @@ and the model's own reward decoder at the latent that fits each true segment bes
 segment, fit by Adam to the segment's training transitions, scored on its held-out ones): what the
 decoder can reach with a perfect encoder (near the decoder under the belief, the decoder's
 function is the limit; far below it, the encoder's belief is); for a model with a codebook, also at
-the codebook entry that fits each true segment best: what the codebook's exact scoring can reach;
+the codebook entry that fits each true segment best: what the codebook's exact scoring can reach,
+and (MuJoCo tasks) on the first 5 steps after each effective change, per quartile of its size, how
+much the decoder at the two segments' best entries predicts the reward to change and how much
+evidence per step that gives the new segment, beside the same for the exact conditional means of
+the env's reward (``task_moments``; privileged): a decoder that blurs nearby contexts predicts too
+small a change, so small changes win too late;
 
 and, on the MuJoCo tasks, the torso's x velocity over the step (``info["x_velocity"]``) from
 ``(s_{t-1}, a_{t-1}, s_t)`` alone. Printed: each test RMS and that of the model's own reward
@@ -28,13 +33,14 @@ loses the context.
 import argparse
 import json
 import pathlib
-from typing import Dict, Tuple
+from typing import Any, Dict, List, Tuple
 
 import numpy as np
 import torch
 from bench_calibration import true_segment_estimator  # noqa: E402  (a script beside this one)
 
 from sb3_secbad.cli import evaluate  # noqa: E402
+from sb3_secbad.inference.metrics import context_change_size  # noqa: E402
 from sb3_secbad.ppo.policies import OBSERVATION_KEY, PREVIOUS_REWARD_KEY  # noqa: E402
 from sb3_secbad.provenance import code_commit  # noqa: E402
 
@@ -43,11 +49,15 @@ from sb3_secbad.provenance import code_commit  # noqa: E402
 def collect(model, env, n_episodes: int, seed: int) -> Dict[str, torch.Tensor]:
     """Every transition of ``n_episodes`` seeded episodes with the true segment's belief mean."""
     vae = model.policy.vae
+    base = env.unwrapped.envs[0].unwrapped
+    exact = hasattr(base, "task_moments")  # the MuJoCo tasks' exact conditional mean of the reward
     columns = ("prev_obs", "action", "obs", "reward", "latent", "belief", "velocity", "decoded", "segment")
+    columns += ("previous_latent", "segment_step", "exact_mean", "exact_mean_previous")
     records: Dict[str, list] = {key: [] for key in columns}
     segment = -1
     for episode in range(n_episodes):
         segment, first = segment + 1, True
+        previous_latent, current_latent, segment_step = None, None, 0
         env.seed(seed + episode)
         obs = env.reset()
         oracle = true_segment_estimator(vae, obs)
@@ -64,10 +74,20 @@ def collect(model, env, n_episodes: int, seed: int) -> Dict[str, torch.Tensor]:
             reward = float(np.asarray(obs[PREVIOUS_REWARD_KEY]).reshape(-1)[0])
             decoded = vae.reward_distribution(previous, state.previous_action, arrived, belief).mean
             values = (previous[0], state.previous_action[0], arrived[0], reward, info["latent_context"], belief[0])
-            segment += int(bool(info["segment_start"]) and not first)  # a new segment inside the episode
-            first = False
-            for key, value in zip(columns, values + (info.get("x_velocity", np.nan), float(decoded[0]), segment)):
+            latent = np.asarray(info["latent_context"], dtype=np.float64).reshape(-1)
+            if bool(info["segment_start"]) and not first:  # a new segment inside the episode
+                segment, previous_latent, segment_step = segment + 1, current_latent, 0
+            current_latent, first = latent, False
+            previous = np.full_like(latent, np.nan) if previous_latent is None else previous_latent
+            means = [np.nan, np.nan]
+            if exact:  # the reward's exact mean under this segment's context and the one before
+                contexts = np.stack([latent, latent if previous_latent is None else previous_latent])
+                means = base.task_moments(info, contexts)[0] + (float(reward) - float(info["reward_task"]))
+                means[1] = np.nan if previous_latent is None else means[1]
+            extra = (info.get("x_velocity", np.nan), float(decoded[0]), segment, previous, segment_step, *means)
+            for key, value in zip(columns, values + extra):
                 records[key].append(np.asarray(value, dtype=np.float32))
+            segment_step += 1
             segment_start = torch.tensor([bool(info["segment_start"])])
             oracle.step(previous, state.previous_action, torch.tensor([reward]), arrived, segment_start=segment_start)
     return {key: torch.as_tensor(np.stack(values)) for key, values in records.items()}
@@ -139,6 +159,18 @@ def best_codebook_entry_rms(
     training transitions best (least squared error): what the codebook's scoring can reach with
     the right entry, beside :func:`best_latent_rms`'s free latent."""
     train, test = split
+    predicted, best = best_codebook_entries(vae, codebook, data, train, chunk)
+    segment = data["segment"].long()
+    chosen = predicted[test, best[segment[test]]]
+    return float(((chosen - data["reward"][test]) ** 2).mean().sqrt())
+
+
+@torch.no_grad()
+def best_codebook_entries(
+    vae, codebook: torch.Tensor, data: Dict[str, torch.Tensor], train: torch.Tensor, chunk: int = 256
+) -> Tuple[torch.Tensor, torch.Tensor]:
+    """The reward decoder's mean of every transition at every codebook entry, ``(N, K)``, and the
+    entry of least squared error on each true segment's ``train`` rows, ``(n_segments,)``."""
     predicted = torch.cat(
         [
             vae.reward_mean(
@@ -153,9 +185,63 @@ def best_codebook_entry_rms(
     segment = data["segment"].long()
     squared = (predicted[train] - data["reward"][train, None]) ** 2
     errors = torch.zeros(int(segment.max()) + 1, codebook.shape[0]).index_add_(0, segment[train], squared)
-    best = errors.argmin(dim=1)
-    chosen = predicted[test, best[segment[test]]]
-    return float(((chosen - data["reward"][test]) ** 2).mean().sqrt())
+    return predicted, errors.argmin(dim=1)
+
+
+def contrast_by_change_size(
+    own: np.ndarray,
+    previous: np.ndarray,
+    data: Dict[str, torch.Tensor],
+    change_spec: Dict[str, Any],
+    first_steps: int = 5,
+) -> List[Dict[str, float]]:
+    """On the first ``first_steps`` transitions of every segment that follows an effective change,
+    per quartile of the change's size: the root mean square of the predicted change of the reward,
+    ``own - previous`` (the predictions under the segment's and the previous segment's context), for
+    the given predictions and for the exact conditional means; and the mean of
+    ``(r - previous)^2 - (r - own)^2``, twice a Gaussian's log evidence per step for the new segment
+    over the old one at unit variance (divide by ``sigma^2``). A predictor that blurs nearby contexts
+    predicts small changes of the reward and gains little evidence for small changes.
+
+    :param own: ``(N,)`` the predictions under each row's own segment
+    :param previous: ``(N,)`` under the segment before it
+    """
+    reward = data["reward"].numpy().astype(np.float64)
+    exact_own, exact_previous = (data[key].numpy().astype(np.float64) for key in ("exact_mean", "exact_mean_previous"))
+    latent, before = data["latent"].numpy(), data["previous_latent"].numpy()
+    rows = np.flatnonzero((data["segment_step"].numpy() < first_steps) & np.isfinite(before).all(axis=1))
+    sizes = context_change_size(before[rows], latent[rows], change_spec.get("period"))
+    rows, sizes = rows[sizes > change_spec.get("threshold", 0.0)], sizes[sizes > change_spec.get("threshold", 0.0)]
+    if len(rows) == 0:
+        return []
+    edges = np.quantile(sizes, [0.0, 0.25, 0.5, 0.75, 1.0])
+    bins = np.clip(np.searchsorted(edges, sizes, side="right") - 1, 0, 3)
+    quartiles = []
+    for index in range(4):
+        chosen = rows[bins == index]
+        if len(chosen) == 0:
+            continue
+        entry = {"size_low": float(edges[index]), "size_high": float(edges[index + 1]), "n_rows": int(len(chosen))}
+        for name, (mine, theirs) in (("model", (own, previous)), ("exact", (exact_own, exact_previous))):
+            change = mine[chosen] - theirs[chosen]
+            gain = (reward[chosen] - theirs[chosen]) ** 2 - (reward[chosen] - mine[chosen]) ** 2
+            entry[f"{name}_predicted_change_rms"] = float(np.sqrt(np.mean(change**2)))
+            entry[f"{name}_evidence_numerator"] = float(np.mean(gain))
+        quartiles.append(entry)
+    return quartiles
+
+
+def print_contrast(quartiles: List[Dict[str, float]]) -> None:
+    """The contrast table of :func:`contrast_by_change_size`: the predicted change and the evidence
+    numerator of the decoder at the best codebook entries and of the exact means, per quartile."""
+    print("first 5 steps after a change:  predicted change rms   evidence numerator")
+    print(f"{'change size':>20}{'rows':>6}{'model':>9}{'exact':>9}{'model':>10}{'exact':>9}")
+    for entry in quartiles:
+        print(
+            f"{entry['size_low']:>9.3f} - {entry['size_high']:<7.3f}{entry['n_rows']:>6}"
+            f"{entry['model_predicted_change_rms']:>9.3f}{entry['exact_predicted_change_rms']:>9.3f}"
+            f"{entry['model_evidence_numerator']:>10.3f}{entry['exact_evidence_numerator']:>9.3f}"
+        )
 
 
 def main() -> None:
@@ -173,7 +259,6 @@ def main() -> None:
     algo, path = args.model.split(":", 1)
     model, env = evaluate.load_with_env(algo, args.env, pathlib.Path(path))
     data = collect(model, env, args.n_episodes, args.seed)
-    env.close()
     n = data["reward"].shape[0]
     order = torch.randperm(n, generator=torch.Generator().manual_seed(0))
     split = (order[: int(0.8 * n)], order[int(0.8 * n) :])
@@ -191,10 +276,23 @@ def main() -> None:
     if codebook is not None:
         codebook = torch.as_tensor(codebook, dtype=torch.float32)
         results["model_decoder_best_codebook_entry"] = best_codebook_entry_rms(model.policy.vae, codebook, data, split)
+        change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None)
+        if torch.isfinite(data["exact_mean"]).all() and change_spec is not None:
+            predicted, best = best_codebook_entries(model.policy.vae, codebook, data, split[0])
+            segment = data["segment"].long()
+            rows = torch.arange(len(segment))
+            own = predicted[rows, best[segment]].numpy()
+            previous = predicted[rows, best[(segment - 1).clamp(min=0)]].numpy()  # used only after a change
+            results["exact_mean_rms"] = float(((data["exact_mean"] - reward) ** 2).mean().sqrt())
+            results["contrast_by_change_size"] = contrast_by_change_size(own, previous, data, change_spec)
     if torch.isfinite(data["velocity"]).all():
         results["velocity_from_step"] = fit_rms(step, data["velocity"], split, args.epochs)
+    env.close()
     for key, value in results.items():
-        print(f"{key:>28}: {value:.3f}" if isinstance(value, float) else f"{key:>28}: {value}")
+        if key == "contrast_by_change_size":
+            print_contrast(value)
+        else:
+            print(f"{key:>28}: {value:.3f}" if isinstance(value, float) else f"{key:>28}: {value}")
     if args.json:
         header = {"env": args.env, "model": args.model, "seed": args.seed, "n_episodes": args.n_episodes, "commit": commit}
         pathlib.Path(args.json).write_text(json.dumps({**header, **results}, indent=2))

@@ -447,3 +447,34 @@ def test_bench_belief_information_best_codebook_entry_against_a_loop(monkeypatch
         test_errors += [squared_errors[row, best] for row in test.tolist() if segment[row] == s]
     got = information.best_codebook_entry_rms(vae, codebook, data, (train, test), chunk=3)
     assert got == pytest.approx(float(np.sqrt(np.mean(test_errors))), rel=1e-5)
+
+
+def test_bench_belief_information_contrast_counts_the_first_steps_after_effective_changes(monkeypatch):
+    """The contrast table pools the first steps of segments after an effective change (none of a
+    first segment, none after a change below the threshold), per size quartile, against a direct
+    computation of the predicted change and the evidence numerator."""
+    from test_cli import ROOT, benchmark_module
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    information = benchmark_module("bench_belief_information")
+    rng = np.random.default_rng(0)
+    # 6 segments of 8 steps; segment 0 has no segment before it, segment 3 follows a change of 0.1
+    sizes = [np.nan, 1.0, 2.0, 0.1, 3.0, 4.0]
+    step = np.tile(np.arange(8), 6)
+    before = np.repeat(np.array([[np.nan]] + [[0.0]] * 5), 8, axis=0)
+    latent = np.repeat(np.array([[0.0]] + [[s] for s in sizes[1:]]), 8, axis=0)
+    columns = {"reward": rng.normal(size=48), "exact_mean": rng.normal(size=48), "exact_mean_previous": rng.normal(size=48)}
+    data = {key: torch.as_tensor(value, dtype=torch.float32) for key, value in columns.items()}
+    data.update(segment_step=torch.as_tensor(step), latent=torch.as_tensor(latent), previous_latent=torch.as_tensor(before))
+    own, previous = rng.normal(size=48), rng.normal(size=48)
+    quartiles = information.contrast_by_change_size(own, previous, data, {"threshold": 0.25, "period": None}, first_steps=5)
+    assert [entry["n_rows"] for entry in quartiles] == [5, 5, 5, 5]  # sizes 1, 2, 3, 4: one segment each
+    reward = data["reward"].numpy().astype(np.float64)
+    for entry, segment in zip(quartiles, (1, 2, 4, 5)):
+        rows = np.arange(8 * segment, 8 * segment + 5)
+        expected = np.sqrt(np.mean((own[rows] - previous[rows]) ** 2))
+        assert entry["model_predicted_change_rms"] == pytest.approx(expected)
+        gain = (reward[rows] - previous[rows]) ** 2 - (reward[rows] - own[rows]) ** 2
+        assert entry["model_evidence_numerator"] == pytest.approx(np.mean(gain))
+        exact = data["exact_mean"].numpy()[rows].astype(np.float64) - data["exact_mean_previous"].numpy()[rows]
+        assert entry["exact_predicted_change_rms"] == pytest.approx(np.sqrt(np.mean(exact**2)), rel=1e-6)
