@@ -21,7 +21,9 @@ and (MuJoCo tasks) on the first 5 steps after each effective change, per quartil
 much the decoder at the two segments' best entries predicts the reward to change and how much
 evidence per step that gives the new segment, beside the same for the exact conditional means of
 the env's reward (``task_moments``; privileged): a decoder that blurs nearby contexts predicts too
-small a change, so small changes win too late;
+small a change, so small changes win too late; and the lag-one autocorrelation of the residuals
+within a segment at the best entries and at the exact means (errors that persist along a segment
+look like a change to a scoring that takes them as independent);
 
 and, on the MuJoCo tasks, the torso's x velocity over the step (``info["x_velocity"]``) from
 ``(s_{t-1}, a_{t-1}, s_t)`` alone. Printed: each test RMS and that of the model's own reward
@@ -50,7 +52,8 @@ def collect(model, env, n_episodes: int, seed: int) -> Dict[str, torch.Tensor]:
     """Every transition of ``n_episodes`` seeded episodes with the true segment's belief mean."""
     vae = model.policy.vae
     base = env.unwrapped.envs[0].unwrapped
-    exact = hasattr(base, "task_moments")  # the MuJoCo tasks' exact conditional mean of the reward
+    # the exact conditional mean of the reward, on the MuJoCo tasks that declare their reward's likelihood
+    exact = getattr(base, "declares_reward_likelihood", False) and hasattr(base, "task_moments")
     columns = ("prev_obs", "action", "obs", "reward", "latent", "belief", "velocity", "decoded", "segment")
     columns += ("previous_latent", "segment_step", "exact_mean", "exact_mean_previous")
     records: Dict[str, list] = {key: [] for key in columns}
@@ -231,6 +234,17 @@ def contrast_by_change_size(
     return quartiles
 
 
+def lag_one_autocorrelation(residual: np.ndarray, segment: np.ndarray) -> float:
+    """The correlation of consecutive residuals of the same segment (pooled over segments, each
+    segment's residuals centred on its own mean): near 0 for errors independent from step to step,
+    near 1 for errors that persist along a segment."""
+    residual = np.asarray(residual, dtype=np.float64)
+    centred = residual - (np.bincount(segment, residual) / np.bincount(segment))[segment]
+    same = segment[1:] == segment[:-1]
+    first, second = centred[:-1][same], centred[1:][same]
+    return float(np.sum(first * second) / np.sqrt(np.sum(first**2) * np.sum(second**2)))
+
+
 def print_contrast(quartiles: List[Dict[str, float]]) -> None:
     """The contrast table of :func:`contrast_by_change_size`: the predicted change and the evidence
     numerator of the decoder at the best codebook entries and of the exact means, per quartile."""
@@ -284,6 +298,11 @@ def main() -> None:
             own = predicted[rows, best[segment]].numpy()
             previous = predicted[rows, best[(segment - 1).clamp(min=0)]].numpy()  # used only after a change
             results["exact_mean_rms"] = float(((data["exact_mean"] - reward) ** 2).mean().sqrt())
+            ids = segment.numpy()
+            results["best_codebook_entry_residual_autocorrelation"] = lag_one_autocorrelation(reward.numpy() - own, ids)
+            results["exact_mean_residual_autocorrelation"] = lag_one_autocorrelation(
+                (reward - data["exact_mean"]).numpy(), ids
+            )
             results["contrast_by_change_size"] = contrast_by_change_size(own, previous, data, change_spec)
     if torch.isfinite(data["velocity"]).all():
         results["velocity_from_step"] = fit_rms(step, data["velocity"], split, args.epochs)

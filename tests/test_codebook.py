@@ -478,3 +478,22 @@ def test_bench_belief_information_contrast_counts_the_first_steps_after_effectiv
         assert entry["model_evidence_numerator"] == pytest.approx(np.mean(gain))
         exact = data["exact_mean"].numpy()[rows].astype(np.float64) - data["exact_mean_previous"].numpy()[rows]
         assert entry["exact_predicted_change_rms"] == pytest.approx(np.sqrt(np.mean(exact**2)), rel=1e-6)
+
+
+def test_bench_belief_information_lag_one_autocorrelation(monkeypatch):
+    """Within-segment lag-one autocorrelation: -1 for an alternating sign whatever each segment's
+    offset, a pooled brute force for a trend, and no pair across a segment boundary."""
+    from test_cli import ROOT, benchmark_module
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    information = benchmark_module("bench_belief_information")
+    segment = np.repeat([0, 1], 6)
+    alternating = np.tile([1.0, -1.0], 6) + np.repeat([5.0, -5.0], 6)
+    assert information.lag_one_autocorrelation(alternating, segment) == pytest.approx(-1.0)
+    trend = np.concatenate([np.arange(6.0), 10.0 * np.arange(6.0)])
+    products, first, second = 0.0, 0.0, 0.0
+    for s in (0, 1):
+        x = trend[segment == s] - trend[segment == s].mean()
+        products += (x[:-1] * x[1:]).sum()
+        first, second = first + (x[:-1] ** 2).sum(), second + (x[1:] ** 2).sum()
+    assert information.lag_one_autocorrelation(trend, segment) == pytest.approx(products / np.sqrt(first * second))
