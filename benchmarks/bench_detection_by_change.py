@@ -180,8 +180,10 @@ def print_summary(name: str, result: Dict[str, Any], bound: Optional[Dict[str, A
             f"true length): the posterior prefers them by {middle:.2f} nats (median; quartiles {low:.2f}, {high:.2f})"
         )
     if bound is not None:
+        reading = bound.get("likelihood", "exact")
+        label = "bound" if reading == "exact" else f"bound ({reading} reading)"
         print(
-            f"  bound on the same episodes: recall {bound['recall']:.2f}, precision {bound['precision']:.2f}; "
+            f"  {label} on the same episodes: recall {bound['recall']:.2f}, precision {bound['precision']:.2f}; "
             f"{detection_line(bound['detection'])}"
         )
         print(f"  bound's {map_error_line(bound['map_errors'])}")
@@ -241,14 +243,15 @@ def measure_model(
         **fitted,
     }
     if grid is not None:
-        result["bound"] = scored(episodes, change_spec, tolerance, "bound_map_length")
+        result["bound"] = {**scored(episodes, change_spec, tolerance, "bound_map_length"), "likelihood": bound_likelihood}
     if hold_margin is not None:
         for episode in episodes:
             evaluate.add_held_map_length(episode, hold_margin)
         if all("held_map_length" in episode.extras for episode in episodes):  # not for a session source's G*_t
             result["held"] = scored(episodes, change_spec, tolerance, "held_map_length")
         if grid is not None:
-            result["bound"]["held"] = scored(episodes, change_spec, tolerance, "held_bound_map_length")
+            held = scored(episodes, change_spec, tolerance, "held_bound_map_length")
+            result["bound"]["held"] = {**held, "likelihood": bound_likelihood}
     return result
 
 

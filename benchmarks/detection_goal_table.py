@@ -65,6 +65,9 @@ def _result(path: pathlib.Path, held: bool) -> Dict[str, Any]:
     if len(results) != 1:
         raise ValueError(f"{path}: expected one model's result, got {sorted(results)}")
     (result,) = results.values()
+    reading = result.get("bound", {}).get("likelihood", "exact")
+    if reading != "exact":
+        raise ValueError(f"{path}: the goal is against the exact bound, and this bound is the {reading!r} reading")
     if not held:
         return result
     if "held" not in result or "held" not in result["bound"]:

@@ -829,6 +829,37 @@ def test_detection_goal_table_reads_the_goal_and_where_g_star_is_wrong():
         goal_table.map_error_table([("model a", result)])
 
 
+def test_gaussian_readings_are_named_and_kept_out_of_the_goal(tmp_path, capsys):
+    """bench_detection_by_change prints which reading its bound is; detection_goal_table refuses a
+    JSON whose bound is a Gaussian reading and reads one of the exact bound."""
+    by_change, goal_table = benchmark_module("bench_detection_by_change"), benchmark_module("detection_goal_table")
+    scored = {
+        "recall": 0.9,
+        "precision": 0.8,
+        "n_changes": 4,
+        "quartiles": [{"size_low": 0.2, "size_high": 1.0, "n_changes": 4, "recall": 0.9, "mean_delay": 1.0}],
+        "detection": {
+            "f1_effective": 0.85,
+            "mean_delay_effective": 1.0,
+            "false_alarms_per_100_effective": 0.2,
+            "map_accuracy_effective": 0.9,
+        },
+        "map_errors": {"right": 0.9, "late": 0.05, "stale": 0.05, "early": 0.0, "stale_far": 0.01, "early_far": 0.0},
+    }
+    result = {**scored, "return_mean": 1.0, "return_std": 0.0, "bound": {**scored, "likelihood": "gaussian:0.15"}}
+    by_change.print_summary("m", result, result["bound"])
+    assert "  bound (gaussian:0.15 reading) on the same episodes: recall 0.90" in capsys.readouterr().out
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps({"results": {"m": result}}))
+    with pytest.raises(ValueError, match="the goal is against the exact bound, and this bound is the 'gaussian:0.15' reading"):
+        goal_table._result(path, held=False)
+    result["bound"]["likelihood"] = "exact"
+    path.write_text(json.dumps({"results": {"m": result}}))
+    assert goal_table._result(path, held=False)["bound"]["likelihood"] == "exact"
+    by_change.print_summary("m", result, result["bound"])
+    assert "  bound on the same episodes" in capsys.readouterr().out
+
+
 def test_config_callbacks_resolve_with_their_arguments():
     """Every callback a zoo entry names is importable and accepts the arguments the entry gives it."""
     from rl_zoo3.utils import get_callback_list
