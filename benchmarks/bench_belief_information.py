@@ -81,13 +81,13 @@ def collect(model, env, n_episodes: int, seed: int) -> Dict[str, torch.Tensor]:
             if bool(info["segment_start"]) and not first:  # a new segment inside the episode
                 segment, previous_latent, segment_step = segment + 1, current_latent, 0
             current_latent, first = latent, False
-            previous = np.full_like(latent, np.nan) if previous_latent is None else previous_latent
-            means = [np.nan, np.nan]
+            before = [] if previous_latent is None else [previous_latent]  # the segment before this one's
+            means = np.full(2, np.nan)
             if exact:  # the reward's exact mean under this segment's context and the one before
-                contexts = np.stack([latent, latent if previous_latent is None else previous_latent])
-                means = base.task_moments(info, contexts)[0] + (float(reward) - float(info["reward_task"]))
-                means[1] = np.nan if previous_latent is None else means[1]
-            extra = (info.get("x_velocity", np.nan), float(decoded[0]), segment, previous, segment_step, *means)
+                moments = base.task_moments(info, np.stack([latent] + before))[0]
+                means[: len(moments)] = moments + (float(reward) - float(info["reward_task"]))
+            previous_context = before[0] if before else np.full_like(latent, np.nan)
+            extra = (info.get("x_velocity", np.nan), float(decoded[0]), segment, previous_context, segment_step, *means)
             for key, value in zip(columns, values + extra):
                 records[key].append(np.asarray(value, dtype=np.float32))
             segment_step += 1
