@@ -154,18 +154,12 @@ def best_latent_rms(vae, data: Dict[str, torch.Tensor], split: Tuple[torch.Tenso
     return float(((predicted - data["reward"])[test] ** 2).mean().sqrt())
 
 
-@torch.no_grad()
-def best_codebook_entry_rms(
-    vae, codebook: torch.Tensor, data: Dict[str, torch.Tensor], split: Tuple[torch.Tensor, torch.Tensor], chunk: int = 256
-) -> float:
+def best_codebook_entry_rms(own: torch.Tensor, data: Dict[str, torch.Tensor], test: torch.Tensor) -> float:
     """Test RMS of the model's reward decoder at the codebook entry that fits each true segment's
-    training transitions best (least squared error): what the codebook's scoring can reach with
-    the right entry, beside :func:`best_latent_rms`'s free latent."""
-    train, test = split
-    predicted, best = best_codebook_entries(vae, codebook, data, train, chunk)
-    segment = data["segment"].long()
-    chosen = predicted[test, best[segment[test]]]
-    return float(((chosen - data["reward"][test]) ** 2).mean().sqrt())
+    training transitions best (:func:`best_codebook_entries`; ``own``: the decoder's mean of every
+    row at its segment's entry): what the codebook's scoring can reach with the right entry,
+    beside :func:`best_latent_rms`'s free latent."""
+    return float(((own[test] - data["reward"][test]) ** 2).mean().sqrt())
 
 
 @torch.no_grad()
@@ -289,13 +283,14 @@ def main() -> None:
     codebook = model.policy.estimator_kwargs.get("codebook")
     if codebook is not None:
         codebook = torch.as_tensor(codebook, dtype=torch.float32)
-        results["model_decoder_best_codebook_entry"] = best_codebook_entry_rms(model.policy.vae, codebook, data, split)
+        predicted, best = best_codebook_entries(model.policy.vae, codebook, data, split[0])
+        segment = data["segment"].long()
+        rows = torch.arange(len(segment))
+        own = predicted[rows, best[segment]]
+        results["model_decoder_best_codebook_entry"] = best_codebook_entry_rms(own, data, split[1])
         change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None)
         if torch.isfinite(data["exact_mean"]).all() and change_spec is not None:
-            predicted, best = best_codebook_entries(model.policy.vae, codebook, data, split[0])
-            segment = data["segment"].long()
-            rows = torch.arange(len(segment))
-            own = predicted[rows, best[segment]].numpy()
+            own = own.numpy()
             previous = predicted[rows, best[(segment - 1).clamp(min=0)]].numpy()  # used only after a change
             results["exact_mean_rms"] = float(((data["exact_mean"] - reward) ** 2).mean().sqrt())
             ids = segment.numpy()

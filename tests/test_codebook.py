@@ -445,7 +445,9 @@ def test_bench_belief_information_best_codebook_entry_against_a_loop(monkeypatch
         rows = [row for row in train.tolist() if segment[row] == s]
         best = int(np.argmin(squared_errors[rows].sum(axis=0)))
         test_errors += [squared_errors[row, best] for row in test.tolist() if segment[row] == s]
-    got = information.best_codebook_entry_rms(vae, codebook, data, (train, test), chunk=3)
+    predicted, best = information.best_codebook_entries(vae, codebook, data, train, chunk=3)
+    own = predicted[torch.arange(n), best[data["segment"]]]
+    got = information.best_codebook_entry_rms(own, data, test)
     assert got == pytest.approx(float(np.sqrt(np.mean(test_errors))), rel=1e-5)
 
 
