@@ -21,6 +21,7 @@ reward function and ``info`` quantities the agent sees only through its observat
 velocity, the received rate): it is privileged, a ceiling and not an agent.
 """
 
+import functools
 import math
 from typing import Tuple
 
@@ -37,12 +38,20 @@ def normal_quadrature(n_points: int) -> Tuple[np.ndarray, np.ndarray]:
     """Gauss-Hermite nodes and weights of the standard normal: ``sum w f(x)`` is ``E[f(Z)]``,
     ``Z ~ N(0, 1)``, exactly for polynomials of degree below ``2 n_points``.
 
-    :return: ``(n_points,)`` nodes and ``(n_points,)`` weights (summing to 1)
+    :return: ``(n_points,)`` nodes and ``(n_points,)`` weights (summing to 1), read-only (computed
+        once per ``n_points``: the bound's Gaussian reading asks for them at every step)
     """
     if int(n_points) != n_points or n_points < 1:
         raise ValueError(f"n_points: expected an integer >= 1, got {n_points!r}")
-    nodes, weights = np.polynomial.hermite_e.hermegauss(int(n_points))
-    return nodes, weights / weights.sum()
+    return _normal_quadrature(int(n_points))
+
+
+@functools.lru_cache(maxsize=None)
+def _normal_quadrature(n_points: int) -> Tuple[np.ndarray, np.ndarray]:
+    nodes, weights = np.polynomial.hermite_e.hermegauss(n_points)
+    weights = weights / weights.sum()
+    nodes.flags.writeable = weights.flags.writeable = False
+    return nodes, weights
 
 
 def uniform_context_grid(low: float, high: float, n_points: int, dim: int = 1) -> Tuple[np.ndarray, np.ndarray]:
