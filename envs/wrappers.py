@@ -7,6 +7,17 @@ import numpy as np
 from gymnasium import spaces
 
 
+def appended_box(space: spaces.Box, low: np.ndarray, high: np.ndarray) -> spaces.Box:
+    """The flattened ``space`` with entries of bounds ``low`` and ``high`` appended, in a float dtype
+    (at least float32): the space of an observation that a wrapper extends."""
+    dtype = np.result_type(space.dtype, np.float32)
+    return spaces.Box(
+        np.concatenate([space.low.ravel(), np.asarray(low).ravel()]).astype(dtype),
+        np.concatenate([space.high.ravel(), np.asarray(high).ravel()]).astype(dtype),
+        dtype=dtype,
+    )
+
+
 class OracleContextObservation(gym.Wrapper):
     """Append the segment's latent context ``info["latent_context"]`` to the observation (the
     oracle-PPO baseline, which sees what the other agents must infer).
@@ -28,13 +39,7 @@ class OracleContextObservation(gym.Wrapper):
                 "env: expected a Box observation space and a Box `latent_context_space` on the env or a wrapper, "
                 f"got {env.observation_space!r} and {context_space!r}"
             )
-        observation_space = env.observation_space
-        dtype = np.result_type(observation_space.dtype, np.float32)
-        self.observation_space = spaces.Box(
-            np.concatenate([observation_space.low.ravel(), context_space.low.ravel()]).astype(dtype),
-            np.concatenate([observation_space.high.ravel(), context_space.high.ravel()]).astype(dtype),
-            dtype=dtype,
-        )
+        self.observation_space = appended_box(env.observation_space, context_space.low, context_space.high)
 
     def _augment(self, observation: np.ndarray, info: dict) -> np.ndarray:
         context = np.asarray(info["latent_context"]).ravel()
@@ -104,14 +109,8 @@ class StepVelocityObservation(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not keys or not all(isinstance(key, str) for key in keys):
             raise ValueError(f"keys: expected a non-empty sequence of info keys, got {keys!r}")
         self.keys = keys
-        observation_space = env.observation_space
-        dtype = np.result_type(observation_space.dtype, np.float32)
         unbounded = np.full(len(keys), np.inf)
-        self.observation_space = spaces.Box(
-            np.concatenate([observation_space.low, -unbounded]).astype(dtype),
-            np.concatenate([observation_space.high, unbounded]).astype(dtype),
-            dtype=dtype,
-        )
+        self.observation_space = appended_box(env.observation_space, -unbounded, unbounded)
 
     def _augment(self, observation: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         return np.concatenate([np.asarray(observation), velocity]).astype(self.observation_space.dtype)
