@@ -9,6 +9,8 @@ from typing import Any, Dict
 
 import optuna
 
+from sb3_secbad.belief.vae import DECODER_NOISE
+
 
 def sample_secbad_ppo_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> Dict[str, Any]:
     """PPO settings around the paper's, plus the belief model's main knobs."""
@@ -26,7 +28,7 @@ def sample_secbad_ppo_params(trial: optuna.Trial, n_actions: int, n_envs: int, a
         "kl_weight": trial.suggest_float("kl_weight", 1e-2, 1.0, log=True),
         "vae_learning_rate": trial.suggest_float("vae_learning_rate", 1e-4, 3e-3, log=True),
         "latent_dim": trial.suggest_categorical("latent_dim", [5, 10]),
-        "decoder_noise": trial.suggest_categorical("decoder_noise", ["unit", "learned", "heteroscedastic", "student_t"]),
+        "decoder_noise": trial.suggest_categorical("decoder_noise", list(DECODER_NOISE)),
     }
     return params
 

@@ -149,7 +149,7 @@ def test_codebook_callback_fits_the_codebook_when_training_ends(tmp_path):
         PPO("MultiInputPolicy", grid_env(), n_steps=16, batch_size=16).learn(16, callback=CodebookCallback())
 
 
-@pytest.mark.parametrize("noise", ["unit", "learned", "heteroscedastic", "student_t"])
+@pytest.mark.parametrize("noise", ["unit", "learned", "heteroscedastic", "student_t", "heteroscedastic_student_t"])
 def test_noise_scale_multiplies_each_rows_std(noise):
     """``noise_scale`` (one factor per leading row) gives the log density of each decoder's own
     distribution (torch's ``Normal`` / ``StudentT``) with its std (Student-t: scale) times that

@@ -107,6 +107,41 @@ def test_student_t_log_likelihoods_are_student_t_densities_with_the_learned_scal
     assert (predictive.log_prob(far) > Normal(predictive.loc, predictive.scale).log_prob(far) + 5.0).all()
 
 
+def test_heteroscedastic_student_t_reads_its_scale_from_the_head_and_its_dof_from_the_parameter():
+    torch.manual_seed(3)
+    noise = "heteroscedastic_student_t"
+    vae = BeliefVAE(OBS, ACT, context_dim=CONTEXT, latent_dim=2, hidden_size=8, decode_state=True, decoder_noise=noise)
+    assert {name for name, _ in vae.named_parameters() if "log_std" in name or "log_dof" in name} == {
+        "state_log_dof",
+        "reward_log_dof",
+        "context_log_dof",
+    }
+    with torch.no_grad():  # away from the initial dof 5
+        vae.reward_log_dof.fill_(0.5)
+        vae.state_log_dof.copy_(torch.tensor([-1.0, 1.0, 3.0]))
+    prev_obs, action, reward, obs, latent, context = batch()
+    # the reward decoder's two outputs: the location, then the raw log-scale
+    raw = vae.reward_decoder(torch.cat([prev_obs, action, obs], dim=-1), latent)
+    assert raw.shape == (4, 5, 2)
+    predictive = vae.reward_distribution(prev_obs, action, obs, latent)
+    assert isinstance(predictive, StudentT)
+    torch.testing.assert_close(predictive.loc, raw[..., 0])
+    torch.testing.assert_close(predictive.scale, bounded(raw[..., 1]).exp())
+    torch.testing.assert_close(predictive.df, (2.0 + bounded_dof(torch.tensor(0.5)).exp()).expand(4, 5))
+    assert predictive.scale.std() > 0  # a function of the inputs
+    expected = StudentT(predictive.df, predictive.loc, predictive.scale).log_prob(reward.unsqueeze(-1))
+    torch.testing.assert_close(vae.reward_log_likelihood(prev_obs, action, reward, obs, latent), expected)
+    # a noise scale of 2 doubles every scale: the density of a Student-t of twice the scale
+    scales = torch.full((4,), 2.0)
+    wider = StudentT(predictive.df, predictive.loc, 2.0 * predictive.scale).log_prob(reward.unsqueeze(-1))
+    torch.testing.assert_close(vae.reward_log_likelihood(prev_obs, action, reward, obs, latent, scales), wider)
+    state_raw = vae.state_decoder(torch.cat([prev_obs, action], dim=-1), latent)
+    dof = 2.0 + bounded_dof(torch.tensor([-1.0, 1.0, 3.0])).exp()
+    expected = StudentT(dof, state_raw[..., :OBS], bounded(state_raw[..., OBS:]).exp()).log_prob(obs.unsqueeze(1)).sum(-1)
+    torch.testing.assert_close(vae.state_log_likelihood(prev_obs, action, obs, latent), expected, atol=1e-5, rtol=1e-5)
+    assert torch.isfinite(vae.context_log_likelihood(context, latent)).all()
+
+
 def test_learned_std_is_a_parameter_only_when_learned_and_is_bounded():
     unit = BeliefVAE(OBS, ACT, context_dim=CONTEXT, latent_dim=2, hidden_size=8)
     assert not any("log_std" in name for name, _ in unit.named_parameters())
@@ -122,6 +157,8 @@ def test_learned_std_is_a_parameter_only_when_learned_and_is_bounded():
 
 def test_decoder_noise_must_be_known():
     with pytest.raises(
-        ValueError, match=r"decoder_noise: expected one of \['unit', 'learned', 'heteroscedastic', 'student_t'\], got 'fixed'"
+        ValueError,
+        match=r"decoder_noise: expected one of \['unit', 'learned', 'heteroscedastic', 'student_t', "
+        r"'heteroscedastic_student_t'\], got 'fixed'",
     ):
         BeliefVAE(OBS, ACT, decoder_noise="fixed")

@@ -405,7 +405,7 @@ def test_belief_settings_in_policy_kwargs_are_a_clear_error(tmp_path):
         small_model(policy_kwargs={"predict_belief": "mean"})
 
 
-@pytest.mark.parametrize("noise", ["learned", "heteroscedastic", "student_t"])
+@pytest.mark.parametrize("noise", ["learned", "heteroscedastic", "student_t", "heteroscedastic_student_t"])
 def test_learned_decoder_noise_trains_saves_and_loads(tmp_path, noise):
     model = small_model(env=grid_env(max_episode_steps=20), decoder_noise=noise, segment_source="trajectory")
     assert model.policy.vae.decoder_noise == noise
@@ -586,7 +586,9 @@ def test_unsupported_observation_spaces():
     with pytest.raises(ValueError, match="rollout_belief: expected one of"):
         small_model(rollout_belief="best")
     with pytest.raises(
-        ValueError, match="decoder_noise: expected one of \\['unit', 'learned', 'heteroscedastic', 'student_t'\\], got 'x'"
+        ValueError,
+        match="decoder_noise: expected one of \\['unit', 'learned', 'heteroscedastic', 'student_t', "
+        "'heteroscedastic_student_t'\\], got 'x'",
     ):
         small_model(decoder_noise="x")
     model = small_model()

@@ -40,7 +40,10 @@ Each decoder can be switched off. Their noise (``decoder_noise``): ``"unit"``, i
 dimension; ``"heteroscedastic"``, a log-std head beside the mean, a function of the same inputs;
 ``"student_t"``, a Student-t with a learned log-scale and learned degrees of freedom per output
 dimension (heavy tails: a burst of large residuals weighs less than under a Gaussian of the same
-scale, while small ones weigh as much).
+scale, while small ones weigh as much); ``"heteroscedastic_student_t"``, a Student-t whose log-scale
+is a head beside the mean (as ``"heteroscedastic"``) with learned degrees of freedom per output
+dimension (an error that grows with the step, such as a reward noise in proportion to the speed,
+and the heavy tails at once).
 The ELBO's terms and the predictive of Eq. 6 that weighs the segment-length candidates are the same
 log-likelihoods: with a learned noise a surprise of 3 noise stds weighs as such whatever the
 reward's scale (``benchmarks/bench_calibration.py`` measures how well calibrated the result is).
@@ -75,7 +78,11 @@ INITIAL_DOF = 5.0
 #: the change head's probability of a segment start before training (the paper's hazard 1/80)
 INITIAL_CHANGE_PROBABILITY = 1.0 / 80.0
 #: the decoders' noise models
-DECODER_NOISE = ("unit", "learned", "heteroscedastic", "student_t")
+DECODER_NOISE = ("unit", "learned", "heteroscedastic", "student_t", "heteroscedastic_student_t")
+#: the noise models whose log-std (log-scale) is a head of the decoder
+_SCALE_HEAD_NOISE = ("heteroscedastic", "heteroscedastic_student_t")
+#: the noise models with learned degrees of freedom
+_STUDENT_T_NOISE = ("student_t", "heteroscedastic_student_t")
 #: how the transition decoders combine the step's quantities and the latent context
 DECODER_INTERACTIONS = ("additive", "multiplicative", "separable")
 #: how the encoder aggregates a segment's transitions: the paper's GRU, a product of Gaussian factors,
@@ -365,7 +372,9 @@ class BeliefVAE(nn.Module):
     :param decoder_noise: the decoders' Gaussian noise, one of :data:`DECODER_NOISE`: ``"unit"``
         (identity covariance, the paper), ``"learned"`` (a learned log-std per output dimension) or
         ``"heteroscedastic"`` (a log-std head, a function of the decoder's inputs and c) or
-        ``"student_t"`` (a learned log-scale and degrees of freedom per output dimension)
+        ``"student_t"`` (a learned log-scale and degrees of freedom per output dimension) or
+        ``"heteroscedastic_student_t"`` (a log-scale head and learned degrees of freedom per output
+        dimension; not the paper's)
     """
 
     def __init__(
@@ -447,7 +456,7 @@ class BeliefVAE(nn.Module):
             reward_input = state_embedding + action_embedding + previous if encoder == "reward_factors" else 0
             self.factors = GaussianFactorEncoder(sizes[-1], latent_dim, factor_rank, reward_input)
             self.hidden_size = self.factors.state_size
-        heads = 2 if decoder_noise == "heteroscedastic" else 1  # the mean, then the log-std
+        heads = 2 if decoder_noise in _SCALE_HEAD_NOISE else 1  # the mean, then the log-std
         self.state_decoder = (
             self._transition_decoder(obs_dim + action_dim, heads * obs_dim, decoder_sizes) if decode_state else None
         )
@@ -468,7 +477,7 @@ class BeliefVAE(nn.Module):
             self.state_log_std = nn.Parameter(torch.zeros(obs_dim)) if decode_state else None
             self.reward_log_std = nn.Parameter(torch.zeros(1)) if decode_reward else None
             self.context_log_std = nn.Parameter(torch.zeros(context_dim)) if use_context else None
-        if decoder_noise == "student_t":  # log(dof - 2)
+        if decoder_noise in _STUDENT_T_NOISE:  # log(dof - 2)
             initial = math.log(INITIAL_DOF - 2.0)
             self.state_log_dof = nn.Parameter(torch.full((obs_dim,), initial)) if decode_state else None
             self.reward_log_dof = nn.Parameter(torch.full((1,), initial)) if decode_reward else None
@@ -621,13 +630,13 @@ class BeliefVAE(nn.Module):
         dof = None
         if self.decoder_noise == "unit":
             mean, log_std = output, None
-        elif self.decoder_noise in ("learned", "student_t"):
-            mean, log_std = output, soft_clamp(getattr(self, f"{name}_log_std"), *LOG_STD_BOUNDS)
-            if self.decoder_noise == "student_t":
-                dof = 2.0 + torch.exp(soft_clamp(getattr(self, f"{name}_log_dof"), *LOG_DOF_BOUNDS))
-        else:
+        elif self.decoder_noise in _SCALE_HEAD_NOISE:
             mean, raw_log_std = output.chunk(2, dim=-1)
             log_std = soft_clamp(raw_log_std, *LOG_STD_BOUNDS)
+        else:
+            mean, log_std = output, soft_clamp(getattr(self, f"{name}_log_std"), *LOG_STD_BOUNDS)
+        if self.decoder_noise in _STUDENT_T_NOISE:
+            dof = 2.0 + torch.exp(soft_clamp(getattr(self, f"{name}_log_dof"), *LOG_DOF_BOUNDS))
         if noise_scale is not None:
             log_factor = torch.log(noise_scale).reshape((-1,) + (1,) * (mean.ndim - 1))
             log_std = log_factor if log_std is None else log_std + log_factor
@@ -662,7 +671,7 @@ class BeliefVAE(nn.Module):
         self, prev_obs: torch.Tensor, action: torch.Tensor, obs: torch.Tensor, latent: torch.Tensor
     ) -> Distribution:
         """The reward decoder's predictive over r_{t-1} given ``(s_{t-1}, a_{t-1}, s_t, c)``: a
-        ``Normal`` (std 1 under unit noise) or, with ``"student_t"`` noise, a ``StudentT``.
+        ``Normal`` (std 1 under unit noise) or, with Student-t noise, a ``StudentT``.
 
         :param prev_obs: ``(*batch, obs_dim)``
         :param action: ``(*batch, action_dim)``

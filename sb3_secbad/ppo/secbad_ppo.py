@@ -128,7 +128,8 @@ class SeCBADPPO(PPO):
     :param decoder_noise: the decoders' noise, in the ELBO and in the candidates' predictive (Eq. 6):
         ``"unit"`` (identity covariance, the paper), ``"learned"`` (a learned std per dimension),
         ``"heteroscedastic"`` (a std head beside each decoder's mean) or ``"student_t"`` (a Student-t
-        with a learned scale and degrees of freedom per dimension: heavy tails)
+        with a learned scale and degrees of freedom per dimension: heavy tails) or
+        ``"heteroscedastic_student_t"`` (a Student-t with a scale head and learned degrees of freedom)
     :param change_head: give the VAE a change head (not in the paper; DynaMITE-RL's
         session-termination prediction): it learns from the true segment starts in
         ``info["segment_start"]`` which transitions start a segment, and the trajectory posterior
