@@ -21,7 +21,8 @@ and (MuJoCo tasks) on the first 5 steps after each effective change, per quartil
 much the decoder at the two segments' best entries predicts the reward to change and how much
 evidence per step that gives the new segment, beside the same for the exact conditional means of
 the env's reward (``task_moments``; privileged): a decoder that blurs nearby contexts predicts too
-small a change, so small changes win too late; and the lag-one autocorrelation of the residuals
+small a change, so small changes win too late; the RMS of the decoder's mean at the best entries
+minus the exact mean (the decoder's own error, apart from the context noise); and the lag-one autocorrelation of the residuals
 within a segment at the best entries and at the exact means (errors that persist along a segment
 look like a change to a scoring that takes them as independent);
 
@@ -293,6 +294,10 @@ def main() -> None:
             own = own.numpy()
             previous = predicted[rows, best[(segment - 1).clamp(min=0)]].numpy()  # used only after a change
             results["exact_mean_rms"] = float(((data["exact_mean"] - reward) ** 2).mean().sqrt())
+            # the decoder's own error: its mean at the best entries against the exact conditional mean
+            results["best_codebook_entry_minus_exact_mean_rms"] = float(
+                ((torch.as_tensor(own) - data["exact_mean"])[split[1]] ** 2).mean().sqrt()
+            )
             ids = segment.numpy()
             results["best_codebook_entry_residual_autocorrelation"] = lag_one_autocorrelation(reward.numpy() - own, ids)
             results["exact_mean_residual_autocorrelation"] = lag_one_autocorrelation(
@@ -309,6 +314,7 @@ def main() -> None:
             print(f"{key:>28}: {value:.3f}" if isinstance(value, float) else f"{key:>28}: {value}")
     if args.json:
         header = {"env": args.env, "model": args.model, "seed": args.seed, "n_episodes": args.n_episodes, "commit": commit}
+        header.update(epochs=args.epochs, latent_steps=args.latent_steps)
         pathlib.Path(args.json).write_text(json.dumps({**header, **results}, indent=2))
 
 
