@@ -22,9 +22,10 @@ much the decoder at the two segments' best entries predicts the reward to change
 evidence per step that gives the new segment, beside the same for the exact conditional means of
 the env's reward (``task_moments``; privileged): a decoder that blurs nearby contexts predicts too
 small a change, so small changes win too late; the RMS of the decoder's mean at the best entries
-minus the exact mean (the decoder's own error, apart from the context noise); and the lag-one autocorrelation of the residuals
-within a segment at the best entries and at the exact means (errors that persist along a segment
-look like a change to a scoring that takes them as independent);
+minus the exact mean (the decoder's own error, apart from the context noise); and the lag-one
+autocorrelation of the residuals within a segment at the best entries and at the exact means
+(errors that persist along a segment look like a change to a scoring that takes them as
+independent);
 
 and, on the MuJoCo tasks, the torso's x velocity over the step (``info["x_velocity"]``) from
 ``(s_{t-1}, a_{t-1}, s_t)`` alone. Printed: each test RMS and that of the model's own reward
@@ -209,7 +210,8 @@ def contrast_by_change_size(
     latent, before = data["latent"].numpy(), data["previous_latent"].numpy()
     rows = np.flatnonzero((data["segment_step"].numpy() < first_steps) & np.isfinite(before).all(axis=1))
     sizes = context_change_size(before[rows], latent[rows], change_spec.get("period"))
-    rows, sizes = rows[sizes > change_spec.get("threshold", 0.0)], sizes[sizes > change_spec.get("threshold", 0.0)]
+    effective = sizes > change_spec.get("threshold", 0.0)
+    rows, sizes = rows[effective], sizes[effective]
     if len(rows) == 0:
         return []
     edges = np.quantile(sizes, [0.0, 0.25, 0.5, 0.75, 1.0])
@@ -291,13 +293,13 @@ def main() -> None:
         results["model_decoder_best_codebook_entry"] = best_codebook_entry_rms(own, data, split[1])
         change_spec = getattr(env.unwrapped.envs[0].unwrapped, "change_spec", None)
         if torch.isfinite(data["exact_mean"]).all() and change_spec is not None:
-            own = own.numpy()
-            previous = predicted[rows, best[(segment - 1).clamp(min=0)]].numpy()  # used only after a change
             results["exact_mean_rms"] = float(((data["exact_mean"] - reward) ** 2).mean().sqrt())
             # the decoder's own error: its mean at the best entries against the exact conditional mean
             results["best_codebook_entry_minus_exact_mean_rms"] = float(
-                ((torch.as_tensor(own) - data["exact_mean"])[split[1]] ** 2).mean().sqrt()
+                ((own - data["exact_mean"])[split[1]] ** 2).mean().sqrt()
             )
+            own = own.numpy()
+            previous = predicted[rows, best[(segment - 1).clamp(min=0)]].numpy()  # used only after a change
             ids = segment.numpy()
             results["best_codebook_entry_residual_autocorrelation"] = lag_one_autocorrelation(reward.numpy() - own, ids)
             results["exact_mean_residual_autocorrelation"] = lag_one_autocorrelation(
